@@ -1,0 +1,129 @@
+"""The asset library on disk: ``LIB/library.json`` plus ``LIB/assets/KEY/...``.
+
+Schema of ``library.json`` (version 1)::
+
+    {
+      "version": 1,
+      "assets": {
+        KEY: {
+          "key": str,              content hash of the source mesh (+ texture, + variant parameters)
+          "category": str,         category tag, e.g. "mug"
+          "source": str,           "builtin" | "folder" | "gso" | "objaverse" | "texture_variant"
+          "source_id": str,        id inside the source (relative path, uid, procedural name)
+          "license": str | None,
+          "files": {               paths relative to LIB
+            "visual": str,         full-resolution normalised mesh (OBJ, with MTL and texture when textured)
+            "texture": str | None, texture image used by "visual"
+            "collision": str,      decimated copy (<= face budget), for physics and training renders (OBJ)
+            "convex_parts": str | None,  convex decomposition (one OBJ, one object per part) for non-convex shapes
+          },
+          "diameter": float,       of the normalised mesh: 1.0 (unit diameter); metres once a dataset scales it
+          "scale_to_unit": float,  factor that took the source mesh to unit diameter (source units / 1)
+          "extents": [x, y, z],    axis-aligned bounding box size of the normalised mesh
+          "watertight": bool,
+          "convex": bool,          True when the shape is close to its convex hull (hull used for physics)
+          "n_faces": int, "n_faces_collision": int,
+          "split": "train" | "val",     stable: a seeded hash of the key
+          "symmetries": {"symmetries_continuous": [{"axis": [..], "offset": [..]}],
+                         "symmetries_discrete": [[16 floats], ...]}   BOP convention, object frame, metres
+                                                                       of the normalised (unit-diameter) mesh
+          "variant_of": str | None,     key of the original asset for texture variants
+          ... texture-variant fields (prompt, description, llm_backend, texture_backend, seed) when present
+        }
+      }
+    }
+
+The object frame of a normalised asset has its origin at the bounding-box centre.
+"""
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterator
+
+from datagen.io_utils import read_json, write_json
+
+LIBRARY_VERSION = 1
+LIBRARY_FILE = "library.json"
+REJECTED_FILE = "rejected.json"
+
+
+def stable_split(key: str, val_fraction: float = 0.1, seed: int = 0) -> str:
+    """'train' or 'val' from a hash of (seed, key): stable across runs, machines and library growth."""
+    digest = hashlib.sha256(f"{seed}:{key}".encode()).digest()
+    u = int.from_bytes(digest[:8], "big") / 2**64
+    return "val" if u < val_fraction else "train"
+
+
+@dataclass
+class Library:
+    """In-memory view of a library folder. Mutate ``assets`` then call :meth:`save`."""
+
+    root: Path
+    assets: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+    @classmethod
+    def open(cls, root: str | Path, create: bool = False) -> "Library":
+        """Open ``root``; with ``create`` an empty library is returned when there is none yet."""
+        root = Path(root)
+        path = root / LIBRARY_FILE
+        if not path.exists():
+            if create:
+                return cls(root=root)
+            raise FileNotFoundError(
+                f"no asset library at {root} (missing {LIBRARY_FILE}); build one with "
+                f"`python pipelines/prepare_assets.py --source builtin --out {root}`")
+        data = read_json(path, "asset library")
+        if data.get("version") != LIBRARY_VERSION:
+            raise ValueError(f"{path}: field 'version' is {data.get('version')!r}, expected {LIBRARY_VERSION}")
+        if not isinstance(data.get("assets"), dict):
+            raise ValueError(f"{path}: field 'assets' must be an object mapping key -> entry")
+        return cls(root=root, assets=data["assets"])
+
+    def save(self) -> None:
+        """Write library.json atomically, keys sorted so the file diffs cleanly."""
+        write_json(self.root / LIBRARY_FILE,
+                   {"version": LIBRARY_VERSION, "assets": {k: self.assets[k] for k in sorted(self.assets)}})
+
+    def path(self, key: str, role: str = "visual") -> Path | None:
+        """Absolute path of one of an asset's files (``visual``, ``collision``, ``texture``, ``convex_parts``)."""
+        rel = self.assets[key]["files"].get(role)
+        return None if rel is None else self.root / rel
+
+    def asset_dir(self, key: str) -> Path:
+        return self.root / "assets" / key
+
+    def keys(self, split: str | None = None, originals_only: bool = False) -> list[str]:
+        """Sorted keys, optionally filtered by split and excluding texture variants."""
+        out = []
+        for k in sorted(self.assets):
+            e = self.assets[k]
+            if split is not None and e.get("split") != split:
+                continue
+            if originals_only and e.get("variant_of"):
+                continue
+            out.append(k)
+        return out
+
+    def variants_of(self, key: str) -> list[str]:
+        return sorted(k for k, e in self.assets.items() if e.get("variant_of") == key)
+
+    def categories(self) -> dict[str, int]:
+        counts: dict[str, int] = {}
+        for e in self.assets.values():
+            counts[e["category"]] = counts.get(e["category"], 0) + 1
+        return dict(sorted(counts.items()))
+
+    def __iter__(self) -> Iterator[dict[str, Any]]:
+        return (self.assets[k] for k in sorted(self.assets))
+
+    def __len__(self) -> int:
+        return len(self.assets)
+
+    def load_rejected(self) -> dict[str, Any]:
+        path = self.root / REJECTED_FILE
+        return read_json(path, "rejected list") if path.exists() else {}
+
+    def save_rejected(self, rejected: dict[str, Any]) -> None:
+        write_json(self.root / REJECTED_FILE, dict(sorted(rejected.items())))
