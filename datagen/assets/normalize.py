@@ -1,0 +1,283 @@
+"""Mesh normalisation: clean, keep one connected part, centre, scale to unit diameter, decimate, decompose.
+
+Why: every later stage (physics, Blender, the training renderer, BOP models) assumes one solid part whose
+origin is its bounding-box centre and whose size is known exactly, so sizes can be set per dataset.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import trimesh
+from scipy.spatial.distance import pdist
+
+
+class MeshRejected(ValueError):
+    """The mesh cannot be used; ``reason`` says why (recorded in rejected.json)."""
+
+    def __init__(self, reason: str):
+        super().__init__(reason)
+        self.reason = reason
+
+
+@dataclass
+class NormaliseOptions:
+    """Knobs of :func:`normalise_mesh`. ``face_budget`` bounds the decimated (collision/training) copy."""
+
+    face_budget: int = 20_000
+    max_faces: int = 2_000_000          # larger inputs are rejected as absurd
+    max_abs_coordinate: float = 1e6     # in source units
+    merge_overlapping_parts: bool = True  # union watertight parts that overlap (e.g. hull-built models) first
+    fuse_parts: bool = False            # alpha-wrap fragmented meshes into one solid (loses UVs) instead of dropping parts
+    fuse_min_area_fraction: float = 0.9  # fuse only when the largest part has less than this share of the area
+    fuse_alpha: float = 0.015           # alpha-wrap ball size, as a fraction of the diameter
+    convex_threshold: float = 0.95      # volume / hull volume above which the hull is a faithful collider
+
+
+@dataclass
+class NormalisedMesh:
+    """Result of normalisation: the full mesh for Blender, a decimated copy, and facts about the shape."""
+
+    visual: trimesh.Trimesh
+    collision: trimesh.Trimesh
+    scale_to_unit: float
+    diameter: float
+    extents: list[float]
+    watertight: bool
+    convex: bool
+    notes: list[str] = field(default_factory=list)
+
+
+def load_mesh(path: str | Path) -> trimesh.Trimesh:
+    """Load any trimesh-readable mesh file as one Trimesh; raise MeshRejected with the reason."""
+    path = Path(path)
+    if not path.exists():
+        raise MeshRejected(f"file not found: {path}")
+    if path.stat().st_size == 0:
+        raise MeshRejected(f"empty file: {path}")
+    try:
+        loaded = trimesh.load(path, force="mesh", process=False)
+    except Exception as exc:  # trimesh raises many types for corrupt files
+        raise MeshRejected(f"unreadable mesh {path.name}: {type(exc).__name__}: {exc}") from exc
+    if not isinstance(loaded, trimesh.Trimesh):
+        raise MeshRejected(f"{path.name} holds no triangle mesh (got {type(loaded).__name__})")
+    return loaded
+
+
+def geometry_only(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
+    """Copy with vertices merged by position only (ignoring UV seams), to judge topology."""
+    g = trimesh.Trimesh(np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces), process=False)
+    g.merge_vertices(merge_tex=True, merge_norm=True)
+    return g
+
+
+def _validate(mesh: trimesh.Trimesh, opts: NormaliseOptions) -> None:
+    v = np.asarray(mesh.vertices)
+    if len(mesh.faces) == 0 or len(v) == 0:
+        raise MeshRejected("mesh has no faces")
+    if len(mesh.faces) > opts.max_faces:
+        raise MeshRejected(f"mesh has {len(mesh.faces)} faces, more than max_faces={opts.max_faces}")
+    if not np.all(np.isfinite(v)):
+        raise MeshRejected("mesh has NaN or infinite vertex coordinates")
+    if np.abs(v).max() > opts.max_abs_coordinate:
+        raise MeshRejected(f"coordinates up to {np.abs(v).max():.3g}, above max_abs_coordinate={opts.max_abs_coordinate:g}")
+    if not mesh.area > 0:
+        raise MeshRejected("mesh has zero surface area")
+
+
+def _clean(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
+    """Merge duplicate vertices (UV seams kept), drop degenerate/duplicate faces and unused vertices."""
+    mesh = mesh.copy()
+    mesh.merge_vertices(merge_tex=False, merge_norm=True)
+    mesh.update_faces(mesh.nondegenerate_faces(height=1e-12))
+    mesh.update_faces(mesh.unique_faces())
+    mesh.remove_unreferenced_vertices()
+    if len(mesh.faces) == 0:
+        raise MeshRejected("mesh has only degenerate faces")
+    return mesh
+
+
+def _union_overlapping_parts(mesh: trimesh.Trimesh, notes: list[str]) -> trimesh.Trimesh:
+    """Union watertight parts when there are several (models built from overlapping hulls or primitives).
+
+    The boolean loses UVs, so textured meshes are left alone.
+    """
+    has_uv = getattr(mesh.visual, "uv", None) is not None
+    if has_uv:
+        return mesh
+    parts = geometry_only(mesh).split(only_watertight=False)
+    if len(parts) < 2 or not all(p.is_watertight and p.is_volume for p in parts):
+        return mesh
+    try:
+        merged = trimesh.boolean.union(parts, engine="manifold")
+    except Exception as exc:
+        notes.append(f"union of {len(parts)} parts failed ({exc}); kept the largest")
+        return mesh
+    notes.append(f"united {len(parts)} overlapping parts")
+    return merged
+
+
+def _component_areas(mesh: trimesh.Trimesh) -> tuple[np.ndarray, np.ndarray]:
+    """Per-face labels of edge-connected components and the area of each component."""
+    g = geometry_only(mesh)
+    labels = trimesh.graph.connected_component_labels(g.face_adjacency, node_count=len(g.faces))
+    return labels, np.bincount(labels, weights=g.area_faces, minlength=int(labels.max()) + 1)
+
+
+def _alpha_wrap(mesh: trimesh.Trimesh, alpha_fraction: float, notes: list[str]) -> trimesh.Trimesh:
+    """Wrap all parts in one watertight surface (CGAL alpha wrap through pymeshlab)."""
+    import pymeshlab
+
+    g = geometry_only(mesh)
+    d = mesh_diameter(g.vertices)
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(vertex_matrix=g.vertices, face_matrix=np.asarray(g.faces, dtype=np.int32)))
+    ms.generate_alpha_wrap(alpha=pymeshlab.PureValue(alpha_fraction * d), offset=pymeshlab.PureValue(alpha_fraction * d / 8))
+    m = ms.current_mesh()
+    notes.append(f"fused parts with alpha wrap (alpha={alpha_fraction:g} x diameter; UVs dropped)")
+    return trimesh.Trimesh(m.vertex_matrix(), m.face_matrix(), process=True)
+
+
+def _largest_component(mesh: trimesh.Trimesh, notes: list[str]) -> trimesh.Trimesh:
+    """Keep the edge-connected component with the largest area (the paper's rule)."""
+    labels, areas = _component_areas(mesh)
+    n = len(areas)
+    if n <= 1:
+        return mesh
+    keep = labels == int(np.argmax(areas))
+    notes.append(f"kept largest of {n} components ({areas.max() / areas.sum():.1%} of the area)")
+    out = mesh.copy()
+    out.update_faces(keep)
+    out.remove_unreferenced_vertices()
+    return out
+
+
+def mesh_diameter(vertices: np.ndarray) -> float:
+    """Largest distance between two vertices (computed on the convex hull's vertices)."""
+    v = np.asarray(vertices, dtype=np.float64)
+    if len(v) > 64:
+        try:
+            v = trimesh.convex.convex_hull(v).vertices
+        except Exception:  # coplanar input has no 3-D hull
+            pass
+    return float(pdist(v).max()) if len(v) > 1 else 0.0
+
+
+def decimate(mesh: trimesh.Trimesh, face_budget: int) -> trimesh.Trimesh:
+    """Quadric edge-collapse to at most ``face_budget`` faces with pymeshlab (UVs kept when present)."""
+    if len(mesh.faces) <= face_budget:
+        return mesh.copy()
+    import pymeshlab
+
+    uv = getattr(mesh.visual, "uv", None)
+    ms = pymeshlab.MeshSet()
+    if uv is not None:
+        wedge = np.asarray(uv, dtype=np.float64)[mesh.faces].reshape(-1, 2)
+        ms.add_mesh(pymeshlab.Mesh(vertex_matrix=np.asarray(mesh.vertices, dtype=np.float64),
+                                   face_matrix=np.asarray(mesh.faces, dtype=np.int32),
+                                   w_tex_coords_matrix=wedge))
+        ms.meshing_decimation_quadric_edge_collapse_with_texture(targetfacenum=face_budget, preserveboundary=True)
+    else:
+        g = geometry_only(mesh)
+        ms.add_mesh(pymeshlab.Mesh(vertex_matrix=g.vertices, face_matrix=np.asarray(g.faces, dtype=np.int32)))
+        ms.meshing_decimation_quadric_edge_collapse(targetfacenum=face_budget, preservenormal=True,
+                                                    preservetopology=True, optimalplacement=True)
+    m = ms.current_mesh()
+    verts, faces = m.vertex_matrix(), m.face_matrix()
+    if uv is not None and m.has_wedge_tex_coord():
+        wedge = m.wedge_tex_coord_matrix().reshape(-1, 3, 2)
+        # one vertex per face corner, then merge corners that agree in position and UV
+        corner_v = verts[faces].reshape(-1, 3)
+        out = trimesh.Trimesh(corner_v, np.arange(len(corner_v)).reshape(-1, 3), process=False,
+                              visual=trimesh.visual.TextureVisuals(uv=wedge.reshape(-1, 2), material=mesh.visual.material))
+        out.merge_vertices(merge_tex=False, merge_norm=True)
+        return out
+    return trimesh.Trimesh(verts, faces, process=False)
+
+
+def normalise_mesh(mesh: trimesh.Trimesh, opts: NormaliseOptions | None = None) -> NormalisedMesh:
+    """Clean, keep the largest part, centre at the bounding-box centre and scale to unit diameter.
+
+    Raises MeshRejected for unusable input (empty, NaN, zero area, absurdly large).
+    """
+    opts = opts or NormaliseOptions()
+    _validate(mesh, opts)
+    notes: list[str] = []
+    mesh = _clean(mesh)
+    if opts.merge_overlapping_parts:
+        mesh = _union_overlapping_parts(mesh, notes)
+    if opts.fuse_parts:
+        _, areas = _component_areas(mesh)
+        if len(areas) > 1 and areas.max() / areas.sum() < opts.fuse_min_area_fraction:
+            mesh = _alpha_wrap(mesh, opts.fuse_alpha, notes)
+    mesh = _largest_component(mesh, notes)
+    if not mesh.area > 0:
+        raise MeshRejected("largest component has zero area")
+    center = mesh.bounds.mean(axis=0)
+    diameter = mesh_diameter(mesh.vertices - center)
+    if not diameter > 0 or not np.isfinite(diameter):
+        raise MeshRejected("mesh has zero extent")
+    scale = 1.0 / diameter
+    mesh.apply_translation(-center)
+    mesh.apply_scale(scale)
+    g = geometry_only(mesh)
+    watertight = bool(g.is_watertight)
+    convex = False
+    if watertight and g.is_volume:
+        hull_volume = g.convex_hull.volume
+        convex = bool(hull_volume > 0 and g.volume / hull_volume >= opts.convex_threshold)
+    collision = decimate(mesh, opts.face_budget)
+    return NormalisedMesh(visual=mesh, collision=collision, scale_to_unit=scale, diameter=mesh_diameter(mesh.vertices),
+                          extents=[float(x) for x in mesh.extents], watertight=watertight, convex=convex, notes=notes)
+
+
+def convex_decomposition(mesh_path: Path, out_path: Path, resolution: int = 100_000, max_hulls: int = 32) -> int:
+    """V-HACD (shipped inside pybullet) convex decomposition of an OBJ into one OBJ with one object per hull.
+
+    Returns the number of hulls. Used for physics collision of non-convex shapes.
+    """
+    import os
+    import tempfile
+
+    import pybullet
+
+    with tempfile.TemporaryDirectory() as tmp:
+        raw = Path(tmp) / "vhacd.obj"
+        log = Path(tmp) / "vhacd.log"
+        # V-HACD prints to stdout from C; silence it so progress bars stay readable
+        stdout_fd = os.dup(1)
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        try:
+            os.dup2(devnull, 1)
+            pybullet.vhacd(str(mesh_path), str(raw), str(log), resolution=resolution, maxNumVerticesPerCH=64,
+                           concavity=0.0025)
+        finally:
+            os.dup2(stdout_fd, 1)
+            os.close(devnull)
+            os.close(stdout_fd)
+        if not raw.exists():
+            raise MeshRejected("convex decomposition produced no output")
+        parts = trimesh.load(raw, force="scene", process=False, split_object=True, group_material=False)
+        geoms = list(parts.geometry.values()) if isinstance(parts, trimesh.Scene) else [parts]
+        geoms = [trimesh.Trimesh(p.vertices, p.faces).convex_hull for p in geoms if len(p.faces) >= 4]
+        geoms = sorted(geoms, key=lambda p: -p.volume)[:max_hulls]
+        if not geoms:
+            raise MeshRejected("convex decomposition produced no hulls")
+        text = _multi_object_obj(geoms)
+    from datagen.io_utils import write_bytes
+
+    write_bytes(out_path, text.encode())
+    return len(geoms)
+
+
+def _multi_object_obj(parts: list[trimesh.Trimesh]) -> str:
+    """One OBJ text with an ``o hull_NNN`` object per part (Blender imports each as its own object)."""
+    lines = ["# convex decomposition (V-HACD), one object per hull"]
+    offset = 1
+    for i, p in enumerate(parts):
+        lines.append(f"o hull_{i:03d}")
+        lines.extend(f"v {x:.9g} {y:.9g} {z:.9g}" for x, y, z in p.vertices)
+        lines.extend(f"f {a + offset} {b + offset} {c + offset}" for a, b, c in p.faces)
+        offset += len(p.vertices)
+    return "\n".join(lines) + "\n"
