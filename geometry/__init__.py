@@ -1,1 +1,73 @@
-"""geometry package."""
+"""Geometry core: SE(3)/SO(3), pinhole cameras and the Blender boundary, rotation sampling.
+
+Conventions: metres, radians, float64; OpenCV camera (x right, y down, z forward), the
+centre of pixel (u, v) at (u, v); poses ``T_a_b`` map frame-b points into frame a.
+"""
+
+from geometry.camera import (
+    backproject,
+    blender_to_intrinsics,
+    blender_world_to_opencv,
+    crop_affine,
+    crop_intrinsics,
+    depth_to_xyz,
+    intrinsics_to_blender,
+    look_at,
+    opencv_to_blender_world,
+    project,
+)
+from geometry.rotations import (
+    cluster_rotations,
+    farthest_rotation_selection,
+    fibonacci_sphere,
+    icosphere_vertices,
+    symmetric_distance,
+    view_directions,
+    viewpoint_rotations,
+)
+from geometry.se3 import (
+    geodesic_distance,
+    invert_T,
+    make_T,
+    orthonormalize,
+    perturb_rotation,
+    random_rotation,
+    random_unit_vectors,
+    rotation_about_axis,
+    skew,
+    so3_exp,
+    so3_log,
+    transform_points,
+)
+
+__all__ = [
+    "backproject",
+    "blender_to_intrinsics",
+    "blender_world_to_opencv",
+    "cluster_rotations",
+    "crop_affine",
+    "crop_intrinsics",
+    "depth_to_xyz",
+    "farthest_rotation_selection",
+    "fibonacci_sphere",
+    "geodesic_distance",
+    "icosphere_vertices",
+    "intrinsics_to_blender",
+    "invert_T",
+    "look_at",
+    "make_T",
+    "opencv_to_blender_world",
+    "orthonormalize",
+    "perturb_rotation",
+    "project",
+    "random_rotation",
+    "random_unit_vectors",
+    "rotation_about_axis",
+    "skew",
+    "so3_exp",
+    "so3_log",
+    "symmetric_distance",
+    "transform_points",
+    "view_directions",
+    "viewpoint_rotations",
+]

@@ -71,11 +71,22 @@ def _load_source_mesh(asset: SourceAsset) -> tuple[trimesh.Trimesh, dict]:
     return load_mesh(asset.mesh_path), NO_SYMMETRIES
 
 
+def has_texture_image(mesh: trimesh.Trimesh) -> bool:
+    """True when the mesh has UVs and a real texture image (trimesh puts a tiny placeholder on bare UVs)."""
+    if getattr(mesh.visual, "uv", None) is None:
+        return False
+    material = getattr(mesh.visual, "material", None)
+    image = getattr(material, "image", None)
+    if image is None and hasattr(material, "baseColorTexture"):
+        image = material.baseColorTexture
+    return image is not None and min(image.size) > 4
+
+
 def _export_obj(mesh: trimesh.Trimesh, directory: Path, stem: str) -> tuple[str, str | None]:
     """Write ``stem.obj`` (+ ``stem.mtl`` and ``stem.png`` when textured) in ``directory``."""
     from trimesh.exchange.obj import export_obj
 
-    textured = getattr(mesh.visual, "uv", None) is not None and getattr(mesh.visual.material, "image", None) is not None
+    textured = has_texture_image(mesh)
     if textured:
         material = mesh.visual.material
         if not isinstance(material, trimesh.visual.material.SimpleMaterial):

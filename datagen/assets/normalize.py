@@ -232,7 +232,8 @@ def normalise_mesh(mesh: trimesh.Trimesh, opts: NormaliseOptions | None = None) 
                           extents=[float(x) for x in mesh.extents], watertight=watertight, convex=convex, notes=notes)
 
 
-def convex_decomposition(mesh_path: Path, out_path: Path, resolution: int = 100_000, max_hulls: int = 32) -> int:
+def convex_decomposition(mesh_path: Path, out_path: Path, resolution: int = 50_000, max_hulls: int = 32,
+                         depth: int = 8, concavity: float = 0.01) -> int:
     """V-HACD (shipped inside pybullet) convex decomposition of an OBJ into one OBJ with one object per hull.
 
     Returns the number of hulls. Used for physics collision of non-convex shapes.
@@ -251,7 +252,7 @@ def convex_decomposition(mesh_path: Path, out_path: Path, resolution: int = 100_
         try:
             os.dup2(devnull, 1)
             pybullet.vhacd(str(mesh_path), str(raw), str(log), resolution=resolution, maxNumVerticesPerCH=64,
-                           concavity=0.0025)
+                           concavity=concavity, depth=depth)
         finally:
             os.dup2(stdout_fd, 1)
             os.close(devnull)

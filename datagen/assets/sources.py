@@ -99,21 +99,30 @@ def builtin_assets(n_per_category: int = 13, n_blobs: int = 24) -> list[SourceAs
     from datagen.assets.procedural import builtin_catalogue
 
     root = Path(pybullet_data.getDataPath())
-    out = []
+    meshes = []
     for rel, category, fuse in _PYBULLET_MESHES:
         path = root / rel
         if path.exists():
-            out.append(SourceAsset("builtin", f"pybullet_data/{rel}", category, PYBULLET_LICENSE, str(path),
-                                   _texture_from_mtl(path), fuse_parts=fuse))
+            meshes.append(SourceAsset("builtin", f"pybullet_data/{rel}", category, PYBULLET_LICENSE, str(path),
+                                      _texture_from_mtl(path), fuse_parts=fuse))
     blob_dir = root / "random_urdfs"
     blobs = sorted(p for p in blob_dir.glob("*/*.obj")) if blob_dir.exists() else []
     step = max(1, len(blobs) // max(n_blobs, 1))
-    for path in blobs[::step][:n_blobs]:
-        out.append(SourceAsset("builtin", f"pybullet_data/random_urdfs/{path.name}", "blob", PYBULLET_LICENSE,
-                               str(path), fuse_parts=True))
-    for category, seed in builtin_catalogue(n_per_category):
-        out.append(SourceAsset("builtin", f"procedural/{category}/{seed:04d}", category, "MIT (this project)",
-                               procedural=(category, seed)))
+    meshes += [SourceAsset("builtin", f"pybullet_data/random_urdfs/{path.name}", "blob", PYBULLET_LICENSE, str(path))
+               for path in blobs[::step][:n_blobs]]
+    catalogue = builtin_catalogue(n_per_category)
+    categories = sorted({c for c, _ in catalogue})
+    rounds: dict[str, list[int]] = {c: sorted(s for cc, s in catalogue if cc == c) for c in categories}
+    procedural = [SourceAsset("builtin", f"procedural/{c}/{rounds[c][r]:04d}", c, "MIT (this project)",
+                              procedural=(c, rounds[c][r]))
+                  for r in range(max(len(v) for v in rounds.values())) for c in categories if r < len(rounds[c])]
+    # interleave so that --limit N gives a mix of every category and of the pybullet meshes
+    out: list[SourceAsset] = []
+    block = len(categories)
+    for i in range(0, max(len(procedural), block * len(meshes)), block):
+        out += procedural[i:i + block]
+        if i // block < len(meshes):
+            out.append(meshes[i // block])
     return out
 
 

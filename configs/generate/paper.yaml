@@ -1,0 +1,70 @@
+# The paper's settings (FoundationPose, CVPR 2024), with Blender in place of Isaac Sim.
+# Units: metres, degrees where the key says _deg, watts for light power, kelvin for colour temperature.
+preset: paper
+image: {width: 640, height: 480}
+objects:
+  count: [70, 90]            # objects dropped per scene
+  size: [0.05, 0.30]         # largest extent, metres
+  sizes_per_asset: 3         # size pool per asset and dataset: an obj_id is one (asset, variant, size)
+  variant_ratio: 0.5         # chance to use a texture-augmented variant when the asset has some
+  max_assets: null           # cap on distinct library assets the dataset uses (null = all of the split)
+platform:
+  size: [1.0, 1.5]           # square side, metres
+  thickness: 0.2
+  wall_height: 1.5           # invisible passive colliders around the platform
+drop:
+  area_fraction: 0.7         # objects start above this central share of the platform side
+  base_height: 0.05          # lowest layer's clearance above the platform
+physics:
+  fps: 60
+  substeps: 10
+  solver_iterations: 20
+  max_seconds: 12.0          # time limit of the simulation
+  min_seconds: 1.0
+  check_every: 10            # frames between rest checks
+  lin_vel_threshold: 0.02    # m/s, absolute, every object
+  ang_vel_threshold: 0.3     # rad/s, absolute, every object
+  friction: [0.4, 1.0]
+  restitution: [0.0, 0.2]
+  density: [200.0, 1200.0]   # kg/m^3, mass from volume
+  collision_margin: 0.0005   # metres; Blender's default (4 cm) would float small objects
+  max_escaped_fraction: 0.2  # more objects outside the walls than this fails the scene
+lights:
+  count: [0, 5]
+  types: [point, area, spot]
+  power: [20.0, 300.0]       # watts
+  size: [0.05, 1.0]          # radius or side, metres
+  distance: [0.8, 3.0]       # from the platform centre
+  elevation_deg: [20.0, 85.0]
+  color_temperature: [2700.0, 8000.0]
+  spot_angle_deg: [30.0, 90.0]
+dome:
+  hdr_dir: null              # folder of .hdr/.exr environment maps; null = Blender's procedural sky
+  strength: [0.2, 1.5]
+  sun_elevation_deg: [5.0, 85.0]
+  air_density: [0.5, 2.0]
+  dust_density: [0.0, 3.0]
+cameras:
+  count: 2
+  radius: [0.2, 3.0]         # from the look-at point, metres
+  elevation_deg: [15.0, 89.0]
+  roll_deg: [-180.0, 180.0]
+  fx: [500.0, 800.0]         # pixels at image width 640 (scaled with the width)
+  target_jitter: 0.05        # look-at point = a settled object's centre + uniform jitter (metres)
+materials:
+  roughness: [0.05, 0.95]
+  metallic_probability: 0.2
+  specular: [0.2, 0.8]
+  platform_texture_scale: [2.0, 40.0]
+render:
+  samples: 16
+  adaptive_threshold: 0.05
+  denoise: true
+  max_bounces: 4
+  exposure: [-0.7, 0.7]      # stops, applied when converting linear RGB to sRGB
+  threads: 0                 # 0 = all cores of the worker
+  rgb_format: jpg
+writer:
+  depth_scale: 0.1           # BOP: depth_mm = png_value * depth_scale
+  scenes_per_shard: 500      # 1000 views per shard with 2 cameras
+  scene_timeout_s: 900

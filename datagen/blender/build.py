@@ -1,0 +1,271 @@
+"""Build a Blender scene from a :class:`~datagen.scene_spec.SceneSpec`: platform, walls, objects, lights, dome.
+
+Every function takes plain spec data and returns Blender objects; nothing here decides anything random.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+from datagen.blender import require_bpy
+from datagen.scene_spec import DomeSpec, LightSpec, ObjectSpec, PlatformSpec
+
+bpy = require_bpy()
+from mathutils import Matrix, Quaternion, Vector  # noqa: E402  (part of bpy)
+
+
+@dataclass
+class BuiltObject:
+    """A scene object in Blender: the rendered mesh and its (hidden) collision children."""
+
+    index: int
+    spec: ObjectSpec
+    obj: "bpy.types.Object"
+    colliders: list = field(default_factory=list)
+    textured: bool = False
+
+
+def reset_scene() -> None:
+    """An empty scene (factory settings, no startup file), metres."""
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    scene = bpy.context.scene
+    scene.unit_settings.system = "METRIC"
+    scene.unit_settings.scale_length = 1.0
+
+
+def _principled(mat):
+    mat.use_nodes = True
+    return next(n for n in mat.node_tree.nodes if n.type == "BSDF_PRINCIPLED")
+
+
+def _new_material(name: str):
+    return bpy.data.materials.new(name)
+
+
+def _set_principled(bsdf, color=None, roughness=None, metallic=None, specular=None) -> None:
+    if color is not None:
+        bsdf.inputs["Base Color"].default_value = (*color, 1.0)
+    if roughness is not None:
+        bsdf.inputs["Roughness"].default_value = roughness
+    if metallic is not None:
+        bsdf.inputs["Metallic"].default_value = metallic
+    if specular is not None:
+        bsdf.inputs["Specular IOR Level"].default_value = specular
+
+
+def _box(name: str, size: tuple[float, float, float], location: tuple[float, float, float]):
+    mesh = bpy.data.meshes.new(name)
+    bm_verts = [(sx, sy, sz) for sx in (-0.5, 0.5) for sy in (-0.5, 0.5) for sz in (-0.5, 0.5)]
+    verts = [(x * size[0], y * size[1], z * size[2]) for x, y, z in bm_verts]
+    faces = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
+    mesh.from_pydata(verts, [], faces)
+    mesh.update()
+    obj = bpy.data.objects.new(name, mesh)
+    bpy.context.scene.collection.objects.link(obj)
+    obj.location = location
+    return obj
+
+
+def _add_rigid_body(obj, kind: str, shape: str, friction: float = 0.6, restitution: float = 0.0,
+                    mass: float = 1.0, margin: float = 0.0005) -> None:
+    scene = bpy.context.scene
+    if scene.rigidbody_world is None:
+        with bpy.context.temp_override(scene=scene):
+            bpy.ops.rigidbody.world_add()
+    world = scene.rigidbody_world
+    if world.collection is None:
+        world.collection = bpy.data.collections.new("RigidBodyWorld")
+    world.collection.objects.link(obj)
+    rb = obj.rigid_body
+    rb.type = kind
+    rb.collision_shape = shape
+    rb.friction = friction
+    rb.restitution = restitution
+    rb.use_margin = True
+    rb.collision_margin = margin
+    if kind == "ACTIVE":
+        rb.mass = mass
+        rb.linear_damping = 0.1
+        rb.angular_damping = 0.2
+
+
+def build_platform(spec: PlatformSpec, margin: float) -> list:
+    """The visible platform (top at z = 0) and four invisible passive walls. Returns the wall objects."""
+    plat = _box("platform", (spec.size, spec.size, spec.thickness), (0.0, 0.0, -spec.thickness / 2))
+    plat.data.materials.append(_platform_material(spec))
+    _add_rigid_body(plat, "PASSIVE", "BOX", friction=0.8, margin=margin)
+    walls = []
+    t = max(0.1, spec.thickness)
+    h = spec.wall_height
+    half = spec.size / 2
+    for i, (dx, dy) in enumerate(((1, 0), (-1, 0), (0, 1), (0, -1))):
+        size = (t, spec.size + 2 * t, h + spec.thickness) if dx else (spec.size + 2 * t, t, h + spec.thickness)
+        loc = (dx * (half + t / 2), dy * (half + t / 2), (h - spec.thickness) / 2)
+        wall = _box(f"wall_{i}", size, loc)
+        wall.hide_render = True
+        _add_rigid_body(wall, "PASSIVE", "BOX", friction=0.5, margin=margin)
+        walls.append(wall)
+    return walls
+
+
+def _platform_material(spec: PlatformSpec):
+    mat = _new_material("platform")
+    bsdf = _principled(mat)
+    _set_principled(bsdf, roughness=spec.roughness, specular=0.5)
+    nodes, links = mat.node_tree.nodes, mat.node_tree.links
+    coord = nodes.new("ShaderNodeTexCoord")
+    tex = nodes.new({"noise": "ShaderNodeTexNoise", "checker": "ShaderNodeTexChecker", "wave": "ShaderNodeTexWave",
+                     "voronoi": "ShaderNodeTexVoronoi"}[spec.texture_kind])
+    tex.inputs["Scale"].default_value = spec.texture_scale
+    links.new(coord.outputs["Object"], tex.inputs["Vector"])
+    ramp = nodes.new("ShaderNodeValToRGB")
+    ramp.color_ramp.elements[0].color = (*spec.base_color, 1.0)
+    ramp.color_ramp.elements[1].color = (*spec.color_2, 1.0)
+    fac = tex.outputs["Fac"] if "Fac" in tex.outputs else tex.outputs[0]
+    if spec.texture_kind == "voronoi":
+        fac = tex.outputs["Distance"]
+    links.new(fac, ramp.inputs["Fac"])
+    links.new(ramp.outputs["Color"], bsdf.inputs["Base Color"])
+    return mat
+
+
+def _import_obj(path: Path) -> list:
+    """Import an OBJ with its own axes (z up, no conversion); returns the new objects."""
+    before = set(bpy.data.objects)
+    bpy.ops.wm.obj_import(filepath=str(path), forward_axis="Y", up_axis="Z", use_split_objects=True,
+                          use_split_groups=False, validate_meshes=True)
+    new = [o for o in bpy.data.objects if o not in before and o.type == "MESH"]
+    if not new:
+        raise RuntimeError(f"Blender imported no mesh from {path}")
+    return new
+
+
+def _scale_mesh(obj, s: float) -> None:
+    obj.data.transform(Matrix.Diagonal((s, s, s, 1.0)))
+    obj.data.update()
+
+
+def _mesh_volume(obj) -> float:
+    """Volume of a Blender mesh (metres^3), via trimesh; 0 for open meshes."""
+    me = obj.data
+    v = np.array([vert.co[:] for vert in me.vertices])
+    tris = []
+    for poly in me.polygons:
+        idx = list(poly.vertices)
+        tris += [(idx[0], idx[i], idx[i + 1]) for i in range(1, len(idx) - 1)]
+    m = trimesh.Trimesh(v, np.array(tris), process=True)
+    return abs(float(m.volume)) if m.is_watertight else float(m.convex_hull.volume)
+
+
+def build_object(index: int, spec: ObjectSpec, visual: Path, convex_parts: Path | None, margin: float) -> BuiltObject:
+    """Import one object at its scale and drop pose, with its material and rigid body."""
+    parts = _import_obj(visual)
+    if len(parts) > 1:  # several objects in one OBJ: join into one mesh
+        with bpy.context.temp_override(active_object=parts[0], selected_editable_objects=parts):
+            bpy.ops.object.join()
+    obj = parts[0]
+    obj.name = f"obj_{index:03d}"
+    obj.location = (0.0, 0.0, 0.0)
+    obj.rotation_mode = "QUATERNION"
+    obj.rotation_quaternion = (1.0, 0.0, 0.0, 0.0)
+    obj.scale = (1.0, 1.0, 1.0)
+    _scale_mesh(obj, spec.scale)
+    obj.pass_index = index + 1
+    textured = _style_object(obj, spec)
+    built = BuiltObject(index=index, spec=spec, obj=obj, textured=textured)
+    if convex_parts is not None:
+        hulls = _import_obj(convex_parts)
+        total_volume = 0.0
+        for h in hulls:
+            _scale_mesh(h, spec.scale)
+            h.hide_render = True
+            h.parent = obj
+            total_volume += _mesh_volume(h)
+        mass = max(1e-3, spec.density * total_volume)
+        for h in hulls:
+            _add_rigid_body(h, "ACTIVE", "CONVEX_HULL", spec.friction, spec.restitution,
+                            mass=mass * _mesh_volume(h) / max(total_volume, 1e-12), margin=margin)
+        _add_rigid_body(obj, "ACTIVE", "COMPOUND", spec.friction, spec.restitution, mass=mass, margin=margin)
+        built.colliders = hulls
+    else:
+        mass = max(1e-3, spec.density * _mesh_volume(obj))
+        _add_rigid_body(obj, "ACTIVE", "CONVEX_HULL", spec.friction, spec.restitution, mass=mass, margin=margin)
+    obj.location = spec.position
+    obj.rotation_quaternion = Quaternion(spec.quaternion)
+    return built
+
+
+def _style_object(obj, spec: ObjectSpec) -> bool:
+    """Randomised PBR parameters; keep the asset's image texture when it has one. Returns whether textured."""
+    mat = obj.active_material
+    textured = False
+    if mat is not None and mat.use_nodes:
+        textured = any(n.type == "TEX_IMAGE" and n.image is not None for n in mat.node_tree.nodes)
+    if not textured:
+        mat = _new_material(f"mat_{obj.name}")
+        obj.data.materials.clear()
+        obj.data.materials.append(mat)
+        _set_principled(_principled(mat), color=spec.base_color)
+    bsdf = _principled(mat)
+    _set_principled(bsdf, roughness=spec.roughness, metallic=spec.metallic, specular=spec.specular)
+    bsdf.inputs["Alpha"].default_value = 1.0
+    return textured
+
+
+def _kelvin(light, temperature: float) -> None:
+    light.use_temperature = True
+    light.temperature = temperature
+    light.color = (1.0, 1.0, 1.0)
+
+
+def build_light(i: int, spec: LightSpec):
+    """A point, area or spot light aimed at the platform centre."""
+    light = bpy.data.lights.new(f"light_{i}", spec.kind.upper())
+    light.energy = spec.power
+    _kelvin(light, spec.color_temperature)
+    if spec.kind == "area":
+        light.shape = "DISK"
+        light.size = spec.size
+    else:
+        light.shadow_soft_size = spec.size
+    if spec.kind == "spot":
+        light.spot_size = spec.spot_angle
+        light.spot_blend = 0.3
+    obj = bpy.data.objects.new(f"light_{i}", light)
+    bpy.context.scene.collection.objects.link(obj)
+    obj.location = spec.position
+    direction = -Vector(spec.position).normalized()
+    obj.rotation_mode = "QUATERNION"
+    obj.rotation_quaternion = direction.to_track_quat("-Z", "Y")
+    return obj
+
+
+def build_dome(spec: DomeSpec) -> None:
+    """World background: an HDR environment map rotated about z, or Blender's procedural sky."""
+    world = bpy.data.worlds.new("dome")
+    bpy.context.scene.world = world
+    world.use_nodes = True
+    nodes, links = world.node_tree.nodes, world.node_tree.links
+    bg = next(n for n in nodes if n.type == "BACKGROUND")
+    bg.inputs["Strength"].default_value = spec.strength
+    if spec.hdr_path:
+        tex = nodes.new("ShaderNodeTexEnvironment")
+        tex.image = bpy.data.images.load(spec.hdr_path, check_existing=True)
+        coord = nodes.new("ShaderNodeTexCoord")
+        mapping = nodes.new("ShaderNodeMapping")
+        mapping.inputs["Rotation"].default_value = (0.0, 0.0, spec.rotation_z)
+        links.new(coord.outputs["Generated"], mapping.inputs["Vector"])
+        links.new(mapping.outputs["Vector"], tex.inputs["Vector"])
+    else:
+        tex = nodes.new("ShaderNodeTexSky")
+        tex.sky_type = "MULTIPLE_SCATTERING"
+        tex.sun_elevation = spec.sun_elevation
+        tex.sun_rotation = spec.sun_rotation + spec.rotation_z
+        tex.air_density = spec.air_density
+        tex.aerosol_density = spec.dust_density
+        # the physical sky is very bright: scale it to a range comparable with the lights
+        bg.inputs["Strength"].default_value = spec.strength * 0.05
+    links.new(tex.outputs["Color"], bg.inputs["Color"])

@@ -1,0 +1,109 @@
+"""Execute one scene spec in Blender: build, settle with physics, render every camera. Returns plain data."""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from datagen.assets.library import Library
+from datagen.blender import require_bpy
+from datagen.blender.build import build_dome, build_light, build_object, build_platform, reset_scene
+from datagen.blender.physics import SceneFailed, check_containment, simulate
+from datagen.blender.render import add_camera, exr_to_arrays, render_view, setup_cycles
+from datagen.scene_spec import SceneSpec, resolve_camera
+
+bpy = require_bpy()
+
+
+def _asset_files(lib: Library, key: str) -> tuple[Path, Path | None]:
+    entry = lib.assets.get(key)
+    if entry is None:
+        raise KeyError(f"asset {key} is not in the library {lib.root}")
+    visual = lib.root / entry["files"]["visual"]
+    parts = entry["files"].get("convex_parts")
+    if entry.get("variant_of") and not parts:  # texture variants share their original's geometry
+        parts = lib.assets.get(entry["variant_of"], {}).get("files", {}).get("convex_parts")
+    convex = bool(entry.get("convex")) or not parts
+    return visual, None if convex else lib.root / parts
+
+
+def run_scene(spec: SceneSpec, lib: Library, work_dir: Path) -> dict[str, Any]:
+    """Build, simulate and render ``spec``. Raises SceneFailed when the scene is unusable.
+
+    Returns ``{"objects": [...], "views": [...], "skipped": {...}, "escaped": [...], "physics": {...}, "timing": {...}}``
+    where each view has ``view_id, K, T_world_cam, width, height, rgb, depth, index`` and each object
+    ``index, obj_id, asset_key, scale, T_world_obj`` (objects that left the platform are not included).
+    """
+    timing: dict[str, float] = {}
+    t0 = time.perf_counter()
+    reset_scene()
+    margin = spec.physics.collision_margin
+    build_platform(spec.platform, margin)
+    built, skipped = [], {}
+    for i, ospec in enumerate(spec.objects):
+        try:
+            visual, parts = _asset_files(lib, ospec.asset_key)
+            built.append(build_object(i, ospec, visual, parts, margin))
+        except Exception as exc:  # a corrupt asset must not stop the scene
+            skipped[i] = f"{ospec.asset_key}: {type(exc).__name__}: {exc}"
+            for o in [o for o in bpy.data.objects if o.name.startswith(f"obj_{i:03d}")]:
+                bpy.data.objects.remove(o, do_unlink=True)
+    if not built:
+        raise SceneFailed(f"no object of the scene could be built: {skipped}")
+    for j, light in enumerate(spec.lights):
+        build_light(j, light)
+    build_dome(spec.dome)
+    timing["build"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    objs = [b.obj for b in built]
+    phys = simulate(objs, spec.physics)
+    below, outside = check_containment(phys.poses, spec.platform.size)
+    if below.any():
+        names = [built[k].spec.asset_key for k in np.flatnonzero(below)]
+        raise SceneFailed(f"{int(below.sum())} objects fell through the platform (assets {names}); "
+                          f"check collision shapes and margins")
+    if outside.mean() > spec.physics.max_escaped_fraction:
+        raise SceneFailed(f"{int(outside.sum())} of {len(objs)} objects left the platform "
+                          f"(more than max_escaped_fraction={spec.physics.max_escaped_fraction})")
+    escaped = [built[k].index for k in np.flatnonzero(outside)]
+    for k in np.flatnonzero(outside):
+        for child in built[k].colliders:
+            bpy.data.objects.remove(child, do_unlink=True)
+        bpy.data.objects.remove(built[k].obj, do_unlink=True)
+    kept = [(b, T) for b, T, out in zip(built, phys.poses, outside) if not out]
+    for b, _ in kept:  # collision hulls are no longer needed and must not render
+        for child in b.colliders:
+            bpy.data.objects.remove(child, do_unlink=True)
+    timing["physics"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    all_positions = np.array([p for p in (np.asarray(o.position) for o in spec.objects)])
+    kept_mask = np.zeros(len(spec.objects), bool)
+    for b, T in kept:
+        all_positions[b.index] = T[:3, 3]
+        kept_mask[b.index] = True
+    width, height = spec.cameras[0].width, spec.cameras[0].height
+    setup_cycles(spec.render, width, height)
+    views = []
+    render_s = 0.0
+    for v, cam_spec in enumerate(spec.cameras):
+        K = np.asarray(cam_spec.K, float)
+        T_world_cam = resolve_camera(cam_spec, all_positions, kept_mask)
+        cam = add_camera(f"camera_{v}", K, cam_spec.width, cam_spec.height, T_world_cam)
+        exr = work_dir / f"view_{v:06d}.exr"
+        tr = time.perf_counter()
+        render_view(cam, exr)
+        render_s += time.perf_counter() - tr
+        arrays = exr_to_arrays(exr, spec.render.exposure)
+        views.append({"view_id": v, "K": K, "T_world_cam": T_world_cam, "width": cam_spec.width,
+                      "height": cam_spec.height, **arrays})
+    timing["render"] = render_s
+    timing["render_other"] = time.perf_counter() - t0 - render_s
+    objects = [{"index": b.index, "obj_id": b.spec.obj_id, "asset_key": b.spec.asset_key, "scale": b.spec.scale,
+                "T_world_obj": T} for b, T in kept]
+    return {"objects": objects, "views": views, "skipped": skipped, "escaped": escaped, "timing": timing,
+            "physics": {"seconds": phys.seconds_simulated, "settled": phys.settled,
+                        "max_lin_vel": phys.max_lin_vel, "max_ang_vel": phys.max_ang_vel}}

@@ -1,0 +1,117 @@
+"""Cycles set-up, cameras and the one multilayer EXR per view (RGB, planar depth, object index).
+
+The pixel filter is a box of (almost) zero width so every pixel is sampled at its centre: the index and depth
+passes are then exactly what a ray through the pixel centre sees, which our own renderer reproduces for
+amodal masks. The combined pass is converted to sRGB with the exposure in numpy (``exr_to_arrays``).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from datagen.blender import require_bpy
+from datagen.scene_spec import RenderSpec
+from geometry.camera import intrinsics_to_blender, opencv_to_blender_world
+
+bpy = require_bpy()
+from mathutils import Matrix  # noqa: E402
+
+BACKGROUND_DEPTH = 1e9  # Cycles writes ~1e10 where no surface is hit
+
+
+def setup_cycles(spec: RenderSpec, width: int, height: int) -> None:
+    scene = bpy.context.scene
+    scene.render.engine = "CYCLES"
+    cy = scene.cycles
+    cy.device = "CPU"
+    cy.samples = spec.samples
+    cy.use_adaptive_sampling = spec.adaptive_threshold > 0
+    if spec.adaptive_threshold > 0:
+        cy.adaptive_threshold = spec.adaptive_threshold
+    cy.use_denoising = spec.denoise
+    if spec.denoise:
+        cy.denoiser = "OPENIMAGEDENOISE"
+    cy.max_bounces = spec.max_bounces
+    cy.diffuse_bounces = min(spec.max_bounces, 2)
+    cy.glossy_bounces = min(spec.max_bounces, 2)
+    cy.transmission_bounces = spec.max_bounces
+    cy.transparent_max_bounces = spec.max_bounces
+    cy.caustics_reflective = False
+    cy.caustics_refractive = False
+    cy.pixel_filter_type = "BOX"
+    cy.filter_width = 0.01
+    cy.seed = 0
+    if spec.threads > 0:
+        scene.render.threads_mode = "FIXED"
+        scene.render.threads = spec.threads
+    r = scene.render
+    r.resolution_x, r.resolution_y, r.resolution_percentage = width, height, 100
+    r.pixel_aspect_x = r.pixel_aspect_y = 1.0
+    r.film_transparent = False
+    r.use_persistent_data = True
+    scene.view_settings.view_transform = "Standard"
+    vl = bpy.context.view_layer
+    vl.use_pass_z = True
+    vl.use_pass_object_index = True
+    s = r.image_settings
+    s.media_type = "MULTI_LAYER_IMAGE"
+    s.file_format = "OPEN_EXR_MULTILAYER"
+    s.color_depth = "32"
+    s.exr_codec = "ZIP"
+
+
+def add_camera(name: str, K: np.ndarray, width: int, height: int, T_world_cam: np.ndarray):
+    """A Blender camera reproducing OpenCV ``K`` and pose ``T_world_cam``."""
+    cam_data = bpy.data.cameras.new(name)
+    params = intrinsics_to_blender(K, width, height)
+    cam_data.lens = params["lens_mm"]
+    cam_data.sensor_width = params["sensor_width_mm"]
+    cam_data.sensor_fit = params["sensor_fit"]
+    cam_data.shift_x = params["shift_x"]
+    cam_data.shift_y = params["shift_y"]
+    cam_data.clip_start = 0.005
+    cam_data.clip_end = 100.0
+    cam = bpy.data.objects.new(name, cam_data)
+    bpy.context.scene.collection.objects.link(cam)
+    cam.matrix_world = Matrix([list(r) for r in opencv_to_blender_world(T_world_cam)])
+    return cam
+
+
+def render_view(cam, exr_path: Path) -> None:
+    scene = bpy.context.scene
+    scene.camera = cam
+    scene.render.filepath = str(exr_path)
+    bpy.ops.render.render(write_still=True)
+    if not exr_path.exists():
+        raise RuntimeError(f"Cycles wrote no image to {exr_path}")
+
+
+def _srgb(linear: np.ndarray) -> np.ndarray:
+    a = np.clip(linear, 0.0, 1.0)
+    return np.where(a <= 0.0031308, 12.92 * a, 1.055 * np.power(a, 1 / 2.4) - 0.055)
+
+
+def exr_to_arrays(exr_path: Path, exposure: float = 0.0) -> dict[str, np.ndarray]:
+    """Read Blender's multilayer EXR: ``rgb`` uint8 (sRGB, exposure applied), ``depth`` float32 m (0 = none),
+    ``index`` int32 object pass index (0 = background)."""
+    import OpenEXR
+
+    ch = {}
+    with OpenEXR.File(str(exr_path), separate_channels=True) as f:
+        for part in f.parts:  # Blender 5 writes one part per pass
+            ch.update(part.channels)
+    names = list(ch)
+
+    def pick(suffix: str) -> np.ndarray:
+        match = [n for n in names if n.endswith(suffix)]
+        if not match:
+            raise KeyError(f"{exr_path}: no channel ending in {suffix!r}; has {names}")
+        return np.asarray(ch[match[0]].pixels)
+
+    rgb = np.stack([pick("Combined.R"), pick("Combined.G"), pick("Combined.B")], axis=-1).astype(np.float32)
+    rgb = _srgb(rgb * np.float32(2.0 ** exposure))
+    depth = pick("Depth.Z").astype(np.float32)
+    depth[~np.isfinite(depth) | (depth > BACKGROUND_DEPTH)] = 0.0
+    index = np.rint(pick("Object Index.X")).astype(np.int32)
+    return {"rgb": np.round(rgb * 255).astype(np.uint8), "depth": depth, "index": index}

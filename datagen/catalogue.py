@@ -1,0 +1,59 @@
+"""The dataset's object catalogue: which obj_id is which asset, texture variant and size.
+
+An obj_id is one (asset, variant, size). Each original asset gets a small pool of sizes drawn from
+(run seed, asset key), shared by its texture variants, so BOP's one-model-per-obj_id assumption holds while
+objects still vary in size. The catalogue is fixed at the start of a run and saved in ``objects.json``.
+"""
+from __future__ import annotations
+
+from dataclasses import asdict
+
+import numpy as np
+
+from datagen.assets.library import Library
+from datagen.scene_spec import CatalogueEntry
+
+
+def _size_rng(seed: int, key: str) -> np.random.Generator:
+    return np.random.default_rng(np.random.SeedSequence([int(seed), int(key[:15], 16), 7]))
+
+
+def build_catalogue(lib: Library, split: str | None, seed: int, sizes_per_asset: int,
+                    size_range: tuple[float, float], max_assets: int | None = None) -> list[CatalogueEntry]:
+    """All obj_ids of a run over the library's assets of ``split`` (None = all), in a stable order."""
+    originals = lib.keys(split=split, originals_only=True)
+    if max_assets is not None:
+        originals = originals[:max_assets]
+    if not originals:
+        raise ValueError(f"asset library {lib.root} has no assets in split {split!r}")
+    lo, hi = (float(v) for v in size_range)
+    if not 0 < lo <= hi:
+        raise ValueError(f"objects.size must be 0 < min <= max metres, got {size_range}")
+    out: list[CatalogueEntry] = []
+    for key in originals:
+        entry = lib.assets[key]
+        largest = max(entry["extents"])
+        sizes = sorted(_size_rng(seed, key).uniform(lo, hi, size=sizes_per_asset))
+        for asset_key in [key] + lib.variants_of(key):
+            for i, size in enumerate(sizes):
+                out.append(CatalogueEntry(obj_id=len(out) + 1, asset_key=asset_key, original_key=key, size_index=i,
+                                          scale=float(size / largest), largest_extent=float(size),
+                                          category=entry["category"], split=entry["split"]))
+    return out
+
+
+def variants_map(catalogue: list[CatalogueEntry]) -> dict[str, list[str]]:
+    """original key -> sorted variant keys present in the catalogue."""
+    out: dict[str, set[str]] = {}
+    for e in catalogue:
+        if e.asset_key != e.original_key:
+            out.setdefault(e.original_key, set()).add(e.asset_key)
+    return {k: sorted(v) for k, v in out.items()}
+
+
+def catalogue_to_json(catalogue: list[CatalogueEntry]) -> list[dict]:
+    return [asdict(e) for e in catalogue]
+
+
+def catalogue_from_json(items: list[dict]) -> list[CatalogueEntry]:
+    return [CatalogueEntry(**d) for d in items]

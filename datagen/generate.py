@@ -1,0 +1,371 @@
+"""Generate a dataset: schedule scene workers, collect results, write models, shards and the manifest.
+
+Every scene runs in a fresh ``python -m datagen.worker`` process (Blender grows in memory across scenes and a
+crash must cost one scene only). Scene ``i`` is fully determined by (seed, i) and the config, so the dataset
+does not depend on scheduling: scenes finish in any order, and shard ``n`` always holds the views of scenes
+``[n*S, (n+1)*S)`` in order, written as soon as all of them are finished. Re-running into the same ``--out``
+resumes: finished scenes and up-to-date shards are kept, the rest is done.
+"""
+from __future__ import annotations
+
+import os
+import platform
+import shutil
+import subprocess
+import sys
+import threading
+import time
+from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from omegaconf import DictConfig
+from tqdm import tqdm
+
+from datagen.assets.library import Library
+from datagen.catalogue import build_catalogue, catalogue_from_json, catalogue_to_json, variants_map
+from datagen.config import config_to_dict, load_generate_config
+from datagen.io_utils import read_json, write_bytes, write_json
+from datagen.scene_spec import CatalogueEntry, sample_scene
+
+DATASET_VERSION = 1
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@dataclass
+class GenerateSummary:
+    requested: int = 0
+    done_before: int = 0
+    done_now: int = 0
+    failed: dict[int, str] = field(default_factory=dict)
+    images: int = 0
+    seconds: float = 0.0
+    shards_written: int = 0
+
+    def lines(self) -> list[str]:
+        out = [f"{self.requested} scenes requested: {self.done_before} already done, {self.done_now} generated now, "
+               f"{len(self.failed)} failed; {self.images} images this run in {self.seconds:.0f} s"
+               + (f" ({self.images / self.seconds * 3600:.0f} images/hour)" if self.seconds > 0 and self.images else "")]
+        out += [f"  scene {sid:06d} failed: {reason}" for sid, reason in sorted(self.failed.items())]
+        return out
+
+
+def default_library_dir() -> Path:
+    """Where the built-in library is built on first use (override with FPSYNTH_LIBRARY)."""
+    env = os.environ.get("FPSYNTH_LIBRARY")
+    return Path(env) if env else Path.home() / ".cache" / "fpsynth" / "library-builtin"
+
+
+def ensure_builtin_library(path: Path | None = None, limit: int | None = None, progress: bool = True) -> Path:
+    from datagen.assets.build import build_library
+
+    path = path or default_library_dir()
+    if not (path / "library.json").exists():
+        print(f"building the built-in asset library at {path} (first use) ...", file=sys.stderr)
+        build_library("builtin", path, limit=limit, progress=progress)
+    return path
+
+
+# -------------------------------------------------------------------------------------------- manifest
+def _package_versions() -> dict[str, str]:
+    from importlib import metadata
+
+    out = {"python": platform.python_version()}
+    for name in ("fpsynth", "bpy", "numpy", "trimesh", "warp-lang", "webdataset", "OpenEXR"):
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            pass
+    return out
+
+
+def _open_or_create(out: Path, cfg: DictConfig, lib: Library, seed: int, split: str | None,
+                    preset: str) -> tuple[dict, list[CatalogueEntry]]:
+    """Load the manifest of an existing dataset (checking it matches) or create a new one."""
+    manifest_path = out / "dataset.json"
+    resolved = config_to_dict(cfg)
+    if manifest_path.exists():
+        manifest = read_json(manifest_path, "dataset manifest")
+        mismatches = [name for name, have, want in (("seed", manifest.get("seed"), seed),
+                                                    ("split", manifest.get("split"), split),
+                                                    ("config", manifest.get("config"), resolved))
+                      if have != want]
+        if mismatches:
+            raise ValueError(f"{out} already holds a dataset made with a different {', '.join(mismatches)}; "
+                             f"resume with the same arguments or choose another --out")
+        catalogue = catalogue_from_json(read_json(out / "objects.json", "objects file")["catalogue"])
+        missing = sorted({e.asset_key for e in catalogue} - set(lib.assets))
+        if missing:
+            raise ValueError(f"{out}/objects.json uses assets missing from library {lib.root}: {missing[:5]}")
+        return manifest, catalogue
+    catalogue = build_catalogue(lib, split, seed, int(cfg.objects.sizes_per_asset), tuple(cfg.objects.size),
+                                cfg.objects.max_assets)
+    objects = {"catalogue": catalogue_to_json(catalogue),
+               "objects": {str(e.obj_id): _object_record(lib, e) for e in catalogue}}
+    write_json(out / "objects.json", objects, indent=1)
+    manifest = {"format_version": DATASET_VERSION, "preset": preset, "seed": seed, "split": split,
+                "library": str(lib.root.resolve()), "config": resolved, "versions": _package_versions(),
+                "created": time.strftime("%Y-%m-%dT%H:%M:%S"), "counts": {}}
+    write_json(manifest_path, manifest)
+    return manifest, catalogue
+
+
+def _object_record(lib: Library, e: CatalogueEntry) -> dict[str, Any]:
+    a = lib.assets[e.asset_key]
+    rec = {"asset_key": e.asset_key, "original_key": e.original_key, "category": e.category, "split": e.split,
+           "size_index": e.size_index, "diameter_m": e.scale, "largest_extent_m": e.largest_extent,
+           "source": a.get("source"), "source_id": a.get("source_id"), "variant": e.asset_key != e.original_key}
+    for k in ("prompt", "description", "llm_backend", "texture_backend", "seed"):
+        if k in a:
+            rec[f"texture_{k}" if k != "seed" else "texture_seed"] = a[k]
+    return rec
+
+
+# ---------------------------------------------------------------------------------------------- models
+class ModelWriter:
+    """Writes BOP models (mm) for obj_ids as scenes start using them, and keeps models_info.json current."""
+
+    def __init__(self, out: Path, lib: Library, catalogue: list[CatalogueEntry]):
+        from datagen.writers.models import read_models_info
+
+        self.dir = out / "models"
+        self.dir.mkdir(parents=True, exist_ok=True)
+        self.lib = lib
+        self.by_id = {e.obj_id: e for e in catalogue}
+        self.info = {int(k): v for k, v in read_models_info(self.dir).items()} if (self.dir / "models_info.json").exists() else {}
+
+    def ensure(self, obj_ids) -> None:
+        import trimesh
+
+        from datagen.assets.build import scale_symmetries
+        from datagen.writers.models import model_file_name, models_info_entry, write_models_info, write_ply_model
+
+        new = [i for i in obj_ids if i not in self.info]
+        for obj_id in new:
+            e = self.by_id[obj_id]
+            entry = self.lib.assets[e.asset_key]
+            mesh = trimesh.load(self.lib.path(e.asset_key, "collision"), force="mesh", process=False)
+            v = np.asarray(mesh.vertices) * e.scale
+            uv = getattr(mesh.visual, "uv", None)
+            tex_src = self.lib.path(e.asset_key, "texture")
+            tex_name = None
+            if tex_src is not None and tex_src.exists() and uv is not None:
+                tex_name = model_file_name(obj_id).replace(".ply", tex_src.suffix)
+                shutil.copyfile(tex_src, self.dir / tex_name)
+            write_ply_model(self.dir / model_file_name(obj_id), v, np.asarray(mesh.faces),
+                            uv=np.asarray(uv) if tex_name else None, texture_png_name=tex_name)
+            sym = scale_symmetries(entry.get("symmetries") or {}, e.scale, np.zeros(3))
+            self.info[obj_id] = models_info_entry(v, sym, {"asset_key": e.asset_key, "category": e.category,
+                                                           "variant": e.asset_key != e.original_key,
+                                                           "source": entry.get("source")})
+        if new:
+            write_models_info(self.dir, self.info)
+
+
+# ---------------------------------------------------------------------------------------------- shards
+class ShardScheduler:
+    """Writes shard n (scenes [n*S, (n+1)*S) that succeeded, in order) once every scene in it is finished."""
+
+    def __init__(self, out: Path, split: str, scenes_per_shard: int, wanted: list[int]):
+        from datagen.writers.shards import ShardIndex
+
+        self.out, self.split, self.S = out, split, scenes_per_shard
+        self.dir = out / "shards"
+        self.dir.mkdir(parents=True, exist_ok=True)
+        self.index = ShardIndex.load(self.dir)
+        self.members: dict[int, list[int]] = {}
+        for sid in wanted:
+            self.members.setdefault(sid // self.S, []).append(sid)
+        self.written = 0
+
+    def flush(self, ok: set[int], finished: set[int]) -> None:
+        from datagen.writers.shards import read_scene_samples, shard_name, write_shard
+
+        for n, sids in sorted(self.members.items()):
+            if not all(s in finished for s in sids):
+                continue
+            scenes = [s for s in sids if s in ok]
+            name = shard_name(self.split, n)
+            have = self.index.shards.get(name)
+            if have is not None and have.get("scenes") == scenes and (self.dir / name).exists():
+                continue
+            samples = [smp for s in scenes for smp in read_scene_samples(self.out / "scenes" / f"{s:06d}", s)]
+            write_shard(self.dir / name, samples)
+            self.index.add(name, [smp["__key__"] for smp in samples])
+            self.index.shards[name]["scenes"] = scenes
+            self.index.save(self.dir)
+            self.written += 1
+
+
+# ------------------------------------------------------------------------------------------- scheduling
+def _scene_done(out: Path, sid: int) -> bool:
+    res = out / ".work" / "results" / f"{sid:06d}.json"
+    if not res.exists() or not (out / "scenes" / f"{sid:06d}" / "scene_gt_info.json").exists():
+        return False
+    try:
+        return read_json(res).get("status") == "ok"
+    except ValueError:
+        return False
+
+
+def _run_worker(out: Path, lib_root: Path, spec_json: str, sid: int, timeout: float, threads: int,
+                procs: dict[int, subprocess.Popen], lock: threading.Lock) -> dict[str, Any]:
+    work = out / ".work"
+    spec_path = work / "specs" / f"{sid:06d}.json"
+    result_path = work / "results" / f"{sid:06d}.json"
+    log_path = work / "logs" / f"{sid:06d}.log"
+    write_bytes(spec_path, spec_json.encode())
+    if result_path.exists():
+        result_path.unlink()
+    env = dict(os.environ, FPSYNTH_RENDER_THREADS=str(threads), PYTHONPATH=str(ROOT) + os.pathsep
+               + os.environ.get("PYTHONPATH", ""))
+    cmd = [sys.executable, "-m", "datagen.worker", "--spec", str(spec_path), "--library", str(lib_root),
+           "--out", str(out / "scenes" / f"{sid:06d}"), "--result", str(result_path)]
+    with open(log_path, "w") as log:
+        proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, cwd=str(ROOT), env=env,
+                                start_new_session=True)
+        with lock:
+            procs[sid] = proc
+        try:
+            rc = proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            _kill(proc)
+            return {"scene_id": sid, "status": "failed", "reason": f"timed out after {timeout:.0f} s (log: {log_path})"}
+        finally:
+            with lock:
+                procs.pop(sid, None)
+    result = {}
+    if result_path.exists():
+        try:
+            result = read_json(result_path)
+        except ValueError:
+            result = {}
+    if rc == 0 and result.get("status") == "ok":
+        return result
+    if not result.get("reason"):
+        how = f"killed by signal {-rc}" if rc < 0 else f"exit code {rc}"
+        result = {"scene_id": sid, "status": "failed", "reason": f"worker process {how} (log: {log_path})"}
+    result["status"] = "failed"
+    write_json(result_path, result)
+    return result
+
+
+def _kill(proc: subprocess.Popen) -> None:
+    import signal
+
+    try:
+        os.killpg(proc.pid, signal.SIGKILL)
+    except (ProcessLookupError, PermissionError):
+        pass
+    proc.wait()
+
+
+def generate_dataset(out: str | Path, n_scenes: int, assets: str | Path | None = None, preset: str = "paper",
+                     overrides: list[str] | None = None, workers: int | None = None, seed: int = 0,
+                     split: str | None = "train", start: int = 0, progress: bool = True) -> GenerateSummary:
+    """Generate scenes ``start .. start+n_scenes-1`` into ``out`` (resuming whatever is already there)."""
+    t0 = time.time()
+    out = Path(out)
+    cfg = load_generate_config(preset, overrides)
+    lib_root = Path(assets) if assets else ensure_builtin_library(progress=progress)
+    lib = Library.open(lib_root)
+    out.mkdir(parents=True, exist_ok=True)
+    for sub in ("specs", "results", "logs"):
+        (out / ".work" / sub).mkdir(parents=True, exist_ok=True)
+    manifest, catalogue = _open_or_create(out, cfg, lib, seed, split, preset)
+    variants = variants_map(catalogue)
+    hdr_files = _hdr_files(cfg)
+    wanted = list(range(start, start + n_scenes))
+    summary = GenerateSummary(requested=n_scenes)
+    done = {s for s in wanted if _scene_done(out, s)}
+    summary.done_before = len(done)
+    todo = [s for s in wanted if s not in done]
+    models = ModelWriter(out, lib, catalogue)
+    shards = ShardScheduler(out, split or "all", int(cfg.writer.scenes_per_shard), wanted)
+    ok, finished = set(done), set(done)
+    for s in done:
+        models.ensure(read_json(out / ".work" / "results" / f"{s:06d}.json").get("obj_ids", []))
+    shards.flush(ok, finished)
+
+    cores = os.cpu_count() or 1
+    workers = max(1, min(workers or cores, len(todo) or 1))
+    threads = max(1, cores // workers) if int(cfg.render.threads) == 0 else int(cfg.render.threads)
+    procs: dict[int, subprocess.Popen] = {}
+    lock = threading.Lock()
+    bar = tqdm(total=len(wanted), initial=len(done), desc="scenes", unit="scene", disable=not progress,
+               dynamic_ncols=True)
+    images_this_run = 0
+    pool = ThreadPoolExecutor(max_workers=workers)
+    try:
+        futures = {}
+        for sid in todo:
+            spec = sample_scene(cfg, seed, sid, catalogue, variants, hdr_files)
+            futures[pool.submit(_run_worker, out, lib_root, spec.to_json(), sid,
+                                float(cfg.writer.scene_timeout_s), threads, procs, lock)] = sid
+        pending = set(futures)
+        while pending:
+            finished_now, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for fut in finished_now:
+                sid = futures[fut]
+                result = fut.result()
+                finished.add(sid)
+                if result.get("status") == "ok":
+                    ok.add(sid)
+                    summary.done_now += 1
+                    images_this_run += len(result.get("instances_per_view", []))
+                    models.ensure(result.get("obj_ids", []))
+                else:
+                    summary.failed[sid] = result.get("reason", "unknown")
+                bar.update(1)
+                elapsed = max(time.time() - t0, 1e-6)
+                bar.set_postfix(failed=len(summary.failed), img_per_min=f"{images_this_run / elapsed * 60:.1f}")
+            shards.flush(ok, finished)
+    except KeyboardInterrupt:
+        for fut in futures:
+            fut.cancel()
+        with lock:
+            for proc in list(procs.values()):
+                _kill(proc)
+        raise
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+        bar.close()
+    summary.images = images_this_run
+    summary.shards_written = shards.written
+    summary.seconds = time.time() - t0
+    _finish_manifest(out, manifest, wanted, ok, summary)
+    return summary
+
+
+def _hdr_files(cfg: DictConfig) -> list[str]:
+    d = cfg.dome.hdr_dir
+    if not d:
+        return []
+    root = Path(d).expanduser()
+    if not root.is_dir():
+        raise FileNotFoundError(f"dome.hdr_dir {root} does not exist")
+    files = sorted(str(p.resolve()) for p in root.iterdir() if p.suffix.lower() in (".hdr", ".exr"))
+    if not files:
+        raise ValueError(f"dome.hdr_dir {root} holds no .hdr or .exr file")
+    return files
+
+
+def _finish_manifest(out: Path, manifest: dict, wanted: list[int], ok: set[int], summary: GenerateSummary) -> None:
+    failures_path = out / "failures.json"
+    failures = read_json(failures_path) if failures_path.exists() else {}
+    for sid in ok:
+        failures.pop(f"{sid:06d}", None)
+    failures.update({f"{sid:06d}": reason for sid, reason in summary.failed.items()})
+    write_json(failures_path, dict(sorted(failures.items())))
+    scenes = sorted(int(p.name) for p in (out / "scenes").iterdir() if p.is_dir() and p.name.isdigit()) \
+        if (out / "scenes").exists() else []
+    from datagen.writers.shards import ShardIndex
+
+    index = ShardIndex.load(out / "shards")
+    manifest["counts"] = {"scenes": len(scenes), "images": index.count, "failed_scenes": len(failures),
+                          "obj_ids_used": len(read_json(out / "models" / "models_info.json"))
+                          if (out / "models" / "models_info.json").exists() else 0}
+    manifest["updated"] = time.strftime("%Y-%m-%dT%H:%M:%S")
+    write_json(out / "dataset.json", manifest)

@@ -1,0 +1,344 @@
+"""Scene description as plain data, sampled without Blender.
+
+A :class:`SceneSpec` holds every random choice of one scene; it is drawn from a generator seeded by
+(run seed, scene index) so scene 17 of a run is the same wherever and whenever it is generated. Blender only
+executes a spec (``datagen/blender``). Cameras aim at a settled object, so their final pose is resolved after
+physics by :func:`resolve_camera`, a pure function of the spec and the settled positions.
+
+Units: metres, radians (``*_deg`` fields in degrees where named), watts, kelvin. World frame: z up, platform top
+at z = 0, centred at the origin.
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+
+from geometry.camera import look_at
+
+SPEC_VERSION = 1
+LightKind = Literal["point", "area", "spot"]
+
+
+def scene_rng(run_seed: int, scene_index: int, stream: int = 0) -> np.random.Generator:
+    """The generator of one scene: independent of every other scene and of scheduling."""
+    return np.random.default_rng(np.random.SeedSequence([int(run_seed), int(scene_index), int(stream)]))
+
+
+@dataclass(frozen=True)
+class CatalogueEntry:
+    """One obj_id: an asset (or texture variant) at one size. ``scale`` multiplies the unit-diameter mesh."""
+
+    obj_id: int
+    asset_key: str
+    original_key: str
+    size_index: int
+    scale: float          # metres per normalised unit = the instance's diameter in metres
+    largest_extent: float  # metres
+    category: str
+    split: str
+
+
+@dataclass(frozen=True)
+class ObjectSpec:
+    obj_id: int
+    asset_key: str
+    scale: float                       # metres per unit of the normalised mesh
+    position: tuple[float, float, float]  # drop position, world
+    quaternion: tuple[float, float, float, float]  # drop orientation (w, x, y, z)
+    base_color: tuple[float, float, float]  # linear RGB, used when the asset has no texture
+    roughness: float
+    metallic: float
+    specular: float
+    friction: float
+    restitution: float
+    density: float                     # kg/m^3
+
+
+@dataclass(frozen=True)
+class LightSpec:
+    kind: LightKind
+    position: tuple[float, float, float]
+    power: float                       # watts
+    size: float                        # metres (radius for point/spot, side for area)
+    color_temperature: float           # kelvin
+    spot_angle: float = 0.0            # radians, spot lights only
+
+
+@dataclass(frozen=True)
+class DomeSpec:
+    hdr_path: str | None               # environment map; None = procedural sky
+    rotation_z: float                  # radians
+    strength: float
+    sun_elevation: float               # radians (procedural sky)
+    sun_rotation: float                # radians (procedural sky)
+    air_density: float
+    dust_density: float
+
+
+@dataclass(frozen=True)
+class CameraSpec:
+    """A camera on a hemisphere around a settled object; see :func:`resolve_camera`."""
+
+    target_object: int                 # index into SceneSpec.objects
+    target_jitter: tuple[float, float, float]
+    radius: float
+    azimuth: float
+    elevation: float
+    roll: float
+    K: tuple[tuple[float, float, float], ...]
+    width: int
+    height: int
+
+
+@dataclass(frozen=True)
+class PlatformSpec:
+    size: float
+    thickness: float
+    wall_height: float
+    base_color: tuple[float, float, float]
+    color_2: tuple[float, float, float]
+    roughness: float
+    texture_kind: Literal["noise", "checker", "wave", "voronoi"]
+    texture_scale: float
+
+
+@dataclass(frozen=True)
+class PhysicsSpec:
+    fps: int
+    substeps: int
+    solver_iterations: int
+    max_seconds: float
+    min_seconds: float
+    check_every: int
+    lin_vel_threshold: float
+    ang_vel_threshold: float
+    collision_margin: float
+    max_escaped_fraction: float
+
+
+@dataclass(frozen=True)
+class RenderSpec:
+    samples: int
+    adaptive_threshold: float
+    denoise: bool
+    max_bounces: int
+    exposure: float
+    threads: int
+    rgb_format: str
+    depth_scale: float
+
+
+@dataclass(frozen=True)
+class SceneSpec:
+    scene_id: int
+    run_seed: int
+    objects: tuple[ObjectSpec, ...]
+    lights: tuple[LightSpec, ...]
+    dome: DomeSpec
+    cameras: tuple[CameraSpec, ...]
+    platform: PlatformSpec
+    physics: PhysicsSpec
+    render: RenderSpec
+    version: int = SPEC_VERSION
+
+    def to_json(self) -> str:
+        return json.dumps(asdict(self), indent=1)
+
+    @classmethod
+    def from_json(cls, text: str) -> "SceneSpec":
+        return spec_from_dict(json.loads(text))
+
+
+def spec_from_dict(d: dict[str, Any]) -> SceneSpec:
+    """Inverse of ``asdict``: rebuild nested frozen dataclasses (lists become tuples)."""
+    if d.get("version") != SPEC_VERSION:
+        raise ValueError(f"scene spec version {d.get('version')!r}, expected {SPEC_VERSION}")
+
+    def tup(x):
+        return tuple(tup(v) for v in x) if isinstance(x, list) else x
+
+    def build(klass, data):
+        return klass(**{k: tup(v) for k, v in data.items()})
+
+    return SceneSpec(
+        scene_id=d["scene_id"], run_seed=d["run_seed"], version=d["version"],
+        objects=tuple(build(ObjectSpec, o) for o in d["objects"]),
+        lights=tuple(build(LightSpec, o) for o in d["lights"]),
+        dome=build(DomeSpec, d["dome"]),
+        cameras=tuple(build(CameraSpec, o) for o in d["cameras"]),
+        platform=build(PlatformSpec, d["platform"]),
+        physics=build(PhysicsSpec, d["physics"]),
+        render=build(RenderSpec, d["render"]),
+    )
+
+
+# ----------------------------------------------------------------------------------------------- sampling
+def _u(rng: np.random.Generator, lo_hi) -> float:
+    lo, hi = (float(v) for v in lo_hi)
+    return float(rng.uniform(lo, hi)) if hi > lo else lo
+
+
+def _ui(rng: np.random.Generator, lo_hi) -> int:
+    lo, hi = (int(v) for v in lo_hi)
+    return int(rng.integers(lo, hi + 1))
+
+
+def random_quaternion(rng: np.random.Generator) -> tuple[float, float, float, float]:
+    """Uniform random rotation as a unit quaternion (w, x, y, z), w >= 0."""
+    q = rng.normal(size=4)
+    q /= np.linalg.norm(q)
+    if q[0] < 0:
+        q = -q
+    return tuple(float(v) for v in q)
+
+
+def _random_color(rng: np.random.Generator) -> tuple[float, float, float]:
+    """A linear-RGB colour with varied hue, saturation and value."""
+    import colorsys
+
+    r, g, b = colorsys.hsv_to_rgb(rng.uniform(), rng.uniform(0.0, 1.0), rng.uniform(0.05, 1.0))
+    return tuple(float(c) ** 2.2 for c in (r, g, b))
+
+
+def choose_objects(rng: np.random.Generator, catalogue: list[CatalogueEntry], count: int,
+                   variants: dict[str, list[str]], variant_ratio: float) -> list[CatalogueEntry]:
+    """Pick ``count`` obj_ids: distinct original assets while there are enough, a variant with ``variant_ratio``."""
+    by_original: dict[str, dict[str, list[CatalogueEntry]]] = {}
+    for e in catalogue:
+        by_original.setdefault(e.original_key, {}).setdefault(e.asset_key, []).append(e)
+    originals = sorted(by_original)
+    if not originals:
+        raise ValueError("the object catalogue is empty: the library has no assets in this split")
+    replace = count > len(originals)
+    picks = rng.choice(len(originals), size=count, replace=replace)
+    out = []
+    for i in picks:
+        key = originals[int(i)]
+        options = by_original[key]
+        asset = key
+        variant_keys = [k for k in variants.get(key, []) if k in options]
+        if variant_keys and rng.uniform() < variant_ratio:
+            asset = variant_keys[int(rng.integers(len(variant_keys)))]
+        sizes = options.get(asset) or options[key]
+        out.append(sizes[int(rng.integers(len(sizes)))])
+    return out
+
+
+def _drop_positions(rng: np.random.Generator, diameters: np.ndarray, platform: float, area_fraction: float,
+                    base_height: float) -> np.ndarray:
+    """Non-overlapping start positions: objects in grid cells of the largest diameter, stacked in layers."""
+    cell = float(diameters.max()) * 1.05
+    span = platform * area_fraction
+    per_row = max(1, int(span // cell))
+    per_layer = per_row * per_row
+    n = len(diameters)
+    slots = rng.permutation(max(per_layer * int(np.ceil(n / per_layer)), n))[:n]
+    layer, rem = np.divmod(slots, per_layer)
+    row, col = np.divmod(rem, per_row)
+    origin = -0.5 * per_row * cell + 0.5 * cell
+    xy_jitter = rng.uniform(-0.5, 0.5, size=(n, 2)) * (cell - diameters[:, None] * 1.0)
+    x = origin + col * cell + xy_jitter[:, 0]
+    y = origin + row * cell + xy_jitter[:, 1]
+    z = base_height + (layer + 0.5) * cell
+    return np.stack([x, y, z], axis=1)
+
+
+def _sample_lights(rng: np.random.Generator, cfg) -> tuple[LightSpec, ...]:
+    lights = []
+    for _ in range(_ui(rng, cfg.count)):
+        kind = str(cfg.types[int(rng.integers(len(cfg.types)))])
+        dist, el, az = _u(rng, cfg.distance), np.deg2rad(_u(rng, cfg.elevation_deg)), rng.uniform(0, 2 * np.pi)
+        pos = dist * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+        lights.append(LightSpec(kind=kind, position=tuple(float(v) for v in pos), power=_u(rng, cfg.power),
+                                size=_u(rng, cfg.size), color_temperature=_u(rng, cfg.color_temperature),
+                                spot_angle=float(np.deg2rad(_u(rng, cfg.spot_angle_deg))) if kind == "spot" else 0.0))
+    return tuple(lights)
+
+
+def _sample_dome(rng: np.random.Generator, cfg, hdr_files: list[str]) -> DomeSpec:
+    hdr = hdr_files[int(rng.integers(len(hdr_files)))] if hdr_files else None
+    return DomeSpec(hdr_path=hdr, rotation_z=float(rng.uniform(0, 2 * np.pi)), strength=_u(rng, cfg.strength),
+                    sun_elevation=float(np.deg2rad(_u(rng, cfg.sun_elevation_deg))),
+                    sun_rotation=float(rng.uniform(0, 2 * np.pi)), air_density=_u(rng, cfg.air_density),
+                    dust_density=_u(rng, cfg.dust_density))
+
+
+def _sample_cameras(rng: np.random.Generator, cfg, n_objects: int, width: int, height: int) -> tuple[CameraSpec, ...]:
+    cams = []
+    for _ in range(int(cfg.count)):
+        f = _u(rng, cfg.fx) * width / 640.0
+        K = ((f, 0.0, width / 2.0 - 0.5), (0.0, f, height / 2.0 - 0.5), (0.0, 0.0, 1.0))
+        cams.append(CameraSpec(
+            target_object=int(rng.integers(n_objects)),
+            target_jitter=tuple(float(v) for v in rng.uniform(-1, 1, size=3) * float(cfg.target_jitter)),
+            radius=_u(rng, cfg.radius), azimuth=float(rng.uniform(0, 2 * np.pi)),
+            elevation=float(np.deg2rad(_u(rng, cfg.elevation_deg))), roll=float(np.deg2rad(_u(rng, cfg.roll_deg))),
+            K=K, width=int(width), height=int(height)))
+    return tuple(cams)
+
+
+def sample_scene(cfg, run_seed: int, scene_index: int, catalogue: list[CatalogueEntry],
+                 variants: dict[str, list[str]] | None = None, hdr_files: list[str] | None = None) -> SceneSpec:
+    """Draw scene ``scene_index`` of run ``run_seed`` from the generation config ``cfg`` (OmegaConf or dict-like)."""
+    rng = scene_rng(run_seed, scene_index)
+    oc, mc, pc = cfg.objects, cfg.materials, cfg.physics
+    entries = choose_objects(rng, catalogue, _ui(rng, oc.count), variants or {}, float(oc.variant_ratio))
+    platform_size = _u(rng, cfg.platform.size)
+    diameters = np.array([e.scale for e in entries])
+    positions = _drop_positions(rng, diameters, platform_size, float(cfg.drop.area_fraction), float(cfg.drop.base_height))
+    objects = tuple(
+        ObjectSpec(obj_id=e.obj_id, asset_key=e.asset_key, scale=e.scale, position=tuple(float(v) for v in p),
+                   quaternion=random_quaternion(rng), base_color=_random_color(rng), roughness=_u(rng, mc.roughness),
+                   metallic=float(rng.uniform() < float(mc.metallic_probability)), specular=_u(rng, mc.specular),
+                   friction=_u(rng, pc.friction), restitution=_u(rng, pc.restitution), density=_u(rng, pc.density))
+        for e, p in zip(entries, positions))
+    platform = PlatformSpec(size=platform_size, thickness=float(cfg.platform.thickness),
+                            wall_height=float(cfg.platform.wall_height), base_color=_random_color(rng),
+                            color_2=_random_color(rng), roughness=_u(rng, mc.roughness),
+                            texture_kind=("noise", "checker", "wave", "voronoi")[int(rng.integers(4))],
+                            texture_scale=_u(rng, mc.platform_texture_scale))
+    physics = PhysicsSpec(fps=int(pc.fps), substeps=int(pc.substeps), solver_iterations=int(pc.solver_iterations),
+                          max_seconds=float(pc.max_seconds), min_seconds=float(pc.min_seconds),
+                          check_every=int(pc.check_every), lin_vel_threshold=float(pc.lin_vel_threshold),
+                          ang_vel_threshold=float(pc.ang_vel_threshold), collision_margin=float(pc.collision_margin),
+                          max_escaped_fraction=float(pc.max_escaped_fraction))
+    rc = cfg.render
+    render = RenderSpec(samples=int(rc.samples), adaptive_threshold=float(rc.adaptive_threshold), denoise=bool(rc.denoise),
+                        max_bounces=int(rc.max_bounces), exposure=_u(rng, rc.exposure), threads=int(rc.threads),
+                        rgb_format=str(rc.rgb_format), depth_scale=float(cfg.writer.depth_scale))
+    lights = _sample_lights(rng, cfg.lights)
+    dome = _sample_dome(rng, cfg.dome, hdr_files or [])
+    cameras = _sample_cameras(rng, cfg.cameras, len(objects), int(cfg.image.width), int(cfg.image.height))
+    return SceneSpec(scene_id=int(scene_index), run_seed=int(run_seed), objects=objects, lights=lights, dome=dome,
+                     cameras=cameras, platform=platform, physics=physics, render=render)
+
+
+def resolve_camera(cam: CameraSpec, settled_positions: np.ndarray, kept: np.ndarray | None = None) -> np.ndarray:
+    """``T_world_cam`` (4x4, OpenCV) of a camera aiming at its target object's settled centre.
+
+    ``kept`` marks objects still in the scene; if the target was dropped, the nearest kept object (by index
+    order, deterministic) is used instead. The eye is kept above the platform.
+    """
+    n = len(settled_positions)
+    idx = cam.target_object
+    if kept is not None and not kept[idx]:
+        candidates = np.flatnonzero(kept)
+        if len(candidates) == 0:
+            raise ValueError("no object left in the scene to aim the camera at")
+        idx = int(candidates[np.argmin(np.abs(candidates - idx))])
+    if not 0 <= idx < n:
+        raise ValueError(f"camera target_object {idx} out of range for {n} objects")
+    target = np.asarray(settled_positions[idx], float) + np.asarray(cam.target_jitter)
+    d = np.array([np.cos(cam.elevation) * np.cos(cam.azimuth), np.cos(cam.elevation) * np.sin(cam.azimuth),
+                  np.sin(cam.elevation)])
+    eye = target + cam.radius * d
+    eye[2] = max(eye[2], 0.02)
+    return look_at(eye, target, up=(0.0, 0.0, 1.0), roll=cam.roll)
+
+
+def spec_summary(spec: SceneSpec) -> dict[str, Any]:
+    return {"scene_id": spec.scene_id, "objects": len(spec.objects), "lights": len(spec.lights),
+            "cameras": len(spec.cameras), "platform": spec.platform.size}

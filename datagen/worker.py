@@ -1,0 +1,88 @@
+"""One scene, start to finish, in its own process: Blender, labels, BOP folder.
+
+    python -m datagen.worker --spec SPEC.json --library LIB --out DATASET/scenes/000017 --result RESULT.json
+
+Exit code 0 = written, 3 = the scene failed for a recorded reason (e.g. objects fell through the platform),
+anything else = a crash (the scheduler records stderr). The result JSON holds timings and counts.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import sys
+import tempfile
+import time
+import traceback
+from dataclasses import replace
+from pathlib import Path
+
+EXIT_FAILED = 3
+
+
+def run(spec_path: Path, lib_root: Path, out_dir: Path, result_path: Path) -> int:
+    from datagen.io_utils import write_json
+    from datagen.scene_spec import SceneSpec
+
+    spec = SceneSpec.from_json(spec_path.read_text())
+    threads = os.environ.get("FPSYNTH_RENDER_THREADS")
+    if threads:  # scheduling, not content: the scheduler shares the cores among its workers
+        spec = replace(spec, render=replace(spec.render, threads=int(threads)))
+    result = {"scene_id": spec.scene_id, "status": "failed"}
+    t_start = time.perf_counter()
+    try:
+        from datagen.assets.library import Library
+        from datagen.blender.execute import run_scene
+        from datagen.blender.physics import SceneFailed
+        from datagen.labels import SceneMeshes, view_labels
+        from datagen.writers.bop import write_bop_scene
+
+        lib = Library.open(lib_root)
+        with tempfile.TemporaryDirectory(prefix=f"scene{spec.scene_id:06d}_") as work:
+            _maybe_inject_fault(spec.scene_id)
+            try:
+                scene = run_scene(spec, lib, Path(work))
+            except SceneFailed as exc:
+                result["reason"] = str(exc)
+                write_json(result_path, result)
+                return EXIT_FAILED
+        t0 = time.perf_counter()
+        meshes = SceneMeshes(lib)
+        views = [view_labels(v, scene["objects"], meshes) for v in scene["views"]]
+        t_labels = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        write_bop_scene(out_dir, views, depth_scale=spec.render.depth_scale, rgb_format=spec.render.rgb_format)
+        t_write = time.perf_counter() - t0
+        timing = dict(scene["timing"], labels=t_labels, write=t_write, total=time.perf_counter() - t_start)
+        result.update(status="ok", timing=timing, physics=scene["physics"], skipped=scene["skipped"],
+                      escaped=scene["escaped"], n_objects=len(scene["objects"]),
+                      obj_ids=sorted({o["obj_id"] for o in scene["objects"]}),
+                      instances_per_view=[len(v["instances"]) for v in views])
+        write_json(result_path, result)
+        return 0
+    except Exception as exc:
+        result["reason"] = f"{type(exc).__name__}: {exc}"
+        result["traceback"] = traceback.format_exc()
+        write_json(result_path, result)
+        return 1
+
+
+def _maybe_inject_fault(scene_id: int) -> None:
+    """Fault injection for tests: FPSYNTH_KILL_SCENES=3,7 makes the worker of those scenes die by SIGKILL."""
+    kill = os.environ.get("FPSYNTH_KILL_SCENES", "")
+    if str(scene_id) in {s.strip() for s in kill.split(",") if s.strip()}:
+        os.kill(os.getpid(), signal.SIGKILL)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__)
+    p.add_argument("--spec", type=Path, required=True)
+    p.add_argument("--library", type=Path, required=True)
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--result", type=Path, required=True)
+    a = p.parse_args(argv)
+    return run(a.spec, a.library, a.out, a.result)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,51 @@
+"""Generate a synthetic 6D-pose dataset with Blender (BOP scene folders + webdataset shards).
+
+    python pipelines/generate.py --scenes 1000                       # the paper's settings, built-in assets
+    python pipelines/generate.py --scenes 2 --preset fast --out out/demo
+    python pipelines/generate.py --scenes N --out DIR [--assets LIB] [--preset fast|paper] [--workers K]
+                                 [--seed S] [--split train|val|all] [key=value ...]
+
+Re-running into the same --out resumes (finished scenes are kept). key=value overrides any config entry,
+e.g. render.samples=32 objects.count=[20,30] (see configs/generate/paper.yaml).
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from datagen.generate import generate_dataset  # noqa: E402
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--scenes", type=int, required=True, help="number of scenes")
+    p.add_argument("--out", type=Path, default=Path("out/dataset"), help="dataset folder (default: out/dataset)")
+    p.add_argument("--assets", type=Path, default=None, help="asset library (default: built-in, built on first use)")
+    p.add_argument("--preset", default="paper", help="paper (default, 640x480, 70-90 objects) or fast")
+    p.add_argument("--workers", type=int, default=None, help="parallel scene workers (default: cores)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--split", default="train", help="train | val | all: which library assets to use")
+    p.add_argument("--start", type=int, default=0, help="first scene index")
+    p.add_argument("--resume", action="store_true", help="accepted for clarity: re-running always resumes")
+    p.add_argument("overrides", nargs="*", help="config overrides key=value")
+    a = p.parse_args(argv)
+    try:
+        summary = generate_dataset(a.out, a.scenes, assets=a.assets, preset=a.preset, overrides=a.overrides,
+                                   workers=a.workers, seed=a.seed, split=None if a.split == "all" else a.split,
+                                   start=a.start)
+    except (FileNotFoundError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("\ninterrupted: finished scenes are kept; re-run the same command to resume", file=sys.stderr)
+        return 130
+    print("\n".join(summary.lines()))
+    print(f"dataset: {a.out.resolve()}")
+    return 1 if summary.failed and not summary.done_now and not summary.done_before else 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
