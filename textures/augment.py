@@ -1,0 +1,293 @@
+"""Augment an asset library with texture variants: the whole tag -> description -> texture -> asset pipeline.
+
+Stages, for every original asset and variant index i < ``variants``:
+
+1. plan: seed = variant_seed(run seed, key, i); the variant key hashes (original, LLM backend + model, template,
+   texture backend, seed). Variants already in the library (entry and visual file present) are skipped, which
+   makes a re-run resume where the last one stopped.
+2. describe (this process; threads for the ``openai`` backend): cached, validated answers (textures/describe.py).
+3. texture (``workers`` processes, or this process when 1): UVs (asset or xatlas), texture synthesis, textured
+   OBJ + MTL + PNG in LIB/assets/NEWKEY/.
+4. record: library.json is re-read, extended and saved by this process only, every ``save_every`` finished
+   original assets and at the end. Failures go to LIB/texture_failures.json (keyed by variant key, with the stage
+   and the error) and are retried by the next run; a variant that then succeeds leaves that file.
+"""
+from __future__ import annotations
+
+import concurrent.futures as cf
+import multiprocessing
+import time
+import traceback
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+from omegaconf import DictConfig
+from tqdm import tqdm
+
+from datagen.assets.library import Library
+from datagen.io_utils import read_json, write_json
+from textures.config import load_config, to_dict
+from textures.describe import AnswerCache, Description, describe, fill_level2
+from textures.llm import LLMBackend, build_llm
+from textures.synth import TextureBackend, build_texture_backend
+from textures.variants import make_variant_entry, template_id, variant_key, variant_seed
+
+FAILURES_FILE = "texture_failures.json"
+CACHE_DIR = "textures_cache"
+
+
+@dataclass
+class VariantJob:
+    """One variant to make; ``description`` is filled by the describe stage."""
+
+    original: str
+    index: int
+    seed: int
+    key: str
+    tag: str
+    description: Description | None = None
+    texture_prompt: str = ""
+
+
+@dataclass
+class AugmentSummary:
+    """What a run did. ``failures`` maps variant key -> {original, index, seed, stage, error}."""
+
+    originals: int = 0
+    planned: int = 0
+    existing: int = 0
+    made: int = 0
+    failed: int = 0
+    fallbacks: int = 0
+    llm_calls: int = 0
+    cache_hits: int = 0
+    seconds: float = 0.0
+    new_keys: list[str] = field(default_factory=list)
+    failures: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+    def format(self) -> str:
+        lines = [f"texture augmentation: {self.originals} original assets, {self.planned} variants planned",
+                 f"  already in library (skipped): {self.existing}",
+                 f"  made: {self.made}   failed: {self.failed}   fallback descriptions: {self.fallbacks}",
+                 f"  language-model calls: {self.llm_calls}   cache hits: {self.cache_hits}",
+                 f"  time: {self.seconds:.1f} s"]
+        for key, f in sorted(self.failures.items())[:10]:
+            lines.append(f"  failed {key} (asset {f['original']}, variant {f['index']}, {f['stage']}): "
+                         f"{f['error'].splitlines()[0][:160]}")
+        if len(self.failures) > 10:
+            lines.append(f"  ... {len(self.failures) - 10} more in {FAILURES_FILE}")
+        return "\n".join(lines)
+
+
+# --- worker side (runs in the pool processes, or in this process when workers == 1) --------------------------------
+
+_WORKER_BACKEND: TextureBackend | None = None
+
+
+def _init_worker(name: str, section: dict, resolution: int) -> None:
+    global _WORKER_BACKEND
+    _WORKER_BACKEND = build_texture_backend(name, section, resolution)
+
+
+def make_variant(task: dict[str, Any], backend: TextureBackend) -> dict[str, Any]:
+    """Build one variant's files and return its library entry. ``task`` is plain data (see ``_task``)."""
+    from textures.obj_io import write_textured_obj
+    from textures.uv import ensure_uv, load_mesh
+    root = Path(task["root"])
+    original = task["original_entry"]
+    visual = original["files"].get("visual")
+    if not visual:
+        raise ValueError(f"asset {original['key']}: field files.visual is empty")
+    mesh = ensure_uv(load_mesh(root / visual), min_uv_area=task["min_uv_area"])
+    tex = backend.synthesize(task["texture_prompt"], task["description"], task["seed"])
+    out = root / "assets" / task["key"]
+    paths = write_textured_obj(out / "visual.obj", mesh, tex.image, tex.roughness, tex.metallic)
+    files = {"visual": paths["obj"].relative_to(root).as_posix(),
+             "texture": paths["texture"].relative_to(root).as_posix()}
+    fields = dict(task["fields"])
+    fields.update({"texture_backend": backend.name, "uv_source": mesh.uv_source,
+                   "texture_resolution": int(tex.image.shape[0]), "texture_meta": tex.meta,
+                   "pbr": {"roughness": tex.roughness, "metallic": tex.metallic}})
+    return make_variant_entry(original, task["key"], index=task["index"], files=files, fields=fields)
+
+
+def _run_task(task: dict[str, Any], backend: TextureBackend | None = None) -> tuple[str, dict | None, str | None]:
+    """(key, entry, None) or (key, None, error text); never raises, so one bad asset cannot stop the pool.
+
+    ``backend`` defaults to the one this pool worker built in ``_init_worker``.
+    """
+    try:
+        backend = backend or _WORKER_BACKEND
+        assert backend is not None, "texture worker not initialised"
+        return task["key"], make_variant(task, backend), None
+    except Exception as exc:  # noqa: BLE001  (recorded and skipped by design)
+        return task["key"], None, f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=3)}"
+
+
+# --- main process -------------------------------------------------------------------------------------------------
+
+def _plan(lib: Library, c: dict, llm: LLMBackend, tid: str, texture_name: str) -> tuple[list[VariantJob], int, int]:
+    keys = lib.keys(originals_only=True)
+    splits = c.get("splits")
+    if splits:
+        keys = [k for k in keys if lib.assets[k].get("split") in set(splits)]
+    if c.get("limit") is not None:
+        keys = keys[:int(c["limit"])]
+    jobs, existing = [], 0
+    for k in keys:
+        for i in range(int(c["variants"])):
+            seed = variant_seed(int(c["seed"]), k, i)
+            key = variant_key(k, llm.name, llm.model, tid, texture_name, seed)
+            entry = lib.assets.get(key)
+            if entry is not None and (lib.root / entry["files"]["visual"]).exists():
+                existing += 1
+                continue
+            jobs.append(VariantJob(original=k, index=i, seed=seed, key=key, tag=lib.assets[k]["category"]))
+    return jobs, existing, len(keys)
+
+
+def _failure(job: VariantJob, stage: str, error: str) -> dict[str, Any]:
+    return {"original": job.original, "index": job.index, "seed": job.seed, "stage": stage, "error": error}
+
+
+def _describe_all(jobs: list[VariantJob], llm: LLMBackend, c: dict, cache: AnswerCache, level1: str,
+                  level2: str, progress: bool) -> tuple[list[VariantJob], dict[str, dict]]:
+    prompts, lc = c["prompts"], c["llm"]
+
+    def one(job: VariantJob) -> VariantJob:
+        d = describe(llm, job.tag, job.seed, template=level1, system=prompts.get("system", ""), cache=cache,
+                     validation=lc.get("validation"))
+        return replace(job, description=d, texture_prompt=fill_level2(level2, d.text))
+
+    # only the HTTP backend is worth threads; local models run one request at a time
+    threads = int(lc.get("concurrency", 1)) if llm.name == "openai" else 1
+    done, failed = [], {}
+    with tqdm(total=len(jobs), desc="describe", unit="variant", disable=not progress) as bar, \
+            cf.ThreadPoolExecutor(max_workers=max(1, threads)) as pool:
+        futures = {pool.submit(one, job): job for job in jobs}
+        for fut in cf.as_completed(futures):
+            job = futures[fut]
+            try:
+                done.append(fut.result())
+            except Exception as exc:  # noqa: BLE001  (an answer that fails is recorded and skipped)
+                failed[job.key] = _failure(job, "describe", f"{type(exc).__name__}: {exc}")
+            bar.update(1)
+    done.sort(key=lambda j: (j.original, j.index))
+    return done, failed
+
+
+def _task(lib: Library, job: VariantJob, llm: LLMBackend, tid: str, min_uv_area: float) -> dict[str, Any]:
+    d = job.description
+    assert d is not None
+    return {"root": str(lib.root), "key": job.key, "index": job.index, "seed": job.seed,
+            "original_entry": lib.assets[job.original], "description": d.text,
+            "texture_prompt": job.texture_prompt, "min_uv_area": min_uv_area,
+            "fields": {"prompt": d.prompt, "description": d.text, "texture_prompt": job.texture_prompt,
+                       "llm_backend": llm.name, "llm_model": llm.model, "template": tid, "seed": job.seed,
+                       "fallback": d.fallback}}
+
+
+def _flush(root: Path, new_entries: dict[str, dict], failures: dict[str, dict]) -> None:
+    lib = Library.open(root)           # re-read: the file may have changed since this run started
+    lib.assets.update(new_entries)
+    lib.save()
+    write_json(root / FAILURES_FILE, dict(sorted(failures.items())))
+    new_entries.clear()
+
+
+def augment_library(root: str | Path, cfg: DictConfig | dict | None = None, *, llm: LLMBackend | None = None,
+                    texture: TextureBackend | None = None, progress: bool = True) -> AugmentSummary:
+    """Add texture variants to the library at ``root``; returns what was done.
+
+    ``cfg`` is configs/textures.yaml (see :func:`textures.load_config`); ``llm`` and ``texture`` replace the
+    configured backends (``texture`` only with ``workers`` = 1, since pool workers build their own).
+    """
+    t0 = time.perf_counter()
+    c = to_dict(cfg if cfg is not None else load_config())
+    root = Path(root)
+    lib = Library.open(root)
+    prompts = c["prompts"]
+    name = prompts["template"]
+    if name not in prompts["level1"]:
+        raise KeyError(f"prompts.template is {name!r}; expected one of {sorted(prompts['level1'])}")
+    level1, level2 = prompts["level1"][name], prompts["level2"]
+    tid = template_id(name, level1, level2)
+    lc, tc = c["llm"], c["texture"]
+    if llm is None:
+        llm = build_llm(lc["backend"], lc.get(lc["backend"]) or {})
+    tex_name = texture.name if texture is not None else tc["backend"]
+    workers = int(c.get("workers", 1))
+    if texture is not None and workers > 1:
+        raise ValueError("an injected texture backend needs workers=1 (pool workers build their own)")
+
+    summary = AugmentSummary()
+    jobs, summary.existing, summary.originals = _plan(lib, c, llm, tid, tex_name)
+    summary.planned = len(jobs) + summary.existing
+    failures: dict[str, dict] = read_json(root / FAILURES_FILE, "texture failures") \
+        if (root / FAILURES_FILE).exists() else {}
+    if not jobs:
+        summary.seconds = time.perf_counter() - t0
+        return summary
+
+    cache = AnswerCache(lc.get("cache_dir") or root / CACHE_DIR)
+    described, describe_failed = _describe_all(jobs, llm, c, cache, level1, level2, progress)
+    failures.update(describe_failed)
+    summary.failures.update(describe_failed)
+    summary.fallbacks = sum(j.description.fallback is not None for j in described)
+    summary.cache_hits = sum(j.description.cached for j in described)
+    summary.llm_calls = len(described) + len(describe_failed) - summary.cache_hits
+
+    min_area = float(c.get("uv", {}).get("min_uv_area", 1e-6))
+    tasks = [_task(lib, j, llm, tid, min_area) for j in described]
+    remaining: dict[str, int] = {}
+    for job in jobs:
+        remaining[job.original] = remaining.get(job.original, 0) + 1
+    by_key = {j.key: j for j in jobs}
+    new_entries: dict[str, dict] = {}
+    finished_assets = 0
+    save_every = max(1, int(c.get("save_every", 8)))
+
+    def record(key: str, entry: dict | None, error: str | None) -> None:
+        nonlocal finished_assets
+        job = by_key[key]
+        if entry is not None:
+            new_entries[key] = entry
+            failures.pop(key, None)
+            summary.new_keys.append(key)
+        else:
+            failures[key] = summary.failures[key] = _failure(job, "texture", error or "unknown error")
+        remaining[job.original] -= 1
+        if remaining[job.original] == 0:
+            finished_assets += 1
+            if finished_assets % save_every == 0:
+                _flush(root, new_entries, failures)
+
+    for key in describe_failed:     # assets whose every variant failed in the describe stage still finish
+        job = by_key[key]
+        remaining[job.original] -= 1
+        if remaining[job.original] == 0:
+            finished_assets += 1
+
+    with tqdm(total=len(tasks), desc="texture", unit="variant", disable=not progress) as bar:
+        if workers <= 1:
+            backend = texture or build_texture_backend(tex_name, tc.get(tex_name) or {}, int(tc["resolution"]))
+            for task in tasks:
+                record(*_run_task(task, backend))
+                bar.update(1)
+        else:
+            ctx = multiprocessing.get_context("spawn")   # no fork after torch/threads were started here
+            with cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker,
+                                        initargs=(tex_name, tc.get(tex_name) or {}, int(tc["resolution"]))) as pool:
+                futures = {pool.submit(_run_task, task): task["key"] for task in tasks}
+                for fut in cf.as_completed(futures):
+                    try:
+                        record(*fut.result())
+                    except Exception as exc:  # noqa: BLE001  (a crashed worker process)
+                        record(futures[fut], None, f"worker crashed: {type(exc).__name__}: {exc}")
+                    bar.update(1)
+    _flush(root, new_entries, failures)
+    summary.made = len(summary.new_keys)
+    summary.failed = len(summary.failures)
+    summary.seconds = time.perf_counter() - t0
+    return summary
