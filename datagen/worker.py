@@ -57,6 +57,9 @@ def run(spec_path: Path, lib_root: Path, out_dir: Path, result_path: Path) -> in
         result.update(status="ok", timing=timing, physics=scene["physics"], skipped=scene["skipped"],
                       escaped=scene["escaped"], n_objects=len(scene["objects"]),
                       obj_ids=sorted({o["obj_id"] for o in scene["objects"]}),
+                      objects=[{"index": o["index"], "obj_id": o["obj_id"], "asset_key": o["asset_key"],
+                                "scale": o["scale"], "T_world_obj": o["T_world_obj"].tolist()}
+                               for o in scene["objects"]],
                       instances_per_view=[len(v["instances"]) for v in views])
         write_json(result_path, result)
         return 0

@@ -10,22 +10,26 @@
 * swept rings (box, tray, toothpaste tube, the boards of a book, block bodies): a stack of closed
   2D outlines (rounded rectangles, ellipses) with the same vertex count, u = arc-length fraction
   around the outline, v = normalised arc length along the stack;
-* booleans with ``trimesh.boolean.union(..., engine="manifold")`` for parts that meet (mug handle, jar
-  lid, toy-block studs, bucket bail and lugs, spray-can actuator and nozzle, book covers + pages);
-  their UVs come from xatlas (``Trimesh.unwrap``).
+* boolean unions for parts that meet (mug handle, jar lid, toy-block studs, bucket bail and lugs,
+  spray-can actuator and nozzle, book covers + spine + pages) with manifold3d, the engine behind
+  ``trimesh.boolean.union(..., engine="manifold")``, called directly in float64 (trimesh's wrapper
+  rounds to float32) and simplified to 1 um so no sliver triangles survive; their UVs come from
+  xatlas (``Trimesh.unwrap``).
 
-Hollow containers (cup, bowl, mug, bucket, vase, wine glass, tray, plate) are one closed surface:
-outer wall, rim, inner wall. Closed containers (jar, bottle, can, spray can) are solid, so every
-object is a single connected, watertight component.
+Hollow containers (cup, bowl, mug, bucket, vase, wine glass, tray) are one closed surface: outer
+wall, rim, inner wall, with a real wall thickness (``params["wall"]``); a plate is a closed slab.
+Closed containers (jar, bottle, can, spray can) are solid, so every object is a single connected,
+watertight component.
 
 Frame: the origin is the axis-aligned bounding-box centre; revolved objects have their axis on +z
 (through the origin). Symmetries follow the BOP convention (proper rotations only, 4x4 row-major,
 translations in metres; all symmetry axes here pass through the origin, so translations are 0):
 
-* continuous about z for revolved objects whose handle/nozzle does not break it; a ball, which BOP
-  cannot describe as fully symmetric, is listed as continuous about z plus the 180 deg flip about x
-  (together these generate the rotations a pose metric can tell apart least: the rest is left to
-  the continuous symmetry); the donut is listed the same way (its cross-section is symmetric in z);
+* continuous about z for revolved objects whose handle/nozzle does not break it. A ball is
+  invariant under every rotation, which BOP cannot express: it is listed as continuous about z
+  plus the 180-deg flip about x (the most a BOP entry can say; a consumer that knows the category
+  may treat it as fully symmetric). The donut is listed the same way, since its cross-section is
+  symmetric in z;
 * discrete: the proper rotations of the bounding box that map the mesh onto itself, without the
   identity (box: 180 deg about x, y, z; square-based block: 90/180/270 deg about z, and the flips
   when top and bottom match; bucket and toothpaste tube: 180 deg about z; book: 180 deg about the
@@ -153,12 +157,17 @@ def _signed_volume(vertices: np.ndarray, faces: np.ndarray) -> float:
     return float(np.einsum("ij,ij->i", t[:, 0], np.cross(t[:, 1], t[:, 2])).sum() / 6.0)
 
 
-def _revolve_rings(profile: np.ndarray, n_seg: int) -> np.ndarray:
-    """Rings (m, n_seg, 3) of a (m, 2) profile of (r, z) points swept about +z; r = 0 gives a pole."""
+def _revolve_rings(profile: np.ndarray, n_seg: int, phase: float = 0.0) -> np.ndarray:
+    """Rings (m, n_seg, 3) of a (m, 2) profile of (r, z) points swept about +z; r = 0 gives a pole.
+
+    phase: angular offset in segments; parts that meet in a boolean use different phases so their
+    vertices and edges do not line up exactly (which leaves degenerate slivers). Any phase keeps
+    the 180-deg symmetry about z for even n_seg.
+    """
     profile = np.asarray(profile, float)
     if (profile[:, 0] < 0).any():
         raise ValueError("procedural: a revolve profile has negative radius")
-    theta = 2.0 * np.pi * np.arange(n_seg) / n_seg
+    theta = 2.0 * np.pi * (np.arange(n_seg) + phase) / n_seg
     r = profile[:, :1]
     return np.stack([r * np.cos(theta), r * np.sin(theta),
                      np.broadcast_to(profile[:, 1:], (len(profile), n_seg))], axis=2)
@@ -167,6 +176,19 @@ def _revolve_rings(profile: np.ndarray, n_seg: int) -> np.ndarray:
 def _revolve(profile: np.ndarray, n_seg: int = _N_REVOLVE) -> trimesh.Trimesh:
     """Textured mesh of a profile revolved about +z: u = angle / 2pi, v = normalised arc length."""
     return _textured(*_grid_mesh(_revolve_rings(profile, n_seg)))
+
+
+def _boolean_revolve(profile: np.ndarray, phase: float = 0.5, max_step: float = 0.01
+                     ) -> trimesh.Trimesh:
+    """Geometry-only revolve for booleans: long profile segments split to <= max_step (m), so
+    two distant attachments never share one long planar facet, and rings offset by ``phase``."""
+    profile = np.asarray(profile, float)
+    pieces = []
+    for p, q in zip(profile[:-1], profile[1:]):
+        k = max(1, int(np.ceil(np.linalg.norm(q - p) / max_step)))
+        pieces.append(p + (q - p) * np.linspace(0.0, 1.0, k + 1)[:-1, None])
+    dense = np.vstack(pieces + [profile[-1:]])
+    return _solid(*_grid_mesh(_revolve_rings(dense, _N_BOOLEAN, phase))[:2])
 
 
 def _textured(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray) -> trimesh.Trimesh:
@@ -479,7 +501,7 @@ def _build_mug(rng: np.random.Generator) -> _Shape:
     z1 = h - w - ra - _u(rng, 0.004, 0.012)
     z2 = _u(rng, 0.012, 0.025) + ra
     squareness = _u(rng, 0.8, 1.0)
-    body = _solid(*_grid_mesh(_revolve_rings(_mug_body(r_top, r_bot, h, w, tb), _N_BOOLEAN))[:2])
+    body = _boolean_revolve(_mug_body(r_top, r_bot, h, w, tb))
 
     def r_out(z: float) -> float:
         return r_bot + (r_top - r_bot) * (z - 0.003) / (h - w / 2 - 0.003)
@@ -564,8 +586,8 @@ def _build_jar(rng: np.random.Generator) -> _Shape:
     z_l1 = z_l0 + lid_h
     lid_profile = _polyline([[0.0, z_l0], [rl - 0.001, z_l0], [rl, z_l0 + 0.001]],
                             _arc((rl - 0.002, z_l1 - 0.002), 0.002, 0.0, np.pi / 2, 3), [0.0, z_l1])
-    body = _solid(*_grid_mesh(_revolve_rings(body_profile, _N_BOOLEAN))[:2])
-    lid = _solid(*_grid_mesh(_revolve_rings(lid_profile, _N_BOOLEAN))[:2])
+    body = _boolean_revolve(body_profile, phase=0.5)
+    lid = _boolean_revolve(lid_profile, phase=0.0)
     params = {"radius": r, "body_height": hb, "neck_radius": rn, "neck_height": neck_h,
               "shoulder_height": shoulder, "lid_height": lid_h, "lid_radius": rl}
     return _Shape(_union([body, lid]), params, True, ())
@@ -666,7 +688,7 @@ def _build_bucket(rng: np.random.Generator) -> _Shape:
         [[0.0, 0.003], [r_bot - 0.006, 0.003], [r_bot - 0.004, 0.0], [r_bot - 0.001, 0.0]],
         [r_bot, 0.003], _arc((cr, cz), bead, a_join, 3 * np.pi, 14), [r_in_floor, tb + 0.003],
         [0.0, tb + 0.003])
-    body = _solid(*_grid_mesh(_revolve_rings(profile, _N_BOOLEAN))[:2])
+    body = _boolean_revolve(profile)
     r_lug_wall = r_bot + slope * (z_lug - 0.003)
     bail_r = max(r_lug_wall + _u(rng, 0.008, 0.014), cr + bead + wire + 0.003)
     phi = np.linspace(0.0, np.pi, 49)
@@ -704,8 +726,8 @@ def _build_spray_can(rng: np.random.Generator) -> _Shape:
     act_profile = _polyline([[0.0, z_a0], [r_act, z_a0]],
                             _arc((r_act - 0.002, z_a1 - 0.002), 0.002, 0.0, np.pi / 2, 3),
                             [0.0, z_a1])
-    body = _solid(*_grid_mesh(_revolve_rings(body_profile, _N_BOOLEAN))[:2])
-    actuator = _solid(*_grid_mesh(_revolve_rings(act_profile, _N_BOOLEAN))[:2])
+    body = _boolean_revolve(body_profile, phase=0.5)
+    actuator = _boolean_revolve(act_profile, phase=0.0)
     z_noz = z_a1 - 0.004 - r_noz
     nozzle = _cylinder(r_noz, [0.3 * r_act, 0.0, z_noz], [r_act + 0.0015, 0.0, z_noz], 16)
     params = {"radius": r, "body_height": h_body, "shoulder_height": dome, "dome_depth": d,

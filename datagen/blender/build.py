@@ -88,8 +88,9 @@ def _add_rigid_body(obj, kind: str, shape: str, friction: float = 0.6, restituti
     rb.collision_margin = margin
     if kind == "ACTIVE":
         rb.mass = mass
-        rb.linear_damping = 0.1
-        rb.angular_damping = 0.2
+        # Blender exposes no rolling friction: damping stops balls and cans rolling for ever
+        rb.linear_damping = 0.2
+        rb.angular_damping = 0.6
 
 
 def build_platform(spec: PlatformSpec, margin: float) -> list:

@@ -1,0 +1,242 @@
+"""Scene generation end to end on tiny Blender scenes: label geometry, physics, determinism, faults, resume.
+
+One small dataset is generated once per test session (3 scenes, 128x96, a handful of procedural objects) and
+every check reads it; the fault and resume tests make a few more scenes.
+"""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+from datagen.assets import Library, build_library
+from datagen.assets.sources import SourceAsset
+from datagen.generate import generate_dataset
+from datagen.writers import read_bop_scene
+from datagen.writers.models import read_ply_model
+from datagen.writers.shards import read_shard
+from geometry.camera import depth_to_xyz
+from geometry.render import MeshRenderer
+from geometry.se3 import invert_T, transform_points
+
+pytestmark = pytest.mark.blender
+
+TINY = ["image.width=128", "image.height=96", "objects.count=[6,7]", "render.samples=4", "render.denoise=false",
+        "cameras.radius=[0.5,0.8]", "cameras.fx=[450,550]", "physics.max_seconds=8.0", "writer.scenes_per_shard=2"]
+CATEGORIES = ["can", "box", "mug", "bowl", "ball", "block", "bottle", "cup"]
+
+
+@pytest.fixture(scope="session")
+def tiny_library(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("lib")
+    assets = [SourceAsset("builtin", f"procedural/{c}/0000", c, "MIT", procedural=(c, 0)) for c in CATEGORIES]
+    summary = build_library(assets, root, workers=2, progress=False)
+    assert summary.added == len(CATEGORIES), summary.lines()
+    return root
+
+
+@pytest.fixture(scope="session")
+def dataset(tiny_library, tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("ds") / "d"
+    summary = generate_dataset(out, 3, assets=tiny_library, preset="fast", overrides=TINY, workers=2, seed=5,
+                               split=None, progress=False)
+    assert summary.done_now == 3, summary.lines()
+    return out
+
+
+def _results(out: Path, sid: int) -> dict:
+    return json.loads((out / ".work" / "results" / f"{sid:06d}.json").read_text())
+
+
+def _models(out: Path) -> dict[int, trimesh.Trimesh]:
+    meshes = {}
+    for ply in sorted((out / "models").glob("obj_*.ply")):
+        v, f, _, _ = read_ply_model(ply)
+        meshes[int(ply.stem.split("_")[1])] = trimesh.Trimesh(v, f, process=False)
+    return meshes
+
+
+def test_dataset_layout(dataset):
+    manifest = json.loads((dataset / "dataset.json").read_text())
+    assert manifest["counts"]["scenes"] == 3 and manifest["counts"]["images"] == 6
+    assert manifest["seed"] == 5 and manifest["config"]["image"]["width"] == 128
+    info = json.loads((dataset / "models" / "models_info.json").read_text())
+    objects = json.loads((dataset / "objects.json").read_text())["objects"]
+    for obj_id, entry in info.items():
+        assert entry["diameter"] == pytest.approx(objects[obj_id]["diameter_m"] * 1000, rel=1e-6)
+    index = json.loads((dataset / "shards" / "index.json").read_text())
+    assert sorted(index["shards"]) == ["all-000000.tar", "all-000001.tar"]
+    assert [index["shards"][n]["scenes"] for n in sorted(index["shards"])] == [[0, 1], [2]]
+
+
+def test_visible_masks_match_our_renderer(dataset):
+    """The mesh rendered by our renderer at T_cam_obj with K matches Blender's instance mask."""
+    meshes = _models(dataset)
+    renderer = MeshRenderer("cpu")
+    for obj_id, m in meshes.items():
+        renderer.add_mesh(obj_id, m.vertices, m.faces)
+    checked = 0
+    for sid in range(3):
+        for view in read_bop_scene(dataset / "scenes" / f"{sid:06d}"):
+            for ins in view["instances"]:
+                if ins["visib_fract"] <= 0.9 or ins["px_count_visib"] < 30:
+                    continue
+                mask = renderer.render([ins["obj_id"]], ins["T_cam_obj"][None], view["K"], view["width"],
+                                       view["height"], outputs=("mask",))["mask"][0]
+                iou = (mask & ins["mask_visib"]).sum() / (mask | ins["mask_visib"]).sum()
+                assert iou >= 0.95, (sid, view["view_id"], ins["obj_id"], iou)
+                checked += 1
+    assert checked >= 5
+
+
+def test_depth_lands_on_the_mesh_surface(dataset):
+    """Blender's depth back-projected through K and T_cam_obj lies on the model surface (median < 1 mm)."""
+    meshes = _models(dataset)
+    checked = 0
+    for sid in range(3):
+        for view in read_bop_scene(dataset / "scenes" / f"{sid:06d}"):
+            xyz = depth_to_xyz(view["depth"], view["K"])
+            for ins in view["instances"]:
+                if ins["px_count_visib"] < 50:
+                    continue
+                # erode by one pixel: edge pixels mix surfaces at different depths
+                m = ins["mask_visib"]
+                core = m.copy()
+                core[1:-1, 1:-1] = m[1:-1, 1:-1] & m[:-2, 1:-1] & m[2:, 1:-1] & m[1:-1, :-2] & m[1:-1, 2:]
+                pts_cam = xyz[core]
+                pts_obj = transform_points(invert_T(ins["T_cam_obj"]), pts_cam)
+                _, dist, _ = trimesh.proximity.closest_point(meshes[ins["obj_id"]], pts_obj)
+                assert np.median(dist) < 1e-3, (sid, ins["obj_id"], np.median(dist))
+                checked += 1
+    assert checked >= 5
+
+
+def test_labels_are_consistent(dataset):
+    for sid in range(3):
+        for view in read_bop_scene(dataset / "scenes" / f"{sid:06d}"):
+            for k, ins in enumerate(view["instances"]):
+                assert np.array_equal(view["inst"] == k + 1, ins["mask_visib"])
+                assert ins["px_count_visib"] == ins["mask_visib"].sum() > 0
+                assert ins["px_count_all"] >= ins["px_count_visib"] * 0.97
+                assert 0 < ins["visib_fract"] <= 1
+                R = ins["T_cam_obj"][:3, :3]
+                np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-6)
+
+
+def test_physics_settled_contained_without_interpenetration(dataset):
+    meshes = _models(dataset)
+    manifest = json.loads((dataset / "dataset.json").read_text())
+    for sid in range(3):
+        res = _results(dataset, sid)
+        assert res["physics"]["settled"], res["physics"]
+        assert res["physics"]["max_lin_vel"] < manifest["config"]["physics"]["lin_vel_threshold"]
+        spec = json.loads((dataset / ".work" / "specs" / f"{sid:06d}.json").read_text())
+        half = spec["platform"]["size"] / 2
+        world = []
+        for o in res["objects"]:
+            m = meshes[o["obj_id"]].copy()
+            m.apply_transform(np.asarray(o["T_world_obj"]))
+            world.append(m)
+            assert m.vertices[:, 2].min() > -2e-3, f"scene {sid}: object {o['index']} below the platform"
+            assert np.abs(m.vertices[:, :2]).max() < half + 0.02, f"scene {sid}: object outside the walls"
+        for i in range(len(world)):
+            for j in range(len(world)):
+                a, b = world[i], world[j]
+                if i == j or not b.is_watertight:
+                    continue
+                if np.any(a.bounds[0] > b.bounds[1]) or np.any(b.bounds[0] > a.bounds[1]):
+                    continue
+                depth = trimesh.proximity.signed_distance(b, a.vertices)  # > 0 inside b
+                assert depth.max() < 3e-3, f"scene {sid}: objects {i} and {j} interpenetrate by {depth.max():.4f} m"
+
+
+def test_same_seed_and_index_give_identical_labels(dataset, tiny_library, tmp_path):
+    out = tmp_path / "again"
+    generate_dataset(out, 1, assets=tiny_library, preset="fast", overrides=TINY, workers=1, seed=5, split=None,
+                     start=1, progress=False)
+    for name in ("scene_gt.json", "scene_camera.json", "scene_gt_info.json"):
+        a = json.loads((dataset / "scenes" / "000001" / name).read_text())
+        b = json.loads((out / "scenes" / "000001" / name).read_text())
+        assert a == b, name
+    rgb_a = read_bop_scene(dataset / "scenes" / "000001")[0]["rgb"].astype(float)
+    rgb_b = read_bop_scene(out / "scenes" / "000001")[0]["rgb"].astype(float)
+    assert np.abs(rgb_a - rgb_b).mean() < 1.0
+
+
+def test_killed_worker_is_reported_and_resume_matches(dataset, tiny_library, tmp_path, monkeypatch):
+    out = tmp_path / "faulty"
+    monkeypatch.setenv("FPSYNTH_KILL_SCENES", "1")
+    s1 = generate_dataset(out, 3, assets=tiny_library, preset="fast", overrides=TINY, workers=2, seed=5,
+                          split=None, progress=False)
+    assert s1.done_now == 2 and list(s1.failed) == [1] and "signal 9" in s1.failed[1]
+    assert json.loads((out / "failures.json").read_text()) == {"000001": s1.failed[1]}
+    monkeypatch.delenv("FPSYNTH_KILL_SCENES")
+    s2 = generate_dataset(out, 3, assets=tiny_library, preset="fast", overrides=TINY, workers=2, seed=5,
+                          split=None, progress=False)
+    assert s2.done_before == 2 and s2.done_now == 1 and not s2.failed
+    assert json.loads((out / "failures.json").read_text()) == {}
+    for sid in range(3):
+        for name in ("scene_gt.json", "scene_camera.json", "scene_gt_info.json"):
+            a = (dataset / "scenes" / f"{sid:06d}" / name).read_text()
+            assert a == (out / "scenes" / f"{sid:06d}" / name).read_text()
+    for shard in ("all-000000.tar", "all-000001.tar"):
+        keys_a = [s["__key__"] for s in read_shard(dataset / "shards" / shard)]
+        keys_b = [s["__key__"] for s in read_shard(out / "shards" / shard)]
+        assert keys_a == keys_b
+        metas_a = [s["meta.json"] for s in read_shard(dataset / "shards" / shard)]
+        assert metas_a == [s["meta.json"] for s in read_shard(out / "shards" / shard)]
+
+
+def test_corrupt_asset_does_not_crash_the_run(tiny_library, tmp_path):
+    lib_copy = tmp_path / "lib"
+    shutil.copytree(tiny_library, lib_copy)
+    lib = Library.open(lib_copy)
+    victim = lib.keys()[0]
+    lib.path(victim, "visual").write_text("this is not an OBJ file\nf 1 2 3\n")
+    summary = generate_dataset(tmp_path / "out", 1, assets=lib_copy, preset="fast",
+                               overrides=TINY + ["objects.count=[8,8]"], workers=1, seed=1, split=None,
+                               progress=False)
+    assert summary.done_now + len(summary.failed) == 1
+    if summary.done_now:
+        res = _results(tmp_path / "out", 0)
+        assert any(victim in reason for reason in res["skipped"].values())
+
+
+def test_resume_refuses_a_different_config(dataset, tiny_library):
+    with pytest.raises(ValueError, match="different config"):
+        generate_dataset(dataset, 3, assets=tiny_library, preset="fast", overrides=TINY + ["render.samples=8"],
+                         seed=5, split=None, progress=False)
+
+
+def test_tiny_sphere_lands_where_K_projects_it(tmp_path):
+    """The generator's own camera set-up (intrinsics, pose, pixel filter) puts a world point where K says."""
+    import bpy
+
+    from datagen.blender.build import reset_scene
+    from datagen.blender.render import add_camera, exr_to_arrays, render_view, setup_cycles
+    from datagen.scene_spec import RenderSpec
+    from geometry.camera import look_at, project
+
+    W, H = 96, 72
+    K = np.array([[300.0, 0, W / 2 - 0.5], [0, 300.0, H / 2 - 0.5], [0, 0, 1]])
+    reset_scene()
+    setup_cycles(RenderSpec(samples=1, adaptive_threshold=0.0, denoise=False, max_bounces=0, exposure=0.0,
+                            threads=1, rgb_format="png", depth_scale=0.1), W, H)
+    T_world_cam = look_at(np.array([0.3, -0.4, 0.5]), np.zeros(3), roll=0.2)
+    cam = add_camera("cam", K, W, H, T_world_cam)
+    points = np.array([[0.0, 0.0, 0.0], [0.05, 0.02, 0.01], [-0.04, 0.03, -0.02]])
+    for i, p in enumerate(points):
+        bpy.ops.mesh.primitive_uv_sphere_add(radius=0.01, location=tuple(p), segments=48, ring_count=24)
+        bpy.context.active_object.pass_index = i + 1
+    render_view(cam, tmp_path / "s.exr")
+    arrays = exr_to_arrays(tmp_path / "s.exr")
+    uv_expected = project(K, transform_points(invert_T(T_world_cam), points))
+    for i, uv in enumerate(uv_expected):
+        ys, xs = np.nonzero(arrays["index"] == i + 1)
+        assert len(xs) > 20
+        assert np.hypot(xs.mean() - uv[0], ys.mean() - uv[1]) < 0.25, (i, xs.mean(), ys.mean(), uv)
