@@ -26,3 +26,37 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         if "blender" in item.keywords:
             item.add_marker(skip)
+
+
+# ------------------------------------------------------------------ a tiny generated dataset, shared by all tests
+TINY = ["image.width=128", "image.height=96", "objects.count=[6,7]", "render.samples=4", "render.denoise=false",
+        "cameras.radius=[0.5,0.8]", "cameras.fx=[450,550]", "physics.max_seconds=8.0", "writer.scenes_per_shard=2"]
+"""Overrides of the ``fast`` preset for test scenes: 128x96, 6-7 objects, 4 samples."""
+CATEGORIES = ["can", "box", "mug", "bowl", "ball", "block", "bottle", "cup"]
+
+
+@pytest.fixture(scope="session")
+def tiny_library(tmp_path_factory) -> Path:
+    """A library of 8 procedural objects (one per category), built once per session."""
+    from datagen.assets import build_library
+    from datagen.assets.sources import SourceAsset
+
+    root = tmp_path_factory.mktemp("lib")
+    assets = [SourceAsset("builtin", f"procedural/{c}/0000", c, "MIT", procedural=(c, 0)) for c in CATEGORIES]
+    summary = build_library(assets, root, workers=2, progress=False)
+    assert summary.added == len(CATEGORIES), summary.lines()
+    return root
+
+
+@pytest.fixture(scope="session")
+def dataset(tiny_library, tmp_path_factory) -> Path:
+    """3 generated scenes (seed 5, all splits, 2 views each) with BOP folders and 2 shards."""
+    if not _has_bpy():
+        pytest.skip("bpy not installed (pip install -e '.[datagen]')")
+    from datagen.generate import generate_dataset
+
+    out = tmp_path_factory.mktemp("ds") / "d"
+    summary = generate_dataset(out, 3, assets=tiny_library, preset="fast", overrides=TINY, workers=2, seed=5,
+                               split=None, progress=False)
+    assert summary.done_now == 3, summary.lines()
+    return out

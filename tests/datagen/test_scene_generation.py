@@ -14,8 +14,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from datagen.assets import Library, build_library
-from datagen.assets.sources import SourceAsset
+from datagen.assets import Library
 from datagen.generate import generate_dataset
 from datagen.writers import read_bop_scene
 from datagen.writers.models import read_ply_model
@@ -24,30 +23,9 @@ from geometry.camera import depth_to_xyz
 from geometry.render import MeshRenderer
 from geometry.se3 import invert_T, transform_points
 
+from tests.conftest import TINY
+
 pytestmark = pytest.mark.blender
-
-TINY = ["image.width=128", "image.height=96", "objects.count=[6,7]", "render.samples=4", "render.denoise=false",
-        "cameras.radius=[0.5,0.8]", "cameras.fx=[450,550]", "physics.max_seconds=8.0", "writer.scenes_per_shard=2"]
-CATEGORIES = ["can", "box", "mug", "bowl", "ball", "block", "bottle", "cup"]
-
-
-@pytest.fixture(scope="session")
-def tiny_library(tmp_path_factory) -> Path:
-    root = tmp_path_factory.mktemp("lib")
-    assets = [SourceAsset("builtin", f"procedural/{c}/0000", c, "MIT", procedural=(c, 0)) for c in CATEGORIES]
-    summary = build_library(assets, root, workers=2, progress=False)
-    assert summary.added == len(CATEGORIES), summary.lines()
-    return root
-
-
-@pytest.fixture(scope="session")
-def dataset(tiny_library, tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("ds") / "d"
-    summary = generate_dataset(out, 3, assets=tiny_library, preset="fast", overrides=TINY, workers=2, seed=5,
-                               split=None, progress=False)
-    assert summary.done_now == 3, summary.lines()
-    return out
-
 
 def _results(out: Path, sid: int) -> dict:
     return json.loads((out / ".work" / "results" / f"{sid:06d}.json").read_text())
