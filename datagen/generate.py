@@ -223,6 +223,7 @@ def _run_worker(out: Path, lib_root: Path, spec_json: str, sid: int, timeout: fl
                + os.environ.get("PYTHONPATH", ""))
     cmd = [sys.executable, "-m", "datagen.worker", "--spec", str(spec_path), "--library", str(lib_root),
            "--out", str(out / "scenes" / f"{sid:06d}"), "--result", str(result_path)]
+    t_start = time.perf_counter()
     with open(log_path, "w") as log:
         proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, cwd=str(ROOT), env=env,
                                 start_new_session=True)
@@ -243,6 +244,8 @@ def _run_worker(out: Path, lib_root: Path, spec_json: str, sid: int, timeout: fl
         except ValueError:
             result = {}
     if rc == 0 and result.get("status") == "ok":
+        result["wall_s"] = time.perf_counter() - t_start  # includes process start and imports
+        write_json(result_path, result)
         return result
     if not result.get("reason"):
         how = f"killed by signal {-rc}" if rc < 0 else f"exit code {rc}"

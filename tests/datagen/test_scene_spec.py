@@ -1,0 +1,96 @@
+"""Scene sampling is pure and seeded: same (seed, index) -> same spec, JSON round trip, catalogue rules."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from datagen.assets.library import Library
+from datagen.catalogue import build_catalogue, variants_map
+from datagen.config import load_generate_config
+from datagen.scene_spec import SceneSpec, resolve_camera, sample_scene
+
+
+def _library(tmp_path, n=6, variants=0) -> Library:
+    lib = Library(root=tmp_path)
+    for i in range(n):
+        key = f"{i:016x}"
+        lib.assets[key] = {"key": key, "category": f"cat{i % 3}", "split": "val" if i == 0 else "train",
+                           "extents": [1.0, 0.5, 0.25], "files": {}, "variant_of": None}
+        for v in range(variants):
+            vk = f"{i:08x}{v + 1:08x}"
+            lib.assets[vk] = dict(lib.assets[key], key=vk, variant_of=key)
+    return lib
+
+
+def test_same_seed_and_index_same_spec_json_round_trip(tmp_path):
+    cfg = load_generate_config("paper")
+    cat = build_catalogue(_library(tmp_path), None, 3, 3, (0.05, 0.30))
+    a = sample_scene(cfg, 3, 17, cat)
+    assert a == sample_scene(cfg, 3, 17, cat)
+    assert a != sample_scene(cfg, 3, 18, cat)
+    assert SceneSpec.from_json(a.to_json()) == a
+    assert 70 <= len(a.objects) <= 90 and len(a.cameras) == 2 and 0 <= len(a.lights) <= 5
+    assert 1.0 <= a.platform.size <= 1.5
+
+
+def test_paper_preset_is_the_default_and_overrides_are_checked():
+    cfg = load_generate_config()
+    assert cfg.image.width == 640 and list(cfg.objects.count) == [70, 90]
+    assert load_generate_config("fast", ["render.samples=3"]).render.samples == 3
+    with pytest.raises(ValueError, match="bad override"):
+        load_generate_config("fast", ["render.nonexistent=3"])
+    with pytest.raises(ValueError, match="unknown preset"):
+        load_generate_config("huge")
+
+
+def test_catalogue_sizes_and_split(tmp_path):
+    lib = _library(tmp_path, variants=2)
+    cat = build_catalogue(lib, "train", 0, 3, (0.05, 0.30))
+    assert {e.split for e in cat} == {"train"}
+    assert [e.obj_id for e in cat] == list(range(1, len(cat) + 1))
+    for e in cat:
+        assert 0.05 <= e.largest_extent <= 0.30
+        assert e.scale == pytest.approx(e.largest_extent / 1.0)
+    # variants share their original's size pool
+    by_orig = {}
+    for e in cat:
+        by_orig.setdefault((e.original_key, e.size_index), set()).add(e.largest_extent)
+    assert all(len(v) == 1 for v in by_orig.values())
+    assert cat == build_catalogue(lib, "train", 0, 3, (0.05, 0.30))
+    assert cat != build_catalogue(lib, "train", 1, 3, (0.05, 0.30))
+
+
+def test_variant_ratio_mixes_originals_and_variants(tmp_path):
+    lib = _library(tmp_path, variants=2)
+    cat = build_catalogue(lib, None, 0, 1, (0.05, 0.30))
+    cfg = load_generate_config("paper", ["objects.variant_ratio=0.5"])
+    spec = sample_scene(cfg, 0, 0, cat, variants_map(cat))
+    originals = {e.asset_key for e in cat if e.asset_key == e.original_key}
+    used = [o.asset_key for o in spec.objects]
+    share = np.mean([k not in originals for k in used])
+    assert 0.3 < share < 0.7
+    none = sample_scene(load_generate_config("paper", ["objects.variant_ratio=0.0"]), 0, 0, cat, variants_map(cat))
+    assert all(o.asset_key in originals for o in none.objects)
+
+
+def test_drop_positions_do_not_overlap(tmp_path):
+    cat = build_catalogue(_library(tmp_path), None, 0, 3, (0.05, 0.30))
+    spec = sample_scene(load_generate_config("paper"), 0, 5, cat)
+    p = np.array([o.position for o in spec.objects])
+    d = np.array([o.scale for o in spec.objects])
+    dist = np.linalg.norm(p[:, None] - p[None], axis=-1)
+    np.fill_diagonal(dist, np.inf)
+    assert np.all(dist >= (d[:, None] + d[None]) / 2 - 1e-9)
+    assert np.all(np.abs(p[:, :2]) <= spec.platform.size / 2)
+
+
+def test_camera_looks_at_its_target(tmp_path):
+    cat = build_catalogue(_library(tmp_path), None, 0, 3, (0.05, 0.30))
+    spec = sample_scene(load_generate_config("paper"), 0, 1, cat)
+    positions = np.array([o.position for o in spec.objects])
+    for cam in spec.cameras:
+        T = resolve_camera(cam, positions)
+        target = positions[cam.target_object] + np.asarray(cam.target_jitter)
+        p_cam = T[:3, :3].T @ (target - T[:3, 3])
+        assert p_cam[2] > 0 and np.hypot(p_cam[0], p_cam[1]) < 1e-6 * p_cam[2] + 1e-9
+        assert 0.2 - 1e-9 <= np.linalg.norm(T[:3, 3] - target) <= 3.0 + 1e-9 or T[2, 3] == pytest.approx(0.02)
