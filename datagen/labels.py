@@ -50,7 +50,8 @@ def view_labels(view: dict[str, Any], objects: list[dict[str, Any]], meshes: Sce
     """Labels of one view in the writer format (see ``datagen.writers``).
 
     ``view`` holds ``K, T_world_cam, width, height, rgb, depth, index`` (Blender pass index = object index + 1);
-    ``objects`` holds ``index, obj_id, asset_key, scale, T_world_obj`` of the objects in the scene.
+    ``objects`` holds ``index, obj_id, asset_key, scale, T_world_obj`` of the objects in the scene; a view's
+    ``object_poses`` ({index: T_world_obj}) overrides poses of objects that move in a sequence.
     Only instances with at least one visible pixel are labelled, in object order.
     """
     K, W, H = np.asarray(view["K"], float), int(view["width"]), int(view["height"])
@@ -61,7 +62,8 @@ def view_labels(view: dict[str, Any], objects: list[dict[str, Any]], meshes: Sce
     instances = []
     inst = np.zeros((H, W), np.uint16)
     if visible:
-        poses = np.stack([T_cam_world @ np.asarray(o["T_world_obj"], float) for o in visible])
+        moved = view.get("object_poses") or {}
+        poses = np.stack([T_cam_world @ np.asarray(moved.get(o["index"], o["T_world_obj"]), float) for o in visible])
         keys = [meshes.key(o["asset_key"], o["scale"]) for o in visible]
         amodal = meshes.renderer.render(keys, poses, K, W, H, outputs=("mask",))["mask"]
         valid_depth = view["depth"] > 0

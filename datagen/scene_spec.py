@@ -132,6 +132,27 @@ class RenderSpec:
 
 
 @dataclass(frozen=True)
+class SequenceSpec:
+    """A tracking sequence: cameras follow a smooth path; optionally one object moves along a smooth path."""
+
+    frames: int
+    moving_object: int                 # index into SceneSpec.objects, -1 = none
+    lift: float                        # metres, peak height above the settled pose
+    spin: float                        # radians about world z over the sequence
+
+
+def object_motion(seq: "SequenceSpec", frame: int) -> np.ndarray:
+    """World-frame motion (4x4) applied to the moving object's settled pose at ``frame``: lift and spin about
+    its own centre, smooth (sin^2 bump for the lift, linear spin)."""
+    s = frame / max(seq.frames - 1, 1)
+    M = np.eye(4)
+    a = seq.spin * s
+    M[:3, :3] = np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
+    M[2, 3] = seq.lift * np.sin(np.pi * s) ** 2
+    return M
+
+
+@dataclass(frozen=True)
 class SceneSpec:
     scene_id: int
     run_seed: int
@@ -142,6 +163,7 @@ class SceneSpec:
     platform: PlatformSpec
     physics: PhysicsSpec
     render: RenderSpec
+    sequence: SequenceSpec | None = None
     version: int = SPEC_VERSION
 
     def to_json(self) -> str:
@@ -172,6 +194,7 @@ def spec_from_dict(d: dict[str, Any]) -> SceneSpec:
         platform=build(PlatformSpec, d["platform"]),
         physics=build(PhysicsSpec, d["physics"]),
         render=build(RenderSpec, d["render"]),
+        sequence=build(SequenceSpec, d["sequence"]) if d.get("sequence") else None,
     )
 
 
@@ -312,8 +335,32 @@ def sample_scene(cfg, run_seed: int, scene_index: int, catalogue: list[Catalogue
     lights = _sample_lights(rng, cfg.lights)
     dome = _sample_dome(rng, cfg.dome, hdr_files or [])
     cameras = _sample_cameras(rng, cfg.cameras, len(objects), int(cfg.image.width), int(cfg.image.height))
+    sequence = None
+    sc = cfg.get("sequence")
+    if sc is not None and int(sc.frames) > 0:
+        cameras = _sequence_cameras(rng, sc, cameras[0])
+        moving = int(cameras[0].target_object) if bool(sc.moving_object) else -1
+        sequence = SequenceSpec(frames=int(sc.frames), moving_object=moving, lift=float(sc.lift),
+                                spin=float(np.deg2rad(float(sc.spin_deg))))
     return SceneSpec(scene_id=int(scene_index), run_seed=int(run_seed), objects=objects, lights=lights, dome=dome,
-                     cameras=cameras, platform=platform, physics=physics, render=render)
+                     cameras=cameras, platform=platform, physics=physics, render=render, sequence=sequence)
+
+
+def _sequence_cameras(rng: np.random.Generator, sc, first: CameraSpec) -> tuple[CameraSpec, ...]:
+    """A smooth orbit: azimuth sweeps an arc, elevation and radius wobble gently, all aimed at one target."""
+    from dataclasses import replace
+
+    n = int(sc.frames)
+    arc = np.deg2rad(_u(rng, sc.arc_deg)) * (1 if rng.uniform() < 0.5 else -1)
+    phase = rng.uniform(0, 2 * np.pi)
+    s = np.linspace(0.0, 1.0, n)
+    wob_el = np.deg2rad(float(sc.elevation_wobble_deg))
+    cams = []
+    for si in s:
+        el = float(np.clip(first.elevation + wob_el * np.sin(2 * np.pi * si + phase), np.deg2rad(5), np.deg2rad(89)))
+        r = first.radius * (1 + float(sc.radius_wobble) * np.sin(np.pi * si))
+        cams.append(replace(first, azimuth=float(first.azimuth + arc * si), elevation=el, radius=float(r)))
+    return tuple(cams)
 
 
 def resolve_camera(cam: CameraSpec, settled_positions: np.ndarray, kept: np.ndarray | None = None) -> np.ndarray:

@@ -4,6 +4,7 @@
     python pipelines/generate.py --scenes 2 --preset fast --out out/demo
     python pipelines/generate.py --scenes N --out DIR [--assets LIB] [--preset fast|paper] [--workers K]
                                  [--seed S] [--split train|val|all] [key=value ...]
+    python pipelines/generate.py --scenes 1 --sequence 60 --moving-object --preset fast --out out/seq
 
 Re-running into the same --out resumes (finished scenes are kept). key=value overrides any config entry,
 e.g. render.samples=32 objects.count=[20,30] (see configs/generate/paper.yaml).
@@ -29,9 +30,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--split", default="train", help="train | val | all: which library assets to use")
     p.add_argument("--start", type=int, default=0, help="first scene index")
+    p.add_argument("--sequence", type=int, default=0, metavar="FRAMES",
+                   help="render each scene from a smooth camera trajectory of FRAMES frames (tracking sequences)")
+    p.add_argument("--moving-object", action="store_true", help="with --sequence: one object also moves")
     p.add_argument("--resume", action="store_true", help="accepted for clarity: re-running always resumes")
     p.add_argument("overrides", nargs="*", help="config overrides key=value")
     a = p.parse_args(argv)
+    if a.sequence:
+        a.overrides = [f"sequence.frames={a.sequence}", f"sequence.moving_object={a.moving_object}"] + a.overrides
     try:
         summary = generate_dataset(a.out, a.scenes, assets=a.assets, preset=a.preset, overrides=a.overrides,
                                    workers=a.workers, seed=a.seed, split=None if a.split == "all" else a.split,

@@ -68,3 +68,11 @@ writer:
   depth_scale: 0.1           # BOP: depth_mm = png_value * depth_scale
   scenes_per_shard: 500      # 1000 views per shard with 2 cameras
   scene_timeout_s: 900
+sequence:
+  frames: 0                  # > 0: render the settled scene from a smooth camera trajectory of this many frames
+  arc_deg: [60.0, 150.0]     # azimuth swept over the sequence
+  elevation_wobble_deg: 8.0
+  radius_wobble: 0.1         # relative
+  moving_object: false       # also move one object smoothly (lifted above the pile and turned)
+  lift: 0.12                 # metres above its settled pose, at the peak of the motion
+  spin_deg: 120.0            # rotation about the world z axis over the sequence

@@ -216,11 +216,73 @@ def _union(parts: list[trimesh.Trimesh]) -> trimesh.Trimesh:
         if solid.status() != manifold3d.Error.NoError:
             raise RuntimeError(f"procedural: boolean input is not a closed manifold ({solid.status()})")
         solids.append(solid)
-    merged = manifold3d.Manifold.batch_boolean(solids, manifold3d.OpType.Add).simplify(_SLIVER_TOL)
+    merged = manifold3d.Manifold.batch_boolean(solids, manifold3d.OpType.Add)
+    # as_original() lets simplify collapse edges along the seams between the input parts.
+    merged = merged.as_original().simplify(_SLIVER_TOL)
     out = merged.to_mesh64()
-    mesh = trimesh.Trimesh(np.asarray(out.vert_properties)[:, :3], np.asarray(out.tri_verts),
-                           process=False)
+    vertices, faces = _remove_slivers(np.asarray(out.vert_properties)[:, :3],
+                                      np.asarray(out.tri_verts, dtype=np.int64), _SLIVER_TOL)
+    mesh = trimesh.Trimesh(vertices, faces, process=False)
+    if not (mesh.is_watertight and mesh.is_winding_consistent and mesh.volume > 0):
+        raise RuntimeError("procedural: boolean union did not give a closed, outward mesh")
     return mesh.unwrap()
+
+
+def _remove_slivers(vertices: np.ndarray, faces: np.ndarray, tol: float
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """Collapse edges shorter than ``tol`` (m) and flip the long edge of triangles flatter than tol.
+
+    Manifold's own simplify leaves a few needles where an intersection curve passes within
+    nanometres of an input vertex. Collapses keep the mesh a closed 2-manifold (link condition);
+    vertices move by less than ``tol``. Unused vertices are dropped.
+    """
+    faces = faces.copy()
+    for _ in range(20):
+        tri = vertices[faces]
+        edge_len = np.linalg.norm(tri - np.roll(tri, -1, axis=1), axis=2)   # edge k: corner k -> k+1
+        longest = edge_len.max(axis=1)
+        area2 = np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+        bad = np.flatnonzero((edge_len.min(axis=1) < tol) | (area2 < tol * longest))
+        if len(bad) == 0:
+            break
+        alive = np.ones(len(faces), bool)
+        touched: set[int] = set()
+        for fi in bad:
+            if not alive[fi] or touched & set(faces[fi].tolist()):
+                continue
+            k = int(np.argmin(edge_len[fi])) if edge_len[fi].min() < tol else int(np.argmax(edge_len[fi]))
+            a, b = int(faces[fi, k]), int(faces[fi, (k + 1) % 3])
+            shared = np.flatnonzero(alive & (faces == a).any(axis=1) & (faces == b).any(axis=1))
+            if len(shared) != 2:
+                continue
+            opposite = [int(next(x for x in faces[g] if x != a and x != b)) for g in shared]
+            if edge_len[fi].min() < tol:
+                ring_a = set(faces[alive & (faces == a).any(axis=1)].ravel().tolist())
+                ring_b = set(faces[alive & (faces == b).any(axis=1)].ravel().tolist())
+                if (ring_a & ring_b) - {a, b} != set(opposite):
+                    continue                     # collapsing would pinch the surface
+                alive[shared] = False
+                faces[faces == b] = a
+                touched |= ring_a | ring_b
+            else:
+                c, d = opposite                  # flip edge a-b to c-d
+                if ((faces == c).any(axis=1) & (faces == d).any(axis=1) & alive).any():
+                    continue
+                f0, f1 = shared
+                # Keep orientation: the face holding a -> b in order gets (c, ..) replaced consistently.
+                for g, apex in ((f0, opposite[0]), (f1, opposite[1])):
+                    row = faces[g].tolist()
+                    i = row.index(apex)
+                    row = row[i:] + row[:i]      # apex first: (apex, p, q)
+                    faces[g] = row
+                p, q = faces[f0, 1], faces[f0, 2]
+                ap0, ap1 = faces[f0, 0], faces[f1, 0]
+                faces[f0] = [ap0, p, ap1]
+                faces[f1] = [ap1, q, ap0]
+                touched |= {a, b, c, d}
+        faces = faces[alive]
+    used, inverse = np.unique(faces, return_inverse=True)
+    return vertices[used], inverse.reshape(faces.shape)
 
 
 def _arc(center: tuple[float, float], radius: float, a0: float, a1: float, n: int) -> np.ndarray:
@@ -309,14 +371,16 @@ def _planar_tube(path_xz: np.ndarray, ra: float, rb: float, n: int = 24) -> trim
     """Closed tube along a polyline in the y = 0 plane, elliptical section, flat ends.
 
     path_xz: (k, 2) points (x, z) in metres; ra: half-size of the section in the path's plane,
-    rb: half-size along y. The path's curvature radius must exceed ra.
+    rb: half-size along y. The path's curvature radius must exceed ra. Section vertices sit half a
+    step off the path's plane (no vertex line in y = 0, where other parts have theirs); the section
+    keeps its mirror symmetries.
     """
     p = np.column_stack([path_xz[:, 0], np.zeros(len(path_xz)), path_xz[:, 1]])
     t = np.gradient(p, axis=0)
     t /= np.linalg.norm(t, axis=1, keepdims=True)
     normal = np.column_stack([-t[:, 2], np.zeros(len(t)), t[:, 0]])
     binormal = np.array([0.0, 1.0, 0.0])
-    psi = 2.0 * np.pi * np.arange(n) / n
+    psi = 2.0 * np.pi * (np.arange(n) + 0.5) / n
     rings = (p[:, None, :] + ra * np.cos(psi)[None, :, None] * normal[:, None, :]
              + rb * np.sin(psi)[None, :, None] * binormal[None, None, :])
     rings = np.concatenate([np.repeat(p[:1, None], n, axis=1), rings,
@@ -324,16 +388,26 @@ def _planar_tube(path_xz: np.ndarray, ra: float, rb: float, n: int = 24) -> trim
     return _solid(*_grid_mesh(rings)[:2])
 
 
-def _cylinder(radius: float, p0: np.ndarray, p1: np.ndarray, sections: int = 32) -> trimesh.Trimesh:
-    """Closed cylinder (geometry only) from point p0 to p1 (metres)."""
-    p0, p1 = np.asarray(p0, float), np.asarray(p1, float)
-    axis = p1 - p0
-    length = float(np.linalg.norm(axis))
-    cyl = trimesh.creation.cylinder(radius=radius, height=length, sections=sections)
-    transform = trimesh.geometry.align_vectors([0.0, 0.0, 1.0], axis / length)
-    transform[:3, 3] = 0.5 * (p0 + p1)
-    cyl.apply_transform(transform)
-    return cyl
+_AXIS_FROM_Z = {   # proper rotations taking +z to the named axis
+    "x": np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]]),
+    "y": np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]]),
+    "z": np.eye(3),
+}
+
+
+def _cylinder(axis: str, centre, length: float, r1: float, r2: float | None = None,
+              n: int = 32) -> trimesh.Trimesh:
+    """Closed (elliptic) cylinder, geometry only, along a coordinate axis through ``centre`` (m).
+
+    r1, r2: semi-axes of the section before rotation (along x and y of a z-cylinder; r2 = r1 when
+    None). Vertices sit half a step off the section's axes, so no vertex line lies in a coordinate
+    plane through the axis (where other parts keep theirs) while the section stays mirror-symmetric.
+    """
+    r2 = r1 if r2 is None else r2
+    profile = np.array([[0.0, -length / 2], [1.0, -length / 2], [1.0, length / 2], [0.0, length / 2]])
+    v, f, _ = _grid_mesh(_revolve_rings(profile, n, phase=0.5))
+    v = (v * [r1, r2, 1.0]) @ _AXIS_FROM_Z[axis].T + np.asarray(centre, float)
+    return _solid(v, f)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -695,8 +769,9 @@ def _build_bucket(rng: np.random.Generator) -> _Shape:
     arc = np.column_stack([bail_r * np.cos(phi), z_lug + bail_r * np.sin(phi)])
     path = np.vstack([[bail_r, z_lug - 0.002], arc, [-bail_r, z_lug - 0.002]])
     bail = _planar_tube(path, wire, wire, 16)
-    lugs = [_cylinder(lug_r, [sx * (r_lug_wall - 0.4 * w), 0, z_lug],
-                      [sx * (bail_r + wire + 0.002), 0, z_lug], 24) for sx in (1.0, -1.0)]
+    x0, x1 = r_lug_wall - 0.4 * w, bail_r + wire + 0.002
+    lugs = [_cylinder("x", [sx * (x0 + x1) / 2, 0.0, z_lug], x1 - x0, lug_r, n=24)
+            for sx in (1.0, -1.0)]
     params = {"radius_top": r_top, "radius_bottom": r_bot, "height": h, "wall": w,
               "rim_bead": bead, "bail_radius": bail_r, "wire_radius": wire, "lug_radius": lug_r,
               "lug_height": z_lug}
@@ -729,7 +804,8 @@ def _build_spray_can(rng: np.random.Generator) -> _Shape:
     body = _boolean_revolve(body_profile, phase=0.5)
     actuator = _boolean_revolve(act_profile, phase=0.0)
     z_noz = z_a1 - 0.004 - r_noz
-    nozzle = _cylinder(r_noz, [0.3 * r_act, 0.0, z_noz], [r_act + 0.0015, 0.0, z_noz], 16)
+    x0, x1 = 0.3 * r_act, r_act + 0.0015
+    nozzle = _cylinder("x", [(x0 + x1) / 2, 0.0, z_noz], x1 - x0, r_noz, n=16)
     params = {"radius": r, "body_height": h_body, "shoulder_height": dome, "dome_depth": d,
               "actuator_radius": r_act, "actuator_height": h_act, "nozzle_radius": r_noz}
     return _Shape(_union([body, actuator, nozzle]), params, False, ())
@@ -771,8 +847,8 @@ def _build_block(rng: np.random.Generator) -> _Shape:
         ext = np.array([nx * pitch, ny * pitch, h])
         body = _solid(*_sweep(_rounded_box_rows(ext[0] / 2, ext[1] / 2, h, rc, bevel))[:2])
         stud_r, stud_h = 0.3 * pitch, 0.18 * pitch
-        studs = [_cylinder(stud_r, [(i - (nx - 1) / 2) * pitch, (j - (ny - 1) / 2) * pitch, h - 0.001],
-                           [(i - (nx - 1) / 2) * pitch, (j - (ny - 1) / 2) * pitch, h + stud_h], 24)
+        studs = [_cylinder("z", [(i - (nx - 1) / 2) * pitch, (j - (ny - 1) / 2) * pitch,
+                                 h + (stud_h - 0.001) / 2], stud_h + 0.001, stud_r, n=24)
                  for i in range(nx) for j in range(ny)]
         mesh = _union([body] + studs)
         discrete = _box_group(ext, flip_z=False)
@@ -869,10 +945,7 @@ def _build_book(rng: np.random.Generator) -> _Shape:
                                           thick - 2 * board + 0.0004])
     pages.apply_translation([(x_spine + hx - over) / 2, 0.0, thick / 2])
     az = thick / 2 + 0.0006
-    spine = trimesh.creation.cylinder(radius=1.0, height=height - 0.001, sections=32)
-    spine.apply_transform(np.diag([spine_depth, az, 1.0, 1.0]))
-    spine.apply_transform(trimesh.transformations.rotation_matrix(-np.pi / 2, [1.0, 0.0, 0.0]))
-    spine.apply_translation([x_spine, 0.0, thick / 2])
+    spine = _cylinder("y", [x_spine, 0.0, thick / 2], height - 0.001, spine_depth, az)
     mesh = _union(covers + [pages, spine])
     params = {"width": width, "height": height, "thickness": thick, "board": board,
               "overhang": over, "spine_depth": spine_depth, "spine_bulge": bulge}

@@ -12,9 +12,25 @@ from datagen.blender import require_bpy
 from datagen.blender.build import build_dome, build_light, build_object, build_platform, reset_scene
 from datagen.blender.physics import SceneFailed, check_containment, simulate
 from datagen.blender.render import add_camera, exr_to_arrays, render_view, setup_cycles
-from datagen.scene_spec import SceneSpec, resolve_camera
+from datagen.scene_spec import SceneSpec, object_motion, resolve_camera
 
 bpy = require_bpy()
+from mathutils import Matrix  # noqa: E402
+
+
+def _moving_object(spec: SceneSpec, kept: list) -> tuple | None:
+    """(built object, settled pose) of the sequence's moving object, when there is one still in the scene."""
+    if spec.sequence is None or spec.sequence.moving_object < 0:
+        return None
+    return next(((b, T) for b, T in kept if b.index == spec.sequence.moving_object), None)
+
+
+def _moved(T_settled: np.ndarray, M: np.ndarray) -> np.ndarray:
+    """Apply a world-frame motion about the object's own centre (rotation about world axes, then lift)."""
+    T = T_settled.copy()
+    T[:3, :3] = M[:3, :3] @ T_settled[:3, :3]
+    T[:3, 3] = T_settled[:3, 3] + M[:3, 3]
+    return T
 
 
 def _asset_files(lib: Library, key: str) -> tuple[Path, Path | None]:
@@ -89,7 +105,15 @@ def run_scene(spec: SceneSpec, lib: Library, work_dir: Path) -> dict[str, Any]:
     setup_cycles(spec.render, width, height)
     views = []
     render_s = 0.0
+    moving = _moving_object(spec, kept)
     for v, cam_spec in enumerate(spec.cameras):
+        object_poses = {}
+        if moving is not None:
+            b, T_settled = moving
+            T_v = _moved(T_settled, object_motion(spec.sequence, v))
+            b.obj.matrix_world = Matrix([list(r) for r in T_v])
+            bpy.context.view_layer.update()
+            object_poses[b.index] = T_v
         K = np.asarray(cam_spec.K, float)
         T_world_cam = resolve_camera(cam_spec, all_positions, kept_mask)
         cam = add_camera(f"camera_{v}", K, cam_spec.width, cam_spec.height, T_world_cam)
@@ -99,7 +123,7 @@ def run_scene(spec: SceneSpec, lib: Library, work_dir: Path) -> dict[str, Any]:
         render_s += time.perf_counter() - tr
         arrays = exr_to_arrays(exr, spec.render.exposure)
         views.append({"view_id": v, "K": K, "T_world_cam": T_world_cam, "width": cam_spec.width,
-                      "height": cam_spec.height, **arrays})
+                      "height": cam_spec.height, "object_poses": object_poses, **arrays})
     timing["render"] = render_s
     timing["render_other"] = time.perf_counter() - t0 - render_s
     objects = [{"index": b.index, "obj_id": b.spec.obj_id, "asset_key": b.spec.asset_key, "scale": b.spec.scale,

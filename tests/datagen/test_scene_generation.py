@@ -218,3 +218,35 @@ def test_tiny_sphere_lands_where_K_projects_it(tmp_path):
         ys, xs = np.nonzero(arrays["index"] == i + 1)
         assert len(xs) > 20
         assert np.hypot(xs.mean() - uv[0], ys.mean() - uv[1]) < 0.25, (i, xs.mean(), ys.mean(), uv)
+
+
+def test_sequence_with_moving_object_has_exact_labels_per_frame(tiny_library, tmp_path):
+    out = tmp_path / "seq"
+    s = generate_dataset(out, 1, assets=tiny_library, preset="fast", split=None, progress=False, workers=1,
+                         overrides=TINY + ["sequence.frames=4", "sequence.moving_object=true"])
+    assert s.done_now == 1
+    views = read_bop_scene(out / "scenes" / "000000")
+    assert len(views) == 4
+    centres = np.array([v["T_world_cam"][:3, 3] for v in views])
+    steps = np.linalg.norm(np.diff(centres, axis=0), axis=1)
+    assert steps.max() < 0.5 and steps.min() > 0  # a smooth path, not jumps
+    spec = json.loads((out / ".work" / "specs" / "000000.json").read_text())
+    mover = spec["sequence"]["moving_object"]
+    res = _results(out, 0)
+    mover_obj = next(o for o in res["objects"] if o["index"] == mover)
+    meshes = _models(out)
+    renderer = MeshRenderer("cpu")
+    m = meshes[mover_obj["obj_id"]]
+    renderer.add_mesh(0, m.vertices, m.faces)
+    heights = []
+    for v in views:
+        ins = [i for i in v["instances"] if i["obj_id"] == mover_obj["obj_id"]]
+        if not ins or ins[0]["visib_fract"] < 0.9:
+            continue
+        T_world_obj = v["T_world_cam"] @ ins[0]["T_cam_obj"]
+        heights.append(T_world_obj[2, 3])
+        mask = renderer.render([0], ins[0]["T_cam_obj"][None], v["K"], v["width"], v["height"],
+                               outputs=("mask",))["mask"][0]
+        assert (mask & ins[0]["mask_visib"]).sum() / (mask | ins[0]["mask_visib"]).sum() >= 0.95
+    if len(heights) >= 2:
+        assert max(heights) - min(heights) > 0.01  # the object really moved between frames
