@@ -41,6 +41,10 @@ from geometry.se3 import (
 )
 
 __all__ = [
+    "DEFAULT_GREY",
+    "OUTPUTS",
+    "MeshRenderer",
+    "crop_window_K",
     "backproject",
     "blender_to_intrinsics",
     "blender_world_to_opencv",
@@ -71,3 +75,15 @@ __all__ = [
     "view_directions",
     "viewpoint_rotations",
 ]
+
+
+_RENDER_NAMES = ("DEFAULT_GREY", "OUTPUTS", "MeshRenderer", "crop_window_K")
+
+
+def __getattr__(name: str):
+    """Renderer names load warp on first use only, so the light helpers import fast."""
+    if name in _RENDER_NAMES:
+        from geometry import render
+
+        return getattr(render, name)
+    raise AttributeError(f"module 'geometry' has no attribute {name!r}")

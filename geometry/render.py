@@ -473,29 +473,22 @@ def crop_window_K(K: ArrayLike, boxes: ArrayLike, out_w: int, out_h: int) -> np.
     Returns:
         (N, 3, 3) float64 ``A @ K``, with output pixel j's centre at ``x0 + (j + 0.5) * (x1 - x0) / out_w``.
     """
+    from geometry.camera import crop_intrinsics
+
     b = np.asarray(boxes, dtype=np.float64)
     if b.ndim == 1:
         b = b[None]
     if b.ndim != 2 or b.shape[1] != 4:
         raise ValueError(f"crop_window_K: boxes must be (N, 4) x0, y0, x1, y1, got shape {b.shape}")
     out_w, out_h = _check_size(out_w, out_h)
-    x0, y0, x1, y1 = b.T
-    if np.any(x1 <= x0) or np.any(y1 <= y0):
+    if np.any(b[:, 2] <= b[:, 0]) or np.any(b[:, 3] <= b[:, 1]):
         raise ValueError("crop_window_K: every box needs x1 > x0 and y1 > y0")
     Ks = np.asarray(K, dtype=np.float64)
     if Ks.shape == (3, 3):
         Ks = np.broadcast_to(Ks, (len(b), 3, 3))
     elif Ks.shape != (len(b), 3, 3):
         raise ValueError(f"crop_window_K: K must be (3, 3) or ({len(b)}, 3, 3), got shape {Ks.shape}")
-    sx = out_w / (x1 - x0)
-    sy = out_h / (y1 - y0)
-    A = np.zeros((len(b), 3, 3))
-    A[:, 0, 0] = sx
-    A[:, 0, 2] = -x0 * sx - 0.5
-    A[:, 1, 1] = sy
-    A[:, 1, 2] = -y0 * sy - 0.5
-    A[:, 2, 2] = 1.0
-    return A @ Ks
+    return crop_intrinsics(Ks, b, (out_w, out_h))
 
 
 # ---------------------------------------------------------------------- validation helpers
