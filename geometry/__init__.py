@@ -16,6 +16,21 @@ from geometry.camera import (
     opencv_to_blender_world,
     project,
 )
+from geometry.metrics import (
+    add,
+    add_recall,
+    adds,
+    auc,
+    bop19_average_recall,
+    bop19_pose_errors,
+    mspd,
+    mssd,
+    rotation_error,
+    rotation_error_deg,
+    symmetry_transforms,
+    translation_error,
+    vsd,
+)
 from geometry.rotations import (
     cluster_rotations,
     farthest_rotation_selection,
@@ -41,6 +56,8 @@ from geometry.se3 import (
 )
 
 __all__ = [
+    "add", "add_recall", "adds", "auc", "bop19_average_recall", "bop19_pose_errors", "mspd", "mssd",
+    "rotation_error", "rotation_error_deg", "symmetry_transforms", "translation_error", "vsd",
     "DEFAULT_GREY",
     "OUTPUTS",
     "MeshRenderer",
