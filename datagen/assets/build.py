@@ -121,6 +121,7 @@ def _export_obj(mesh: trimesh.Trimesh, directory: Path, stem: str) -> tuple[str,
 def process_asset(asset: SourceAsset, lib_root: str, opts: NormaliseOptions, key: str,
                   val_fraction: float, split_seed: int) -> dict[str, Any]:
     """Normalise one asset and write ``assets/KEY/``; returns its library entry. Runs in a worker process."""
+    t0 = time.perf_counter()
     mesh, symmetries = _load_source_mesh(asset)
     raw_center = mesh.bounds.mean(axis=0) if len(mesh.vertices) else np.zeros(3)
     norm = normalise_mesh(mesh, replace(opts, fuse_parts=opts.fuse_parts or asset.fuse_parts))
@@ -151,7 +152,7 @@ def process_asset(asset: SourceAsset, lib_root: str, opts: NormaliseOptions, key
         "n_faces": int(len(norm.visual.faces)), "n_faces_collision": int(len(norm.collision.faces)),
         "split": stable_split(key, val_fraction, split_seed),
         "symmetries": scale_symmetries(symmetries, norm.scale_to_unit, -raw_center),
-        "variant_of": None, "notes": norm.notes,
+        "variant_of": None, "notes": norm.notes, "seconds": round(time.perf_counter() - t0, 2),
     }
 
 

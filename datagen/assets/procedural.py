@@ -414,12 +414,10 @@ def _cylinder(axis: str, centre, length: float, r1: float, r2: float | None = No
 # Symmetry helpers
 # ---------------------------------------------------------------------------------------------
 
-def _rot(axis: str, degrees: float) -> np.ndarray:
-    """3x3 rotation about a coordinate axis, with exact entries at multiples of 90 deg."""
-    c, s = np.rint(np.cos(np.radians(degrees)) * 1e12) / 1e12, np.rint(np.sin(np.radians(degrees)) * 1e12) / 1e12
-    i, j = {"x": (1, 2), "y": (2, 0), "z": (0, 1)}[axis]
-    r = np.eye(3)
-    r[i, i], r[i, j], r[j, i], r[j, j] = c, -s, s, c
+def _half_turn(axis: str) -> np.ndarray:
+    """3x3 rotation by 180 deg about the coordinate axis "x", "y" or "z" (exact entries)."""
+    r = -np.eye(3)
+    r["xyz".index(axis), "xyz".index(axis)] = 1.0
     return r
 
 
@@ -462,7 +460,7 @@ def _symmetry_dict(continuous_z: bool, discrete: tuple[np.ndarray, ...]) -> dict
     return {"symmetries_continuous": cont, "symmetries_discrete": disc}
 
 
-_FLIP_X = (_rot("x", 180.0),)
+_FLIP_X = (_half_turn("x"),)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -470,6 +468,7 @@ _FLIP_X = (_rot("x", 180.0),)
 # ---------------------------------------------------------------------------------------------
 
 def _u(rng: np.random.Generator, lo: float, hi: float) -> float:
+    """One uniform draw in [lo, hi) as a plain float."""
     return float(rng.uniform(lo, hi))
 
 
@@ -775,7 +774,7 @@ def _build_bucket(rng: np.random.Generator) -> _Shape:
     params = {"radius_top": r_top, "radius_bottom": r_bot, "height": h, "wall": w,
               "rim_bead": bead, "bail_radius": bail_r, "wire_radius": wire, "lug_radius": lug_r,
               "lug_height": z_lug}
-    return _Shape(_union([body, bail] + lugs), params, False, (_rot("z", 180.0),))
+    return _Shape(_union([body, bail] + lugs), params, False, (_half_turn("z"),))
 
 
 def _build_spray_can(rng: np.random.Generator) -> _Shape:
@@ -926,7 +925,7 @@ def _build_tube(rng: np.random.Generator) -> _Shape:
     mesh = _textured(*_sweep(rows))
     params = {"radius": r, "length": length, "cap_radius": cap_r, "cap_height": cap_h,
               "seal_length": seal, "dent": dent, "dent_at": dent_at, "flatten_exponent": gamma}
-    return _Shape(mesh, params, False, (_rot("z", 180.0),))
+    return _Shape(mesh, params, False, (_half_turn("z"),))
 
 
 def _build_book(rng: np.random.Generator) -> _Shape:
@@ -967,6 +966,7 @@ assert tuple(_BUILDERS) == CATEGORIES
 # ---------------------------------------------------------------------------------------------
 
 def _json_params(params: dict) -> dict:
+    """Sampled parameters as plain bool / int / float values (JSON-serialisable)."""
     out = {}
     for k, v in params.items():
         if isinstance(v, (bool, np.bool_)):
