@@ -5,9 +5,14 @@ crash must cost one scene only). Scene ``i`` is fully determined by (seed, i) an
 does not depend on scheduling: scenes finish in any order, and shard ``n`` always holds the views of scenes
 ``[n*S, (n+1)*S)`` in order, written as soon as all of them are finished. Re-running into the same ``--out``
 resumes: finished scenes and up-to-date shards are kept, the rest is done.
+
+Two schedulers share this code path (:func:`run_scene_job` per scene, :func:`write_chunk_shard` per shard):
+the local thread pool below, and Ray (``ray="local" | "auto" | ADDRESS``, see :mod:`datagen.distributed`),
+where one task renders the scenes of one shard and writes that shard itself.
 """
 from __future__ import annotations
 
+import functools
 import os
 import platform
 import shutil
@@ -15,13 +20,14 @@ import subprocess
 import sys
 import threading
 import time
+import warnings
 from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
 from datagen.assets.library import Library
@@ -135,6 +141,8 @@ class ModelWriter:
         self.lib = lib
         self.by_id = {e.obj_id: e for e in catalogue}
         self.info = {int(k): v for k, v in read_models_info(self.dir).items()} if (self.dir / "models_info.json").exists() else {}
+        self.usd = usd_available()
+        self._usd_done: set[int] = set()
 
     def ensure(self, obj_ids) -> None:
         import trimesh
@@ -162,9 +170,61 @@ class ModelWriter:
                                                            "source": entry.get("source")})
         if new:
             write_models_info(self.dir, self.info)
+        if self.usd:
+            self._ensure_usd(obj_ids)
+
+    def _ensure_usd(self, obj_ids) -> None:
+        """``obj_XXXXXX.usda`` beside each PLY (the mesh that ``scene.usda`` files reference)."""
+        from datagen.writers.models import model_file_name
+        from datagen.writers.usd import model_usd_name, write_model_usd
+
+        for obj_id in obj_ids:
+            if obj_id in self._usd_done:
+                continue
+            if not (self.dir / model_usd_name(obj_id)).exists():
+                write_model_usd(self.dir / model_file_name(obj_id), self.dir / model_usd_name(obj_id))
+            self._usd_done.add(obj_id)
+
+
+def usd_available() -> bool:
+    """Whether usd-core (``pxr``) imports; without it scenes are written without ``scene.usda`` (with a warning)."""
+    global _USD_WARNED
+    try:
+        import pxr  # noqa: F401
+    except ImportError:
+        if not _USD_WARNED:
+            warnings.warn("usd-core is not installed: scene.usda files are skipped (pip install -e '.[datagen]')",
+                          stacklevel=2)
+            _USD_WARNED = True
+        return False
+    return True
+
+
+_USD_WARNED = False
 
 
 # ---------------------------------------------------------------------------------------------- shards
+def write_chunk_shard(out: Path, split: str, n: int, scenes: list[int]) -> tuple[str, dict]:
+    """Write shard ``n`` of ``out`` from the BOP folders of ``scenes`` (the chunk's finished scenes, ascending).
+
+    Returns (shard file name, index entry). Used by the local scheduler and by Ray chunk tasks alike, so a
+    shard's bytes depend only on its scenes. The entry is also saved to ``.work/shard_index/{name}.json``
+    so that it survives a driver that dies before merging it into ``shards/index.json``.
+    """
+    from datagen.writers.shards import ShardIndex, read_scene_samples, shard_name, write_shard
+
+    name = shard_name(split, n)
+    samples = [smp for s in scenes for smp in read_scene_samples(out / "scenes" / f"{s:06d}", s)]
+    write_shard(out / "shards" / name, samples)
+    entry = ShardIndex().add(name, [smp["__key__"] for smp in samples])
+    entry["scenes"] = list(scenes)
+    write_json(out / ".work" / INDEX_PARTS / f"{name}.json", {"name": name, "entry": entry})
+    return name, entry
+
+
+INDEX_PARTS = "shard_index"
+
+
 class ShardScheduler:
     """Writes shard n (scenes [n*S, (n+1)*S) that succeeded, in order) once every scene in it is finished."""
 
@@ -179,24 +239,51 @@ class ShardScheduler:
         for sid in wanted:
             self.members.setdefault(sid // self.S, []).append(sid)
         self.written = 0
+        if self._merge_parts():
+            self.save()
+
+    def _parts(self) -> list[tuple[Path, dict]]:
+        return [(p, read_json(p, "shard index part")) for p in sorted((self.out / ".work" / INDEX_PARTS).glob("*.json"))]
+
+    def _merge_parts(self) -> int:
+        """Take index entries that chunk writers saved but no driver merged (their shard file must exist)."""
+        merged = 0
+        for _, part in self._parts():
+            if (self.dir / part["name"]).exists():
+                self.index.shards[part["name"]] = part["entry"]
+                merged += 1
+        return merged
+
+    def record(self, name: str, entry: dict) -> None:
+        """Take the index entry of a shard written elsewhere (a Ray task); saved by :meth:`save`."""
+        self.index.shards[name] = entry
+        self.written += 1
+
+    def save(self) -> None:
+        """Write ``shards/index.json`` and drop the per-shard parts it now holds."""
+        self.index.save(self.dir)
+        for p, part in self._parts():
+            if self.index.shards.get(part["name"]) == part["entry"]:
+                p.unlink(missing_ok=True)
+
+    def up_to_date(self, n: int, scenes: list[int]) -> bool:
+        from datagen.writers.shards import shard_name
+
+        name = shard_name(self.split, n)
+        have = self.index.shards.get(name)
+        return have is not None and have.get("scenes") == scenes and (self.dir / name).exists()
 
     def flush(self, ok: set[int], finished: set[int]) -> None:
-        from datagen.writers.shards import read_scene_samples, shard_name, write_shard
-
         for n, sids in sorted(self.members.items()):
             if not all(s in finished for s in sids):
                 continue
             scenes = [s for s in sids if s in ok]
-            name = shard_name(self.split, n)
-            have = self.index.shards.get(name)
-            if have is not None and have.get("scenes") == scenes and (self.dir / name).exists():
+            if self.up_to_date(n, scenes):
                 continue
-            samples = [smp for s in scenes for smp in read_scene_samples(self.out / "scenes" / f"{s:06d}", s)]
-            write_shard(self.dir / name, samples)
-            self.index.add(name, [smp["__key__"] for smp in samples])
-            self.index.shards[name]["scenes"] = scenes
-            self.index.save(self.dir)
+            name, entry = write_chunk_shard(self.out, self.split, n, scenes)
+            self.index.shards[name] = entry
             self.written += 1
+            self.save()
 
 
 # ------------------------------------------------------------------------------------------- scheduling
@@ -210,8 +297,29 @@ def _scene_done(out: Path, sid: int) -> bool:
         return False
 
 
+def run_scene_job(out: Path, lib_root: Path, spec_json: str, sid: int, timeout: float, threads: int,
+                  procs: dict[int, subprocess.Popen], lock: threading.Lock,
+                  fpsynth_env: dict[str, str] | None = None) -> dict[str, Any]:
+    """One scene, wherever it runs: the worker process, then ``scene.usda`` if it succeeded. Returns the result.
+
+    ``fpsynth_env`` (a Ray task passes the driver's ``FPSYNTH_*`` variables) replaces this process's
+    ``FPSYNTH_*`` variables in the worker's environment, so fault injection and settings follow the driver.
+    """
+    result = _run_worker(out, lib_root, spec_json, sid, timeout, threads, procs, lock, fpsynth_env)
+    if result.get("status") == "ok" and usd_available():
+        from datagen.writers.usd import write_scene_usd_from_run
+
+        try:
+            write_scene_usd_from_run(out, sid)
+        except Exception as exc:  # a bad USD file must cost this scene only
+            result = {"scene_id": sid, "status": "failed", "reason": f"USD writer: {type(exc).__name__}: {exc}"}
+            write_json(out / ".work" / "results" / f"{sid:06d}.json", result)
+    return result
+
+
 def _run_worker(out: Path, lib_root: Path, spec_json: str, sid: int, timeout: float, threads: int,
-                procs: dict[int, subprocess.Popen], lock: threading.Lock) -> dict[str, Any]:
+                procs: dict[int, subprocess.Popen], lock: threading.Lock,
+                fpsynth_env: dict[str, str] | None = None) -> dict[str, Any]:
     work = out / ".work"
     spec_path = work / "specs" / f"{sid:06d}.json"
     result_path = work / "results" / f"{sid:06d}.json"
@@ -219,8 +327,10 @@ def _run_worker(out: Path, lib_root: Path, spec_json: str, sid: int, timeout: fl
     write_bytes(spec_path, spec_json.encode())
     if result_path.exists():
         result_path.unlink()
-    env = dict(os.environ, FPSYNTH_RENDER_THREADS=str(threads), PYTHONPATH=str(ROOT) + os.pathsep
-               + os.environ.get("PYTHONPATH", ""))
+    env = dict(os.environ)
+    if fpsynth_env is not None:
+        env = {k: v for k, v in env.items() if not k.startswith("FPSYNTH_")} | dict(fpsynth_env)
+    env.update(FPSYNTH_RENDER_THREADS=str(threads), PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     cmd = [sys.executable, "-m", "datagen.worker", "--spec", str(spec_path), "--library", str(lib_root),
            "--out", str(out / "scenes" / f"{sid:06d}"), "--result", str(result_path)]
     t_start = time.perf_counter()
@@ -265,21 +375,82 @@ def _kill(proc: subprocess.Popen) -> None:
     proc.wait()
 
 
+@dataclass(frozen=True)
+class SceneJobs:
+    """What every scene job of a run needs; plain and picklable, so it travels to Ray tasks as it is.
+
+    A scene's spec is drawn here, by :meth:`spec_json`, from (seed, scene id, config, catalogue): the same
+    bytes wherever the job runs.
+    """
+
+    out: Path
+    lib_root: Path
+    config: dict[str, Any]          # the resolved generate config
+    seed: int
+    catalogue: tuple[CatalogueEntry, ...]
+    variants: dict[str, list[str]]
+    hdr_files: tuple[str, ...]
+    timeout: float                  # seconds per scene
+    threads: int                    # render threads per scene
+    split: str                      # shard name prefix
+    scenes_per_shard: int
+
+    @functools.cached_property
+    def _cfg(self) -> DictConfig:
+        return OmegaConf.create(self.config)
+
+    def spec_json(self, sid: int) -> str:
+        return sample_scene(self._cfg, self.seed, sid, list(self.catalogue), self.variants,
+                            list(self.hdr_files)).to_json()
+
+
+class RunState:
+    """The driver's view of a run: which scenes finished and succeeded, counts, models, progress."""
+
+    def __init__(self, summary: GenerateSummary, models: ModelWriter, wanted: list[int], done: set[int],
+                 progress: bool, t0: float):
+        self.summary, self.models, self.t0 = summary, models, t0
+        self.ok, self.finished = set(done), set(done)
+        self.images = 0
+        self.bar = tqdm(total=len(wanted), initial=len(done), desc="scenes", unit="scene", disable=not progress,
+                        dynamic_ncols=True)
+
+    def add(self, sid: int, result: dict[str, Any]) -> None:
+        """Record a finished scene (ok or failed) and write the models it uses."""
+        self.finished.add(sid)
+        if result.get("status") == "ok":
+            self.ok.add(sid)
+            self.summary.done_now += 1
+            self.images += len(result.get("instances_per_view", []))
+            self.models.ensure(result.get("obj_ids", []))
+        else:
+            self.summary.failed[sid] = result.get("reason", "unknown")
+        self.bar.update(1)
+        elapsed = max(time.time() - self.t0, 1e-6)
+        self.bar.set_postfix(failed=len(self.summary.failed), img_per_min=f"{self.images / elapsed * 60:.1f}")
+
+
 def generate_dataset(out: str | Path, n_scenes: int, assets: str | Path | None = None, preset: str = "paper",
                      overrides: list[str] | None = None, workers: int | None = None, seed: int = 0,
-                     split: str | None = "train", start: int = 0, progress: bool = True) -> GenerateSummary:
-    """Generate scenes ``start .. start+n_scenes-1`` into ``out`` (resuming whatever is already there)."""
+                     split: str | None = "train", start: int = 0, progress: bool = True,
+                     ray: str | None = None) -> GenerateSummary:
+    """Generate scenes ``start .. start+n_scenes-1`` into ``out`` (resuming whatever is already there).
+
+    ``ray``: None runs scenes in a local pool of ``workers`` processes; ``"local"`` starts Ray on this machine
+    (or uses the Ray instance this process already started), ``"auto"`` joins the running cluster, any other
+    string is a cluster address (``ray://host:10001`` or ``host:6379``). With Ray, ``out`` must be a path
+    every node sees (a shared filesystem); ``workers`` is unused (the cluster's CPUs decide) and each scene
+    renders with ``render.threads`` threads (1 when 0) on as many CPUs. The dataset is the same either way.
+    """
     t0 = time.time()
-    out = Path(out)
+    out = Path(out).resolve()
     cfg = load_generate_config(preset, overrides)
-    lib_root = Path(assets) if assets else ensure_builtin_library(progress=progress)
+    lib_root = (Path(assets) if assets else ensure_builtin_library(progress=progress)).resolve()
     lib = Library.open(lib_root)
     out.mkdir(parents=True, exist_ok=True)
-    for sub in ("specs", "results", "logs"):
+    for sub in ("specs", "results", "logs", INDEX_PARTS):
         (out / ".work" / sub).mkdir(parents=True, exist_ok=True)
     manifest, catalogue = _open_or_create(out, cfg, lib, seed, split, preset)
-    variants = variants_map(catalogue)
-    hdr_files = _hdr_files(cfg)
     wanted = list(range(start, start + n_scenes))
     summary = GenerateSummary(requested=n_scenes)
     done = {s for s in wanted if _scene_done(out, s)}
@@ -287,44 +458,65 @@ def generate_dataset(out: str | Path, n_scenes: int, assets: str | Path | None =
     todo = [s for s in wanted if s not in done]
     models = ModelWriter(out, lib, catalogue)
     shards = ShardScheduler(out, split or "all", int(cfg.writer.scenes_per_shard), wanted)
-    ok, finished = set(done), set(done)
     for s in done:
         models.ensure(read_json(out / ".work" / "results" / f"{s:06d}.json").get("obj_ids", []))
-    shards.flush(ok, finished)
+        if models.usd and not (out / "scenes" / f"{s:06d}" / "scene.usda").exists():
+            _backfill_usd(out, s)
+    shards.flush(set(done), set(done))
 
     cores = os.cpu_count() or 1
     workers = max(1, min(workers or cores, len(todo) or 1))
-    threads = max(1, cores // workers) if int(cfg.render.threads) == 0 else int(cfg.render.threads)
+    if ray is None:
+        threads = max(1, cores // workers) if int(cfg.render.threads) == 0 else int(cfg.render.threads)
+    else:
+        threads = int(cfg.render.threads) or 1
+    jobs = SceneJobs(out=out, lib_root=lib_root, config=config_to_dict(cfg), seed=seed, catalogue=tuple(catalogue),
+                     variants=variants_map(catalogue), hdr_files=tuple(_hdr_files(cfg)),
+                     timeout=float(cfg.writer.scene_timeout_s), threads=threads, split=split or "all",
+                     scenes_per_shard=int(cfg.writer.scenes_per_shard))
+    state = RunState(summary, models, wanted, done, progress, t0)
+    try:
+        if ray is None:
+            _run_local(jobs, todo, workers, state, shards)
+        else:
+            from datagen.distributed import run_on_ray
+
+            run_on_ray(ray, jobs, todo, state, shards)
+    finally:
+        state.bar.close()
+    summary.images = state.images
+    summary.shards_written = shards.written
+    summary.seconds = time.time() - t0
+    _finish_manifest(out, manifest, wanted, state.ok, summary)
+    return summary
+
+
+def _backfill_usd(out: Path, sid: int) -> None:
+    """``scene.usda`` of a scene finished by a version that did not write one (a warning if that fails)."""
+    from datagen.writers.usd import write_scene_usd_from_run
+
+    try:
+        write_scene_usd_from_run(out, sid)
+    except Exception as exc:
+        warnings.warn(f"scene {sid:06d}: cannot write scene.usda ({type(exc).__name__}: {exc})", stacklevel=2)
+
+
+def _run_local(jobs: SceneJobs, todo: list[int], workers: int, state: RunState, shards: ShardScheduler) -> None:
+    """Scenes in a pool of ``workers`` threads, each waiting on its scene's worker process."""
     procs: dict[int, subprocess.Popen] = {}
     lock = threading.Lock()
-    bar = tqdm(total=len(wanted), initial=len(done), desc="scenes", unit="scene", disable=not progress,
-               dynamic_ncols=True)
-    images_this_run = 0
     pool = ThreadPoolExecutor(max_workers=workers)
+    futures = {}
     try:
-        futures = {}
         for sid in todo:
-            spec = sample_scene(cfg, seed, sid, catalogue, variants, hdr_files)
-            futures[pool.submit(_run_worker, out, lib_root, spec.to_json(), sid,
-                                float(cfg.writer.scene_timeout_s), threads, procs, lock)] = sid
+            futures[pool.submit(run_scene_job, jobs.out, jobs.lib_root, jobs.spec_json(sid), sid, jobs.timeout,
+                                jobs.threads, procs, lock)] = sid
         pending = set(futures)
         while pending:
             finished_now, pending = wait(pending, return_when=FIRST_COMPLETED)
             for fut in finished_now:
-                sid = futures[fut]
-                result = fut.result()
-                finished.add(sid)
-                if result.get("status") == "ok":
-                    ok.add(sid)
-                    summary.done_now += 1
-                    images_this_run += len(result.get("instances_per_view", []))
-                    models.ensure(result.get("obj_ids", []))
-                else:
-                    summary.failed[sid] = result.get("reason", "unknown")
-                bar.update(1)
-                elapsed = max(time.time() - t0, 1e-6)
-                bar.set_postfix(failed=len(summary.failed), img_per_min=f"{images_this_run / elapsed * 60:.1f}")
-            shards.flush(ok, finished)
+                state.add(futures[fut], fut.result())
+            shards.flush(state.ok, state.finished)
     except KeyboardInterrupt:
         for fut in futures:
             fut.cancel()
@@ -334,12 +526,6 @@ def generate_dataset(out: str | Path, n_scenes: int, assets: str | Path | None =
         raise
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
-        bar.close()
-    summary.images = images_this_run
-    summary.shards_written = shards.written
-    summary.seconds = time.time() - t0
-    _finish_manifest(out, manifest, wanted, ok, summary)
-    return summary
 
 
 def _hdr_files(cfg: DictConfig) -> list[str]:

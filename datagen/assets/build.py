@@ -21,7 +21,8 @@ import trimesh
 from tqdm import tqdm
 
 from datagen.assets.library import Library, stable_split
-from datagen.assets.normalize import MeshRejected, NormaliseOptions, convex_decomposition, load_mesh, normalise_mesh
+from datagen.assets.normalize import (MeshRejected, NormaliseOptions, convex_decomposition, decimate, load_mesh,
+                                      normalise_mesh)
 from datagen.assets.sources import SourceAsset, list_source
 
 NO_SYMMETRIES = {"symmetries_continuous": [], "symmetries_discrete": []}
@@ -133,7 +134,11 @@ def process_asset(asset: SourceAsset, lib_root: str, opts: NormaliseOptions, key
         convex_parts = None
         n_hulls = 1
         if not norm.convex:
-            n_hulls = convex_decomposition(tmp / collision, tmp / "convex_parts.obj")
+            # V-HACD's time grows with the input; a coarse copy is plenty for hulls
+            coarse = decimate(norm.collision, opts.decomposition_faces, keep_uv=False)
+            coarse.export(tmp / "coarse_for_hulls.obj")
+            n_hulls = convex_decomposition(tmp / "coarse_for_hulls.obj", tmp / "convex_parts.obj")
+            (tmp / "coarse_for_hulls.obj").unlink()
             convex_parts = "convex_parts.obj"
         if final.exists():
             shutil.rmtree(final)

@@ -26,11 +26,12 @@ class NormaliseOptions:
     """Knobs of :func:`normalise_mesh`. ``face_budget`` bounds the decimated (collision/training) copy."""
 
     face_budget: int = 20_000
+    decomposition_faces: int = 3_000     # faces of the coarse copy that convex decomposition works on
     max_faces: int = 2_000_000          # larger inputs are rejected as absurd
     max_abs_coordinate: float = 1e6     # in source units
     merge_overlapping_parts: bool = True  # union watertight parts that overlap (e.g. hull-built models) first
     fuse_parts: bool = False            # alpha-wrap fragmented meshes into one solid (loses UVs) instead of dropping parts
-    fuse_min_area_fraction: float = 0.9  # fuse only when the largest part has less than this share of the area
+    fuse_min_area_fraction: float = 0.97  # fuse only when the largest part has less than this share of the area
     fuse_alpha: float = 0.015           # alpha-wrap ball size, as a fraction of the diameter
     convex_threshold: float = 0.95      # volume / hull volume above which the hull is a faithful collider
 
@@ -164,20 +165,23 @@ def mesh_diameter(vertices: np.ndarray) -> float:
     return float(pdist(v).max()) if len(v) > 1 else 0.0
 
 
-def decimate(mesh: trimesh.Trimesh, face_budget: int) -> trimesh.Trimesh:
-    """Quadric edge-collapse to at most ``face_budget`` faces with pymeshlab (UVs kept when present)."""
+def decimate(mesh: trimesh.Trimesh, face_budget: int, keep_uv: bool = True) -> trimesh.Trimesh:
+    """Quadric edge-collapse to at most ``face_budget`` faces with pymeshlab (UVs kept when present and asked)."""
     if len(mesh.faces) <= face_budget:
         return mesh.copy()
     import pymeshlab
 
-    uv = getattr(mesh.visual, "uv", None)
+    uv = getattr(mesh.visual, "uv", None) if keep_uv else None
     ms = pymeshlab.MeshSet()
     if uv is not None:
         wedge = np.asarray(uv, dtype=np.float64)[mesh.faces].reshape(-1, 2)
         ms.add_mesh(pymeshlab.Mesh(vertex_matrix=np.asarray(mesh.vertices, dtype=np.float64),
                                    face_matrix=np.asarray(mesh.faces, dtype=np.int32),
                                    w_tex_coords_matrix=wedge))
-        ms.meshing_decimation_quadric_edge_collapse_with_texture(targetfacenum=face_budget, preserveboundary=True)
+        try:
+            ms.meshing_decimation_quadric_edge_collapse_with_texture(targetfacenum=face_budget, preserveboundary=True)
+        except pymeshlab.PyMeshLabException:  # inconsistent UVs: decimate the geometry alone
+            return decimate(mesh, face_budget, keep_uv=False)
     else:
         g = geometry_only(mesh)
         ms.add_mesh(pymeshlab.Mesh(vertex_matrix=g.vertices, face_matrix=np.asarray(g.faces, dtype=np.int32)))

@@ -1,0 +1,194 @@
+"""Scene generation on Ray: one task per shard chunk, running the same scene jobs as the local pool.
+
+    generate_dataset(out, n, ..., ray="local")      # Ray on this machine (tests, benchmarks)
+    generate_dataset(out, n, ..., ray="auto")       # the running cluster (``ray start`` on every node)
+    generate_dataset(out, n, ..., ray="ray://head:10001")
+
+How a run is split: shard ``n`` holds scenes ``[n*S, (n+1)*S)`` (``writer.scenes_per_shard``); one Ray task
+renders the unfinished scenes of one shard, one after another, each in a fresh ``python -m datagen.worker``
+process (:func:`datagen.generate.run_scene_job`, the local pool's code path), then writes that shard itself
+from the scene folders (:func:`datagen.generate.write_chunk_shard`) and returns the scenes' results and the
+shard's index entry. The driver only writes models (once per obj_id), merges index entries into
+``shards/index.json`` at the end and keeps the manifest, so no single process handles every image.
+
+What does not depend on where a scene ran: its spec is sampled inside the task from (seed, scene id, config,
+catalogue) (:class:`datagen.generate.SceneJobs`), and a shard's bytes depend only on its scenes.
+
+Failures: a scene whose worker dies or fails is reported as failed exactly as locally (its chunk goes on and
+its shard holds the other scenes); re-running the same command resumes. A task whose Ray worker itself dies
+(node lost, out of memory) is retried up to ``MAX_RETRIES`` times and keeps the scenes its earlier attempt
+finished; if it still fails, its unfinished scenes are reported failed and the driver writes the shard.
+
+Requirements: ``out`` and the asset library on a filesystem every node sees (tasks read and write there
+only: no node needs another node's temporary files), and this package installed on every node. The
+driver's ``FPSYNTH_*`` environment variables are passed to the scene workers.
+"""
+from __future__ import annotations
+
+import os
+import signal
+import sys
+import threading
+import warnings
+from pathlib import Path
+from typing import Any
+
+from datagen.io_utils import read_json, write_json
+
+RAY_EXTRA = "pip install -e '.[distributed]'"
+MAX_RETRIES = 3
+_KILL_CHUNK_ONCE = "FPSYNTH_KILL_CHUNK_ONCE"  # tests: DIR; the task of each chunk dies once (marker in DIR)
+
+
+def guard_broken_pyarrow() -> None:
+    """Hide a pyarrow that cannot be imported (e.g. built for NumPy 2 beside NumPy 1).
+
+    Ray imports pyarrow whenever it is installed and only tolerates its absence, so a broken pyarrow breaks
+    every task. Runs in the driver and, as Ray's ``worker_process_setup_hook``, in every Ray worker.
+    """
+    if "pyarrow" in sys.modules:
+        return
+    try:
+        import pyarrow  # noqa: F401
+    except ModuleNotFoundError:
+        pass
+    except ImportError:
+        for name in [m for m in sys.modules if m == "pyarrow" or m.startswith("pyarrow.")]:
+            del sys.modules[name]
+        sys.modules["pyarrow"] = None  # `import pyarrow` now raises ModuleNotFoundError, which Ray handles
+
+
+def import_ray():
+    """The ``ray`` module, or an ImportError that names the extra to install."""
+    guard_broken_pyarrow()
+    try:
+        import ray
+    except ImportError as exc:
+        raise ImportError(f"distributed generation needs Ray: {RAY_EXTRA}") from exc
+    return ray
+
+
+def init_ray(address: str = "local", num_cpus: int | None = None) -> bool:
+    """Start or join Ray unless this process already did; True when this call did (the caller shuts it down).
+
+    ``address``: ``"local"`` starts a Ray instance on this machine with ``num_cpus`` CPUs (default: all) and
+    no dashboard; ``"auto"`` or an address joins a cluster (``num_cpus`` is ignored).
+    """
+    ray = import_ray()
+    if ray.is_initialized():
+        return False
+    runtime_env = {"worker_process_setup_hook": "datagen.distributed.guard_broken_pyarrow"}
+    if address == "local":
+        ray.init(num_cpus=num_cpus or os.cpu_count() or 1, include_dashboard=False, runtime_env=runtime_env,
+                 logging_level="warning")
+    else:
+        ray.init(address=address, runtime_env=runtime_env, logging_level="warning")
+    return True
+
+
+# ------------------------------------------------------------------------------------------- the task
+def render_chunk(jobs, n: int, todo: list[int], done: list[int], fpsynth_env: dict[str, str]) -> dict[str, Any]:
+    """Body of one Ray task: render the ``todo`` scenes of shard ``n``, then write the shard.
+
+    ``done``: the shard's scenes that had succeeded before (they are not rendered again). Returns
+    ``{"n": n, "results": {scene_id: result}, "shard": (name, index entry)}``.
+    """
+    from datagen.generate import _kill, _scene_done, run_scene_job, write_chunk_shard
+
+    _maybe_die_once(n, fpsynth_env)
+    procs: dict = {}
+    lock = threading.Lock()
+    results: dict[int, dict] = {}
+    try:
+        for sid in todo:
+            if _scene_done(jobs.out, sid):  # finished by an earlier attempt of this task
+                results[sid] = read_json(jobs.out / ".work" / "results" / f"{sid:06d}.json")
+                continue
+            results[sid] = run_scene_job(jobs.out, jobs.lib_root, jobs.spec_json(sid), sid, jobs.timeout,
+                                         jobs.threads, procs, lock, fpsynth_env)
+    except BaseException:  # cancelled (KeyboardInterrupt) or crashed: leave no Blender behind
+        with lock:
+            for proc in list(procs.values()):
+                _kill(proc)
+        raise
+    ok = set(done) | {s for s, r in results.items() if r.get("status") == "ok"}
+    scenes = sorted(ok)
+    return {"n": n, "results": results, "shard": write_chunk_shard(jobs.out, jobs.split, n, scenes)}
+
+
+def _maybe_die_once(n: int, env: dict[str, str]) -> None:
+    """Fault injection for tests: with FPSYNTH_KILL_CHUNK_ONCE=DIR the task of each chunk kills its own Ray
+    worker process the first time it runs (so Ray retries it)."""
+    marker_dir = env.get(_KILL_CHUNK_ONCE)
+    if not marker_dir:
+        return
+    marker = Path(marker_dir) / f"chunk_{n:06d}"
+    if not marker.exists():
+        marker.parent.mkdir(parents=True, exist_ok=True)
+        marker.write_text("killed once\n")
+        os.kill(os.getpid(), signal.SIGKILL)
+
+
+# ------------------------------------------------------------------------------------------- the driver
+def run_on_ray(address: str, jobs, todo: list[int], state, shards) -> None:
+    """Run the ``todo`` scenes as chunk tasks on Ray, recording results in ``state`` (``RunState``) and index
+    entries in ``shards`` (``ShardScheduler``), which is saved at the end."""
+    ray = import_ray()
+    started = init_ray(address)
+    try:
+        task = ray.remote(num_cpus=jobs.threads, max_retries=MAX_RETRIES, retry_exceptions=False)(render_chunk)
+        chunks: dict[int, list[int]] = {}
+        for sid in todo:
+            chunks.setdefault(sid // jobs.scenes_per_shard, []).append(sid)
+        _warn_if_few_chunks(len(chunks), len(todo), ray.cluster_resources().get("CPU", 0), jobs.threads)
+        env = {k: v for k, v in os.environ.items() if k.startswith("FPSYNTH_")}
+        jobs_ref = ray.put(jobs)
+        refs = {task.remote(jobs_ref, n, sids, sorted(set(shards.members[n]) & state.ok), env): n
+                for n, sids in sorted(chunks.items())}
+        pending = list(refs)
+        try:
+            while pending:
+                ready, pending = ray.wait(pending, num_returns=1)
+                for ref in ready:
+                    n = refs[ref]
+                    try:
+                        out = ray.get(ref)
+                    except ray.exceptions.RayError as exc:
+                        _chunk_failed(jobs, n, chunks[n], exc, state)
+                        continue
+                    for sid in sorted(out["results"]):
+                        state.add(sid, out["results"][sid])
+                    shards.record(*out["shard"])
+                shards.flush(state.ok, state.finished)  # only writes shards whose task failed
+        except KeyboardInterrupt:
+            for ref in pending:
+                ray.cancel(ref)
+            raise
+        finally:
+            shards.save()
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def _chunk_failed(jobs, n: int, sids: list[int], exc: Exception, state) -> None:
+    """A chunk task failed for good: keep the scenes it finished, report the others failed."""
+    from datagen.generate import _scene_done
+
+    first_line = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+    for sid in sids:
+        path = jobs.out / ".work" / "results" / f"{sid:06d}.json"
+        if _scene_done(jobs.out, sid):
+            state.add(sid, read_json(path))
+            continue
+        result = {"scene_id": sid, "status": "failed",
+                  "reason": f"Ray task of shard {n} failed ({MAX_RETRIES} retries): {type(exc).__name__}: {first_line}"}
+        write_json(path, result)
+        state.add(sid, result)
+
+
+def _warn_if_few_chunks(n_chunks: int, n_scenes: int, cpus: float, threads: int) -> None:
+    slots = int(cpus // max(threads, 1))
+    if 0 < n_chunks < min(slots, n_scenes):
+        warnings.warn(f"only {n_chunks} shard chunk(s) for {slots} Ray task slots: one task renders one shard's "
+                      f"scenes in turn, so lower writer.scenes_per_shard to use the whole cluster", stacklevel=3)
