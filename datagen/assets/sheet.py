@@ -42,7 +42,7 @@ def asset_sheet(lib: Library | str | Path, out: str | Path, keys: list[str] | No
     import matplotlib.pyplot as plt
 
     lib = lib if isinstance(lib, Library) else Library.open(lib)
-    keys = keys or sorted(lib.keys(), key=lambda k: (lib.assets[k]["category"], k))
+    keys = sorted(keys or lib.keys(), key=lambda k: (lib.assets[k]["category"], k))
     keys = keys[:max_assets] if max_assets else keys
     if not keys:
         raise ValueError(f"library {lib.root} is empty")

@@ -268,5 +268,5 @@ def build_dome(spec: DomeSpec) -> None:
         tex.air_density = spec.air_density
         tex.aerosol_density = spec.dust_density
         # the physical sky is very bright: scale it to a range comparable with the lights
-        bg.inputs["Strength"].default_value = spec.strength * 0.05
+        bg.inputs["Strength"].default_value = spec.strength * 0.15
     links.new(tex.outputs["Color"], bg.inputs["Color"])
