@@ -19,8 +19,9 @@ its shard holds the other scenes); re-running the same command resumes. A task w
 (node lost, out of memory) is retried up to ``MAX_RETRIES`` times and keeps the scenes its earlier attempt
 finished; if it still fails, its unfinished scenes are reported failed and the driver writes the shard.
 
-Requirements: ``out`` and the asset library on a filesystem every node sees (tasks read and write there
-only: no node needs another node's temporary files), and this package installed on every node. The
+Requirements: ``out`` and the asset library on a filesystem every node sees at the same path (tasks read
+and write there only: no node needs another node's temporary files), and this package installed on every
+node. Progress is reported per finished chunk. The
 driver's ``FPSYNTH_*`` environment variables are passed to the scene workers.
 """
 from __future__ import annotations
@@ -40,27 +41,8 @@ MAX_RETRIES = 3
 _KILL_CHUNK_ONCE = "FPSYNTH_KILL_CHUNK_ONCE"  # tests: DIR; the task of each chunk dies once (marker in DIR)
 
 
-def guard_broken_pyarrow() -> None:
-    """Hide a pyarrow that cannot be imported (e.g. built for NumPy 2 beside NumPy 1).
-
-    Ray imports pyarrow whenever it is installed and only tolerates its absence, so a broken pyarrow breaks
-    every task. Runs in the driver and, as Ray's ``worker_process_setup_hook``, in every Ray worker.
-    """
-    if "pyarrow" in sys.modules:
-        return
-    try:
-        import pyarrow  # noqa: F401
-    except ModuleNotFoundError:
-        pass
-    except ImportError:
-        for name in [m for m in sys.modules if m == "pyarrow" or m.startswith("pyarrow.")]:
-            del sys.modules[name]
-        sys.modules["pyarrow"] = None  # `import pyarrow` now raises ModuleNotFoundError, which Ray handles
-
-
 def import_ray():
     """The ``ray`` module, or an ImportError that names the extra to install."""
-    guard_broken_pyarrow()
     try:
         import ray
     except ImportError as exc:
@@ -77,12 +59,10 @@ def init_ray(address: str = "local", num_cpus: int | None = None) -> bool:
     ray = import_ray()
     if ray.is_initialized():
         return False
-    runtime_env = {"worker_process_setup_hook": "datagen.distributed.guard_broken_pyarrow"}
     if address == "local":
-        ray.init(num_cpus=num_cpus or os.cpu_count() or 1, include_dashboard=False, runtime_env=runtime_env,
-                 logging_level="warning")
+        ray.init(num_cpus=num_cpus or os.cpu_count() or 1, include_dashboard=False, logging_level="warning")
     else:
-        ray.init(address=address, runtime_env=runtime_env, logging_level="warning")
+        ray.init(address=address, logging_level="warning")
     return True
 
 
@@ -93,7 +73,7 @@ def render_chunk(jobs, n: int, todo: list[int], done: list[int], fpsynth_env: di
     ``done``: the shard's scenes that had succeeded before (they are not rendered again). Returns
     ``{"n": n, "results": {scene_id: result}, "shard": (name, index entry)}``.
     """
-    from datagen.generate import _kill, _scene_done, run_scene_job, write_chunk_shard
+    from datagen.generate import kill_worker, scene_done, run_scene_job, write_chunk_shard
 
     _maybe_die_once(n, fpsynth_env)
     procs: dict = {}
@@ -101,7 +81,7 @@ def render_chunk(jobs, n: int, todo: list[int], done: list[int], fpsynth_env: di
     results: dict[int, dict] = {}
     try:
         for sid in todo:
-            if _scene_done(jobs.out, sid):  # finished by an earlier attempt of this task
+            if scene_done(jobs.out, sid):  # finished by an earlier attempt of this task
                 results[sid] = read_json(jobs.out / ".work" / "results" / f"{sid:06d}.json")
                 continue
             results[sid] = run_scene_job(jobs.out, jobs.lib_root, jobs.spec_json(sid), sid, jobs.timeout,
@@ -109,7 +89,7 @@ def render_chunk(jobs, n: int, todo: list[int], done: list[int], fpsynth_env: di
     except BaseException:  # cancelled (KeyboardInterrupt) or crashed: leave no Blender behind
         with lock:
             for proc in list(procs.values()):
-                _kill(proc)
+                kill_worker(proc)
         raise
     ok = set(done) | {s for s, r in results.items() if r.get("status") == "ok"}
     scenes = sorted(ok)
@@ -173,12 +153,12 @@ def run_on_ray(address: str, jobs, todo: list[int], state, shards) -> None:
 
 def _chunk_failed(jobs, n: int, sids: list[int], exc: Exception, state) -> None:
     """A chunk task failed for good: keep the scenes it finished, report the others failed."""
-    from datagen.generate import _scene_done
+    from datagen.generate import scene_done
 
     first_line = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
     for sid in sids:
         path = jobs.out / ".work" / "results" / f"{sid:06d}.json"
-        if _scene_done(jobs.out, sid):
+        if scene_done(jobs.out, sid):
             state.add(sid, read_json(path))
             continue
         result = {"scene_id": sid, "status": "failed",

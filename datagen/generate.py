@@ -243,7 +243,8 @@ class ShardScheduler:
             self.save()
 
     def _parts(self) -> list[tuple[Path, dict]]:
-        return [(p, read_json(p, "shard index part")) for p in sorted((self.out / ".work" / INDEX_PARTS).glob("*.json"))]
+        paths = sorted((self.out / ".work" / INDEX_PARTS).glob("*.json"))
+        return [(p, read_json(p, "shard index part")) for p in paths]
 
     def _merge_parts(self) -> int:
         """Take index entries that chunk writers saved but no driver merged (their shard file must exist)."""
@@ -287,7 +288,8 @@ class ShardScheduler:
 
 
 # ------------------------------------------------------------------------------------------- scheduling
-def _scene_done(out: Path, sid: int) -> bool:
+def scene_done(out: Path, sid: int) -> bool:
+    """Whether scene ``sid`` of ``out`` finished: an ok result and its BOP folder's last file."""
     res = out / ".work" / "results" / f"{sid:06d}.json"
     if not res.exists() or not (out / "scenes" / f"{sid:06d}" / "scene_gt_info.json").exists():
         return False
@@ -330,7 +332,8 @@ def _run_worker(out: Path, lib_root: Path, spec_json: str, sid: int, timeout: fl
     env = dict(os.environ)
     if fpsynth_env is not None:
         env = {k: v for k, v in env.items() if not k.startswith("FPSYNTH_")} | dict(fpsynth_env)
-    env.update(FPSYNTH_RENDER_THREADS=str(threads), PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    env.update(FPSYNTH_RENDER_THREADS=str(threads),
+               PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     cmd = [sys.executable, "-m", "datagen.worker", "--spec", str(spec_path), "--library", str(lib_root),
            "--out", str(out / "scenes" / f"{sid:06d}"), "--result", str(result_path)]
     t_start = time.perf_counter()
@@ -342,7 +345,7 @@ def _run_worker(out: Path, lib_root: Path, spec_json: str, sid: int, timeout: fl
         try:
             rc = proc.wait(timeout=timeout)
         except subprocess.TimeoutExpired:
-            _kill(proc)
+            kill_worker(proc)
             return {"scene_id": sid, "status": "failed", "reason": f"timed out after {timeout:.0f} s (log: {log_path})"}
         finally:
             with lock:
@@ -365,7 +368,8 @@ def _run_worker(out: Path, lib_root: Path, spec_json: str, sid: int, timeout: fl
     return result
 
 
-def _kill(proc: subprocess.Popen) -> None:
+def kill_worker(proc: subprocess.Popen) -> None:
+    """SIGKILL a worker's whole process group (Blender included) and reap it."""
     import signal
 
     try:
@@ -453,7 +457,7 @@ def generate_dataset(out: str | Path, n_scenes: int, assets: str | Path | None =
     manifest, catalogue = _open_or_create(out, cfg, lib, seed, split, preset)
     wanted = list(range(start, start + n_scenes))
     summary = GenerateSummary(requested=n_scenes)
-    done = {s for s in wanted if _scene_done(out, s)}
+    done = {s for s in wanted if scene_done(out, s)}
     summary.done_before = len(done)
     todo = [s for s in wanted if s not in done]
     models = ModelWriter(out, lib, catalogue)
@@ -522,7 +526,7 @@ def _run_local(jobs: SceneJobs, todo: list[int], workers: int, state: RunState, 
             fut.cancel()
         with lock:
             for proc in list(procs.values()):
-                _kill(proc)
+                kill_worker(proc)
         raise
     finally:
         pool.shutdown(wait=True, cancel_futures=True)

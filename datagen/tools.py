@@ -37,6 +37,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterator
 
+from datagen.generate import usd_available
 from datagen.io_utils import read_json, write_json
 from datagen.writers.models import model_file_name, read_models_info, write_models_info
 from datagen.writers.shards import (ShardIndex, parse_key, read_shard, recompute_index, sample_key, shard_files,
@@ -202,16 +203,8 @@ def _merge_objects(out: Path, inputs: list[Path]) -> tuple[list[dict[int, int]],
     return maps, records, info
 
 
-def _usd_ok() -> bool:
-    try:
-        import pxr  # noqa: F401
-    except ImportError:
-        return False
-    return True
-
-
 def _write_model_usds(models: Path, obj_ids: list[int]) -> None:
-    if not _usd_ok():
+    if not usd_available():
         return
     from datagen.writers.usd import write_model_usd
 
@@ -239,7 +232,7 @@ def _merge_scenes(out: Path, inputs: list[Path], obj_maps: list[dict[int, int]],
                         e["obj_id"] = omap[int(e["obj_id"])]
                 write_json(gt_path, gt)  # atomic: replaces a hard link instead of writing into the input
             usd = dst / "scene.usda"
-            if usd.is_file() and _usd_ok():
+            if usd.is_file() and usd_available():
                 from datagen.writers.usd import retarget_model_references
 
                 retarget_model_references(usd, omap, scene_id=m[old])
@@ -263,7 +256,8 @@ def _merge_shards(out: Path, inputs: list[Path], obj_maps: list[dict[int, int]],
             prefix = _shard_prefix(name)
             new_name = shard_name(prefix, counters.get(prefix, 0))
             counters[prefix] = counters.get(prefix, 0) + 1
-            samples = (_renumber_sample(s, omap, smap, root / "shards" / name) for s in read_shard(root / "shards" / name))
+            src = root / "shards" / name
+            samples = (_renumber_sample(s, omap, smap, src) for s in read_shard(src))
             keys: list[str] = []
             write_shard(out / "shards" / new_name, (keys.append(s["__key__"]) or s for s in samples))
             index.add(new_name, keys)
@@ -283,12 +277,13 @@ def _renumber_sample(sample: dict[str, Any], omap: dict[int, int], smap: dict[in
                 **{"meta.json": json.dumps(meta, separators=(",", ":")).encode("utf-8")})
 
 
-def _write_merge_manifest(out: Path, inputs: list[Path], obj_maps, scene_maps, index: ShardIndex, n_models: int) -> None:
+def _write_merge_manifest(out: Path, inputs: list[Path], obj_maps: list[dict[int, int]],
+                          scene_maps: list[dict[int, int]], index: ShardIndex, n_models: int) -> None:
     manifests = [read_json(r / "dataset.json", "dataset manifest") if (r / "dataset.json").is_file() else {}
                  for r in inputs]
     splits = {m.get("split") for m in manifests}
-    sources = [{"path": str(r.resolve()), "seed": m.get("seed"), "preset": m.get("preset"), "split": m.get("split"),
-                "format_version": m.get("format_version"), "counts": m.get("counts")} for r, m in zip(inputs, manifests)]
+    sources = [{"path": str(r.resolve()), **{k: m.get(k) for k in ("seed", "preset", "split", "format_version", "counts")}}
+               for r, m in zip(inputs, manifests)]
     manifest = {"format_version": manifests[0].get("format_version", 1), "preset": None, "seed": None,
                 "split": splits.pop() if len(splits) == 1 else None, "config": None, "merged_from": sources,
                 "created": time.strftime("%Y-%m-%dT%H:%M:%S"),

@@ -3,7 +3,8 @@
     python pipelines/generate.py --scenes 1000                       # the paper's settings, built-in assets
     python pipelines/generate.py --scenes 2 --preset fast --out out/demo
     python pipelines/generate.py --scenes N --out DIR [--assets LIB] [--preset fast|paper] [--workers K]
-                                 [--seed S] [--split train|val|all] [key=value ...]
+                                 [--seed S] [--split train|val|all] [--ray local|auto|ADDRESS] [key=value ...]
+    python pipelines/generate.py --scenes 600000 --out /shared/ds --ray auto    # on a Ray cluster
     python pipelines/generate.py --scenes 1 --sequence 60 --moving-object --preset fast --out out/seq
 
 Re-running into the same --out resumes (finished scenes are kept). key=value overrides any config entry,
@@ -15,7 +16,7 @@ import argparse
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path[0] = str(Path(__file__).resolve().parents[1])  # repo root, not pipelines/ (inspect.py would shadow the stdlib)
 
 from datagen.generate import generate_dataset  # noqa: E402
 
@@ -34,6 +35,9 @@ def main(argv: list[str] | None = None) -> int:
                    help="render each scene from a smooth camera trajectory of FRAMES frames (tracking sequences)")
     p.add_argument("--moving-object", action="store_true", help="with --sequence: one object also moves")
     p.add_argument("--resume", action="store_true", help="accepted for clarity: re-running always resumes")
+    p.add_argument("--ray", default=None, metavar="local|auto|ADDRESS",
+                   help="run scenes as Ray tasks: 'local' starts Ray here, 'auto' joins the running cluster, or a "
+                        "cluster address; --out must then be on a filesystem every node sees")
     p.add_argument("overrides", nargs="*", help="config overrides key=value")
     a = p.parse_args(argv)
     if a.sequence:
@@ -41,8 +45,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         summary = generate_dataset(a.out, a.scenes, assets=a.assets, preset=a.preset, overrides=a.overrides,
                                    workers=a.workers, seed=a.seed, split=None if a.split == "all" else a.split,
-                                   start=a.start)
-    except (FileNotFoundError, ValueError) as exc:
+                                   start=a.start, ray=a.ray)
+    except (FileNotFoundError, ValueError, ImportError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

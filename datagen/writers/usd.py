@@ -30,8 +30,8 @@ principal point away from the image centre ``(W/2 - 0.5, H/2 - 0.5)`` (OpenCV pi
 Approximations (not label data): USD lights take radiance-like ``intensity``; it is set to the radiance of the
 Blender light (``P / (4 pi^2 r^2)`` for point and spot lights of power P watts and radius r,
 ``P / (pi A)`` for a disk of area A), in W/(sr m^2). The platform's procedural texture is reduced to its base
-colour, the procedural sky to a constant dome colour (sun parameters are kept as ``fpsynth:`` attributes), and
-an HDR dome's azimuth follows USD's lat-long convention, which need not match Blender's to the degree.
+colour, the procedural sky to a constant dome colour at the dome strength (sun parameters are kept as
+``fpsynth:`` attributes), and an HDR dome's azimuth follows USD's lat-long convention, which need not match Blender's to the degree.
 """
 from __future__ import annotations
 
@@ -41,6 +41,11 @@ from pathlib import Path
 from typing import Any, Mapping
 
 import numpy as np
+
+try:
+    from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdShade, Vt
+except ImportError as exc:  # this module is the USD backend: importing it means USD is wanted
+    raise ImportError("USD export needs usd-core (the `pxr` module): pip install -e '.[datagen]'") from exc
 
 from datagen.io_utils import atomic_path, read_json
 from datagen.writers.bop import SCENE_CAMERA, parse_camera
@@ -52,14 +57,6 @@ CV_TO_USD_CAM = np.diag([1.0, -1.0, -1.0, 1.0])  # OpenCV camera axes (x right, 
 _CLIP = (0.01, 100.0)  # metres
 
 
-def _pxr():
-    try:
-        from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdShade, Vt
-    except ImportError as exc:
-        raise ImportError("USD export needs usd-core (the `pxr` module): pip install -e '.[datagen]'") from exc
-    return Gf, Sdf, Usd, UsdGeom, UsdLux, UsdShade, Vt
-
-
 def model_usd_name(obj_id: int) -> str:
     """``obj_{obj_id:06d}.usda``: the USD twin of the BOP model ``obj_{obj_id:06d}.ply``."""
     return f"obj_{int(obj_id):06d}.usda"
@@ -67,7 +64,6 @@ def model_usd_name(obj_id: int) -> str:
 
 def usd_matrix(T: Any):
     """``Gf.Matrix4d`` of a 4x4 column-vector transform (USD stores the transpose: row vectors)."""
-    Gf = _pxr()[0]
     T = np.asarray(T, dtype=np.float64)
     if T.shape != (4, 4):
         raise ValueError(f"transform must be (4, 4), got shape {T.shape}")
@@ -81,7 +77,6 @@ def matrix_from_usd(m) -> np.ndarray:
 
 def _new_stage():
     """An in-memory stage (z up, metres) and its root layer, which outlives the stage if kept."""
-    _, Sdf, Usd, UsdGeom, _, _, _ = _pxr()
     layer = Sdf.Layer.CreateAnonymous(".usda")
     stage = Usd.Stage.Open(layer)
     UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
@@ -99,7 +94,6 @@ def _export(layer, path: Path) -> Path:
 
 def _preview_material(stage, path: str, color, roughness: float, metallic: float, texture: str | None = None):
     """A UsdPreviewSurface material at ``path``; ``texture`` (a file path relative to the layer) feeds diffuse."""
-    Gf, Sdf, _, _, _, UsdShade, _ = _pxr()
     mat = UsdShade.Material.Define(stage, path)
     shader = UsdShade.Shader.Define(stage, f"{path}/Surface")
     shader.CreateIdAttr("UsdPreviewSurface")
@@ -131,7 +125,6 @@ def write_model_usd(ply_path: str | os.PathLike, usd_path: str | os.PathLike | N
     coordinates and a ``TextureFile`` beside it, the ``st`` primvar and a textured UsdPreviewSurface bound on
     the mesh. The default ``usd_path`` is the PLY's path with the suffix ``.usda``.
     """
-    _, Sdf, _, UsdGeom, _, UsdShade, Vt = _pxr()
     ply_path = Path(ply_path)
     usd_path = Path(usd_path) if usd_path is not None else ply_path.with_suffix(".usda")
     v, f, uv, texture = read_ply_model(ply_path)
@@ -171,7 +164,6 @@ def write_scene_usd(scene_dir: str | os.PathLike, spec: Mapping[str, Any], resul
     ``models_dir`` is the dataset's ``models/`` folder; references to it are written relative to the scene
     folder, so a dataset can be moved as a whole.
     """
-    Gf, Sdf, _, UsdGeom, _, UsdShade, _ = _pxr()
     scene_dir, models_dir = Path(scene_dir), Path(models_dir)
     rel_models = Path(os.path.relpath(models_dir, scene_dir)).as_posix()
     stage, layer = _new_stage()
@@ -253,7 +245,6 @@ def _motion_samples(spec: Mapping[str, Any], index: int, T_settled: Any) -> list
 
 
 def _add_platform(stage, p: Mapping[str, Any]) -> None:
-    Gf, Sdf, _, UsdGeom, _, UsdShade, _ = _pxr()
     UsdGeom.Xform.Define(stage, "/World/Platform")
     top = UsdGeom.Cube.Define(stage, "/World/Platform/Top")
     top.CreateSizeAttr(1.0)
@@ -298,7 +289,6 @@ def intrinsics_from_aperture(attrs: Mapping[str, float], width: int, height: int
 
 
 def _add_camera(stage, path: str, K: np.ndarray, width: int, height: int, T_world_cam: np.ndarray) -> None:
-    Gf, Sdf, _, UsdGeom, _, _, Vt = _pxr()
     cam = UsdGeom.Camera.Define(stage, path)
     cam.AddTransformOp().Set(usd_matrix(np.asarray(T_world_cam) @ CV_TO_USD_CAM))
     for name, value in camera_aperture(K, width, height).items():
@@ -318,7 +308,6 @@ def _aim_at_origin(position) -> np.ndarray:
 
 
 def _add_light(stage, path: str, light: Mapping[str, Any]) -> None:
-    Gf, Sdf, _, _, UsdLux, _, _ = _pxr()
     kind, power, size = light["kind"], float(light["power"]), float(light["size"])
     if kind == "area":
         lux = UsdLux.DiskLight.Define(stage, path)
@@ -343,7 +332,6 @@ def _add_light(stage, path: str, light: Mapping[str, Any]) -> None:
 
 
 def _add_dome(stage, path: str, dome: Mapping[str, Any]) -> None:
-    Gf, Sdf, _, _, UsdLux, _, _ = _pxr()
     lux = UsdLux.DomeLight.Define(stage, path)
     # a dome's texture has its pole on +y: rotate it onto +z, then about z by the scene's dome rotation
     lux.AddRotateZOp().Set(math.degrees(float(dome["rotation_z"])))
@@ -355,7 +343,7 @@ def _add_dome(stage, path: str, dome: Mapping[str, Any]) -> None:
         lux.CreateIntensityAttr(float(dome["strength"]))
     else:
         lux.CreateColorAttr(Gf.Vec3f(0.45, 0.6, 0.9))  # the procedural sky, as a constant
-        lux.CreateIntensityAttr(float(dome["strength"]) * 0.05)
+        lux.CreateIntensityAttr(float(dome["strength"]))
         for k in ("sun_elevation", "sun_rotation", "air_density", "dust_density"):
             prim.CreateAttribute(f"fpsynth:{k}", Sdf.ValueTypeNames.Double, custom=True).Set(float(dome[k]))
     prim.CreateAttribute("fpsynth:strength", Sdf.ValueTypeNames.Double, custom=True).Set(float(dome["strength"]))
@@ -377,7 +365,6 @@ def retarget_model_references(usd_path: str | os.PathLike, obj_id_map: Mapping[i
     every object prim's model reference and ``fpsynth:obj_id`` follow ``obj_id_map`` (old -> new), and
     ``scene_id`` (when given) replaces the recorded scene id. Edits the layer only (the referenced models
     are not opened); the file is replaced atomically. Returns the path."""
-    _, Sdf, _, _, _, _, _ = _pxr()
     usd_path = Path(usd_path)
     layer = Sdf.Layer.OpenAsAnonymous(str(usd_path))
     if layer is None:

@@ -1,0 +1,57 @@
+"""Dataset tools: merge generated folders, split train/val by object, recompute the shard index.
+
+    python pipelines/dataset_tools.py merge OUT IN1 IN2 [...] [--link]
+    python pipelines/dataset_tools.py split DIR [--val-fraction F] [--seed S] [--shards]
+    python pipelines/dataset_tools.py reindex DIR
+
+merge renumbers scenes and merges models by (asset, size); split writes DIR/splits.json (per split: sample
+key -> instance indices) and with --shards DIR/splits/{train,val}/*.tar; without --val-fraction it uses the
+library's split recorded in objects.json. See datagen/tools.py for the formats.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+sys.path[0] = str(Path(__file__).resolve().parents[1])  # repo root, not pipelines/ (inspect.py would shadow the stdlib)
+
+from datagen.tools import merge_datasets, reindex, split_by_object  # noqa: E402
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = p.add_subparsers(dest="command", required=True)
+    m = sub.add_parser("merge", help="merge dataset folders into a new one")
+    m.add_argument("out", type=Path)
+    m.add_argument("inputs", type=Path, nargs="+")
+    m.add_argument("--link", action="store_true", help="hard-link image files instead of copying them")
+    s = sub.add_parser("split", help="train/val split by object")
+    s.add_argument("dir", type=Path)
+    s.add_argument("--val-fraction", type=float, default=None,
+                   help="share of original assets held out for val (default: the library's split)")
+    s.add_argument("--seed", type=int, default=0, help="seed of the --val-fraction draw")
+    s.add_argument("--shards", action="store_true", help="also write per-split shards under DIR/splits/")
+    r = sub.add_parser("reindex", help="recompute shards/index.json from the shard files")
+    r.add_argument("dir", type=Path)
+    a = p.parse_args(argv)
+    try:
+        if a.command == "merge":
+            print("\n".join(merge_datasets(a.out, a.inputs, link=a.link).lines()))
+        elif a.command == "split":
+            result = split_by_object(a.dir, val_fraction=a.val_fraction, seed=a.seed, shards=a.shards)
+            for name, c in result["counts"].items():
+                print(f"{name}: {len(result['assets'][name])} assets, {len(result['obj_ids'][name])} obj_ids, "
+                      f"{c['instances']} instances in {c['samples']} samples")
+            print(f"wrote {a.dir / 'splits.json'}" + (f" and {a.dir / 'splits'}/" if a.shards else ""))
+        else:
+            index = reindex(a.dir)
+            print(f"{len(index.shards)} shards, {index.count} samples: wrote {a.dir / 'shards' / 'index.json'}")
+    except (FileNotFoundError, ValueError, KeyError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,58 @@
+"""Look at generated data: contact sheets a person checks label quality on.
+
+    python pipelines/inspect.py dataset DIR --out sheet.png [--n 16] [--seed S]
+    python pipelines/inspect.py assets LIB --out sheet.png
+
+dataset: samples with instance masks, projected 3D boxes and object axes, depth as a colour map, and a
+summary (images, instances, objects per image, visibility histogram, depth range), also printed.
+assets: every asset of a library rendered in a captioned grid.
+"""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+sys.path[0] = str(Path(__file__).resolve().parents[1])  # repo root, not pipelines/ (this file would shadow the stdlib)
+
+import argparse  # noqa: E402
+
+
+def _dataset(a: argparse.Namespace) -> int:
+    from datagen.inspect_dataset import contact_sheet, summary_lines
+
+    summary = contact_sheet(a.dir, a.out, n=a.n, seed=a.seed)
+    print("\n".join(summary_lines(summary)))
+    print(f"contact sheet: {a.out.resolve()}")
+    return 0
+
+
+def _assets(a: argparse.Namespace) -> int:
+    from datagen.assets.sheet import asset_sheet
+
+    print(f"asset sheet: {asset_sheet(a.lib, a.out)}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = p.add_subparsers(dest="command", required=True)
+    d = sub.add_parser("dataset", help="contact sheet and summary of a generated dataset")
+    d.add_argument("dir", type=Path, help="dataset folder (with shards/ and models/)")
+    d.add_argument("--out", type=Path, required=True, help="PNG to write")
+    d.add_argument("--n", type=int, default=16, help="samples to draw (default 16)")
+    d.add_argument("--seed", type=int, default=None, help="draw random samples (default: evenly spaced)")
+    d.set_defaults(run=_dataset)
+    s = sub.add_parser("assets", help="contact sheet of an asset library")
+    s.add_argument("lib", type=Path, help="asset library folder")
+    s.add_argument("--out", type=Path, required=True, help="PNG to write")
+    s.set_defaults(run=_assets)
+    a = p.parse_args(argv)
+    try:
+        return a.run(a)
+    except (FileNotFoundError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
