@@ -1,0 +1,241 @@
+"""Training checkpoints: everything needed to resume a run exactly, in one ``torch.save`` file.
+
+A checkpoint is a dict of plain containers and tensors, loadable with ``torch.load(weights_only=True)``::
+
+    {
+      "format_version": 1,
+      "model_name": str,            architecture ("refiner" | "ranker"), see training.models.ARCHITECTURES
+      "model_args": dict,           its constructor arguments: ARCHITECTURES[model_name](**model_args) rebuilds it
+      "model": state_dict,          no DDP "module." / torch.compile "_orig_mod." prefixes
+      "step": int,                  optimiser steps taken
+      "extra": dict,                caller's plain data; for export it must hold "crop_ratio", "normalisers",
+                                    "data_manifest_hash" (see training.export)
+      "optimizer": state_dict | None, "scheduler": state_dict | None, "scaler": state_dict | None,
+      "rng": {"python": random.getstate(), "numpy": legacy global state, "torch": ByteTensor,
+              "cuda": [ByteTensor per device] | None, "generators": {name: numpy bit_generator.state}},
+    }
+
+Files are written atomically (temporary file in the same folder, fsync, rename), so a crash never
+leaves a truncated checkpoint under its final name. ``latest_checkpoint`` finds the newest
+``step_{step:08d}.pt`` in a folder for ``resume=true``. RNG states are the calling process's; under
+DDP each rank that should resume its own streams must save and load its own file.
+"""
+from __future__ import annotations
+
+import os
+import pickle
+import random
+import re
+import tempfile
+import zipfile
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from training.models import ARCHITECTURES, clean_state_dict, model_spec, unwrap_model
+
+CHECKPOINT_VERSION = 1
+REQUIRED_KEYS = ("format_version", "model_name", "model_args", "model", "step", "extra")
+_NAME = re.compile(r"^step_(\d{8,})\.pt$")
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that cannot be read or does not fit; the message names the file and the problem."""
+
+
+def checkpoint_path(folder: str | Path, step: int) -> Path:
+    """``folder/step_{step:08d}.pt``: the name ``latest_checkpoint`` looks for."""
+    return Path(folder) / f"step_{step:08d}.pt"
+
+
+def latest_checkpoint(folder: str | Path) -> Path | None:
+    """The ``step_*.pt`` file with the highest step in ``folder``, or None when there is none."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        return None
+    found = [(int(m.group(1)), p) for p in folder.iterdir() if (m := _NAME.match(p.name))]
+    return max(found)[1] if found else None
+
+
+def save_checkpoint(
+    path: str | Path,
+    model: nn.Module,
+    step: int,
+    optimizer: torch.optim.Optimizer | None = None,
+    scheduler: Any | None = None,
+    scaler: Any | None = None,
+    extra: Mapping[str, Any] | None = None,
+    generators: Mapping[str, np.random.Generator] | None = None,
+) -> Path:
+    """Write a checkpoint of ``model`` (DDP / compiled wrappers are unwrapped) atomically to ``path``.
+
+    ``scheduler`` and ``scaler`` are anything with ``state_dict()`` (an LR scheduler, a GradScaler).
+    ``extra`` must hold only dicts, lists, tuples, str, int, float, bool, None and tensors (so that
+    ``weights_only`` loading works; convert OmegaConf configs with ``OmegaConf.to_container``).
+    ``generators``: numpy Generators whose states are saved under their names, with the global
+    python / numpy / torch / CUDA RNG states.
+    """
+    extra = dict(extra or {})
+    _check_plain(extra, "extra")
+    name, args = model_spec(model)
+    ckpt = {
+        "format_version": CHECKPOINT_VERSION,
+        "model_name": name,
+        "model_args": args,
+        "model": clean_state_dict(unwrap_model(model).state_dict()),
+        "step": int(step),
+        "extra": extra,
+        "optimizer": optimizer.state_dict() if optimizer is not None else None,
+        "scheduler": scheduler.state_dict() if scheduler is not None else None,
+        "scaler": scaler.state_dict() if scaler is not None else None,
+        "rng": rng_state(generators),
+    }
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            torch.save(ckpt, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return path
+
+
+def read_checkpoint(path: str | Path, map_location: str | torch.device = "cpu", weights_only: bool = True) -> dict[str, Any]:
+    """The validated checkpoint dict, restoring nothing.
+
+    ``weights_only=True`` (the default) unpickles only tensors and plain containers; pass False only
+    for a file you trust that holds other objects.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"checkpoint not found: {path}")
+    try:
+        ckpt = torch.load(path, map_location=map_location, weights_only=weights_only)
+    except pickle.UnpicklingError as exc:
+        hint = " If you trust this file, load it with weights_only=False." if weights_only else ""
+        raise CheckpointError(f"{path}: holds objects that weights_only loading refuses ({exc}).{hint}") from exc
+    except (RuntimeError, EOFError, zipfile.BadZipFile, ValueError, OSError) as exc:
+        raise CheckpointError(f"{path}: not a readable torch checkpoint, truncated or corrupted? ({exc})") from exc
+    if not isinstance(ckpt, dict):
+        raise CheckpointError(f"{path}: a checkpoint is a dict, got {type(ckpt).__name__}")
+    missing = [k for k in REQUIRED_KEYS if k not in ckpt]
+    if missing:
+        raise CheckpointError(f"{path}: missing key(s) {missing}; a checkpoint needs {list(REQUIRED_KEYS)}")
+    if ckpt["format_version"] != CHECKPOINT_VERSION:
+        raise CheckpointError(f"{path}: checkpoint format version {ckpt['format_version']!r}, this code reads "
+                              f"{CHECKPOINT_VERSION}")
+    if ckpt["model_name"] not in ARCHITECTURES:
+        raise CheckpointError(f"{path}: model_name {ckpt['model_name']!r} is not one of {sorted(ARCHITECTURES)}")
+    return ckpt
+
+
+def load_checkpoint(
+    path: str | Path,
+    model: nn.Module | None = None,
+    optimizer: torch.optim.Optimizer | None = None,
+    scheduler: Any | None = None,
+    scaler: Any | None = None,
+    generators: Mapping[str, np.random.Generator] | None = None,
+    restore_rng: bool = True,
+    map_location: str | torch.device = "cpu",
+    weights_only: bool = True,
+) -> dict[str, Any]:
+    """Read ``path`` and restore into what is given; returns the checkpoint dict (``["step"]``, ``["extra"]``, ...).
+
+    ``model`` must be the same architecture with the same arguments as the saved one (else
+    CheckpointError); wrappers (DDP, torch.compile) are fine. ``optimizer`` / ``scheduler`` /
+    ``scaler`` get their saved states (CheckpointError if the file has none). With ``restore_rng``,
+    the python, numpy, torch and (when saved and available) CUDA global RNG states are restored, and
+    each Generator in ``generators`` is set in place to its saved state.
+    """
+    ckpt = read_checkpoint(path, map_location, weights_only)
+    if model is not None:
+        name, args = model_spec(model)
+        if (name, args) != (ckpt["model_name"], ckpt["model_args"]):
+            raise CheckpointError(f"{path}: holds {ckpt['model_name']}({_args(ckpt['model_args'])}), but the model "
+                                  f"given is {name}({_args(args)})")
+        unwrap_model(model).load_state_dict(clean_state_dict(ckpt["model"]))
+    for key, obj in (("optimizer", optimizer), ("scheduler", scheduler), ("scaler", scaler)):
+        if obj is None:
+            continue
+        if ckpt.get(key) is None:
+            raise CheckpointError(f"{path}: has no {key} state to restore")
+        obj.load_state_dict(ckpt[key])
+    if restore_rng:
+        restore_rng_state(ckpt["rng"], generators, where=str(path))
+    return ckpt
+
+
+def model_from_checkpoint(ckpt: Mapping[str, Any] | str | Path, map_location: str | torch.device = "cpu") -> nn.Module:
+    """The network saved in a checkpoint (a path or a dict from ``read_checkpoint``), weights loaded, train mode."""
+    if not isinstance(ckpt, Mapping):
+        ckpt = read_checkpoint(ckpt, map_location)
+    model = ARCHITECTURES[ckpt["model_name"]](**ckpt["model_args"])
+    model.load_state_dict(clean_state_dict(ckpt["model"]))
+    return model.to(map_location)
+
+
+def rng_state(generators: Mapping[str, np.random.Generator] | None = None) -> dict[str, Any]:
+    """Global RNG states (python, numpy legacy, torch, CUDA if initialised) and the named Generators' states."""
+    np_state = np.random.get_state(legacy=False)
+    cuda = torch.cuda.get_rng_state_all() if torch.cuda.is_available() and torch.cuda.is_initialized() else None
+    return {
+        "python": random.getstate(),
+        "numpy": {**np_state, "state": {"key": np_state["state"]["key"].tolist(), "pos": int(np_state["state"]["pos"])}},
+        "torch": torch.get_rng_state(),
+        "cuda": cuda,
+        "generators": {name: g.bit_generator.state for name, g in (generators or {}).items()},
+    }
+
+
+def restore_rng_state(state: Mapping[str, Any], generators: Mapping[str, np.random.Generator] | None = None,
+                      where: str = "checkpoint") -> None:
+    """Set the global RNGs and, in place, each Generator in ``generators`` from ``rng_state`` output."""
+    random.setstate(_as_tuple(state["python"]))
+    np_state = dict(state["numpy"])
+    np_state["state"] = {"key": np.asarray(np_state["state"]["key"], dtype=np.uint32), "pos": np_state["state"]["pos"]}
+    np.random.set_state(np_state)
+    torch.set_rng_state(state["torch"].cpu())
+    if state.get("cuda") is not None and torch.cuda.is_available():
+        if len(state["cuda"]) == torch.cuda.device_count():
+            torch.cuda.set_rng_state_all([s.cpu() for s in state["cuda"]])
+    saved = state.get("generators", {})
+    for name, g in (generators or {}).items():
+        if name not in saved:
+            raise CheckpointError(f"{where}: no saved state for generator {name!r}; saved: {sorted(saved)}")
+        g.bit_generator.state = saved[name]
+
+
+def _as_tuple(x: Any) -> Any:
+    """random.setstate needs tuples where a round trip may have produced lists."""
+    return tuple(_as_tuple(v) for v in x) if isinstance(x, (list, tuple)) else x
+
+
+def _check_plain(value: Any, where: str) -> None:
+    if value is None or isinstance(value, (str, int, float, bool, torch.Tensor)):
+        return
+    if isinstance(value, dict):
+        for k, v in value.items():
+            if not isinstance(k, (str, int)):
+                raise TypeError(f"save_checkpoint: {where} has a key of type {type(k).__name__}; use str or int")
+            _check_plain(v, f"{where}[{k!r}]")
+        return
+    if isinstance(value, (list, tuple)):
+        for i, v in enumerate(value):
+            _check_plain(v, f"{where}[{i}]")
+        return
+    raise TypeError(f"save_checkpoint: {where} is a {type(value).__name__}; checkpoints hold only plain containers "
+                    "and tensors (OmegaConf: OmegaConf.to_container(cfg, resolve=True))")
+
+
+def _args(args: Mapping[str, Any]) -> str:
+    return ", ".join(f"{k}={v!r}" for k, v in sorted(args.items()))
