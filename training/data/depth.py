@@ -1,0 +1,81 @@
+"""Observed-depth pre-processing in torch (DESIGN "depth pre-processing: erosion and bilateral filter").
+
+Both filters take planar depth ``(H, W)`` or ``(B, H, W)`` in metres, 0 = invalid, and look at the
+``(2 radius + 1)^2`` window around each pixel. They run on
+the tensor's device and keep 0 wherever the input was invalid.
+"""
+from __future__ import annotations
+
+from typing import Iterator
+
+import torch
+import torch.nn.functional as F
+
+
+def _shifts(depth: torch.Tensor, radius: int) -> Iterator[tuple[int, int, torch.Tensor]]:
+    """(dy, dx, neighbour depth (B, H, W)) for every offset of the window; outside the image reads 0.
+
+    Shifted views of one padded copy: memory stays O(H W) whatever the window size.
+    """
+    h, w = depth.shape[-2:]
+    padded = F.pad(depth, (radius, radius, radius, radius))
+    for dy in range(-radius, radius + 1):
+        for dx in range(-radius, radius + 1):
+            yield dy, dx, padded[:, radius + dy:radius + dy + h, radius + dx:radius + dx + w]
+
+
+def _batched(depth: torch.Tensor, name: str) -> tuple[torch.Tensor, bool]:
+    if depth.ndim not in (2, 3):
+        raise ValueError(f"{name}: depth must be (H, W) or (B, H, W) metres, got shape {tuple(depth.shape)}")
+    single = depth.ndim == 2
+    d = depth[None] if single else depth
+    return d.float(), single
+
+
+def erode_depth(depth: torch.Tensor, radius: int = 2, diff_thresh: float = 0.005,
+                ratio_thresh: float = 0.8) -> torch.Tensor:
+    """Invalidate unreliable pixels at depth edges and near holes.
+
+    A valid pixel is set to 0 when more than ``ratio_thresh`` of its window is invalid or differs
+    from it by more than ``diff_thresh`` metres (the window includes the pixel itself; window
+    positions outside the image are not counted). With the default 0.8, pixels on an ordinary depth
+    edge (about half the window on each side) stay; isolated specks and 1-2 pixel slivers go.
+    """
+    d, single = _batched(depth, "erode_depth")
+    if radius < 1:
+        return depth.clone()
+    inside = torch.ones_like(d)
+    bad = torch.zeros_like(d)
+    total = torch.zeros_like(d)
+    for (_, _, nb), (_, _, ins) in zip(_shifts(d, radius), _shifts(inside, radius)):
+        bad += (((nb <= 0) | ((nb - d).abs() > diff_thresh)) & (ins > 0)).to(d.dtype)
+        total += ins
+    frac = bad / total
+    out = torch.where((frac > ratio_thresh) | (d <= 0), torch.zeros_like(d), d)
+    return out[0] if single else out
+
+
+def bilateral_filter_depth(depth: torch.Tensor, radius: int = 2, sigma_spatial: float = 2.0,
+                           sigma_range: float = 0.01) -> torch.Tensor:
+    """Edge-preserving smoothing: weights ``exp(-|p - q|^2 / 2 s^2) * exp(-(z_q - z_p)^2 / 2 r^2)``.
+
+    ``sigma_spatial`` in pixels, ``sigma_range`` in metres; only valid neighbours inside the image
+    contribute and an invalid centre stays 0.
+    """
+    d, single = _batched(depth, "bilateral_filter_depth")
+    if radius < 1:
+        return depth.clone()
+    if sigma_spatial <= 0 or sigma_range <= 0:
+        raise ValueError(f"bilateral_filter_depth: sigmas must be > 0, got spatial={sigma_spatial} px, "
+                         f"range={sigma_range} m")
+    num = torch.zeros_like(d)
+    den = torch.zeros_like(d)
+    inv_range = 1.0 / (2.0 * sigma_range ** 2)
+    for dy, dx, nb in _shifts(d, radius):
+        wgt = nb - d
+        wgt.square_().mul_(-inv_range).add_(-(dx * dx + dy * dy) / (2.0 * sigma_spatial ** 2)).exp_()
+        wgt.mul_(nb > 0)
+        num.addcmul_(wgt, nb)
+        den.add_(wgt)
+    out = torch.where(d > 0, num / den.clamp_min(1e-12), torch.zeros_like(d))
+    return out[0] if single else out

@@ -1,0 +1,209 @@
+"""One decoded view -> training examples, one per selected visible instance.
+
+Per view (all instances of the view at once, so the depth filters and kornia crops run batched):
+
+1. select instances (:class:`InstanceFilter`: visib_fract, visible pixel count, GT depth, obj ids);
+2. erode and bilateral-filter the observed depth (:class:`DepthFilterSpec`), back-project it to a
+   camera-frame xyz map;
+3. draw the hypotheses of each instance (:class:`HypothesisSpec`: 1 for the refiner, K for the
+   ranker) and their pose-conditioned windows (:mod:`training.data.crops`);
+4. crop RGB (bilinear) and xyz (nearest) into every window, augment (:mod:`training.data.augment`),
+   normalise xyz by the hypothesis translation and the object radius;
+5. compute refiner targets (:mod:`training.data.targets`) and, for the ranker, rotation errors.
+
+An example is a dict of CPU tensors (H = hypotheses per example, S = crop size)::
+
+    key          str     "{scene:06d}_{view:06d}/{instance index in meta}"
+    obj_id       int
+    T_gt         (4, 4)     float32  ground-truth T_cam_obj, metres
+    K            (3, 3)     float32  full-image intrinsics
+    T_hyp        (H, 4, 4)  float32  hypotheses T_cam_obj
+    K_crop       (H, 3, 3)  float32  intrinsics of each crop window (S x S)
+    box          (H, 4)     float32  window (x0, y0, x1, y1) in full-image pixels
+    obs_rgb      (H, 3, S, S) uint8  observed RGB crop (augmented)
+    obs_xyz      (H, 3, S, S) float16 observed normalised xyz crop
+    dt, dR       (H, 3)     float32  refiner targets
+    rot_err      (H,)       float32  rotation error to GT, radians, up to symmetry
+    radius       float      metres;  visib_fract  float
+
+(uint8 / float16 keep the shuffle buffer small; :func:`training.data.batch.collate` turns them into
+float32.)
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+import torch
+
+from geometry.rotations import symmetric_distance
+from training.data.augment import AugmentSpec, augment_crops
+from training.data.crops import XYZ_CLIP, crop_boxes, crop_K, depth_to_xyz_map, normalize_xyz, warp_crops
+from training.data.depth import bilateral_filter_depth, erode_depth
+from training.data.meshes import ObjectModels
+from training.data.perturb import PerturbSpec, perturb_pose, rank_hypotheses
+from training.data.targets import ROT_NORMALIZER, pose_targets
+
+Mode = Literal["refine", "rank"]
+
+
+@dataclass(frozen=True)
+class InstanceFilter:
+    """Which labelled instances of a view become examples.
+
+    Attributes:
+        min_visib_fract: smallest visible fraction (meta ``visib_fract``), [0, 1].
+        min_px_count_visib: fewest visible pixels (meta ``px_count_visib``).
+        min_depth: smallest GT ``t_z`` in metres (keeps perturbed hypotheses in front of the camera).
+        obj_ids: allowed obj ids (e.g. the objects of one split); None: all.
+        max_per_view: at most this many instances per view, chosen at random; None: all.
+    """
+
+    min_visib_fract: float = 0.1
+    min_px_count_visib: int = 100
+    min_depth: float = 0.1
+    obj_ids: frozenset[int] | None = None
+    max_per_view: int | None = None
+
+    def select(self, meta: dict[str, Any], rng: np.random.Generator) -> list[int]:
+        """Indices into ``meta["instances"]``, ascending (a random subset when ``max_per_view`` binds)."""
+        keep = [i for i, ins in enumerate(meta["instances"])
+                if ins["visib_fract"] >= self.min_visib_fract
+                and ins["px_count_visib"] >= self.min_px_count_visib
+                and ins["T_cam_obj"][2][3] >= self.min_depth
+                and (self.obj_ids is None or int(ins["obj_id"]) in self.obj_ids)]
+        if self.max_per_view is not None and len(keep) > self.max_per_view:
+            keep = sorted(rng.choice(keep, size=self.max_per_view, replace=False).tolist())
+        return keep
+
+
+@dataclass(frozen=True)
+class DepthFilterSpec:
+    """Observed-depth pre-processing (:mod:`training.data.depth`); radii in pixels, thresholds in metres."""
+
+    erode: bool = True
+    erode_radius: int = 2
+    erode_diff_thresh: float = 0.005
+    erode_ratio_thresh: float = 0.8
+    bilateral: bool = True
+    bilateral_radius: int = 2
+    bilateral_sigma_spatial: float = 2.0
+    bilateral_sigma_range: float = 0.01
+
+    def apply(self, depth: torch.Tensor) -> torch.Tensor:
+        """Filtered copy of planar depth (H, W) metres."""
+        if self.erode:
+            depth = erode_depth(depth, self.erode_radius, self.erode_diff_thresh, self.erode_ratio_thresh)
+        if self.bilateral:
+            depth = bilateral_filter_depth(depth, self.bilateral_radius, self.bilateral_sigma_spatial,
+                                           self.bilateral_sigma_range)
+        return depth
+
+
+@dataclass(frozen=True)
+class HypothesisSpec:
+    """How hypotheses and windows are drawn.
+
+    Attributes:
+        mode: ``"refine"`` (one hypothesis per example) or ``"rank"`` (``num_hypotheses``).
+        perturb: noise around the ground truth.
+        crop_ratio: window side / projected diameter (1.2 refine, 1.1 rank in the paper).
+        crop_size: crop side S, pixels (160).
+        num_hypotheses: K for the ranker (5 in the paper); must be 1 for the refiner.
+        positive_angle: radians; ranker hypotheses closer than this to GT count as positives.
+        min_positive: the ranker gets at least this many positives per example (0: no guarantee).
+    """
+
+    mode: Mode = "refine"
+    perturb: PerturbSpec = field(default_factory=PerturbSpec)
+    crop_ratio: float = 1.2
+    crop_size: int = 160
+    num_hypotheses: int = 1
+    positive_angle: float = float(np.deg2rad(10.0))
+    min_positive: int = 1
+
+    def __post_init__(self) -> None:
+        if self.mode not in ("refine", "rank"):
+            raise ValueError(f"HypothesisSpec.mode must be 'refine' or 'rank', got {self.mode!r}")
+        if self.mode == "refine" and self.num_hypotheses != 1:
+            raise ValueError(f"HypothesisSpec: the refiner uses one hypothesis per example, got {self.num_hypotheses}")
+        if self.num_hypotheses < 1 or self.crop_size < 8 or self.crop_ratio <= 0:
+            raise ValueError(f"HypothesisSpec: need num_hypotheses >= 1, crop_size >= 8, crop_ratio > 0; got "
+                             f"{self.num_hypotheses}, {self.crop_size}, {self.crop_ratio}")
+
+    def draw(self, T_gt: np.ndarray, rng: np.random.Generator, symmetries: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(hypotheses (H, 4, 4), rotation errors (H,) rad) for one instance."""
+        if self.mode == "rank":
+            return rank_hypotheses(T_gt, self.num_hypotheses, self.perturb, rng, self.positive_angle,
+                                   self.min_positive, symmetries)
+        T = perturb_pose(T_gt, self.perturb, rng, 1)
+        return T, symmetric_distance(T_gt[:3, :3], T[:, :3, :3], symmetries)
+
+
+class ExampleMaker:
+    """Turns decoded views (``datagen.writers.shards.decode_sample`` dicts) into examples (module docstring)."""
+
+    def __init__(self, models: ObjectModels, hypotheses: HypothesisSpec, instances: InstanceFilter | None = None,
+                 depth: DepthFilterSpec | None = None, augment: AugmentSpec | None = None,
+                 rot_normalizer: float = ROT_NORMALIZER, clip: float = XYZ_CLIP):
+        self.models = models
+        self.hyp = hypotheses
+        self.instances = instances or InstanceFilter()
+        self.depth = depth or DepthFilterSpec()
+        self.augment = augment or AugmentSpec(enabled=False)
+        self.rot_normalizer = rot_normalizer
+        self.clip = clip
+        if self.instances.min_depth <= self.hyp.perturb.trans_max[2]:
+            raise ValueError(f"instance filter min_depth ({self.instances.min_depth} m) must exceed the z "
+                             f"perturbation ({self.hyp.perturb.trans_max[2]} m) so hypotheses stay in front of "
+                             "the camera")
+        self._symmetries: dict[int, np.ndarray] = {}
+
+    def _sym(self, obj_id: int) -> np.ndarray:
+        if obj_id not in self._symmetries:
+            self._symmetries[obj_id] = self.models.symmetries(obj_id)
+        return self._symmetries[obj_id]
+
+    def __call__(self, view: dict[str, Any], rng: np.random.Generator) -> list[dict[str, Any]]:
+        meta = view["meta"]
+        chosen = self.instances.select(meta, rng)
+        if not chosen:
+            return []
+        K = np.asarray(meta["K"], dtype=np.float64)
+        S, H = self.hyp.crop_size, self.hyp.num_hypotheses
+        insts = [meta["instances"][i] for i in chosen]
+        obj_ids = [int(ins["obj_id"]) for ins in insts]
+        T_gt = np.asarray([ins["T_cam_obj"] for ins in insts], dtype=np.float64)  # (N, 4, 4)
+        drawn = [self.hyp.draw(T, rng, self._sym(o)) for T, o in zip(T_gt, obj_ids)]
+        T_hyp = np.stack([d[0] for d in drawn])  # (N, H, 4, 4)
+        rot_err = np.stack([d[1] for d in drawn])  # (N, H)
+        diam = np.repeat([self.models.diameter(o) for o in obj_ids], H)
+        radius = 0.5 * diam
+        flat_T = T_hyp.reshape(-1, 4, 4)
+        boxes = crop_boxes(flat_T[:, :3, 3], K, diam, self.hyp.crop_ratio)
+        K_crop = crop_K(K, boxes, S)
+
+        depth = self.depth.apply(torch.tensor(view["depth"], dtype=torch.float32))
+        xyz_full = depth_to_xyz_map(depth, K)
+        rgb_full = torch.tensor(view["rgb"]).permute(2, 0, 1).float() / 255.0
+        rgb = warp_crops(rgb_full, boxes, S, "bilinear")
+        xyz = warp_crops(xyz_full, boxes, S, "nearest")
+        rgb, xyz = augment_crops(rgb, xyz, K_crop, self.augment, rng)
+        xyz = normalize_xyz(xyz, torch.as_tensor(flat_T[:, :3, 3], dtype=torch.float32),
+                            torch.as_tensor(radius, dtype=torch.float32), clip=self.clip)
+        dt, dR = pose_targets(flat_T, np.repeat(T_gt, H, axis=0), radius, self.rot_normalizer)
+
+        rgb8 = (rgb * 255.0).round_().clamp_(0, 255).to(torch.uint8).reshape(len(chosen), H, 3, S, S)
+        xyz16 = xyz.to(torch.float16).reshape(len(chosen), H, 3, S, S)
+
+        def f32(a: np.ndarray) -> torch.Tensor:
+            return torch.as_tensor(a, dtype=torch.float32)
+
+        Kt, boxes_t, Kc = f32(K), f32(boxes).reshape(-1, H, 4), f32(K_crop).reshape(-1, H, 3, 3)
+        dt_t, dR_t = f32(dt).reshape(-1, H, 3), f32(dR).reshape(-1, H, 3)
+        return [{"key": f"{view['__key__']}/{idx}", "obj_id": obj_ids[n], "T_gt": f32(T_gt[n]), "K": Kt,
+                 "T_hyp": f32(T_hyp[n]), "K_crop": Kc[n], "box": boxes_t[n], "obs_rgb": rgb8[n], "obs_xyz": xyz16[n],
+                 "dt": dt_t[n], "dR": dR_t[n], "rot_err": f32(rot_err[n]), "radius": float(radius[n * H]),
+                 "visib_fract": float(insts[n]["visib_fract"])}
+                for n, idx in enumerate(chosen)]
