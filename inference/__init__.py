@@ -1,1 +1,29 @@
-"""inference package."""
+"""Inference from exported checkpoints: pose estimation (register), tracking, and evaluation.
+
+    from inference import PoseEstimator, PoseTracker
+    est = PoseEstimator.from_pretrained("export/refiner", "export/ranker", device="cuda")
+    result = est.register(rgb, depth, K, mask, mesh)          # result.pose: 4x4 T_cam_obj, metres
+    tracker = PoseTracker(est)
+    tracker.add("mug", mesh, pose=result.pose)
+    poses = tracker.track(rgb_next, depth_next, K)            # {"mug": 4x4}
+
+Needs no training code: the networks are rebuilt from their export folders by
+``training.models.load_exported``; crops and renders reuse the stateless pieces of
+``training.data`` so inference pre-processing is exactly training's.
+"""
+from inference.bop import BopDataset, DatasetError, Target, read_bop_csv, read_detections, write_bop_csv
+from inference.estimator import EstimateResult, PoseEstimator
+from inference.evaluate import evaluate, pose_errors, summarise
+from inference.inputs import (MAX_DIAMETER_M, MIN_DIAMETER_M, InputError, MeshModel, detection_mask, load_mesh,
+                              mesh_model, symmetry_rotations)
+from inference.models import NetInput, load_network, rank_all
+from inference.observation import Observation, observe
+from inference.render import CropRenderer
+from inference.tracker import PoseTracker, TrackState
+
+__all__ = [
+    "BopDataset", "CropRenderer", "DatasetError", "EstimateResult", "InputError", "MAX_DIAMETER_M", "MIN_DIAMETER_M",
+    "MeshModel", "NetInput", "Observation", "PoseEstimator", "PoseTracker", "Target", "TrackState", "detection_mask",
+    "evaluate", "load_mesh", "load_network", "mesh_model", "observe", "pose_errors", "rank_all", "read_bop_csv",
+    "read_detections", "summarise", "symmetry_rotations", "write_bop_csv",
+]

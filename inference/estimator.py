@@ -1,0 +1,273 @@
+"""Model-based 6D pose estimation of one object in an RGB-D frame (FoundationPose's "register").
+
+Steps (DESIGN.md "estimation"; timings reported under the names in brackets):
+
+1. [hypotheses] Depth erosion and bilateral filter (training's filters and settings). The
+   translation is the detection centre back-projected at the median filtered depth inside the
+   detection: the centre of the mask's tight box (or of the box), as FoundationPose does. Rotations:
+   ``geometry.rotations.viewpoint_rotations(n_views, n_inplane)`` (42 icosphere viewpoints x 12
+   in-plane angles = 504); when the object's symmetries are given, rotations that are symmetric
+   duplicates (symmetric geodesic distance below ``symmetry_cluster_deg``) are removed with
+   ``geometry.rotations.cluster_rotations``. Each rotation with that translation is a hypothesis.
+2. [refine] ``iterations`` refiner steps on every hypothesis: render the hypothesis into its
+   pose-conditioned window (refiner crop ratio and input size from its export config), crop the
+   observation in the same window, run the refiner, apply ``training.models.apply_update``. Pairs
+   go through the network in batches of ``batch_size`` (from free CUDA memory by default).
+3. [select] The ranker scores all N refined hypotheses together: one group of K = N for its
+   cross-hypothesis attention (the per-pair encoder runs in chunks; see
+   :func:`inference.models.rank_all`), so the scores are exactly those of one
+   ``ranker(rendered[None], observed[None])`` call. The best-scoring hypothesis is returned.
+
+Refined translations are kept at ``t_z >= radius`` (the object centre cannot be closer to the
+camera than the object's own radius), so an untrained refiner cannot push a hypothesis behind the
+camera.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+import torch
+from numpy.typing import ArrayLike
+from torch import nn
+
+from geometry.camera import backproject
+from geometry.rotations import cluster_rotations, viewpoint_rotations
+from inference.inputs import BoxFormat, MeshModel, detection_mask, load_mesh, mask_box, symmetry_rotations
+from inference.models import NetInput, auto_batch_size, load_network, pair_features, rank_all, score_features
+from inference.observation import Observation, observe
+from inference.render import CropRenderer
+from training.data.crops import crop_boxes, crop_K
+from training.data.examples import DepthFilterSpec
+from training.models import Ranker
+from training.models.pose_update import MAX_ROTATION_RAD, apply_update
+
+
+@dataclass
+class EstimateResult:
+    """What :meth:`PoseEstimator.register` returns.
+
+    Attributes:
+        pose: (4, 4) float64 ``T_cam_obj`` (metres) of the best hypothesis.
+        score: its ranker score (higher is better; not calibrated across objects).
+        hypotheses: (N, 4, 4) every refined hypothesis, best first.
+        scores: (N,) their scores, descending.
+        timings: seconds per stage: ``hypotheses``, ``refine``, ``select`` and ``total``.
+        t_init: (3,) the initial translation (median depth at the detection centre), metres.
+    """
+
+    pose: np.ndarray
+    score: float
+    hypotheses: np.ndarray
+    scores: np.ndarray
+    timings: dict[str, float] = field(default_factory=dict)
+    t_init: np.ndarray | None = None
+
+
+class PoseEstimator:
+    """Pose estimation (and the refine / score steps the tracker reuses) from a refiner and a ranker.
+
+    Args:
+        refiner: module with ``forward(rendered (B, 6, S, S), observed (B, 6, S, S)) -> {"dt", "w"}``
+            ((B, 3) each, see ``training.models.pose_update``); its ``max_rotation`` (rad) is the
+            rotation bound of one step (default 20 deg).
+        ranker: module with ``forward(rendered (B, K, 6, S, S), observed (B, K, 6, S, S)) -> (B, K)``.
+        refiner_input, ranker_input: crop size, crop ratio and normalisation of each network.
+        device: ``"cpu"``, ``"cuda"`` or ``"cuda:N"``: networks, renders and crops all run there.
+        n_views, n_inplane: rotation grid (42 x 12 in the paper).
+        iterations: refinement steps per hypothesis (5 in the paper).
+        batch_size: crop pairs per network call; None: from free CUDA memory, else 64 on the CPU.
+        depth_filter: depth pre-processing; None: training's defaults.
+        ambient: ambient shading fraction of the hypothesis renders (training's default 0.3).
+        symmetry_cluster_deg: symmetric duplicates closer than this are removed (degrees).
+        check_scale: refuse meshes with a diameter outside [5 mm, 3 m] (likely not metres).
+        box_format: how a 4-number detection is read: ``"xywh"`` (BOP / COCO ``[x, y, w, h]``, the
+            default) or ``"xyxy"`` (``[x0, y0, x1, y1]``).
+    """
+
+    def __init__(self, refiner: nn.Module, ranker: nn.Module, refiner_input: NetInput, ranker_input: NetInput,
+                 device: str = "cpu", n_views: int = 42, n_inplane: int = 12, iterations: int = 5,
+                 batch_size: int | None = None, depth_filter: DepthFilterSpec | None = None, ambient: float = 0.3,
+                 symmetry_cluster_deg: float = 15.0, check_scale: bool = True, box_format: BoxFormat = "xywh"):
+        if iterations < 0:
+            raise ValueError(f"PoseEstimator: iterations must be >= 0, got {iterations}")
+        self.renderer = CropRenderer(device, ambient)
+        self.device = self.renderer.torch_device
+        self.refiner = refiner.to(self.device).eval()
+        self.ranker = ranker.to(self.device).eval()
+        self.refiner_input, self.ranker_input = refiner_input, ranker_input
+        self.max_rotation = float(getattr(refiner, "max_rotation", MAX_ROTATION_RAD))
+        self.rotations = viewpoint_rotations(n_views, n_inplane)
+        self.n_views, self.n_inplane, self.iterations = n_views, n_inplane, int(iterations)
+        width = float(dict(getattr(refiner, "args", None) or {}).get("width", 1.0))
+        self.batch_size = int(batch_size) if batch_size else auto_batch_size(
+            self.device, max(refiner_input.size, ranker_input.size), width)
+        self.depth_filter = depth_filter or DepthFilterSpec()
+        self.symmetry_cluster = float(np.radians(symmetry_cluster_deg))
+        self.check_scale, self.box_format = check_scale, box_format
+        self._clustered: dict[bytes, np.ndarray] = {}
+
+    @classmethod
+    def from_pretrained(cls, refiner_dir: str | Path, ranker_dir: str | Path, device: str = "cpu",
+                        **kwargs: Any) -> "PoseEstimator":
+        """Load exported refiner and ranker folders (``training.export``); ``kwargs`` as the constructor."""
+        refiner, r_in = load_network(refiner_dir, "refiner", "cpu")
+        ranker, k_in = load_network(ranker_dir, "ranker", "cpu")
+        return cls(refiner, ranker, r_in, k_in, device=device, **kwargs)
+
+    # ------------------------------------------------------------------------------ public steps
+
+    def observe(self, rgb: ArrayLike, depth: ArrayLike, K: ArrayLike) -> Observation:
+        """Validate a frame and pre-process it on the device (see :mod:`inference.observation`)."""
+        return observe(rgb, depth, K, self.device, self.depth_filter)
+
+    def mesh(self, mesh: Any) -> MeshModel:
+        """A :class:`MeshModel` from ``mesh`` (trimesh, path or MeshModel), scale-checked and registered for rendering."""
+        model = load_mesh(mesh, self.check_scale)
+        self.renderer.add(model)
+        return model
+
+    def register(self, rgb: ArrayLike, depth: ArrayLike, K: ArrayLike, mask_or_bbox: ArrayLike, mesh: Any,
+                 symmetries: Any = None) -> EstimateResult:
+        """Estimate the pose of ``mesh`` in a frame.
+
+        Args:
+            rgb: (H, W, 3) uint8. depth: (H, W) planar depth in metres (0 = unknown). K: (3, 3).
+            mask_or_bbox: (H, W) bool mask of the object, or a box of 4 numbers in ``box_format``
+                (``[x, y, w, h]`` by default).
+            mesh: ``trimesh.Trimesh`` in metres, a mesh file path, or an :class:`inference.MeshModel`.
+            symmetries: optional BOP ``models_info`` entry (``symmetries_discrete`` /
+                ``symmetries_continuous``, mm) or an (S, 3, 3) / (S, 4, 4) array; symmetric
+                duplicate hypotheses are then removed.
+        """
+        t0 = self._now()
+        obs = self.observe(rgb, depth, K)
+        return self.register_observation(obs, mask_or_bbox, mesh, symmetries, _start=t0)
+
+    def register_observation(self, obs: Observation, mask_or_bbox: ArrayLike, mesh: Any, symmetries: Any = None,
+                             _start: float | None = None) -> EstimateResult:
+        """:meth:`register` on a frame already prepared by :meth:`observe` (several objects, one frame)."""
+        t0 = self._now() if _start is None else _start
+        model = self.mesh(mesh)
+        mask = detection_mask(mask_or_bbox, obs.shape, self.box_format)
+        T, t_init = self.hypotheses(obs, mask, model, symmetries)
+        t1 = self._now()
+        T = self.refine(obs, [model], T, self.iterations)
+        t2 = self._now()
+        scores = self.score_together(obs, model, T)
+        order = np.argsort(-scores, kind="stable")
+        t3 = self._now()
+        timings = {"hypotheses": t1 - t0, "refine": t2 - t1, "select": t3 - t2, "total": t3 - t0}
+        return EstimateResult(T[order[0]].copy(), float(scores[order[0]]), T[order], scores[order], timings, t_init)
+
+    def initial_translation(self, obs: Observation, mask: np.ndarray) -> np.ndarray:
+        """(3,) metres: the centre of the detection's tight box back-projected at the median depth inside it."""
+        x0, y0, x1, y1 = mask_box(mask)
+        # Box edges are pixel indices with x1 exclusive; pixel centres are at integers.
+        uv = np.array([0.5 * (x0 + x1 - 1.0), 0.5 * (y0 + y1 - 1.0)])
+        return backproject(obs.K, uv, np.float64(obs.median_depth(mask)))
+
+    def hypotheses(self, obs: Observation, mask: np.ndarray, mesh: MeshModel,
+                   symmetries: Any = None) -> tuple[np.ndarray, np.ndarray]:
+        """``(T (N, 4, 4), t_init (3,))``: the rotation grid (symmetric duplicates removed) at the initial translation."""
+        t = self.initial_translation(obs, mask)
+        R = self._rotations(symmetry_rotations(symmetries, mesh.diameter))
+        T = np.tile(np.eye(4), (len(R), 1, 1))
+        T[:, :3, :3] = R
+        T[:, :3, 3] = t
+        return T, t
+
+    @torch.inference_mode()
+    def refine(self, obs: Observation, meshes: Sequence[MeshModel], T: np.ndarray, iterations: int) -> np.ndarray:
+        """Refined poses (N, 4, 4) after ``iterations`` refiner steps.
+
+        ``meshes`` has one model (shared by all N) or one per pose, registered with :meth:`mesh`.
+        """
+        T = np.array(T, dtype=np.float64).reshape(-1, 4, 4)
+        keys, diam = self._per_item(meshes, len(T))
+        for _ in range(iterations):
+            for s in range(0, len(T), self.batch_size):
+                sl = slice(s, s + self.batch_size)
+                T[sl] = self._refine_step(obs, keys[sl], T[sl], diam[sl])
+        return T
+
+    @torch.inference_mode()
+    def score_together(self, obs: Observation, mesh: MeshModel, T: np.ndarray) -> np.ndarray:
+        """Ranker scores (N,) of N hypotheses of one object, attending across all of them (one group of K = N).
+
+        For a :class:`training.models.Ranker`, renders, crops and the per-pair encoder run in
+        chunks of ``batch_size``; only the (N, D) features meet in the cross-hypothesis attention
+        (see :func:`inference.models.rank_all`). Other modules get all N crops in one call.
+        """
+        keys, diam = self._per_item([mesh], len(T))
+        if not isinstance(self.ranker, Ranker):
+            rendered, observed = self._pairs(obs, keys, T, diam, self.ranker_input)
+            scores = rank_all(self.ranker, rendered, observed, self.batch_size)
+        else:
+            feats = []
+            for s in range(0, len(T), self.batch_size):
+                sl = slice(s, s + self.batch_size)
+                feats.append(pair_features(self.ranker, *self._pairs(obs, keys[sl], T[sl], diam[sl], self.ranker_input)))
+            scores = score_features(self.ranker, torch.cat(feats))
+        return scores.float().cpu().numpy().astype(np.float64)
+
+    @torch.inference_mode()
+    def score_each(self, obs: Observation, meshes: Sequence[MeshModel], T: np.ndarray) -> np.ndarray:
+        """Ranker scores (B,) of B poses scored independently (K = 1 each; e.g. B tracked objects)."""
+        T = np.asarray(T, dtype=np.float64).reshape(-1, 4, 4)
+        keys, diam = self._per_item(meshes, len(T))
+        out = []
+        for s in range(0, len(T), self.batch_size):
+            sl = slice(s, s + self.batch_size)
+            rendered, observed = self._pairs(obs, keys[sl], T[sl], diam[sl], self.ranker_input)
+            out.append(self.ranker(rendered[:, None], observed[:, None])[:, 0].float().cpu())
+        return torch.cat(out).numpy().astype(np.float64)
+
+    # ------------------------------------------------------------------------------ internals
+
+    def _refine_step(self, obs: Observation, keys: list[str], T: np.ndarray, diam: np.ndarray) -> np.ndarray:
+        rendered, observed = self._pairs(obs, keys, T, diam, self.refiner_input)
+        out = self.refiner(rendered, observed)
+        R_new, t_new = apply_update(torch.as_tensor(T[:, :3, :3]), torch.as_tensor(T[:, :3, 3]),
+                                    out["dt"].double().cpu(), out["w"].double().cpu(),
+                                    torch.as_tensor(0.5 * diam), self.max_rotation)
+        T_new = T.copy()
+        T_new[:, :3, :3] = R_new.numpy()
+        T_new[:, :3, 3] = t_new.numpy()
+        T_new[:, 2, 3] = np.maximum(T_new[:, 2, 3], 0.5 * diam)  # the centre cannot be nearer than the radius
+        return T_new
+
+    def _pairs(self, obs: Observation, keys: list[str], T: np.ndarray, diam: np.ndarray,
+               net: NetInput) -> tuple[torch.Tensor, torch.Tensor]:
+        """(rendered, observed) network inputs (N, 6, S, S) for poses T in their windows."""
+        boxes = crop_boxes(T[:, :3, 3], obs.K, diam, net.crop_ratio)
+        K_crop = crop_K(obs.K, boxes, net.size)
+        radius = torch.as_tensor(0.5 * diam, dtype=torch.float32, device=self.device)
+        t = torch.as_tensor(T[:, :3, 3], dtype=torch.float32, device=self.device)
+        rendered = self.renderer.render_inputs(keys, T, K_crop, net.size, radius, net.xyz_clip)
+        observed = obs.crops(boxes, net.size, t, radius, net.xyz_clip)
+        return net.normalise(rendered), net.normalise(observed)
+
+    def _per_item(self, meshes: Sequence[MeshModel], n: int) -> tuple[list[str], np.ndarray]:
+        if len(meshes) not in (1, n):
+            raise ValueError(f"give one mesh for all {n} poses or one per pose, got {len(meshes)}")
+        ms = list(meshes) * n if len(meshes) == 1 else list(meshes)
+        for m in dict.fromkeys(ms):
+            self.renderer.add(m)
+        return [m.key for m in ms], np.array([m.diameter for m in ms], dtype=np.float64)
+
+    def _rotations(self, symmetries: np.ndarray | None) -> np.ndarray:
+        if symmetries is None:
+            return self.rotations
+        key = np.ascontiguousarray(symmetries).tobytes()
+        if key not in self._clustered:
+            self._clustered[key] = cluster_rotations(self.rotations, self.symmetry_cluster, symmetries)
+        return self.rotations[self._clustered[key]]
+
+    def _now(self) -> float:
+        if self.device.type == "cuda":
+            torch.cuda.synchronize(self.device)
+        return time.perf_counter()

@@ -1,0 +1,438 @@
+"""Evaluation of pose estimation and tracking on a BOP-format dataset (``pipelines/evaluate.py`` calls this).
+
+Estimation (:func:`evaluate`, ``track=False``): every target of the dataset (``test_targets_bop19.json``
+when present, else every ground-truth instance with ``visib_fract >= min_visib_fract``; with
+``split``, only the objects of that split in ``objects.json``) is estimated with
+:meth:`PoseEstimator.register_observation` from its detection:
+
+* ``detections="gt"``: the ground-truth visible mask (``mask_visib``), else its ``bbox_visib``;
+* ``detections=FILE``: a BOP default-detections JSON; a target takes the detection of its object
+  in its image whose box overlaps its ground-truth ``bbox_visib`` most (highest score when the
+  dataset has no boxes); a target without a detection counts as a failure (errors infinite).
+
+Tracking (``track=True``): each scene is a sequence (views = frames); the objects visible in the
+first frame are initialised from their ground-truth poses and tracked with :class:`PoseTracker`
+through the remaining frames (``max_frames``); errors are computed on every later frame where the
+object is visible (``visib_fract >= min_visib_fract``). With ``loss_threshold``, lost objects are
+re-registered from their ground-truth masks (the ``gt`` detections).
+
+Errors per estimate (metres unless noted; :mod:`geometry.metrics`): ADD, ADD-S, rotation error
+(degrees, the smallest over the object's symmetries), translation error, MSSD, MSPD (pixels) and
+VSD (10 taus), on at most ``max_points`` model vertices (an evenly spaced subset). Summaries: AUC of
+ADD and ADD-S up to 0.1 m (YCB-Video protocol), ADD-0.1d and ADD-S-0.1d recall, mean and median
+rotation and translation errors, BOP'19 AR_VSD / AR_MSSD / AR_MSPD / AR. Fractions are in [0, 1].
+
+Outputs in ``out``:
+
+* ``fpsynth_{dataset}-{split}.csv``: estimates in the BOP results format (:mod:`inference.bop`);
+* ``metrics.json``: ``{"mode", "dataset", "n_targets", "n_estimated", "metrics": {...}, "per_object": {...},
+  "failures": [...], "settings": {...}}`` (tracking adds ``"per_frame"`` and ``"tracking_hz"``);
+* ``per_object.csv`` and ``per_object.md``: the summary per obj_id;
+* ``errors.csv``: one row per target (tracking: per frame and object);
+* ``overlays/{scene:06d}_{im:06d}.png``: ground-truth contours in green, estimates in magenta.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Iterable, Sequence
+
+import numpy as np
+from PIL import Image
+from scipy.spatial import cKDTree
+
+from geometry.metrics import (BOP19_VSD_TAUS, add, add_recall, adds, auc, bop19_average_recall, mspd, mssd,
+                              symmetry_transforms, vsd)
+from geometry.rotations import symmetric_distance
+from inference.bop import (BopDataset, Target, box_iou, detection_to_mask_or_box, read_detections, write_bop_csv)
+from inference.estimator import PoseEstimator
+from inference.inputs import InputError, MeshModel
+from inference.overlay import ESTIMATE_COLOR, GT_COLOR, draw_contours
+from inference.tracker import PoseTracker
+
+METHOD = "fpsynth"
+"""Method name in the results file name (BOP: ``{method}_{dataset}-{split}.csv``)."""
+
+Log = Callable[[str], None]
+
+
+@dataclass
+class _Object:
+    """Per-object evaluation data: model, metric points (m), their k-d tree, symmetries (S, 4, 4) m, diameter (m)."""
+
+    model: MeshModel
+    pts: np.ndarray
+    tree: cKDTree
+    symmetries: np.ndarray
+    diameter: float
+    info: dict
+
+
+class _Objects:
+    """Lazily built :class:`_Object` per obj_id."""
+
+    def __init__(self, ds: BopDataset, max_points: int):
+        self.ds, self.max_points, self._cache = ds, max_points, {}
+
+    def __getitem__(self, obj_id: int) -> _Object:
+        if obj_id not in self._cache:
+            model = self.ds.model(obj_id)
+            v = model.vertices
+            if len(v) > self.max_points:
+                v = v[np.linspace(0, len(v) - 1, self.max_points).astype(np.int64)]
+            info = self.ds.models_info[obj_id]
+            self._cache[obj_id] = _Object(model, v, cKDTree(v), symmetry_transforms(info), self.ds.diameter(obj_id), info)
+        return self._cache[obj_id]
+
+
+# ------------------------------------------------------------------------------------------- errors
+
+
+def pose_errors(T_est: np.ndarray | None, T_gt: np.ndarray, obj: _Object, K: np.ndarray, depth: np.ndarray,
+                estimator: PoseEstimator) -> dict[str, Any]:
+    """Errors of one estimate (see the module docstring); infinite (VSD 1) when ``T_est`` is None."""
+    n_tau = len(BOP19_VSD_TAUS)
+    if T_est is None:
+        return {"add": math.inf, "adds": math.inf, "rot_deg": math.inf, "trans_m": math.inf, "mssd": math.inf,
+                "mspd": math.inf, "vsd": [1.0] * n_tau}
+    R, t, Rg, tg = T_est[:3, :3], T_est[:3, 3], T_gt[:3, :3], T_gt[:3, 3]
+    try:
+        mspd_px = float(mspd(R, t, Rg, tg, obj.pts, K, obj.symmetries))
+    except ValueError:  # model points behind the camera: no projection distance, a failed estimate
+        mspd_px = math.inf
+    key = estimator.renderer.add(obj.model)
+    rot = symmetric_distance(Rg, R, obj.symmetries[:, :3, :3])
+    return {
+        "add": float(add(R, t, Rg, tg, obj.pts)),
+        "adds": float(adds(R, t, Rg, tg, obj.pts, obj.tree)),
+        "rot_deg": float(np.degrees(rot)),
+        "trans_m": float(np.linalg.norm(t - tg)),
+        "mssd": float(mssd(R, t, Rg, tg, obj.pts, obj.symmetries)),
+        "mspd": mspd_px,
+        "vsd": [float(x) for x in vsd(depth, K, R, t, Rg, tg, estimator.renderer.renderer, key, obj.diameter)],
+    }
+
+
+def summarise(records: Sequence[dict[str, Any]]) -> dict[str, float]:
+    """Summary metrics of error records (``pose_errors`` output plus ``diameter`` m and ``width`` px)."""
+    if not records:
+        return {"n": 0}
+    col = {k: np.array([r[k] for r in records], dtype=np.float64) for k in
+           ("add", "adds", "rot_deg", "trans_m", "mssd", "mspd", "diameter", "width")}
+    ok = np.isfinite(col["add"])
+    ar = bop19_average_recall(np.array([r["vsd"] for r in records]), col["mssd"], col["mspd"], col["diameter"],
+                              col["width"])
+
+    def stat(fn, values):
+        return float(fn(values)) if values.size else math.nan
+
+    return {
+        "n": len(records),
+        "n_estimated": int(ok.sum()),
+        "ADD_AUC": auc(col["add"]),
+        "ADD-S_AUC": auc(col["adds"]),
+        "ADD_0.1d": add_recall(col["add"], col["diameter"]),
+        "ADD-S_0.1d": add_recall(col["adds"], col["diameter"]),
+        "rot_err_deg_mean": stat(np.mean, col["rot_deg"][ok]),
+        "rot_err_deg_median": float(np.median(col["rot_deg"])),
+        "trans_err_mm_mean": stat(np.mean, col["trans_m"][ok] * 1000.0),
+        "trans_err_mm_median": float(np.median(col["trans_m"]) * 1000.0),
+        **ar,
+    }
+
+
+# --------------------------------------------------------------------------------------- evaluation
+
+
+def evaluate(
+    dataset: str | Path,
+    refiner: str | Path | None,
+    ranker: str | Path | None,
+    out: str | Path,
+    *,
+    estimator: PoseEstimator | None = None,
+    split: str | None = None,
+    detections: str | Path = "gt",
+    track: bool = False,
+    max_targets: int | None = None,
+    max_frames: int | None = None,
+    device: str = "cpu",
+    n_views: int = 42,
+    n_inplane: int = 12,
+    iterations: int = 5,
+    track_iterations: int = 1,
+    loss_threshold: float | None = None,
+    batch_size: int | None = None,
+    scenes_dir: str | None = None,
+    min_visib_fract: float = 0.1,
+    max_points: int = 2000,
+    max_overlays: int = 10,
+    log: Log | None = None,
+) -> dict[str, Any]:
+    """Evaluate estimation (or tracking) on ``dataset`` and write the outputs to ``out``; returns ``metrics.json``'s dict.
+
+    ``refiner`` and ``ranker`` are exported model folders, unused when ``estimator`` is given.
+    ``max_targets`` caps the targets (tracking: the objects per sequence); ``max_frames`` the
+    frames per sequence. Other arguments: see the module docstring and :class:`PoseEstimator`.
+    """
+    ds = BopDataset(dataset, scenes_dir)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    if estimator is None:
+        if refiner is None or ranker is None:
+            raise ValueError("evaluate: give exported refiner and ranker folders, or an estimator")
+        estimator = PoseEstimator.from_pretrained(refiner, ranker, device=device, n_views=n_views,
+                                                  n_inplane=n_inplane, iterations=iterations, batch_size=batch_size)
+    obj_ids = ds.split_objects(split) if split else None
+    settings = {"dataset": str(ds.root), "scenes_dir": ds.scenes_dir.name, "split": split, "detections": str(detections),
+                "n_views": estimator.n_views, "n_inplane": estimator.n_inplane, "iterations": estimator.iterations,
+                "hypotheses": len(estimator.rotations), "device": str(estimator.device),
+                "refiner": None if refiner is None else str(refiner), "ranker": None if ranker is None else str(ranker),
+                "min_visib_fract": min_visib_fract, "max_points": max_points}
+    objects = _Objects(ds, max_points)
+    if track:
+        settings.update(track_iterations=track_iterations, loss_threshold=loss_threshold, max_frames=max_frames)
+        result = _track(ds, estimator, objects, out, obj_ids, max_targets, max_frames, track_iterations,
+                        loss_threshold, min_visib_fract, max_overlays, log)
+    else:
+        targets = ds.targets(obj_ids, min_visib_fract)
+        if max_targets is not None:
+            targets = targets[:max_targets]
+        if not targets:
+            raise ValueError(f"{ds.root}: no targets to evaluate (split={split!r}, min_visib_fract={min_visib_fract})")
+        dets = None if str(detections) == "gt" else read_detections(detections)
+        result = _estimate(ds, estimator, objects, out, targets, dets, max_overlays, log)
+    records, rows = result.pop("records"), result.pop("rows")
+    csv_path = write_bop_csv(out / f"{METHOD}_{ds.name}.csv", rows)
+    per_object = {str(o): summarise([r for r in records if r["obj_id"] == o])
+                  for o in sorted({r["obj_id"] for r in records})}
+    summary = {"mode": "tracking" if track else "estimation", "dataset": ds.name, "n_targets": len(records),
+               "n_estimated": sum(math.isfinite(r["add"]) for r in records), "metrics": summarise(records),
+               "per_object": per_object, **result, "csv": csv_path.name, "settings": settings}
+    (out / "metrics.json").write_text(json.dumps(_finite(summary), indent=2) + "\n")
+    _write_errors(out / "errors.csv", records)
+    _write_per_object(out, per_object)
+    return summary
+
+
+def _estimate(ds: BopDataset, est: PoseEstimator, objects: _Objects, out: Path, targets: list[Target],
+              dets: dict | None, max_overlays: int, log: Log | None) -> dict[str, Any]:
+    records: list[dict[str, Any]] = []
+    rows: list[dict[str, Any]] = []
+    failures: list[str] = []
+    by_image: dict[tuple[int, int], list[Target]] = {}
+    for t in targets:
+        by_image.setdefault((t.scene_id, t.im_id), []).append(t)
+    overlays, done, times = 0, 0, []
+    for (sid, im), tgts in by_image.items():
+        img = ds.image(sid, im)
+        h, w = img["depth"].shape
+        start = time.perf_counter()
+        try:
+            obs = est.observe(img["rgb"], img["depth"], img["K"])
+        except InputError as exc:  # e.g. an image without any depth: its targets fail, the evaluation goes on
+            obs = None
+            failures.append(f"scene {sid} image {im}: {exc}")
+        estimates: list[tuple[Target, np.ndarray | None, float]] = []
+        for t in tgts:
+            inst = img["instances"][t.inst]
+            det = _gt_detection(inst, (h, w)) if dets is None else _file_detection(dets.get((sid, im), []), inst, (h, w))
+            T_est, score = None, math.nan
+            if obs is None:
+                pass
+            elif det is None:
+                failures.append(f"scene {sid} image {im} obj {t.obj_id} (instance {t.inst}): no detection")
+            else:
+                obj = objects[t.obj_id]
+                try:
+                    res = est.register_observation(obs, det, obj.model, obj.info)
+                    T_est, score = res.pose, res.score
+                    times.append(res.timings["total"])
+                except InputError as exc:
+                    failures.append(f"scene {sid} image {im} obj {t.obj_id} (instance {t.inst}): {exc}")
+            estimates.append((t, T_est, score))
+        image_time = time.perf_counter() - start
+        for t, T_est, score in estimates:
+            inst = img["instances"][t.inst]
+            obj = objects[t.obj_id]
+            err = pose_errors(T_est, inst["T_cam_obj"], obj, img["K"], img["depth"], est)
+            records.append({"scene_id": sid, "im_id": im, "obj_id": t.obj_id, "inst": t.inst, "score": score,
+                            **err, "diameter": obj.diameter, "width": w})
+            if T_est is not None:
+                rows.append({"scene_id": sid, "im_id": im, "obj_id": t.obj_id, "score": score, "T_cam_obj": T_est,
+                             "time": image_time})
+        if overlays < max_overlays:
+            _overlay(out, sid, im, img, [(objects[t.obj_id].model, img["instances"][t.inst]["T_cam_obj"], T)
+                                         for t, T, _ in estimates], est)
+            overlays += 1
+        done += len(tgts)
+        if log:
+            log(f"[{done}/{len(targets)}] scene {sid} image {im}: {len(tgts)} target(s) in {image_time:.2f} s")
+    return {"records": records, "rows": rows, "failures": failures,
+            "time_per_target_s": float(np.mean(times)) if times else math.nan}
+
+
+def _track(ds: BopDataset, est: PoseEstimator, objects: _Objects, out: Path, obj_ids: set[int] | None,
+           max_objects: int | None, max_frames: int | None, iterations: int, loss_threshold: float | None,
+           min_visib: float, max_overlays: int, log: Log | None) -> dict[str, Any]:
+    records: list[dict[str, Any]] = []
+    rows: list[dict[str, Any]] = []
+    per_frame: list[dict[str, Any]] = []
+    failures: list[str] = []
+    track_time, n_frames = 0.0, 0
+    for sid in ds.scene_ids():
+        frames = ds.image_ids(sid)[:max_frames] if max_frames else ds.image_ids(sid)
+        if len(frames) < 2:
+            failures.append(f"scene {sid}: {len(frames)} frame(s), tracking needs at least 2")
+            continue
+        first = ds.image(sid, frames[0])
+        start = [i for i, ins in enumerate(first["instances"])
+                 if (obj_ids is None or ins["obj_id"] in obj_ids)
+                 and (ins["visib_fract"] is None or ins["visib_fract"] >= min_visib)]
+        start = start[:max_objects] if max_objects else start
+        current: dict[str, Any] = {}
+
+        def gt_detector(rgb, depth, K, inst, current=current):
+            ins = current["img"]["instances"][inst]
+            return _gt_detection(ins, current["img"]["depth"].shape)
+
+        tracker = PoseTracker(est, iterations, loss_threshold, gt_detector if loss_threshold is not None else None)
+        for i in start:
+            obj = objects[first["instances"][i]["obj_id"]]
+            tracker.add(i, obj.model, pose=first["instances"][i]["T_cam_obj"], symmetries=obj.info)
+        overlay_every = max(1, (len(frames) - 1) // max(1, max_overlays)) if max_overlays else 0
+        for n, im in enumerate(frames[1:], start=1):
+            img = ds.image(sid, im)
+            current["img"] = img
+            t0 = time.perf_counter()
+            poses = tracker.track(img["rgb"], img["depth"], img["K"])
+            dt = time.perf_counter() - t0
+            track_time, n_frames = track_time + dt, n_frames + 1
+            frame_adds = []
+            for i, T in poses.items():
+                ins = img["instances"][i] if i < len(img["instances"]) else None
+                oid = first["instances"][i]["obj_id"]
+                if ins is None or ins["obj_id"] != oid:
+                    failures.append(f"scene {sid} frame {im}: instance {i} (obj {oid}) is not labelled in this frame")
+                    continue
+                st = tracker.states[i]
+                rows.append({"scene_id": sid, "im_id": im, "obj_id": oid, "score": st.score if st.score is not None
+                             else 1.0, "T_cam_obj": T, "time": dt})
+                if ins["visib_fract"] is not None and ins["visib_fract"] < min_visib:
+                    continue
+                obj = objects[oid]
+                err = pose_errors(T, ins["T_cam_obj"], obj, img["K"], img["depth"], est)
+                records.append({"scene_id": sid, "im_id": im, "obj_id": oid, "inst": i, "score": st.score, **err,
+                                "diameter": obj.diameter, "width": img["depth"].shape[1], "lost": st.lost,
+                                "registrations": st.registrations})
+                frame_adds.append(err["adds"])
+            per_frame.append({"scene_id": sid, "im_id": im, "objects": len(frame_adds),
+                              "adds_mean_mm": float(np.mean(frame_adds) * 1000.0) if frame_adds else math.nan,
+                              "time_s": dt})
+            if overlay_every and n % overlay_every == 0 and n // overlay_every <= max_overlays:
+                _overlay(out, sid, im, img, [(objects[first["instances"][i]["obj_id"]].model,
+                                              img["instances"][i]["T_cam_obj"], T) for i, T in poses.items()
+                                             if i < len(img["instances"])], est)
+            if log and n % 10 == 0:
+                log(f"scene {sid}: frame {n}/{len(frames) - 1}, {len(poses)} object(s), {dt * 1000:.0f} ms")
+    return {"records": records, "rows": rows, "failures": failures, "per_frame": per_frame,
+            "tracking_hz": n_frames / track_time if track_time > 0 else math.nan}
+
+
+# -------------------------------------------------------------------------------------- detections
+
+
+def _gt_detection(inst: dict[str, Any], shape: tuple[int, int]) -> Any:
+    """The ground-truth visible mask, else the visible box; None when neither has any pixel."""
+    mask = BopDataset.mask_visib(inst, shape)
+    if mask is not None and mask.any():
+        return mask
+    box = inst.get("bbox_visib")
+    if box is not None and box[2] > 0 and box[3] > 0:
+        return list(box)
+    return None
+
+
+def _file_detection(dets: Iterable[dict[str, Any]], inst: dict[str, Any], shape: tuple[int, int]) -> Any:
+    cands = [d for d in dets if d["obj_id"] == inst["obj_id"]]
+    if not cands:
+        return None
+    gt_box = inst.get("bbox_visib")
+    if gt_box is not None:
+        best = max(cands, key=lambda d: (box_iou(d["bbox"], gt_box), d["score"]))
+    else:
+        best = max(cands, key=lambda d: d["score"])
+    return detection_to_mask_or_box(best, shape)
+
+
+# ------------------------------------------------------------------------------------------ outputs
+
+
+def _overlay(out: Path, sid: int, im: int, img: dict[str, Any],
+             items: Sequence[tuple[MeshModel, np.ndarray, np.ndarray | None]], est: PoseEstimator) -> None:
+    """Write ``overlays/{sid}_{im}.png``: GT contours (green) and estimates (magenta) of ``(model, T_gt, T_est)``."""
+    h, w = img["depth"].shape
+    masks, colors = [], []
+    for model, T_gt, T_est in items:
+        key = est.renderer.add(model)
+        poses = [T_gt] + ([T_est] if T_est is not None else [])
+        rendered = est.renderer.render_full([key] * len(poses), np.stack(poses), img["K"], w, h, ("mask",))["mask"]
+        masks.append(rendered[0])
+        colors.append(GT_COLOR)
+        if T_est is not None:
+            masks.append(rendered[1])
+            colors.append(ESTIMATE_COLOR)
+    (out / "overlays").mkdir(exist_ok=True)
+    Image.fromarray(draw_contours(img["rgb"], masks, colors)).save(out / "overlays" / f"{sid:06d}_{im:06d}.png")
+
+
+def _write_errors(path: Path, records: Sequence[dict[str, Any]]) -> None:
+    keys = ["scene_id", "im_id", "obj_id", "inst", "score", "add", "adds", "rot_deg", "trans_m", "mssd", "mspd",
+            "vsd_mean", "diameter"]
+    extra = [k for k in ("lost", "registrations") if records and k in records[0]]
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(keys + extra)
+        for r in records:
+            w.writerow([r["scene_id"], r["im_id"], r["obj_id"], r["inst"], _num(r["score"]), _num(r["add"]),
+                        _num(r["adds"]), _num(r["rot_deg"]), _num(r["trans_m"]), _num(r["mssd"]), _num(r["mspd"]),
+                        _num(float(np.mean(r["vsd"]))), _num(r["diameter"])] + [r[k] for k in extra])
+
+
+def _write_per_object(out: Path, per_object: dict[str, dict[str, float]]) -> None:
+    cols = [("ADD-S_AUC", "ADD-S AUC %", 100), ("ADD_AUC", "ADD AUC %", 100), ("ADD-S_0.1d", "ADD-S-0.1d %", 100),
+            ("ADD_0.1d", "ADD-0.1d %", 100), ("AR", "AR %", 100), ("rot_err_deg_median", "rot err med (deg)", 1),
+            ("trans_err_mm_median", "trans err med (mm)", 1)]
+    with open(out / "per_object.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["obj_id", "n"] + [c[0] for c in cols])
+        for oid, m in per_object.items():
+            w.writerow([oid, m["n"]] + [_num(m[c[0]]) for c in cols])
+    lines = ["| obj_id | n | " + " | ".join(c[1] for c in cols) + " |", "|" + "---|" * (len(cols) + 2)]
+    for oid, m in per_object.items():
+        lines.append(f"| {oid} | {m['n']} | " + " | ".join(f"{m[c[0]] * c[2]:.1f}" for c in cols) + " |")
+    (out / "per_object.md").write_text("\n".join(lines) + "\n")
+
+
+def _num(x: Any) -> str:
+    if x is None:
+        return ""
+    x = float(x)
+    return "inf" if math.isinf(x) else ("nan" if math.isnan(x) else f"{x:.6g}")
+
+
+def _finite(x: Any) -> Any:
+    """JSON-safe copy: inf and NaN become None."""
+    if isinstance(x, dict):
+        return {k: _finite(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_finite(v) for v in x]
+    if isinstance(x, (float, np.floating)):
+        return float(x) if math.isfinite(x) else None
+    if isinstance(x, np.integer):
+        return int(x)
+    return x

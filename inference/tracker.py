@@ -1,0 +1,148 @@
+"""Frame-to-frame pose tracking of several objects at once (FoundationPose's "track_one", batched).
+
+Per frame (:meth:`PoseTracker.track`):
+
+1. the frame is pre-processed once (depth filters, xyz map) for every object;
+2. objects waiting for registration (added with a detection instead of a pose, or lost) are
+   registered with the estimator's full pipeline when a detection is at hand;
+3. every other object gets ``iterations`` refiner steps (1 in the paper) from its previous pose,
+   all objects in one batch (one render launch and one network call per step);
+4. with ``loss_threshold`` set, each refined pose is scored by the ranker on its own (K = 1) and
+   an object whose score falls below the threshold is *lost*. A lost object is re-registered in
+   the same frame when a detection for it is available (``detections=`` of :meth:`track`, or the
+   ``detector`` callable); otherwise it keeps its last pose, flagged ``lost``, and is registered
+   as soon as a detection arrives.
+
+Ranker scores are not calibrated: choose ``loss_threshold`` from the scores of correct poses on
+your data (``tracker.states[obj_id].score`` holds the latest one, the registration score is a
+natural reference).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Callable, Hashable, Mapping
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from inference.estimator import PoseEstimator
+from inference.inputs import InputError, MeshModel
+
+Detector = Callable[[np.ndarray, np.ndarray, np.ndarray, Hashable], Any]
+"""``detector(rgb, depth, K, obj_id) -> mask_or_bbox or None`` (None: not found in this frame)."""
+
+
+@dataclass
+class TrackState:
+    """One tracked object.
+
+    Attributes:
+        mesh: the registered model.
+        pose: (4, 4) latest ``T_cam_obj`` (metres), or None before the first registration.
+        score: latest ranker score (None when not scored).
+        lost: the latest score fell below the threshold and no re-registration happened yet.
+        registrations: how many times the object was registered (by detection, not by a given pose).
+        pending: (H, W) mask or box to register from at the next frame, if any.
+        symmetries: as given to :meth:`PoseTracker.add`.
+    """
+
+    mesh: MeshModel
+    pose: np.ndarray | None
+    score: float | None = None
+    lost: bool = False
+    registrations: int = 0
+    pending: Any = None
+    symmetries: Any = None
+
+
+class PoseTracker:
+    """Tracks registered objects through frames with a :class:`PoseEstimator`'s networks.
+
+    Args:
+        estimator: provides the refiner, the ranker, pre-processing and registration.
+        iterations: refiner steps per frame (1 in the paper).
+        loss_threshold: ranker score below which an object is lost; None: no loss detection
+            (and no ranker call per frame).
+        detector: optional ``detector(rgb, depth, K, obj_id) -> mask_or_bbox | None`` consulted for
+            lost or pending objects that have no detection in ``track(..., detections=)``.
+    """
+
+    def __init__(self, estimator: PoseEstimator, iterations: int = 1, loss_threshold: float | None = None,
+                 detector: Detector | None = None):
+        if iterations < 1:
+            raise ValueError(f"PoseTracker: iterations must be >= 1, got {iterations}")
+        self.estimator = estimator
+        self.iterations = int(iterations)
+        self.loss_threshold = loss_threshold
+        self.detector = detector
+        self.states: dict[Hashable, TrackState] = {}
+        self.frame = 0
+
+    def add(self, obj_id: Hashable, mesh: Any, pose: ArrayLike | None = None, mask_or_bbox: ArrayLike | None = None,
+            symmetries: Any = None) -> None:
+        """Start tracking ``obj_id``: from a known ``pose`` (4, 4) metres, or registered on the next frame
+        from ``mask_or_bbox`` (or from the detector when neither is given and a detector exists)."""
+        if obj_id in self.states:
+            raise KeyError(f"PoseTracker.add: {obj_id!r} is tracked already; remove() it first")
+        if pose is None and mask_or_bbox is None and self.detector is None:
+            raise InputError(f"PoseTracker.add({obj_id!r}): give a pose, a mask_or_bbox to register from, "
+                             "or construct the tracker with a detector")
+        model = self.estimator.mesh(mesh)
+        T = None
+        if pose is not None:
+            T = np.asarray(pose, dtype=np.float64)
+            if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+                raise InputError(f"PoseTracker.add({obj_id!r}): pose must be a finite (4, 4) T_cam_obj, got {T.shape}")
+        self.states[obj_id] = TrackState(model, T, pending=mask_or_bbox, symmetries=symmetries)
+
+    def remove(self, obj_id: Hashable) -> None:
+        """Stop tracking ``obj_id``."""
+        del self.states[obj_id]
+
+    def track(self, rgb: ArrayLike, depth: ArrayLike, K: ArrayLike,
+              detections: Mapping[Hashable, ArrayLike] | None = None) -> dict[Hashable, np.ndarray]:
+        """Poses (4, 4) of every object with one, after this frame; see the module docstring.
+
+        ``detections`` maps obj_id -> mask or box for objects to (re-)register in this frame when
+        they are pending or lost (ignored for objects tracked fine). A lost object without a
+        detection keeps being refined from its last pose (and is no longer lost once its score
+        is back above the threshold); check ``states[obj_id].lost``.
+        """
+        obs = self.estimator.observe(rgb, depth, K)
+        detections = dict(detections or {})
+        fresh = set()
+        for obj_id, st in self.states.items():
+            if st.pose is None or st.lost or st.pending is not None:
+                if self._register(obj_id, st, obs, rgb, depth, K, detections):
+                    fresh.add(obj_id)
+        ids = [i for i, st in self.states.items() if st.pose is not None and i not in fresh]
+        if ids:
+            meshes = [self.states[i].mesh for i in ids]
+            T = np.stack([self.states[i].pose for i in ids])
+            T = self.estimator.refine(obs, meshes, T, self.iterations)
+            scores = self.estimator.score_each(obs, meshes, T) if self.loss_threshold is not None else [None] * len(ids)
+            for i, T_i, s in zip(ids, T, scores):
+                st = self.states[i]
+                st.pose, st.score = T_i, None if s is None else float(s)
+                if s is not None:
+                    st.lost = bool(s < self.loss_threshold)
+                    if st.lost:
+                        self._register(i, st, obs, rgb, depth, K, detections)
+        self.frame += 1
+        return {i: st.pose.copy() for i, st in self.states.items() if st.pose is not None}
+
+    def _register(self, obj_id: Hashable, st: TrackState, obs, rgb, depth, K,
+                  detections: Mapping[Hashable, ArrayLike]) -> bool:
+        """Register ``obj_id`` from a detection if one is available; True when it was."""
+        det = detections.get(obj_id)
+        if det is None:
+            det = st.pending
+        if det is None and self.detector is not None:
+            det = self.detector(np.asarray(rgb), np.asarray(depth), np.asarray(K), obj_id)
+        if det is None:
+            return False
+        res = self.estimator.register_observation(obs, det, st.mesh, st.symmetries)
+        st.pose, st.score, st.pending = res.pose, res.score, None
+        st.registrations += 1
+        st.lost = self.loss_threshold is not None and res.score < self.loss_threshold
+        return True

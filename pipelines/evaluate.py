@@ -1,0 +1,74 @@
+"""Evaluate pose estimation (or tracking) with exported models on a BOP-format dataset.
+
+    python pipelines/evaluate.py --dataset DIR --refiner DIR --ranker DIR --out DIR [--split val]
+                                 [--detections gt|FILE] [--track] [--max-targets N]
+
+DIR is one of ours (``scenes/``, ``models/``, ``objects.json``) or a real BOP dataset (``test/``
+with ``models/models_info.json``). Writes to --out: the estimates as a BOP results CSV, metrics.json
+(ADD / ADD-S AUC, ADD-0.1d, rotation and translation errors, BOP'19 AR_VSD / AR_MSSD / AR_MSPD / AR),
+per_object.csv / per_object.md, errors.csv and overlays/ (ground truth green, estimate magenta).
+The logic is ``inference.evaluate.evaluate``.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+sys.path[0] = str(Path(__file__).resolve().parents[1])  # repo root, not pipelines/ (inspect.py would shadow the stdlib)
+
+from inference.bop import DatasetError  # noqa: E402
+from inference.evaluate import evaluate  # noqa: E402
+from inference.inputs import InputError  # noqa: E402
+from training.models import ExportedModelError  # noqa: E402
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--dataset", required=True, type=Path, help="BOP-format dataset folder")
+    p.add_argument("--refiner", required=True, type=Path, help="exported refiner folder")
+    p.add_argument("--ranker", required=True, type=Path, help="exported ranker folder")
+    p.add_argument("--out", required=True, type=Path, help="output folder")
+    p.add_argument("--split", default=None, help="only objects of this split in objects.json (train | val)")
+    p.add_argument("--detections", default="gt", help="'gt' (ground-truth visible masks) or a BOP detections JSON")
+    p.add_argument("--track", action="store_true", help="evaluate tracking: init from GT at frame 0, then track")
+    p.add_argument("--max-targets", type=int, default=None, help="at most N targets (tracking: objects per sequence)")
+    p.add_argument("--max-frames", type=int, default=None, help="tracking: at most N frames per sequence")
+    p.add_argument("--scenes-dir", default=None, help="folder of scene folders (default: scenes/ or test/ ...)")
+    p.add_argument("--device", default="cpu", help="cpu | cuda | cuda:N")
+    p.add_argument("--n-views", type=int, default=42, help="viewpoints of the rotation grid")
+    p.add_argument("--n-inplane", type=int, default=12, help="in-plane rotations per viewpoint")
+    p.add_argument("--iterations", type=int, default=5, help="refinement iterations per hypothesis")
+    p.add_argument("--track-iterations", type=int, default=1, help="tracking: refinement iterations per frame")
+    p.add_argument("--loss-threshold", type=float, default=None,
+                   help="tracking: ranker score below which an object is lost and re-registered from its GT mask")
+    p.add_argument("--batch-size", type=int, default=None, help="crop pairs per network call (default: from memory)")
+    p.add_argument("--min-visib", type=float, default=0.1, help="smallest visible fraction of a target")
+    p.add_argument("--overlays", type=int, default=10, help="overlay images to write")
+    a = p.parse_args(argv)
+    try:
+        s = evaluate(a.dataset, a.refiner, a.ranker, a.out, split=a.split, detections=a.detections, track=a.track,
+                     max_targets=a.max_targets, max_frames=a.max_frames, device=a.device, n_views=a.n_views,
+                     n_inplane=a.n_inplane, iterations=a.iterations, track_iterations=a.track_iterations,
+                     loss_threshold=a.loss_threshold, batch_size=a.batch_size, scenes_dir=a.scenes_dir,
+                     min_visib_fract=a.min_visib, max_overlays=a.overlays, log=lambda m: print(m, flush=True))
+    except (DatasetError, ExportedModelError, InputError, FileNotFoundError, ValueError) as exc:
+        print(f"evaluate failed: {exc}", file=sys.stderr)
+        return 1
+    m = s["metrics"]
+    print(f"\n{s['mode']} on {s['dataset']}: {s['n_estimated']}/{s['n_targets']} estimated")
+    if not m.get("n"):
+        print("no target was evaluated: " + "; ".join(s.get("failures", [])[:3]), file=sys.stderr)
+        return 1
+    for k in ("ADD-S_AUC", "ADD_AUC", "ADD-S_0.1d", "ADD_0.1d", "AR", "AR_VSD", "AR_MSSD", "AR_MSPD"):
+        print(f"  {k:12s} {100 * m[k]:6.1f} %")
+    print(f"  rotation error median {m['rot_err_deg_median']:.1f} deg, translation error median "
+          f"{m['trans_err_mm_median']:.1f} mm")
+    if "tracking_hz" in s:
+        print(f"  tracking rate {s['tracking_hz']:.1f} Hz")
+    print(f"results in {a.out} ({s['csv']}, metrics.json, per_object.md, overlays/)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
