@@ -31,7 +31,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--workers", type=int, default=None)
     p.add_argument("--refine-steps", type=int, default=150)
     p.add_argument("--rank-steps", type=int, default=100)
-    p.add_argument("--eval-targets", type=int, default=8, help="held-out targets evaluated")
+    p.add_argument("--eval-targets", type=int, default=4, help="held-out targets evaluated (each: 252 hypotheses x 5 iterations)")
     a = p.parse_args(argv)
     out = a.out
     out.mkdir(parents=True, exist_ok=True)
