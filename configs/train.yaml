@@ -1,0 +1,41 @@
+# Training entry config: `python pipelines/train.py stage=refine|rank|e2e [group=option ...] [key=value ...]`.
+# Groups by concern: data (the pipeline, configs/data), model (networks, configs/model), stage (what is trained
+# and how, configs/stage), trainer (devices, optimiser, schedule, logging, configs/trainer), debug (optional:
+# `debug=default` forces CPU, no workers, a few steps). Lengths in metres, angles in degrees.
+defaults:
+  - data: default
+  - model: paper
+  - stage: refine
+  - trainer: default
+  - debug: null
+  - _self_
+
+out: out/train/${stage.name}   # run folder: checkpoints/, metrics.jsonl, metrics.csv, tb/, panels/, hydra/
+resume: false                  # true: continue from the newest checkpoint in ${out}/checkpoints (fresh start if none)
+seed: 0                        # model init, dropout; the data stream derives its own seeds from data.seed
+
+val_root: null                 # held-out dataset (generate.py --split val); null: no validation
+
+init:                          # start networks from earlier stages: a training checkpoint (.pt) or an exported folder
+  refiner: null                # e.g. out/train/refine/checkpoints/last.pt
+  ranker: null                 # e.g. out/train/rank/checkpoints/last.pt
+
+val:                           # validation on held-out objects (training.validate), every trainer.val_every steps
+  batch_size: 8
+  max_batches: 16              # examples = batch_size * max_batches (fewer if the split is small)
+  iterations: [1, 3]           # refiner: errors after this many refinement steps
+  context: 2.0                 # refiner: observed crops are read this many times wider, then re-cut around each pose
+  object_split: null           # train | val: filter val_root's objects.json; null: all objects of val_root
+  seed: 1234                   # fixed hypotheses, so every validation sees the same ones
+  add_points: 1000             # model points per object for ADD / ADD-S
+
+data:
+  crop_size: ${model.refiner.args.input_size}   # crops must match the networks' input size
+
+hydra:
+  run:
+    dir: ${out}/hydra/rank${oc.env:RANK,0}     # keep Hydra's own files inside the run folder
+  sweep:
+    dir: ${out}/multirun
+  job:
+    chdir: false

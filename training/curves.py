@@ -1,0 +1,121 @@
+"""Learning curves from a run's ``metrics.jsonl`` (or ``metrics.csv``), without TensorBoard.
+
+    python -m training.curves RUN/metrics.jsonl [RUN2/metrics.jsonl ...] --out curve.png
+
+One column per metrics file (e.g. the refine and the rank stage): the training loss per logged step
+(light) with an exponential moving average (dark) on top, and below it the validation metrics of
+that run (refiner rotation / translation error before and after refinement, ranker top-1 against
+chance) when there are any.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+
+def read_metrics(path: str | Path) -> list[dict]:
+    """Rows ``{"step", "split", name: value, ...}`` of a ``metrics.jsonl`` or long-form ``metrics.csv``."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"metrics file not found: {path}")
+    if path.suffix == ".csv":
+        rows: dict[tuple[int, str], dict] = {}
+        with open(path, newline="") as f:
+            for r in csv.DictReader(f):
+                key = (int(r["step"]), r["split"])
+                rows.setdefault(key, {"step": key[0], "split": key[1]})[r["name"]] = float(r["value"])
+        return list(rows.values())
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
+def ema(values: Sequence[float], alpha: float = 0.1) -> np.ndarray:
+    """Exponential moving average (bias-corrected from the first value)."""
+    out, acc = np.empty(len(values)), None
+    for i, v in enumerate(values):
+        acc = v if acc is None else (1 - alpha) * acc + alpha * v
+        out[i] = acc
+    return out
+
+
+def plot_learning_curve(metrics: str | Path | Sequence[str | Path], out_png: str | Path,
+                        titles: Sequence[str] | None = None) -> Path:
+    """Write the learning-curve figure of one or more metrics files to ``out_png``; returns its path."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    files = [metrics] if isinstance(metrics, (str, Path)) else list(metrics)
+    runs = [read_metrics(f) for f in files]
+    has_val = [any(r["split"] == "val" for r in rows) for rows in runs]
+    nrows = 2 if any(has_val) else 1
+    fig, axes = plt.subplots(nrows, len(runs), figsize=(5.5 * len(runs), 3.6 * nrows), squeeze=False)
+    for c, (path, rows) in enumerate(zip(files, runs)):
+        title = titles[c] if titles else Path(path).parent.name
+        train = [r for r in rows if r["split"] == "train" and "loss" in r]
+        ax = axes[0][c]
+        if train:
+            steps = [r["step"] for r in train]
+            loss = [r["loss"] for r in train]
+            ax.plot(steps, loss, color="tab:blue", alpha=0.3, lw=1, label="loss")
+            ax.plot(steps, ema(loss), color="tab:blue", lw=2, label="loss (EMA)")
+            if min(loss) > 0:
+                ax.set_yscale("log")
+        ax.set(title=f"{title}: training loss", xlabel="step")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+        if nrows > 1:
+            _plot_val(axes[1][c], [r for r in rows if r["split"] == "val"], title)
+    fig.tight_layout()
+    out_png = Path(out_png)
+    out_png.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out_png, dpi=110)
+    plt.close(fig)
+    return out_png
+
+
+def _plot_val(ax, val: list[dict], title: str) -> None:
+    ax.set(title=f"{title}: validation (held-out objects)", xlabel="step")
+    ax.grid(alpha=0.3)
+    if not val:
+        ax.axis("off")
+        return
+    steps = [r["step"] for r in val]
+    its = sorted({int(k.split("@")[1]) for r in val for k in r if k.startswith("refiner_rot_deg@")})
+    if its:
+        for it, style in zip(its, ("-", "--", "-.", ":")):
+            label = "before" if it == 0 else f"after {it}"
+            ax.plot(steps, [r.get(f"refiner_rot_deg@{it}", np.nan) for r in val], "o" + style, color="tab:red",
+                    label=f"rot deg {label}")
+            ax.plot(steps, [r.get(f"refiner_trans_mm@{it}", np.nan) for r in val], "s" + style, color="tab:green",
+                    label=f"trans mm {label}")
+        ax.set_ylabel("mean error")
+    if any("ranker_top1" in r for r in val):
+        tw = ax.twinx() if its else ax
+        tw.plot(steps, [r.get("ranker_top1", np.nan) for r in val], "o-", color="tab:purple", label="ranker top-1")
+        tw.plot(steps, [r.get("ranker_chance", np.nan) for r in val], ":", color="gray", label="chance (1/K)")
+        tw.set_ylim(0, 1)
+        tw.set_ylabel("top-1 accuracy")
+        tw.legend(fontsize=8, loc="upper right")
+    if its:
+        ax.legend(fontsize=7, loc="upper left" if any("ranker_top1" in r for r in val) else "best")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("metrics", nargs="+", type=Path, help="metrics.jsonl or metrics.csv files")
+    ap.add_argument("--out", required=True, type=Path, help="output PNG")
+    ap.add_argument("--titles", nargs="*", default=None, help="one title per file (default: the run folder's name)")
+    args = ap.parse_args(argv)
+    print(plot_learning_curve(args.metrics, args.out, args.titles))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
