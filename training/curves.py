@@ -34,12 +34,18 @@ def read_metrics(path: str | Path) -> list[dict]:
     return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
 
 
-def ema(values: Sequence[float], alpha: float = 0.1) -> np.ndarray:
-    """Exponential moving average (bias-corrected from the first value)."""
-    out, acc = np.empty(len(values)), None
+def ema(values: Sequence[float], alpha: float | None = None) -> np.ndarray:
+    """Bias-corrected exponential moving average (as Adam's moments: no pull towards the first value).
+
+    ``alpha`` is the weight of each new value; None: ``5 / len(values)`` clipped to [0.02, 0.3], so a
+    short curve is not dominated by its first points.
+    """
+    if alpha is None:
+        alpha = float(np.clip(5.0 / max(1, len(values)), 0.02, 0.3))
+    out, m = np.empty(len(values)), 0.0
     for i, v in enumerate(values):
-        acc = v if acc is None else (1 - alpha) * acc + alpha * v
-        out[i] = acc
+        m = (1 - alpha) * m + alpha * v
+        out[i] = m / (1 - (1 - alpha) ** (i + 1))
     return out
 
 

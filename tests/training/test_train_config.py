@@ -149,7 +149,8 @@ def test_learning_curve_from_jsonl_and_csv(tmp_path):
     assert sorted(map(str, from_csv)) == sorted(map(str, from_jsonl))
     png = plot_learning_curve([tmp_path / "metrics.jsonl", tmp_path / "metrics.csv"], tmp_path / "c.png", ["a", "b"])
     assert png.stat().st_size > 10_000
-    np.testing.assert_allclose(ema([1.0, 0.0], 0.25), [1.0, 0.75])
+    np.testing.assert_allclose(ema([1.0, 0.0], 0.25), [1.0, 0.1875 / 0.4375])  # bias-corrected
+    np.testing.assert_allclose(ema([2.0] * 7), [2.0] * 7)
     with pytest.raises(FileNotFoundError):
         read_metrics(tmp_path / "missing.jsonl")
 
