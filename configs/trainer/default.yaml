@@ -10,7 +10,9 @@ stop_at_step: null         # stop early (with a checkpoint) as if interrupted; t
 
 optimizer:
   name: adamw              # adamw | adam | sgd
-  lr: 1.0e-4               # peak learning rate (per global batch of data.batch_size x world size)
+  lr: 1.0e-4               # peak learning rate (per global batch of data.batch_size x world size). Measured with
+                           # model=small, batch 32: 2e-4 learns rotation; 1e-3 learns translation only (the rotation
+                           # loss stays at its predict-zero level and the ranker collapses to constant scores)
   weight_decay: 1.0e-4
   betas: [0.9, 0.999]
   momentum: 0.9            # sgd only
