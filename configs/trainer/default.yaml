@@ -11,8 +11,10 @@ stop_at_step: null         # stop early (with a checkpoint) as if interrupted; t
 optimizer:
   name: adamw              # adamw | adam | sgd
   lr: 1.0e-4               # peak learning rate (per global batch of data.batch_size x world size). Measured with
-                           # model=small, batch 32: 2e-4 learns rotation; 1e-3 learns translation only (the rotation
-                           # loss stays at its predict-zero level and the ranker collapses to constant scores)
+                           # model=small, refiner batch 32: at 1e-3 only translation is learned (the rotation loss
+                           # stays at its predict-zero level for 1500 steps, and the ranker's scores collapse to a
+                           # constant: triplet loss = margin); at 2e-4 the rotation loss starts falling after ~300
+                           # steps (training objects: 9.0 -> 7.3 deg after 800 steps)
   weight_decay: 1.0e-4
   betas: [0.9, 0.999]
   momentum: 0.9            # sgd only
