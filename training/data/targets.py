@@ -45,6 +45,7 @@ import torch
 from numpy.typing import ArrayLike
 
 from geometry.se3 import so3_exp, so3_log
+from training.models import pose_update
 
 ROT_NORMALIZER: float = math.radians(20.0)
 """Default ``a`` of the update rule, radians (the paper's 20 deg)."""
@@ -96,18 +97,8 @@ def apply_update_torch(T: torch.Tensor, dt: torch.Tensor, dR: torch.Tensor, radi
 
 
 def so3_exp_torch(w: torch.Tensor) -> torch.Tensor:
-    """Rotation matrices (..., 3, 3) from rotation vectors (..., 3) rad (Rodrigues, Taylor-safe near 0)."""
-    theta2 = (w * w).sum(-1)
-    small = theta2 < 1e-8
-    theta2_safe = torch.where(small, torch.ones_like(theta2), theta2)
-    theta = theta2_safe.sqrt()
-    a = torch.where(small, 1.0 - theta2 / 6.0, torch.sin(theta) / theta)
-    b = torch.where(small, 0.5 - theta2 / 24.0, (1.0 - torch.cos(theta)) / theta2_safe)
-    x, y, z = w.unbind(-1)
-    zero = torch.zeros_like(x)
-    k = torch.stack([zero, -z, y, z, zero, -x, -y, x, zero], dim=-1).reshape(w.shape[:-1] + (3, 3))
-    eye = torch.eye(3, dtype=w.dtype, device=w.device).expand(k.shape)
-    return eye + a[..., None, None] * k + b[..., None, None] * (k @ k)
+    """Rotation matrices (..., 3, 3) from rotation vectors (..., 3) rad: the networks' own exponential map."""
+    return pose_update.so3_exp(w)
 
 
 def _as_T(T: ArrayLike, name: str) -> np.ndarray:
