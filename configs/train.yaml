@@ -19,6 +19,9 @@ val_root: null                 # held-out dataset (generate.py --split val); nul
 init:                          # start networks from earlier stages: a training checkpoint (.pt) or an exported folder
   refiner: null                # e.g. out/train/refine/checkpoints/last.pt
   ranker: null                 # e.g. out/train/rank/checkpoints/last.pt
+  ranker_encoder: null         # a refiner (.pt or exported folder): start the ranker's pair encoder and positional
+                               # embedding from it (our addition: the rank stage then learns from features that
+                               # already see pose differences; ignored when init.ranker is set)
 
 val:                           # validation on held-out objects (training.validate), every trainer.val_every steps
   batch_size: 8

@@ -370,9 +370,11 @@ def build_networks(cfg: DictConfig, names: Sequence[str]) -> dict[str, nn.Module
         if name not in cfg.model:
             raise KeyError(f"model config has no {name!r} section (configs/model/*.yaml needs refiner and ranker)")
         net = model_from_config(OmegaConf.to_container(cfg.model[name], resolve=True))
-        src = (cfg.get("init") or {}).get(name)
-        if src:
-            load_init(net, src, name)
+        init = cfg.get("init") or {}
+        if name == "ranker" and init.get("ranker_encoder") and not init.get("ranker"):
+            copy_pair_encoder(net, init["ranker_encoder"])
+        if init.get(name):
+            load_init(net, init[name], name)
         nets[name] = net
     check_compatible(cfg, nets)
     return nets
@@ -398,6 +400,31 @@ def load_init(net: nn.Module, src: str | Path, name: str) -> None:
     except CheckpointError as exc:
         raise ValueError(f"init.{name}={src}: {exc} (pick the model=... option the checkpoint was trained "
                          "with)") from exc
+
+
+def copy_pair_encoder(ranker: nn.Module, src: str | Path) -> None:
+    """Start the ranker's pair encoder and positional embedding from a refiner (``init.ranker_encoder``).
+
+    Both networks share that architecture (DESIGN "ranker net": "same encoder"), so the refiner's
+    features, already trained to see how a render differs from the observation, spare the rank stage
+    from learning them from its weaker ranking signal. Our addition; the paper trains the ranker from scratch.
+    """
+    from training.checkpoint import model_from_checkpoint
+
+    src = Path(src)
+    try:
+        refiner = load_exported(src) if src.is_dir() else model_from_checkpoint(src)
+    except Exception as exc:  # noqa: BLE001 - reported with the config key that named the file
+        raise ValueError(f"init.ranker_encoder={src}: {exc}") from exc
+    if model_spec(refiner)[0] != "refiner":
+        raise ValueError(f"init.ranker_encoder={src}: holds a {model_spec(refiner)[0]}, expected a refiner")
+    theirs = {k: v for k, v in refiner.state_dict().items() if k.startswith("encoder.") or k == "pos_embed"}
+    mine = unwrap_model(ranker).state_dict()
+    wrong = [k for k, v in theirs.items() if k not in mine or mine[k].shape != v.shape]
+    if wrong:
+        raise ValueError(f"init.ranker_encoder={src}: the refiner's encoder does not fit the ranker's "
+                         f"(e.g. {wrong[0]}); both need the same in_channels, width and input_size")
+    unwrap_model(ranker).load_state_dict(theirs, strict=False)
 
 
 def check_compatible(cfg: DictConfig, nets: Mapping[str, nn.Module]) -> None:

@@ -128,6 +128,15 @@ def test_rank_then_e2e_from_checkpoints(dataset, tmp_path):
     # Both of e2e's networks changed (both update).
     after = read_checkpoint(e2e["checkpoints"]["ranker"])["model"]
     assert any(not torch.equal(after[k], saved[k]) for k in saved)
+    # init.ranker_encoder starts the ranker's pair encoder from the refiner; the ranker's own layers stay fresh.
+    enc = cfg_for(tmp_path, dataset, "enc", "stage=rank", f"init.ranker_encoder={refine['checkpoint']}")
+    ranker = build_networks(enc, ["ranker"])["ranker"].state_dict()
+    ref = read_checkpoint(refine["checkpoint"])["model"]
+    copied = [k for k in ranker if k.startswith("encoder.") or k == "pos_embed"]
+    assert copied and all(torch.equal(ranker[k], ref[k]) for k in copied)
+    with pytest.raises(ValueError, match="init.ranker_encoder=.*expected a refiner"):
+        build_networks(cfg_for(tmp_path, dataset, "enc2", "stage=rank",
+                               f"init.ranker_encoder={rank['checkpoint']}"), ["ranker"])
     # A model config that does not match an init checkpoint is a clear error.
     bad = cfg_for(tmp_path, dataset, "bad", "stage=e2e", "model.ranker.args.width=0.5",
                   f"init.ranker={rank['checkpoint']}")
