@@ -25,6 +25,7 @@ from training.models import (
     so3_log,
     targets,
 )
+from training.models.blocks import sincos_pos_embed
 
 ROOT = Path(__file__).resolve().parents[2]
 DEG = math.pi / 180.0
@@ -45,6 +46,23 @@ def built():
 
 
 # ------------------------------------------------------------------ networks, for every registered variant
+def test_positional_embedding_starts_sinusoidal_and_tells_tokens_apart(built):
+    pe = sincos_pos_embed(12, 128)[0]  # (144, 128), token i = (row i // 12, column i % 12)
+    assert pe.shape == (144, 128) and float(pe.abs().max()) <= 1.0
+    # Row half: sin(row * f), cos(row * f), f = 10000^(-i/32); column half likewise.
+    row, col = 5, 7
+    f = 10000.0 ** (-torch.arange(32, dtype=torch.float64) / 32)
+    want = torch.cat([torch.sin(row * f), torch.cos(row * f), torch.sin(col * f), torch.cos(col * f)]).float()
+    torch.testing.assert_close(pe[row * 12 + col], want)
+    # Every token differs from every other one, so the mean-pooled heads can tell where a feature lies.
+    d = torch.cdist(pe, pe) + torch.eye(144) * 1e3
+    assert float(d.min()) > 0.1
+    # The networks start from it (a learned parameter; training may move it).
+    torch.testing.assert_close(built["refiner_small"].pos_embed.detach()[0], pe)
+    with pytest.raises(ValueError, match="multiple of 4"):
+        sincos_pos_embed(4, 6)
+
+
 @pytest.mark.parametrize("name", list_models())
 def test_output_shapes_and_token_grid(built, name):
     model = built[name].eval()

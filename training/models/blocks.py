@@ -131,6 +131,26 @@ class PooledHead(nn.Module):
         return self.out(self.layers(tokens).mean(dim=1))
 
 
+def sincos_pos_embed(grid: int, dim: int) -> Tensor:
+    """2-D sine-cosine positional embedding (1, grid * grid, dim), row-major like :func:`to_tokens`.
+
+    Half the channels encode the token row, half its column, each as sin/cos pairs at geometric
+    frequencies (the Transformer's 1 / 10000^(2i/d)), values in [-1, 1]. The networks start their
+    learned embedding from it: FoundationPose uses a fixed sinusoidal one, and a near-zero random start
+    leaves the mean-pooled heads blind to where in the crop a difference lies, which is what the
+    rotation depends on (measured: with std-0.02 init the rotation loss of model=small barely moves in
+    1000 steps). ``dim`` must be a multiple of 4.
+    """
+    if dim % 4:
+        raise ValueError(f"sincos_pos_embed: dim must be a multiple of 4, got {dim}")
+    freqs = 1.0 / 10000.0 ** (torch.arange(dim // 4, dtype=torch.float64) / (dim // 4))
+    pos = torch.arange(grid, dtype=torch.float64)[:, None] * freqs[None]  # (grid, dim/4)
+    enc = torch.cat([pos.sin(), pos.cos()], dim=1)  # (grid, dim/2)
+    rows = enc[:, None, :].expand(grid, grid, dim // 2)
+    cols = enc[None, :, :].expand(grid, grid, dim // 2)
+    return torch.cat([rows, cols], dim=-1).reshape(1, grid * grid, dim).float()
+
+
 def check_crops(rendered: Tensor, observed: Tensor, channels: int, size: int, lead: int, who: str) -> None:
     """Raise a ValueError unless both crops are (*lead dims, channels, size, size) with equal shapes."""
     want = f"(... {channels}, {size}, {size}) with {lead} leading dim(s)"

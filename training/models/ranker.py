@@ -11,7 +11,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-from training.models.blocks import PairEncoder, PooledHead, TransformerLayer, check_crops, init_weights, to_tokens
+from training.models.blocks import (PairEncoder, PooledHead, TransformerLayer, check_crops, init_weights,
+                                    sincos_pos_embed, to_tokens)
 
 
 class Ranker(nn.Module):
@@ -58,7 +59,8 @@ class Ranker(nn.Module):
         self.across = nn.Sequential(*(TransformerLayer(dim, heads, ff_dim, dropout) for _ in range(hypothesis_layers)))
         self.score = nn.Linear(dim, 1)
         self.apply(init_weights)
-        nn.init.trunc_normal_(self.pos_embed, std=0.02)
+        with torch.no_grad():
+            self.pos_embed.copy_(sincos_pos_embed(input_size // 8, dim))
 
     def forward(self, rendered: Tensor, observed: Tensor) -> Tensor:
         """(B, K, C, S, S) x 2 -> scores (B, K)."""

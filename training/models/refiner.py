@@ -12,7 +12,7 @@ import math
 import torch
 from torch import Tensor, nn
 
-from training.models.blocks import PairEncoder, PooledHead, check_crops, init_weights, to_tokens
+from training.models.blocks import PairEncoder, PooledHead, check_crops, init_weights, sincos_pos_embed, to_tokens
 from training.models.pose_update import apply_update
 
 
@@ -60,7 +60,8 @@ class Refiner(nn.Module):
         self.trans_head = PooledHead(dim, heads, ff_dim, head_layers, out_dim=3, dropout=dropout)
         self.rot_head = PooledHead(dim, heads, ff_dim, head_layers, out_dim=3, dropout=dropout)
         self.apply(init_weights)
-        nn.init.trunc_normal_(self.pos_embed, std=0.02)
+        with torch.no_grad():
+            self.pos_embed.copy_(sincos_pos_embed(input_size // 8, dim))
 
     def forward(self, rendered: Tensor, observed: Tensor) -> dict[str, Tensor]:
         """(B, C, S, S) x 2 -> {"dt": (B, 3) in object radii, "w": (B, 3) raw rotation output}."""
