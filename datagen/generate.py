@@ -145,8 +145,6 @@ class ModelWriter:
         self._usd_done: set[int] = set()
 
     def ensure(self, obj_ids) -> None:
-        import trimesh
-
         from datagen.assets.build import scale_symmetries
         from datagen.writers.models import model_file_name, models_info_entry, write_models_info, write_ply_model
 
@@ -154,7 +152,7 @@ class ModelWriter:
         for obj_id in new:
             e = self.by_id[obj_id]
             entry = self.lib.assets[e.asset_key]
-            mesh = trimesh.load(self.lib.path(e.asset_key, "collision"), force="mesh", process=False)
+            mesh = self._model_mesh(e.asset_key, entry)
             v = np.asarray(mesh.vertices) * e.scale
             uv = getattr(mesh.visual, "uv", None)
             tex_src = self.lib.path(e.asset_key, "texture")
@@ -173,6 +171,25 @@ class ModelWriter:
         if self.usd:
             self._ensure_usd(obj_ids)
 
+    def _model_mesh(self, key: str, entry: dict):
+        """The mesh a model PLY is written from: the asset's decimated copy (``collision``, at most the
+        normalisation's face budget), unless the asset has a texture that only its visual mesh carries UVs
+        for. Texture variants share the original's untextured copy, so without this their models would
+        render grey while Blender renders them textured, and the training renders of hypotheses would not
+        look like the observed objects. Visual meshes above the face budget keep the untextured copy."""
+        import trimesh
+
+        from datagen.assets.normalize import NormaliseOptions
+
+        mesh = trimesh.load(self.lib.path(key, "collision"), force="mesh", process=False)
+        tex, visual = self.lib.path(key, "texture"), self.lib.path(key, "visual")
+        if (getattr(mesh.visual, "uv", None) is None and tex is not None and tex.exists() and visual is not None
+                and int(entry.get("n_faces", 0)) <= NormaliseOptions().face_budget):
+            textured = trimesh.load(visual, force="mesh", process=False)
+            if getattr(textured.visual, "uv", None) is not None:
+                return textured
+        return mesh
+
     def _ensure_usd(self, obj_ids) -> None:
         """``obj_XXXXXX.usda`` beside each PLY (the mesh that ``scene.usda`` files reference)."""
         from datagen.writers.models import model_file_name
@@ -184,6 +201,32 @@ class ModelWriter:
             if not (self.dir / model_usd_name(obj_id)).exists():
                 write_model_usd(self.dir / model_file_name(obj_id), self.dir / model_usd_name(obj_id))
             self._usd_done.add(obj_id)
+
+
+def rewrite_models(out: str | os.PathLike) -> list[int]:
+    """Write the BOP models of dataset ``out`` again from its library (the ``library`` of ``dataset.json``):
+    every obj_id in ``models/models_info.json`` gets its PLY, texture, info entry and USD rewritten.
+
+    For datasets made before texture variants' models carried their textures; scenes, shards and
+    labels are untouched (they never depend on the model files). Returns the rewritten obj_ids.
+    """
+    from datagen.writers.models import read_models_info
+    from datagen.writers.usd import model_usd_name
+
+    out = Path(out)
+    manifest = read_json(out / "dataset.json", "dataset manifest")
+    lib = Library.open(manifest["library"])
+    catalogue = catalogue_from_json(read_json(out / "objects.json", "objects file")["catalogue"])
+    writer = ModelWriter(out, lib, catalogue)
+    obj_ids = sorted(int(k) for k in writer.info)
+    unknown = [i for i in obj_ids if i not in writer.by_id]
+    if unknown:
+        raise ValueError(f"{out}/models/models_info.json lists obj_ids {unknown[:5]} missing from objects.json")
+    writer.info = {}
+    for obj_id in obj_ids:
+        (writer.dir / model_usd_name(obj_id)).unlink(missing_ok=True)
+    writer.ensure(obj_ids)
+    return obj_ids
 
 
 def usd_available() -> bool:

@@ -3,10 +3,12 @@
     python pipelines/dataset_tools.py merge OUT IN1 IN2 [...] [--link]
     python pipelines/dataset_tools.py split DIR [--val-fraction F] [--seed S] [--shards]
     python pipelines/dataset_tools.py reindex DIR
+    python pipelines/dataset_tools.py models DIR
 
 merge renumbers scenes and merges models by (asset, size); split writes DIR/splits.json (per split: sample
 key -> instance indices) and with --shards DIR/splits/{train,val}/*.tar; without --val-fraction it uses the
-library's split recorded in objects.json. See datagen/tools.py for the formats.
+library's split recorded in objects.json. models rewrites DIR/models from the dataset's library (datasets made
+before texture variants' models carried their textures). See datagen/tools.py for the formats.
 """
 from __future__ import annotations
 
@@ -34,6 +36,8 @@ def main(argv: list[str] | None = None) -> int:
     s.add_argument("--shards", action="store_true", help="also write per-split shards under DIR/splits/")
     r = sub.add_parser("reindex", help="recompute shards/index.json from the shard files")
     r.add_argument("dir", type=Path)
+    mo = sub.add_parser("models", help="rewrite DIR/models (PLY, textures, models_info.json) from the library")
+    mo.add_argument("dir", type=Path)
     a = p.parse_args(argv)
     try:
         if a.command == "merge":
@@ -44,6 +48,11 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"{name}: {len(result['assets'][name])} assets, {len(result['obj_ids'][name])} obj_ids, "
                       f"{c['instances']} instances in {c['samples']} samples")
             print(f"wrote {a.dir / 'splits.json'}" + (f" and {a.dir / 'splits'}/" if a.shards else ""))
+        elif a.command == "models":
+            from datagen.generate import rewrite_models
+
+            ids = rewrite_models(a.dir)
+            print(f"rewrote {len(ids)} models in {a.dir / 'models'}")
         else:
             index = reindex(a.dir)
             print(f"{len(index.shards)} shards, {index.count} samples: wrote {a.dir / 'shards' / 'index.json'}")

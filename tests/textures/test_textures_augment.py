@@ -154,3 +154,31 @@ def test_cli_is_a_thin_wrapper(tiny_library, capsys):
     assert rc == 0
     assert "made: 2" in capsys.readouterr().out
     assert len(Library.open(tiny_library)) == 3 + 2
+
+
+def test_variant_models_carry_their_texture(tiny_library, tmp_path):
+    """A dataset's BOP model of a texture variant has the variant's UVs and texture, although the decimated
+    copy it shares with its original has no UVs, so hypothesis renders look like what Blender rendered."""
+    from datagen.catalogue import build_catalogue
+    from datagen.generate import ModelWriter
+    from datagen.writers.models import model_file_name, read_ply_model
+
+    augment_library(tiny_library, _cfg(), progress=False)
+    lib = Library.open(tiny_library)
+    catalogue = build_catalogue(lib, None, 0, 1, (0.2, 0.2))
+    models = tmp_path / "ds" / "models"
+    ModelWriter(tmp_path / "ds", lib, catalogue).ensure([e.obj_id for e in catalogue])
+    extents, variants = {}, 0
+    for e in catalogue:
+        v, _, uv, tex = read_ply_model(models / model_file_name(e.obj_id))
+        extents.setdefault(e.original_key, []).append(v.max(0) - v.min(0))
+        if e.asset_key == e.original_key:
+            assert (uv is None) == (lib.path(e.asset_key, "texture") is None)
+            continue
+        variants += 1
+        assert uv is not None and tex is not None
+        written = np.asarray(Image.open(models / tex).convert("RGB"))
+        assert np.array_equal(written, np.asarray(Image.open(lib.path(e.asset_key, "texture")).convert("RGB")))
+    assert variants == 6
+    for ext in extents.values():  # the variants' meshes have their original's size and shape
+        np.testing.assert_allclose(ext, [ext[0]] * len(ext), rtol=1e-5)
