@@ -107,7 +107,8 @@ def _count_instances(dataset, min_px, min_visib, obj_ids=None):
 
 
 def test_one_epoch_gives_one_example_per_selected_instance(dataset):
-    cfg = _cfg(dataset, *EXACT, "batch_size=1", "crop_size=32", "instances.object_split=train")
+    cfg = _cfg(dataset, *EXACT, "batch_size=1", "crop_size=32", "instances.object_split=train",
+               "instances.min_in_image_fract=0")
     objects = read_json(dataset / "objects.json")["objects"]
     train_ids = {int(k) for k, v in objects.items() if v["split"] == "train"}
     batches = list(build_loader(cfg, num_workers=0))
@@ -156,3 +157,35 @@ def test_a_second_pass_is_not_a_replay(dataset):
     first = [k for b in loader for k in b["key"]]
     second = [k for b in loader for k in b["key"]]
     assert sorted(first) == sorted(second) and first != second  # same examples, new order
+
+
+def test_truncated_instances_are_left_out(dataset):
+    """min_in_image_fract drops instances whose model lies mostly outside the image, and only those."""
+    from training.data.examples import in_image_fraction
+    from training.data.meshes import ObjectModels
+
+    K = np.array([[100.0, 0, 31.5], [0, 100.0, 23.5], [0, 0, 1]])
+    square = np.array([[x, y, 0.0] for x in (-0.1, 0.1) for y in (-0.1, 0.1)])
+    T = np.eye(4)
+    T[:3, 3] = [0.0, 0.0, 1.0]
+    assert in_image_fraction(square, T, K, 64, 48) == 1.0  # corners at u = 21.5 / 41.5, v = 13.5 / 33.5
+    T[0, 3] = 0.3  # shifted right: the two corners at x = +0.1 land at u = 71.5 > 63.5
+    assert in_image_fraction(square, T, K, 64, 48) == 0.5
+    T[2, 3] = -1.0  # behind the camera
+    assert in_image_fraction(square, T, K, 64, 48) == 0.0
+
+    models = ObjectModels(dataset / "models")
+    expected, total = set(), 0
+    for p in shard_files(dataset / "shards"):
+        for s in read_shard(p):
+            d = decode_sample(s)
+            meta, (h, w) = d["meta"], d["depth"].shape[:2]
+            for i, ins in enumerate(meta["instances"]):
+                if ins["px_count_visib"] < 30 or ins["visib_fract"] < 0.1:
+                    continue
+                total += 1
+                if in_image_fraction(models.load(ins["obj_id"]).vertices, ins["T_cam_obj"], meta["K"], w, h) >= 0.9:
+                    expected.add(f"{s['__key__']}/{i}")
+    cfg = _cfg(dataset, *EXACT, "batch_size=1", "crop_size=32", "instances.min_in_image_fract=0.9")
+    keys = {b["key"][0] for b in build_loader(cfg, num_workers=0)}
+    assert keys == expected and 0 < len(keys) <= total

@@ -36,7 +36,9 @@ from typing import Any, Literal
 
 import numpy as np
 import torch
+from numpy.typing import ArrayLike
 
+from geometry.camera import project
 from geometry.rotations import symmetric_distance
 from training.data.augment import AugmentSpec, augment_crops
 from training.data.crops import XYZ_CLIP, crop_boxes, crop_K, depth_to_xyz_map, normalize_xyz, warp_crops
@@ -46,6 +48,23 @@ from training.data.perturb import PerturbSpec, perturb_pose, rank_hypotheses
 from training.data.targets import ROT_NORMALIZER, pose_targets
 
 Mode = Literal["refine", "rank"]
+
+IN_IMAGE_POINTS = 256
+"""Model vertices per object used to measure truncation (:attr:`InstanceFilter.min_in_image_fract`)."""
+
+
+def in_image_fraction(points: ArrayLike, T_cam_obj: ArrayLike, K: ArrayLike, width: int, height: int) -> float:
+    """Share of object points (P, 3) that land inside a ``width`` x ``height`` image at ``T_cam_obj``
+    (points behind the camera count as outside); pixel centres at integers, so the image spans
+    [-0.5, width - 0.5] x [-0.5, height - 0.5]."""
+    T = np.asarray(T_cam_obj, dtype=np.float64)
+    pts = np.asarray(points, dtype=np.float64) @ T[:3, :3].T + T[:3, 3]
+    front = pts[:, 2] > 1e-6
+    if not front.any():
+        return 0.0
+    uv = project(K, pts[front])
+    inside = (uv[:, 0] >= -0.5) & (uv[:, 0] <= width - 0.5) & (uv[:, 1] >= -0.5) & (uv[:, 1] <= height - 0.5)
+    return float(inside.sum() / len(pts))
 
 
 @dataclass(frozen=True)
@@ -58,6 +77,10 @@ class InstanceFilter:
         min_depth: smallest GT ``t_z`` in metres (keeps perturbed hypotheses in front of the camera).
         obj_ids: allowed obj ids (e.g. the objects of one split); None: all.
         max_per_view: at most this many instances per view, chosen at random; None: all.
+        min_in_image_fract: smallest share of the object's model points (up to :data:`IN_IMAGE_POINTS`
+            vertices) that project inside the image at the GT pose. ``visib_fract`` cannot see truncation
+            at the image border (its ``px_count_all`` is counted inside the image as well), and an object
+            mostly outside the image shows too little for its pose to be learned; 0 keeps everything.
     """
 
     min_visib_fract: float = 0.1
@@ -65,6 +88,7 @@ class InstanceFilter:
     min_depth: float = 0.1
     obj_ids: frozenset[int] | None = None
     max_per_view: int | None = None
+    min_in_image_fract: float = 0.0
 
     def select(self, meta: dict[str, Any], rng: np.random.Generator) -> list[int]:
         """Indices into ``meta["instances"]``, ascending (a random subset when ``max_per_view`` binds)."""
@@ -159,18 +183,32 @@ class ExampleMaker:
                              f"perturbation ({self.hyp.perturb.trans_max[2]} m) so hypotheses stay in front of "
                              "the camera")
         self._symmetries: dict[int, np.ndarray] = {}
+        self._point_cache: dict[int, np.ndarray] = {}
 
     def _sym(self, obj_id: int) -> np.ndarray:
         if obj_id not in self._symmetries:
             self._symmetries[obj_id] = self.models.symmetries(obj_id)
         return self._symmetries[obj_id]
 
+    def _points(self, obj_id: int) -> np.ndarray:
+        """Up to :data:`IN_IMAGE_POINTS` model vertices (P, 3), object frame, metres (an even subsample)."""
+        if obj_id not in self._point_cache:
+            v = np.asarray(self.models.load(obj_id).vertices, dtype=np.float64)
+            self._point_cache[obj_id] = v[np.linspace(0, len(v) - 1, min(len(v), IN_IMAGE_POINTS)).astype(int)]
+        return self._point_cache[obj_id]
+
     def __call__(self, view: dict[str, Any], rng: np.random.Generator) -> list[dict[str, Any]]:
         meta = view["meta"]
         chosen = self.instances.select(meta, rng)
+        K = np.asarray(meta["K"], dtype=np.float64)
+        if chosen and self.instances.min_in_image_fract > 0:
+            h, w = np.shape(view["depth"])[:2]
+            chosen = [i for i in chosen
+                      if in_image_fraction(self._points(int(meta["instances"][i]["obj_id"])),
+                                           meta["instances"][i]["T_cam_obj"], K, w, h)
+                      >= self.instances.min_in_image_fract]
         if not chosen:
             return []
-        K = np.asarray(meta["K"], dtype=np.float64)
         S, H = self.hyp.crop_size, self.hyp.num_hypotheses
         insts = [meta["instances"][i] for i in chosen]
         obj_ids = [int(ins["obj_id"]) for ins in insts]

@@ -66,7 +66,7 @@ def example_maker(cfg: DictConfig, root: str | Path | None = None, mode: str | N
     inst = InstanceFilter(min_visib_fract=float(ic.min_visib_fract), min_px_count_visib=int(ic.min_px_count_visib),
                           min_depth=float(ic.min_depth),
                           obj_ids=split_object_ids(root, ic.object_split) if ic.object_split else None,
-                          max_per_view=ic.max_per_view)
+                          max_per_view=ic.max_per_view, min_in_image_fract=float(ic.get("min_in_image_fract", 0.0)))
     depth = DepthFilterSpec(**OmegaConf.to_container(cfg.depth, resolve=True))
     return ExampleMaker(ObjectModels(root / "models"), hyp, inst, depth, AugmentSpec.from_config(cfg.augment),
                         rot_normalizer=math.radians(float(cfg.target.rot_normalizer_deg)),
