@@ -31,6 +31,9 @@ val:                           # validation on held-out objects (training.valida
   object_split: null           # train | val: filter val_root's objects.json; null: all objects of val_root
   seed: 1234                   # fixed hypotheses, so every validation sees the same ones
   add_points: 1000             # model points per object for ADD / ADD-S
+  perturb:                     # validation hypotheses; null: the training data's (data.refine/rank.perturb), so a
+    refine: null               # run that trains on other noise can still be measured on the paper's, e.g.
+    rank: null                 # val.perturb.refine={trans_max:[0.02,0.02,0.05],rot_max_deg:20,trans_dist:uniform}
 
 data:
   crop_size: ${model.refiner.args.input_size}   # crops must match the networks' input size

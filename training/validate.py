@@ -70,6 +70,9 @@ class Validator:
                      "instances": {"object_split": self.val.get("object_split")},
                      "loader": {"num_workers": 0, "persistent_workers": False}}
         data = OmegaConf.merge(data, overrides)
+        for mode in ("refine", "rank"):  # val.perturb.MODE: validation hypotheses other than the training ones
+            if (self.val.get("perturb") or {}).get(mode) is not None:
+                data[mode].perturb = OmegaConf.merge(data[mode].perturb, self.val.perturb[mode])
         # Refinement moves the pose, so its observed crops are read wider; ranker hypotheses stay where they are.
         self.data = {"refine": wide_data_config(data, float(self.val.context), self.size),
                      "rank": wide_data_config(data, 1.0, self.size)}
