@@ -233,7 +233,10 @@ class ExampleMaker:
         dt, dR = pose_targets(flat_T, np.repeat(T_gt, H, axis=0), radius, self.rot_normalizer)
 
         rgb8 = (rgb * 255.0).round_().clamp_(0, 255).to(torch.uint8).reshape(len(chosen), H, 3, S, S)
-        xyz16 = xyz.to(torch.float16).reshape(len(chosen), H, 3, S, S)
+        xyz16 = xyz.to(torch.float16)
+        # Values just below the clip can round up to it in float16: zero those pixels too, as normalize_xyz does.
+        xyz16 = xyz16.masked_fill((xyz16.abs() >= self.clip).any(dim=1, keepdim=True), 0.0)
+        xyz16 = xyz16.reshape(len(chosen), H, 3, S, S)
 
         def f32(a: np.ndarray) -> torch.Tensor:
             return torch.as_tensor(a, dtype=torch.float32)
