@@ -120,6 +120,8 @@ def est_sym(info):
 def test_rank_all_scores_every_hypothesis_in_one_group():
     torch.manual_seed(0)
     ranker = create_model("ranker", width=0.125, input_size=32, dropout=0.0).eval()
+    with torch.no_grad():  # at init the shared positional embedding dominates every pair feature
+        ranker.pos_embed.zero_()
     r, o = torch.randn(7, 6, 32, 32), torch.randn(7, 6, 32, 32)
     with torch.no_grad():
         ref = ranker(r[None], o[None])[0]
