@@ -14,7 +14,8 @@ optimizer:
                            # model=small, refiner batch 32: at 1e-3 only translation is learned (the rotation loss
                            # stays at its predict-zero level for 1500 steps, and the ranker's scores collapse to a
                            # constant: triplet loss = margin); at 2e-4 the rotation loss starts falling after ~300
-                           # steps (training objects: 9.0 -> 7.3 deg after 800 steps)
+                           # steps (training objects: 9.0 -> 7.3 deg after 800 steps); 3000 steps at 2e-4 take
+                           # held-out rotation from 8.6 to 5.7 deg after 3 iterations (docs/learning_result.md)
   weight_decay: 1.0e-4
   betas: [0.9, 0.999]
   momentum: 0.9            # sgd only
