@@ -35,6 +35,18 @@ TINY = ["image.width=128", "image.height=96", "objects.count=[6,7]", "render.sam
 CATEGORIES = ["can", "box", "mug", "bowl", "ball", "block", "bottle", "cup"]
 
 
+@pytest.fixture
+def one_torch_thread():
+    """One torch thread for the test (as debug=default and DataLoader workers use): on 2 busy cores more
+    threads only contend (training steps ran 7x slower with 2)."""
+    import torch
+
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
 @pytest.fixture(scope="session")
 def tiny_library(tmp_path_factory) -> Path:
     """A library of 8 procedural objects (one per category), built once per session."""

@@ -19,13 +19,7 @@ EXACT = ["augment.enabled=false", "refine.perturb.trans_max=[0,0,0]", "refine.pe
          "shuffle.views=0", "shuffle.examples=0", "shards.resample=false", "shards.epochs=1"]
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """Data work runs single-threaded (as in DataLoader workers); on a shared CPU more threads only contend."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def _cfg(dataset, *overrides):

@@ -29,13 +29,7 @@ SHRINK = ["debug=default", "model=small", "model.refiner.args.input_size=64", "m
 """The real configs, shrunk: CPU, no workers, 64 px crops of the small networks, batches of 4."""
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    """One torch thread (as debug=default sets): on 2 busy cores, 2 threads ran these steps 7x slower."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def cfg_for(tmp_path: Path, dataset: Path, name: str, *overrides: str):
