@@ -12,6 +12,7 @@ import numpy as np
 
 from datagen.assets.library import Library
 from datagen.scene_spec import CatalogueEntry
+from geometry.errors import ConfigError
 
 
 def _size_rng(seed: int, key: str) -> np.random.Generator:
@@ -25,10 +26,10 @@ def build_catalogue(lib: Library, split: str | None, seed: int, sizes_per_asset:
     if max_assets is not None:
         originals = originals[:max_assets]
     if not originals:
-        raise ValueError(f"asset library {lib.root} has no assets in split {split!r}")
+        raise ConfigError(f"asset library {lib.root} has no assets in split {split!r}")
     lo, hi = (float(v) for v in size_range)
     if not 0 < lo <= hi:
-        raise ValueError(f"objects.size must be 0 < min <= max metres, got {size_range}")
+        raise ConfigError(f"objects.size must be 0 < min <= max metres, got {size_range}")
     out: list[CatalogueEntry] = []
     for key in originals:
         entry = lib.assets[key]

@@ -21,6 +21,7 @@ import numpy as np
 from datagen.tools import iter_shard_metas
 from datagen.writers.models import read_models_info
 from datagen.writers.shards import ShardIndex, decode_sample, read_shard, shard_files
+from geometry.errors import DataError
 
 VIS_BINS = np.linspace(0.0, 1.0, 11)
 _EDGES = [(0, 1), (1, 3), (3, 2), (2, 0), (4, 5), (5, 7), (7, 6), (6, 4), (0, 4), (1, 5), (2, 6), (3, 7)]
@@ -70,7 +71,7 @@ def dataset_summary(root: str | os.PathLike) -> dict[str, Any]:
                 obj_ids.add(ins["obj_id"])
     per_image_a, vis_a, dist_a = np.asarray(per_image), np.asarray(vis), np.asarray(dist)
     if not len(per_image_a):
-        raise ValueError(f"{root}/shards holds no samples")
+        raise DataError(f"{root}/shards holds no samples")
     return {
         "images": int(len(per_image_a)), "instances": int(per_image_a.sum()), "obj_ids_seen": len(obj_ids),
         "objects_per_image": {"mean": float(per_image_a.mean()), "min": int(per_image_a.min()),
@@ -109,7 +110,7 @@ def pick_samples(root: str | os.PathLike, n: int = 16, seed: int | None = None) 
     by_shard = _shard_keys(root)
     keys = [k for ks in by_shard.values() for k in ks]
     if not keys:
-        raise ValueError(f"{root}/shards holds no samples")
+        raise DataError(f"{root}/shards holds no samples")
     n = min(n, len(keys))
     if seed is None:
         chosen = {keys[int(i)] for i in np.linspace(0, len(keys) - 1, n).round()}

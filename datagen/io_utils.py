@@ -1,4 +1,9 @@
-"""Atomic file writes: a crash or Ctrl-C never leaves a half-written file under its final name."""
+"""Atomic file writes: a crash or Ctrl-C never leaves a half-written file under its final name.
+
+Files and folders get the modes the user's umask gives (0644 / 0755 under umask 022), as ``open`` and
+``mkdir`` would: ``tempfile`` creates 0600 files and 0700 folders, which teammates on shared storage cannot
+read, so every temporary name is given the umask's mode before it is renamed onto its final name.
+"""
 from __future__ import annotations
 
 import json
@@ -7,6 +12,33 @@ import tempfile
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Iterator
+from geometry.errors import DataError
+
+
+def current_umask() -> int:
+    """This process's umask (read from /proc where possible, so no other thread sees it change)."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("Umask:"):
+                return int(line.split()[1], 8)
+    except OSError:
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def apply_umask(path: str | os.PathLike) -> None:
+    """Give ``path`` the mode a plain ``open`` (file, 0666) or ``mkdir`` (folder, 0777) would under the umask."""
+    base = 0o777 if os.path.isdir(path) else 0o666
+    os.chmod(path, base & ~current_umask())
+
+
+def make_temp_dir(parent: str | os.PathLike, prefix: str, suffix: str = "") -> Path:
+    """A new hidden-by-convention temporary folder in ``parent`` with the umask's mode (to rename into place)."""
+    tmp = Path(tempfile.mkdtemp(prefix=prefix, suffix=suffix, dir=parent))
+    apply_umask(tmp)
+    return tmp
 
 
 @contextmanager
@@ -23,6 +55,7 @@ def atomic_path(path: str | os.PathLike, suffix: str | None = None) -> Iterator[
     tmp_path = Path(tmp)
     try:
         yield tmp_path
+        apply_umask(tmp_path)
         os.replace(tmp_path, path)
     finally:
         if tmp_path.exists():
@@ -49,4 +82,4 @@ def read_json(path: str | os.PathLike, what: str = "file") -> Any:
     try:
         return json.loads(path.read_text())
     except json.JSONDecodeError as exc:
-        raise ValueError(f"{what} {path} is not valid JSON: {exc}") from exc
+        raise DataError(f"{what} {path} is not valid JSON: {exc}") from exc

@@ -42,6 +42,7 @@ from datagen.io_utils import read_json, write_json
 from datagen.writers.models import model_file_name, read_models_info, write_models_info
 from datagen.writers.shards import (ShardIndex, parse_key, read_shard, recompute_index, sample_key, shard_files,
                                     shard_name, write_shard)
+from geometry.errors import ConfigError, DataError
 
 SPLITS_FILE = "splits.json"
 MERGE_FILE = "merge.json"
@@ -53,7 +54,7 @@ SPLITS = ("train", "val")
 def _objects(root: Path) -> dict:
     data = read_json(root / "objects.json", "objects file")
     if "objects" not in data or "catalogue" not in data:
-        raise ValueError(f"{root}/objects.json must hold 'objects' and 'catalogue'")
+        raise DataError(f"{root}/objects.json must hold 'objects' and 'catalogue'")
     return data
 
 
@@ -113,7 +114,7 @@ def _split_ply(data: bytes) -> tuple[bytes, bytes, str | None]:
     """(header up to and including 'end_header\\n', body, texture file name or None)."""
     end = data.find(b"end_header")
     if not data.startswith(b"ply") or end < 0:
-        raise ValueError("not a PLY file (no 'ply' magic or 'end_header')")
+        raise DataError("not a PLY file (no 'ply' magic or 'end_header')")
     cut = data.index(b"\n", end) + 1
     header = data[:cut]
     texture = next((l.split(None, 2)[2].decode().strip() for l in header.split(b"\n")
@@ -139,9 +140,9 @@ def merge_datasets(out: str | os.PathLike, inputs: list[str | os.PathLike], link
     """
     out, inputs = Path(out), [Path(p) for p in inputs]
     if not inputs:
-        raise ValueError("merge needs at least one input dataset")
+        raise ConfigError("merge needs at least one input dataset")
     if out.exists() and any(out.iterdir()):
-        raise ValueError(f"merge output {out} exists and is not empty")
+        raise ConfigError(f"merge output {out} exists and is not empty")
     for root in inputs:
         if not (root / "objects.json").is_file():
             raise FileNotFoundError(f"{root} is not a dataset folder (no objects.json)")
@@ -177,7 +178,7 @@ def _merge_objects(out: Path, inputs: list[Path]) -> tuple[list[dict[int, int]],
             new = by_key.setdefault(key, len(by_key) + 1)
             m[old] = new
             if new in records and records[new].get("split") != rec.get("split"):
-                raise ValueError(f"{root}/objects.json: asset {rec['asset_key']} is in split {rec.get('split')!r} "
+                raise DataError(f"{root}/objects.json: asset {rec['asset_key']} is in split {rec.get('split')!r} "
                                  f"but an earlier input puts it in {records[new].get('split')!r}")
             records.setdefault(new, rec)
             if old in cat:
@@ -187,7 +188,7 @@ def _merge_objects(out: Path, inputs: list[Path]) -> tuple[list[dict[int, int]],
                 continue
             if new in digests:
                 if digests[new][0] != digest:
-                    raise ValueError(f"{models / model_file_name(old)} differs from {digests[new][1]}, the model of "
+                    raise DataError(f"{models / model_file_name(old)} differs from {digests[new][1]}, the model of "
                                      f"the same asset {key[0]} at the same size: were the inputs made from "
                                      f"different asset libraries?")
                 continue
@@ -268,7 +269,7 @@ def _merge_shards(out: Path, inputs: list[Path], obj_maps: list[dict[int, int]],
 def _renumber_sample(sample: dict[str, Any], omap: dict[int, int], smap: dict[int, int], where: Path) -> dict:
     sid, vid = parse_key(sample["__key__"])
     if sid not in smap:
-        raise ValueError(f"{where}: sample {sample['__key__']} is of scene {sid}, which the dataset does not list")
+        raise DataError(f"{where}: sample {sample['__key__']} is of scene {sid}, which the dataset does not list")
     meta = json.loads(sample["meta.json"])
     meta["scene_id"] = smap[sid]
     for ins in meta["instances"]:
@@ -319,13 +320,13 @@ def asset_splits(objects: dict, val_fraction: float | None = None, seed: int = 0
             key = r.get("original_key", r["asset_key"])
             split = r.get("split")
             if split not in SPLITS:
-                raise ValueError(f"objects.json: asset {r['asset_key']} has split {split!r}; expected train or val "
+                raise DataError(f"objects.json: asset {r['asset_key']} has split {split!r}; expected train or val "
                                  f"(or pass val_fraction)")
             if out.setdefault(key, split) != split:
-                raise ValueError(f"objects.json: the variants of asset {key} disagree on the split")
+                raise DataError(f"objects.json: the variants of asset {key} disagree on the split")
         return out
     if not 0.0 <= val_fraction < 1.0:
-        raise ValueError(f"val_fraction must be in [0, 1), got {val_fraction}")
+        raise ConfigError(f"val_fraction must be in [0, 1), got {val_fraction}")
     n_val = round(val_fraction * len(originals))
     if val_fraction > 0 and len(originals) > 1:
         n_val = min(max(n_val, 1), len(originals) - 1)
@@ -350,7 +351,7 @@ def split_by_object(root: str | os.PathLike, val_fraction: float | None = None, 
             for i, ins in enumerate(meta["instances"]):
                 split = obj_split.get(int(ins["obj_id"]))
                 if split is None:
-                    raise ValueError(f"{root}/shards/{name}: sample {key} has obj_id {ins['obj_id']}, which "
+                    raise DataError(f"{root}/shards/{name}: sample {key} has obj_id {ins['obj_id']}, which "
                                      f"objects.json does not list")
                 samples[split].setdefault(key, []).append(i)
     result = {"version": 1, "by": "object", "source": "library" if val_fraction is None else "val_fraction",

@@ -1,9 +1,12 @@
 """Dataset tools: merge generated folders, split train/val by object, recompute the shard index.
 
     python pipelines/dataset_tools.py merge OUT IN1 IN2 [...] [--link]
-    python pipelines/dataset_tools.py split DIR [--val-fraction F] [--seed S] [--shards]
-    python pipelines/dataset_tools.py reindex DIR
-    python pipelines/dataset_tools.py models DIR
+    python pipelines/dataset_tools.py split --dataset DIR [--val-fraction F] [--seed S] [--shards]
+    python pipelines/dataset_tools.py reindex --dataset DIR
+    python pipelines/dataset_tools.py models --dataset DIR
+
+merge is the one tool that takes datasets as positional arguments (an output and several inputs); the others
+take --dataset DIR (the positional DIR of earlier releases still works, with a warning).
 
 merge renumbers scenes and merges models by (asset, size); split writes DIR/splits.json (per split: sample
 key -> instance indices) and with --shards DIR/splits/{train,val}/*.tar; without --val-fraction it uses the
@@ -19,6 +22,12 @@ from pathlib import Path
 sys.path[0] = str(Path(__file__).resolve().parents[1])  # repo root, not pipelines/ (inspect.py would shadow the stdlib)
 
 from datagen.tools import merge_datasets, reindex, split_by_object  # noqa: E402
+from pipelines import cli  # noqa: E402
+
+
+def _dataset_arg(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--dataset", type=Path, default=None, help="dataset folder")
+    parser.add_argument("old_dir", type=Path, nargs="?", default=None, help=argparse.SUPPRESS)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -29,38 +38,39 @@ def main(argv: list[str] | None = None) -> int:
     m.add_argument("inputs", type=Path, nargs="+")
     m.add_argument("--link", action="store_true", help="hard-link image files instead of copying them")
     s = sub.add_parser("split", help="train/val split by object")
-    s.add_argument("dir", type=Path)
-    s.add_argument("--val-fraction", type=float, default=None,
+    _dataset_arg(s)
+    s.add_argument("--val-fraction", type=cli.fraction, default=None,
                    help="share of original assets held out for val (default: the library's split)")
-    s.add_argument("--seed", type=int, default=0, help="seed of the --val-fraction draw")
+    s.add_argument("--seed", type=cli.nonneg_int, default=0, help="seed of the --val-fraction draw")
     s.add_argument("--shards", action="store_true", help="also write per-split shards under DIR/splits/")
     r = sub.add_parser("reindex", help="recompute shards/index.json from the shard files")
-    r.add_argument("dir", type=Path)
+    _dataset_arg(r)
     mo = sub.add_parser("models", help="rewrite DIR/models (PLY, textures, models_info.json) from the library")
-    mo.add_argument("dir", type=Path)
+    _dataset_arg(mo)
+    cli.add_debug_flag(p)
     a = p.parse_args(argv)
-    try:
-        if a.command == "merge":
-            print("\n".join(merge_datasets(a.out, a.inputs, link=a.link).lines()))
-        elif a.command == "split":
-            result = split_by_object(a.dir, val_fraction=a.val_fraction, seed=a.seed, shards=a.shards)
-            for name, c in result["counts"].items():
-                print(f"{name}: {len(result['assets'][name])} assets, {len(result['obj_ids'][name])} obj_ids, "
-                      f"{c['instances']} instances in {c['samples']} samples")
-            print(f"wrote {a.dir / 'splits.json'}" + (f" and {a.dir / 'splits'}/" if a.shards else ""))
-        elif a.command == "models":
-            from datagen.generate import rewrite_models
+    if a.command != "merge":
+        cli.resolve_renamed(a, positional={"old_dir": "dataset"})
+        cli.require(a, "dataset", "the dataset folder")
+        a.dir = a.dataset
+    if a.command == "merge":
+        print("\n".join(merge_datasets(a.out, a.inputs, link=a.link).lines()))
+    elif a.command == "split":
+        result = split_by_object(a.dir, val_fraction=a.val_fraction, seed=a.seed, shards=a.shards)
+        for name, c in result["counts"].items():
+            print(f"{name}: {len(result['assets'][name])} assets, {len(result['obj_ids'][name])} obj_ids, "
+                  f"{c['instances']} instances in {c['samples']} samples")
+        print(f"wrote {a.dir / 'splits.json'}" + (f" and {a.dir / 'splits'}/" if a.shards else ""))
+    elif a.command == "models":
+        from datagen.generate import rewrite_models
 
-            ids = rewrite_models(a.dir)
-            print(f"rewrote {len(ids)} models in {a.dir / 'models'}")
-        else:
-            index = reindex(a.dir)
-            print(f"{len(index.shards)} shards, {index.count} samples: wrote {a.dir / 'shards' / 'index.json'}")
-    except (FileNotFoundError, ValueError, KeyError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+        ids = rewrite_models(a.dir)
+        print(f"rewrote {len(ids)} models in {a.dir / 'models'}")
+    else:
+        index = reindex(a.dir)
+        print(f"{len(index.shards)} shards, {index.count} samples: wrote {a.dir / 'shards' / 'index.json'}")
     return 0
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(cli.run(main))

@@ -15,6 +15,8 @@ from pathlib import Path
 
 sys.path[0] = str(Path(__file__).resolve().parents[1])  # repo root, not pipelines/ (inspect.py would shadow the stdlib)
 
+from pipelines import cli  # noqa: E402
+
 
 def _stage(name: str):
     print(f"\n=== {name} ===", flush=True)
@@ -24,14 +26,16 @@ def _stage(name: str):
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", type=Path, default=Path("demo_out"))
-    p.add_argument("--assets-limit", type=int, default=40, help="built-in assets to prepare (all: 272)")
-    p.add_argument("--variants", type=int, default=2, help="texture variants per asset")
-    p.add_argument("--train-scenes", type=int, default=6)
-    p.add_argument("--val-scenes", type=int, default=2)
-    p.add_argument("--workers", type=int, default=None)
-    p.add_argument("--refine-steps", type=int, default=150)
-    p.add_argument("--rank-steps", type=int, default=100)
-    p.add_argument("--eval-targets", type=int, default=4, help="held-out targets evaluated (each: 252 hypotheses x 5 iterations)")
+    p.add_argument("--assets-limit", type=cli.pos_int, default=40, help="built-in assets to prepare (all: 272)")
+    p.add_argument("--variants", type=cli.nonneg_int, default=2, help="texture variants per asset")
+    p.add_argument("--train-scenes", type=cli.pos_int, default=6)
+    p.add_argument("--val-scenes", type=cli.pos_int, default=2)
+    p.add_argument("--workers", type=cli.pos_int, default=None)
+    p.add_argument("--refine-steps", type=cli.pos_int, default=150)
+    p.add_argument("--rank-steps", type=cli.pos_int, default=100)
+    p.add_argument("--eval-targets", type=cli.pos_int, default=4,
+                   help="held-out targets evaluated (each: 252 hypotheses x 5 iterations)")
+    cli.add_debug_flag(p)
     a = p.parse_args(argv)
     out = a.out
     out.mkdir(parents=True, exist_ok=True)
@@ -98,6 +102,7 @@ def main(argv: list[str] | None = None) -> int:
 
     t = _stage("7/7 report")
     lines += _report_sections(out, lib, timings)
+    lines += _ranker_section(train / "rank" / "metrics.jsonl")
     lines += _metrics_table(results, out)
     (out / "report.md").write_text("\n".join(lines) + "\n")
     print(f"\nreport: {(out / 'report.md').resolve()}")
@@ -142,6 +147,23 @@ def _metrics_table(results: dict, out: Path) -> list[str]:
     return lines
 
 
+def _ranker_section(metrics_jsonl: Path) -> list[str]:
+    """The ranker's held-out top-1 against chance, from the last validation row of its training run."""
+    import json
+
+    rows = [json.loads(x) for x in metrics_jsonl.read_text().splitlines() if x.strip()] \
+        if metrics_jsonl.is_file() else []
+    val = [r for r in rows if r.get("split") == "val" and "ranker_top1" in r]
+    if not val:
+        return ["", "## Ranker", "", "no validation row in `train/rank/metrics.jsonl`"]
+    r = val[-1]
+    return ["", "## Ranker (held-out objects, last validation)", "",
+            f"top-1 {100 * r['ranker_top1']:.1f} % against chance {100 * r['ranker_chance']:.1f} % "
+            f"({int(r.get('ranker_count', 0))} examples, step {r['step']}); Spearman "
+            f"{r.get('ranker_spearman', float('nan')):.3f}. A short demo run is expected near chance: the ranker "
+            "needs about a thousand steps to rise above it (docs/learning_result.md)."]
+
+
 def _report_sections(out: Path, lib, timings: dict[str, float]) -> list[str]:
     import json
 
@@ -156,4 +178,4 @@ def _report_sections(out: Path, lib, timings: dict[str, float]) -> list[str]:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(cli.run(main))

@@ -1,13 +1,13 @@
 """Generate a synthetic 6D-pose dataset with Blender (BOP scene folders + webdataset shards).
 
     python pipelines/generate.py --scenes 1000                       # the paper's settings, built-in assets
-    python pipelines/generate.py --scenes 2 --preset fast --out out/demo
-    python pipelines/generate.py --scenes N --out DIR [--assets LIB] [--preset fast|paper] [--workers K]
+    python pipelines/generate.py --scenes 2 --preset fast --dataset out/demo
+    python pipelines/generate.py --scenes N --dataset DIR [--assets LIB] [--preset fast|paper] [--workers K]
                                  [--seed S] [--split train|val|all] [--ray local|auto|ADDRESS] [key=value ...]
-    python pipelines/generate.py --scenes 600000 --out /shared/ds --ray auto    # on a Ray cluster
-    python pipelines/generate.py --scenes 1 --sequence 60 --moving-object --preset fast --out out/seq
+    python pipelines/generate.py --scenes 600000 --dataset /shared/ds --ray auto    # on a Ray cluster
+    python pipelines/generate.py --scenes 1 --sequence 60 --moving-object --preset fast --dataset out/seq
 
-Re-running into the same --out resumes (finished scenes are kept). key=value overrides any config entry,
+Re-running into the same --dataset resumes (finished scenes are kept). key=value overrides any config entry,
 e.g. render.samples=32 objects.count=[20,30] (see configs/generate/paper.yaml).
 """
 from __future__ import annotations
@@ -18,44 +18,41 @@ from pathlib import Path
 
 sys.path[0] = str(Path(__file__).resolve().parents[1])  # repo root, not pipelines/ (inspect.py would shadow the stdlib)
 
-from datagen.generate import generate_dataset  # noqa: E402
+from datagen.generate import DEFAULT_DATASET, generate_dataset  # noqa: E402
+from pipelines import cli  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--scenes", type=int, required=True, help="number of scenes")
-    p.add_argument("--out", type=Path, default=Path("out/dataset"), help="dataset folder (default: out/dataset)")
+    p.add_argument("--scenes", type=cli.pos_int, required=True, help="number of scenes (>= 1)")
+    cli.add_renamed(p, "--dataset", "--out", type=Path, default=None,
+                    help="dataset folder (default: out/dataset; --out is the old spelling)")
     p.add_argument("--assets", type=Path, default=None, help="asset library (default: built-in, built on first use)")
     p.add_argument("--preset", default="paper", help="paper (default, 640x480, 70-90 objects) or fast")
-    p.add_argument("--workers", type=int, default=None, help="parallel scene workers (default: cores)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--split", default="train", help="train | val | all: which library assets to use")
-    p.add_argument("--start", type=int, default=0, help="first scene index")
-    p.add_argument("--sequence", type=int, default=0, metavar="FRAMES",
+    p.add_argument("--workers", type=cli.pos_int, default=None, help="parallel scene workers (default: cores)")
+    p.add_argument("--seed", type=cli.nonneg_int, default=0)
+    p.add_argument("--split", default="train", choices=("train", "val", "all"),
+                   help="train | val | all: which library assets to use")
+    p.add_argument("--start", type=cli.nonneg_int, default=0, help="first scene index")
+    p.add_argument("--sequence", type=cli.nonneg_int, default=0, metavar="FRAMES",
                    help="render each scene from a smooth camera trajectory of FRAMES frames (tracking sequences)")
     p.add_argument("--moving-object", action="store_true", help="with --sequence: one object also moves")
-    p.add_argument("--resume", action="store_true", help="accepted for clarity: re-running always resumes")
     p.add_argument("--ray", default=None, metavar="local|auto|ADDRESS",
                    help="run scenes as Ray tasks: 'local' starts Ray here, 'auto' joins the running cluster, or a "
-                        "cluster address; --out must then be on a filesystem every node sees")
+                        "cluster address; --dataset must then be on a filesystem every node sees")
+    cli.add_debug_flag(p)
     p.add_argument("overrides", nargs="*", help="config overrides key=value")
-    a = p.parse_args(argv)
+    a = cli.resolve_renamed(p.parse_args(argv))
+    dataset = a.dataset if a.dataset is not None else DEFAULT_DATASET
     if a.sequence:
         a.overrides = [f"sequence.frames={a.sequence}", f"sequence.moving_object={a.moving_object}"] + a.overrides
-    try:
-        summary = generate_dataset(a.out, a.scenes, assets=a.assets, preset=a.preset, overrides=a.overrides,
-                                   workers=a.workers, seed=a.seed, split=None if a.split == "all" else a.split,
-                                   start=a.start, ray=a.ray)
-    except (FileNotFoundError, ValueError, ImportError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("\ninterrupted: finished scenes are kept; re-run the same command to resume", file=sys.stderr)
-        return 130
+    summary = generate_dataset(dataset, a.scenes, assets=a.assets, preset=a.preset, overrides=a.overrides,
+                               workers=a.workers, seed=a.seed, split=None if a.split == "all" else a.split,
+                               start=a.start, ray=a.ray)
     print("\n".join(summary.lines()))
-    print(f"dataset: {a.out.resolve()}")
+    print(f"dataset: {dataset.resolve()}")
     return 1 if summary.failed and not summary.done_now and not summary.done_before else 0
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(cli.run(main))

@@ -1,7 +1,7 @@
 """Look at generated data: contact sheets a person checks label quality on.
 
-    python pipelines/inspect.py dataset DIR --out sheet.png [--n 16] [--seed S]
-    python pipelines/inspect.py assets LIB --out sheet.png
+    python pipelines/inspect.py dataset --dataset DIR --out sheet.png [--n 16] [--seed S]
+    python pipelines/inspect.py assets --assets LIB --out sheet.png
 
 dataset: samples with instance masks, projected 3D boxes and object axes, depth as a colour map, and a
 summary (images, instances, objects per image, visibility histogram, depth range), also printed.
@@ -16,11 +16,13 @@ sys.path[0] = str(Path(__file__).resolve().parents[1])  # repo root, not pipelin
 
 import argparse  # noqa: E402
 
+from pipelines import cli  # noqa: E402
+
 
 def _dataset(a: argparse.Namespace) -> int:
     from datagen.inspect_dataset import contact_sheet, summary_lines
 
-    summary = contact_sheet(a.dir, a.out, n=a.n, seed=a.seed)
+    summary = contact_sheet(a.dataset, a.out, n=a.n, seed=a.seed)
     print("\n".join(summary_lines(summary)))
     print(f"contact sheet: {a.out.resolve()}")
     return 0
@@ -29,7 +31,7 @@ def _dataset(a: argparse.Namespace) -> int:
 def _assets(a: argparse.Namespace) -> int:
     from datagen.assets.sheet import asset_sheet
 
-    print(f"asset sheet: {asset_sheet(a.lib, a.out)}")
+    print(f"asset sheet: {asset_sheet(a.assets, a.out)}")
     return 0
 
 
@@ -37,22 +39,24 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="command", required=True)
     d = sub.add_parser("dataset", help="contact sheet and summary of a generated dataset")
-    d.add_argument("dir", type=Path, help="dataset folder (with shards/ and models/)")
+    d.add_argument("--dataset", type=Path, default=None, help="dataset folder (with shards/ and models/)")
+    d.add_argument("old_dir", type=Path, nargs="?", default=None, help=argparse.SUPPRESS)
     d.add_argument("--out", type=Path, required=True, help="PNG to write")
-    d.add_argument("--n", type=int, default=16, help="samples to draw (default 16)")
-    d.add_argument("--seed", type=int, default=None, help="draw random samples (default: evenly spaced)")
+    d.add_argument("--n", type=cli.pos_int, default=16, help="samples to draw (default 16)")
+    d.add_argument("--seed", type=cli.nonneg_int, default=None, help="draw random samples (default: evenly spaced)")
     d.set_defaults(run=_dataset)
     s = sub.add_parser("assets", help="contact sheet of an asset library")
-    s.add_argument("lib", type=Path, help="asset library folder")
+    s.add_argument("--assets", type=Path, default=None, help="asset library folder")
+    s.add_argument("old_dir", type=Path, nargs="?", default=None, help=argparse.SUPPRESS)
     s.add_argument("--out", type=Path, required=True, help="PNG to write")
     s.set_defaults(run=_assets)
+    cli.add_debug_flag(p)
     a = p.parse_args(argv)
-    try:
-        return a.run(a)
-    except (FileNotFoundError, ValueError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    dest = "dataset" if a.command == "dataset" else "assets"
+    cli.resolve_renamed(a, positional={"old_dir": dest})
+    cli.require(a, dest, "the dataset folder" if dest == "dataset" else "the asset library folder")
+    return a.run(a)
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(cli.run(main))

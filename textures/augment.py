@@ -32,6 +32,7 @@ from textures.describe import AnswerCache, Description, describe, fill_level2
 from textures.llm import LLMBackend, build_llm
 from textures.synth import TextureBackend, build_texture_backend
 from textures.variants import make_variant_entry, template_id, variant_key, variant_seed
+from geometry.errors import ConfigError, DataError
 
 FAILURES_FILE = "texture_failures.json"
 CACHE_DIR = "textures_cache"
@@ -98,7 +99,7 @@ def make_variant(task: dict[str, Any], backend: TextureBackend) -> dict[str, Any
     original = task["original_entry"]
     visual = original["files"].get("visual")
     if not visual:
-        raise ValueError(f"asset {original['key']}: field files.visual is empty")
+        raise DataError(f"asset {original['key']}: field files.visual is empty")
     mesh = ensure_uv(load_mesh(root / visual), min_uv_area=task["min_uv_area"])
     tex = backend.synthesize(task["texture_prompt"], task["description"], task["seed"])
     out = root / "assets" / task["key"]
@@ -210,7 +211,7 @@ def augment_library(root: str | Path, cfg: DictConfig | dict | None = None, *, l
     prompts = c["prompts"]
     name = prompts["template"]
     if name not in prompts["level1"]:
-        raise KeyError(f"prompts.template is {name!r}; expected one of {sorted(prompts['level1'])}")
+        raise ConfigError(f"prompts.template is {name!r}; expected one of {sorted(prompts['level1'])}")
     level1, level2 = prompts["level1"][name], prompts["level2"]
     tid = template_id(name, level1, level2)
     lc, tc = c["llm"], c["texture"]

@@ -5,6 +5,7 @@ from pathlib import Path
 from typing import Any, Sequence
 
 from omegaconf import DictConfig, OmegaConf
+from geometry.errors import ConfigError
 
 DEFAULT_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "textures.yaml"
 
@@ -22,12 +23,12 @@ def load_config(overrides: Sequence[str] | None = None, path: str | Path | None 
     if overrides:
         for item in overrides:
             if "=" not in item:
-                raise ValueError(f"override {item!r} is not of the form key=value")
+                raise ConfigError(f"override {item!r} is not of the form key=value")
         OmegaConf.set_struct(cfg, True)
         try:
             cfg = OmegaConf.merge(cfg, OmegaConf.from_dotlist(list(overrides)))
         except Exception as exc:  # omegaconf raises ConfigKeyError and friends
-            raise ValueError(f"bad override in {list(overrides)} for {path}: {exc}") from exc
+            raise ConfigError(f"bad override in {list(overrides)} for {path}: {exc}") from exc
         OmegaConf.set_struct(cfg, False)
     return cfg
 

@@ -9,9 +9,10 @@ from __future__ import annotations
 from typing import Protocol, runtime_checkable
 
 from textures.registry import Registry
+from geometry.errors import UserError
 
 
-class LLMError(RuntimeError):
+class LLMError(UserError, RuntimeError):
     """A language-model call failed (unreachable endpoint, bad response, missing model)."""
 
 

@@ -37,13 +37,15 @@ import torch
 from torch import nn
 
 from training.models import ARCHITECTURES, clean_state_dict, model_spec, unwrap_model
+from datagen.io_utils import apply_umask
+from geometry.errors import UserError
 
 CHECKPOINT_VERSION = 1
 REQUIRED_KEYS = ("format_version", "model_name", "model_args", "model", "step", "extra")
 _NAME = re.compile(r"^step_(\d{8,})\.pt$")
 
 
-class CheckpointError(ValueError):
+class CheckpointError(UserError, ValueError):
     """A checkpoint that cannot be read or does not fit; the message names the file and the problem."""
 
 
@@ -102,6 +104,7 @@ def save_checkpoint(
             torch.save(ckpt, f)
             f.flush()
             os.fsync(f.fileno())
+        apply_umask(tmp)
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):

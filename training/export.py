@@ -39,12 +39,14 @@ from training.models import (
     model_spec,
     unwrap_model,
 )
+from datagen.io_utils import apply_umask
+from geometry.errors import UserError
 
 REQUIRED_EXTRA = ("crop_ratio", "normalisers", "data_manifest_hash")
 ONNX_OPSET = 17
 
 
-class ExportError(RuntimeError):
+class ExportError(UserError, RuntimeError):
     """Export could not produce a faithful model folder (bad extra config, ONNX mismatch)."""
 
 
@@ -182,6 +184,7 @@ def _atomic(path: Path, write) -> None:
     os.close(fd)
     try:
         write(Path(tmp))
+        apply_umask(tmp)
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):

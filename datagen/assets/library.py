@@ -43,6 +43,7 @@ from pathlib import Path
 from typing import Any, Iterator
 
 from datagen.io_utils import read_json, write_json
+from geometry.errors import DataError
 
 LIBRARY_VERSION = 1
 LIBRARY_FILE = "library.json"
@@ -76,9 +77,9 @@ class Library:
                 f"`python pipelines/prepare_assets.py --source builtin --out {root}`")
         data = read_json(path, "asset library")
         if data.get("version") != LIBRARY_VERSION:
-            raise ValueError(f"{path}: field 'version' is {data.get('version')!r}, expected {LIBRARY_VERSION}")
+            raise DataError(f"{path}: field 'version' is {data.get('version')!r}, expected {LIBRARY_VERSION}")
         if not isinstance(data.get("assets"), dict):
-            raise ValueError(f"{path}: field 'assets' must be an object mapping key -> entry")
+            raise DataError(f"{path}: field 'assets' must be an object mapping key -> entry")
         return cls(root=root, assets=data["assets"])
 
     def save(self) -> None:

@@ -15,6 +15,7 @@ from datagen.assets.library import Library
 from geometry.camera import look_at
 from geometry.render import MeshRenderer
 from geometry.se3 import invert_T
+from geometry.errors import DataError
 
 
 def _category_colour(category: str) -> np.ndarray:
@@ -45,7 +46,7 @@ def asset_sheet(lib: Library | str | Path, out: str | Path, keys: list[str] | No
     keys = sorted(keys or lib.keys(), key=lambda k: (lib.assets[k]["category"], k))
     keys = keys[:max_assets] if max_assets else keys
     if not keys:
-        raise ValueError(f"library {lib.root} is empty")
+        raise DataError(f"library {lib.root} is empty")
     renderer = MeshRenderer("cpu")
     f = cell * 1.1
     K = np.array([[f, 0, cell / 2 - 0.5], [0, f, cell / 2 - 0.5], [0, 0, 1.0]])

@@ -15,6 +15,7 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
+from geometry.errors import ConfigError, DataError
 
 MESH_SUFFIXES = (".obj", ".ply", ".glb", ".gltf", ".stl", ".off")
 PROCEDURAL_VERSION = 1  # bump when the generator changes shapes, so keys (content hashes) change too
@@ -135,14 +136,14 @@ def _read_tag_table(root: Path) -> dict[str, str]:
         with csv_path.open(newline="") as f:
             reader = csv.DictReader(f)
             if not reader.fieldnames or not {"path", "category"} <= set(reader.fieldnames):
-                raise ValueError(f"{csv_path}: expected a header with columns 'path' and 'category', "
+                raise DataError(f"{csv_path}: expected a header with columns 'path' and 'category', "
                                  f"got {reader.fieldnames}")
             for row in reader:
                 tags[row["path"].strip()] = row["category"].strip()
     if json_path.exists():
         data = json.loads(json_path.read_text())
         if not isinstance(data, dict):
-            raise ValueError(f"{json_path}: expected an object mapping mesh path or name -> category")
+            raise DataError(f"{json_path}: expected an object mapping mesh path or name -> category")
         tags.update({str(k): str(v) for k, v in data.items()})
     return tags
 
@@ -196,7 +197,7 @@ def gso_assets(directory: str | Path) -> list[SourceAsset]:
                                "CC-BY 4.0 (Google Scanned Objects)", str(model),
                                str(texture) if texture.exists() else None))
     if not out:
-        raise ValueError(f"gso source {root}: no NAME/meshes/model.obj found (is this the Google Scanned Objects layout?)")
+        raise DataError(f"gso source {root}: no NAME/meshes/model.obj found (is this the Google Scanned Objects layout?)")
     return out
 
 
@@ -292,10 +293,10 @@ def list_source(spec: str, **kwargs) -> list[SourceAsset]:
     """Assets of a source named ``builtin``, ``folder:DIR``, ``gso:DIR`` or ``objaverse[:CACHE_DIR]``."""
     name, _, arg = spec.partition(":")
     if name not in SOURCES:
-        raise ValueError(f"unknown asset source {spec!r}; expected one of builtin, folder:DIR, gso:DIR, objaverse[:CACHE]")
+        raise ConfigError(f"unknown asset source {spec!r}; expected one of builtin, folder:DIR, gso:DIR, objaverse[:CACHE]")
     if name in ("folder", "gso"):
         if not arg:
-            raise ValueError(f"source {name!r} needs a folder: --source {name}:DIR")
+            raise ConfigError(f"source {name!r} needs a folder: --source {name}:DIR")
         return SOURCES[name](arg, **kwargs)
     if name == "objaverse":
         return objaverse_assets(arg or None, **kwargs)

@@ -39,6 +39,9 @@ from typing import Any, Literal, Sequence
 import numpy as np
 from PIL import Image
 
+from datagen.io_utils import make_temp_dir
+from geometry.errors import UserError
+
 SCENE_CAMERA = "scene_camera.json"
 SCENE_GT = "scene_gt.json"
 SCENE_GT_INFO = "scene_gt_info.json"
@@ -51,7 +54,7 @@ PNG_COMPRESS_LEVEL = 3
 RgbFormat = Literal["jpg", "png"]
 
 
-class BopFormatError(ValueError):
+class BopFormatError(UserError, ValueError):
     """A scene folder or a view dict is missing a field or holds a wrong value; the message names both."""
 
 
@@ -247,7 +250,7 @@ def write_bop_scene(scene_dir: str | os.PathLike, views: Sequence[dict], depth_s
     if rgb_format not in ("jpg", "png"):
         raise ValueError(f"rgb_format must be 'jpg' or 'png', got {rgb_format!r}")
     scene_dir.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{scene_dir.name}.", suffix=".tmp", dir=scene_dir.parent))
+    tmp = make_temp_dir(scene_dir.parent, prefix=f".{scene_dir.name}.", suffix=".tmp")
     try:
         cams, gts, infos = {}, {}, {}
         seen: set[int] = set()

@@ -19,6 +19,7 @@ import numpy as np
 from scipy.spatial import ConvexHull, QhullError
 
 from datagen.io_utils import atomic_path, read_json, write_json
+from geometry.errors import DataError
 
 MODELS_INFO = "models_info.json"
 BOP_INFO_KEYS = ("diameter", "min_x", "min_y", "min_z", "size_x", "size_y", "size_z",
@@ -123,7 +124,7 @@ def read_ply(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray, list[str]
     data = path.read_bytes()
     end = data.find(b"end_header")
     if not data.startswith(b"ply") or end < 0:
-        raise ValueError(f"{path}: not a PLY file (no 'ply' magic or 'end_header')")
+        raise DataError(f"{path}: not a PLY file (no 'ply' magic or 'end_header')")
     body = data.index(b"\n", end) + 1
     lines = data[:body].decode("ascii", errors="replace").splitlines()
     endian, comments, elements = "<", [], []
@@ -133,7 +134,7 @@ def read_ply(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray, list[str]
             continue
         if words[0] == "format":
             if words[1] not in ("binary_little_endian", "binary_big_endian"):
-                raise ValueError(f"{path}: only binary PLY is read here, got format {words[1]!r}")
+                raise DataError(f"{path}: only binary PLY is read here, got format {words[1]!r}")
             endian = "<" if words[1] == "binary_little_endian" else ">"
         elif words[0] in ("comment", "obj_info"):
             comments.append(line.split(None, 1)[1] if len(words) > 1 else "")
@@ -152,10 +153,10 @@ def read_ply(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray, list[str]
         elif name == "face":
             list_field = next(p[-1] for p in props if p[0] == "list")
             if count and (arr[f"{list_field}_n"] != 3).any():
-                raise ValueError(f"{path}: only triangle faces are read here")
+                raise DataError(f"{path}: only triangle faces are read here")
             faces = arr[list_field].astype(np.int64)
     if vertices is None or faces is None:
-        raise ValueError(f"{path}: PLY lacks a 'vertex' or 'face' element")
+        raise DataError(f"{path}: PLY lacks a 'vertex' or 'face' element")
     return vertices, faces, comments
 
 
@@ -172,7 +173,7 @@ def _element_dtype(path: Path, name: str, props: list[list[str]], endian: str) -
 
 def _ply_type(path: Path, name: str) -> str:
     if name not in _PLY_TYPES:
-        raise ValueError(f"{path}: unknown PLY property type {name!r}")
+        raise DataError(f"{path}: unknown PLY property type {name!r}")
     return _PLY_TYPES[name]
 
 

@@ -33,6 +33,7 @@ from training.models import refiner as _refiner
 from training.models.pose_update import MAX_ROTATION_RAD, apply_update, rotation_angle, so3_exp, so3_log, targets
 from training.models.ranker import Ranker
 from training.models.refiner import Refiner
+from geometry.errors import UserError
 
 EXPORT_FORMAT = "fpsynth.model"
 EXPORT_VERSION = 1
@@ -50,7 +51,7 @@ VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
 """Variant name -> (architecture, arguments)."""
 
 
-class ExportedModelError(ValueError):
+class ExportedModelError(UserError, ValueError):
     """An exported model folder that cannot be loaded; the message names the file and the problem."""
 
 
