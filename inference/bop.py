@@ -35,7 +35,8 @@ import numpy as np
 
 from datagen.writers.bop import depth_path, read_image, rgb_path, uint16_to_depth
 from datagen.writers.models import model_file_name, read_models_info, read_ply
-from inference.inputs import MeshModel, mesh_model
+from inference.inputs import MeshModel, check_mesh_read, mesh_model, reading_mesh_file
+from geometry.errors import UserError
 
 SCENE_DIR_CANDIDATES = ("scenes", "test", "val", "test_primesense", "train_pbr")
 """Folders searched (in this order) for scene folders when none is named."""
@@ -43,7 +44,7 @@ SCENE_DIR_CANDIDATES = ("scenes", "test", "val", "test_primesense", "train_pbr")
 CSV_HEADER = ("scene_id", "im_id", "obj_id", "score", "R", "t", "time")
 
 
-class DatasetError(ValueError):
+class DatasetError(UserError, ValueError):
     """A dataset folder that cannot be evaluated; the message names the file and the problem."""
 
 
@@ -228,19 +229,31 @@ def _read_rgb(scene_dir: Path, im_id: int) -> np.ndarray:
 
 def load_bop_model(models_dir: str | os.PathLike, obj_id: int) -> MeshModel:
     """A BOP model (PLY in mm, binary or ASCII) as a :class:`MeshModel` in metres, with its texture
-    (``comment TextureFile``) or vertex colours when present."""
+    (``comment TextureFile``) or vertex colours when present.
+
+    A file that neither the binary PLY reader nor trimesh can parse (random bytes, truncated, empty,
+    no faces) raises :class:`inference.InputError` naming it, both readers' errors in the message.
+    """
     path = Path(models_dir) / model_file_name(obj_id)
     if not path.is_file():
         raise DatasetError(f"model file not found: {path}")
     try:
         vert, faces, comments = read_ply(path)
-    except ValueError:  # ASCII or polygon PLY: let trimesh read it
+        names = vert.dtype.names
+        if not names or not {"x", "y", "z"} <= set(names):
+            raise ValueError(f"{path}: the PLY's vertices lack x, y, z")
+    except Exception as ply_exc:  # ASCII or polygon PLY (or a corrupt one): let trimesh read it
         import trimesh
 
-        m = trimesh.load(path, force="mesh", process=False)
-        colors = np.asarray(m.visual.vertex_colors) if getattr(m.visual, "kind", None) == "vertex" else None
-        return mesh_model(np.asarray(m.vertices) / 1000.0, m.faces, vertex_colors=colors, where=str(path))
-    names = vert.dtype.names
+        with reading_mesh_file(path, note=f"; the binary PLY reader said: {type(ply_exc).__name__}: {ply_exc}"):
+            m = trimesh.load(path, force="mesh", process=False)
+            if not isinstance(m, trimesh.Trimesh):
+                raise ValueError(f"trimesh read a {type(m).__name__}, not a triangle mesh")
+            check_mesh_read(path, m.vertices, m.faces)
+            colors = np.asarray(m.visual.vertex_colors) if getattr(m.visual, "kind", None) == "vertex" else None
+            vertices, faces = np.asarray(m.vertices), np.asarray(m.faces)
+        return mesh_model(vertices / 1000.0, faces, vertex_colors=colors, where=str(path))
+    check_mesh_read(path, vert, faces)
     v = np.stack([vert["x"], vert["y"], vert["z"]], axis=1).astype(np.float64) / 1000.0
     uv = texture = colors = None
     tex_name = next((c.split(None, 1)[1].strip() for c in comments

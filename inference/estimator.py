@@ -36,7 +36,8 @@ from torch import nn
 
 from geometry.camera import backproject
 from geometry.rotations import cluster_rotations, viewpoint_rotations
-from inference.inputs import BoxFormat, MeshModel, detection_mask, load_mesh, mask_box, symmetry_rotations
+from inference.inputs import (BoxFormat, InputError, MeshModel, check_device, check_int, detection_mask, load_mesh,
+                              mask_box, symmetry_rotations)
 from inference.models import NetInput, auto_batch_size, load_network, pair_features, rank_all, score_features
 from inference.observation import Observation, observe
 from inference.render import CropRenderer
@@ -77,12 +78,14 @@ class PoseEstimator:
         ranker: module with ``forward(rendered (B, K, 6, S, S), observed (B, K, 6, S, S)) -> (B, K)``.
         refiner_input, ranker_input: crop size, crop ratio and normalisation of each network.
         device: ``"cpu"``, ``"cuda"`` or ``"cuda:N"``: networks, renders and crops all run there.
-        n_views, n_inplane: rotation grid (42 x 12 in the paper).
-        iterations: refinement steps per hypothesis (5 in the paper).
-        batch_size: crop pairs per network call; None: from free CUDA memory, else 64 on the CPU.
+        n_views, n_inplane: rotation grid (42 x 12 in the paper); integers >= 1.
+        iterations: refinement steps per hypothesis (5 in the paper); an integer >= 0 (0: rank the
+            unrefined grid).
+        batch_size: crop pairs per network call (an integer >= 1); None: from free CUDA memory, else
+            64 on the CPU.
         depth_filter: depth pre-processing; None: training's defaults.
-        ambient: ambient shading fraction of the hypothesis renders (training's default 0.3).
-        symmetry_cluster_deg: symmetric duplicates closer than this are removed (degrees).
+        ambient: ambient shading fraction of the hypothesis renders, in [0, 1] (training's default 0.3).
+        symmetry_cluster_deg: symmetric duplicates closer than this are removed (degrees, in [0, 360)).
         check_scale: refuse meshes with a diameter outside [5 mm, 3 m] (likely not metres).
         box_format: how a 4-number detection is read: ``"xywh"`` (BOP / COCO ``[x, y, w, h]``, the
             default) or ``"xyxy"`` (``[x0, y0, x1, y1]``).
@@ -92,8 +95,20 @@ class PoseEstimator:
                  device: str = "cpu", n_views: int = 42, n_inplane: int = 12, iterations: int = 5,
                  batch_size: int | None = None, depth_filter: DepthFilterSpec | None = None, ambient: float = 0.3,
                  symmetry_cluster_deg: float = 15.0, check_scale: bool = True, box_format: BoxFormat = "xywh"):
-        if iterations < 0:
-            raise ValueError(f"PoseEstimator: iterations must be >= 0, got {iterations}")
+        iterations = check_int(iterations, "PoseEstimator: iterations (refiner steps per hypothesis)", 0)
+        n_views = check_int(n_views, "PoseEstimator: n_views (icosphere viewpoints)", 1)
+        n_inplane = check_int(n_inplane, "PoseEstimator: n_inplane (in-plane rotations per viewpoint)", 1)
+        if batch_size is not None:
+            batch_size = check_int(batch_size, "PoseEstimator: batch_size (crop pairs per network call; None: automatic)", 1)
+        if not 0.0 <= float(ambient) <= 1.0:
+            raise InputError(f"PoseEstimator: ambient is a shading fraction in [0, 1], got {ambient!r}")
+        if not 0.0 <= float(symmetry_cluster_deg) < 360.0:
+            raise InputError(f"PoseEstimator: symmetry_cluster_deg must be an angle in [0, 360) degrees, "
+                             f"got {symmetry_cluster_deg!r}")
+        if box_format not in ("xywh", "xyxy"):
+            raise InputError(f"PoseEstimator: box_format must be 'xywh' ([x, y, w, h], BOP / COCO) or 'xyxy', "
+                             f"got {box_format!r}")
+        device = check_device(device, "PoseEstimator: device")
         self.renderer = CropRenderer(device, ambient)
         self.device = self.renderer.torch_device
         self.refiner = refiner.to(self.device).eval()
@@ -103,7 +118,7 @@ class PoseEstimator:
         self.rotations = viewpoint_rotations(n_views, n_inplane)
         self.n_views, self.n_inplane, self.iterations = n_views, n_inplane, int(iterations)
         width = float(dict(getattr(refiner, "args", None) or {}).get("width", 1.0))
-        self.batch_size = int(batch_size) if batch_size else auto_batch_size(
+        self.batch_size = batch_size if batch_size is not None else auto_batch_size(
             self.device, max(refiner_input.size, ranker_input.size), width)
         self.depth_filter = depth_filter or DepthFilterSpec()
         self.symmetry_cluster = float(np.radians(symmetry_cluster_deg))
@@ -114,6 +129,7 @@ class PoseEstimator:
     def from_pretrained(cls, refiner_dir: str | Path, ranker_dir: str | Path, device: str = "cpu",
                         **kwargs: Any) -> "PoseEstimator":
         """Load exported refiner and ranker folders (``training.export``); ``kwargs`` as the constructor."""
+        device = check_device(device, "PoseEstimator.from_pretrained: device")  # before loading anything
         refiner, r_in = load_network(refiner_dir, "refiner", "cpu")
         ranker, k_in = load_network(ranker_dir, "ranker", "cpu")
         return cls(refiner, ranker, r_in, k_in, device=device, **kwargs)
@@ -136,8 +152,10 @@ class PoseEstimator:
 
         Args:
             rgb: (H, W, 3) uint8. depth: (H, W) planar depth in metres (0 = unknown). K: (3, 3).
-            mask_or_bbox: (H, W) bool mask of the object, or a box of 4 numbers in ``box_format``
-                (``[x, y, w, h]`` by default).
+            mask_or_bbox: (H, W) binary mask of the object (bool; integers 0 and one value such as
+                0/1 or 0/255; floats only 0.0 and 1.0: threshold a soft mask first, ``mask > 0.5``;
+                see :func:`inference.inputs.check_detection`), or a box of 4 numbers in
+                ``box_format`` (``[x, y, w, h]`` by default).
             mesh: ``trimesh.Trimesh`` in metres, a mesh file path, or an :class:`inference.MeshModel`.
             symmetries: optional BOP ``models_info`` entry (``symmetries_discrete`` /
                 ``symmetries_continuous``, mm) or an (S, 3, 3) / (S, 4, 4) array; symmetric
@@ -186,6 +204,7 @@ class PoseEstimator:
 
         ``meshes`` has one model (shared by all N) or one per pose, registered with :meth:`mesh`.
         """
+        iterations = check_int(iterations, "PoseEstimator.refine: iterations", 0)
         T = np.array(T, dtype=np.float64).reshape(-1, 4, 4)
         keys, diam = self._per_item(meshes, len(T))
         for _ in range(iterations):

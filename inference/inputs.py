@@ -7,18 +7,22 @@ network runs.
 Conventions (DESIGN.md): metres, OpenCV pinhole ``K`` (pixel (u, v) centred at (u, v)), planar
 depth with 0 where unknown. A box is ``[x, y, w, h]`` in pixels by default (BOP's ``bbox_visib`` /
 COCO convention: the top-left pixel and the size); pass ``box_format="xyxy"`` for
-``[x0, y0, x1, y1]`` (x1, y1 exclusive).
+``[x0, y0, x1, y1]`` (x1, y1 exclusive). A mask must be binary (see :func:`check_detection`): a
+probability map is refused with a hint to threshold it, never read as ``mask > 0``. A pose is
+``T_cam_obj`` (4, 4), rigid, in front of the camera (see :func:`check_pose`).
 """
 from __future__ import annotations
 
 import hashlib
 import os
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal, Mapping
+from typing import Any, Iterator, Literal, Mapping
 
 import numpy as np
 from numpy.typing import ArrayLike
+from geometry.errors import UserError
 
 BoxFormat = Literal["xywh", "xyxy"]
 
@@ -29,10 +33,17 @@ MAX_DIAMETER_M: float = 3.0
 """Largest mesh diameter accepted (3 m); above it the mesh is probably in millimetres."""
 
 MAX_PLAUSIBLE_DEPTH_M: float = 20.0
-"""A median valid depth above this (metres) means the depth map is probably in millimetres."""
+"""A median valid depth above this (metres) means the depth map is probably in millimetres; a pose
+whose ``t_z`` exceeds it is probably in millimetres too."""
+
+ROTATION_TOL: float = 1e-4
+"""Largest ``|R^T R - I|`` entry accepted in a given pose (float32 round-off passes, a folded-in scale does not)."""
+
+MAX_FIELD_OF_VIEW_DEG: float = 170.0
+"""Widest field of view (degrees) a pinhole ``K`` may give its image; beyond it K is probably normalised."""
 
 
-class InputError(ValueError):
+class InputError(UserError, ValueError):
     """A user input with the wrong shape, unit or content; the message says which and what was expected."""
 
 
@@ -42,7 +53,8 @@ class InputError(ValueError):
 def check_frame(rgb: ArrayLike, depth: ArrayLike, K: ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Validated ``(rgb (H, W, 3) uint8, depth (H, W) float32 metres, K (3, 3) float64)``.
 
-    Non-finite or negative depth values are treated as unknown (set to 0).
+    Non-finite or negative depth values are treated as unknown (set to 0). ``K`` must fit the image
+    (see :func:`check_K_fits`).
     """
     rgb = np.asarray(rgb)
     if rgb.ndim != 3 or rgb.shape[2] != 3:
@@ -64,7 +76,9 @@ def check_frame(rgb: ArrayLike, depth: ArrayLike, K: ArrayLike) -> tuple[np.ndar
     if med > MAX_PLAUSIBLE_DEPTH_M:
         raise InputError(f"depth has median {med:.4g} over valid pixels: is it in millimetres? "
                          "pass metres (depth * 0.001, or uint16 value * depth_scale / 1000 for BOP files)")
-    return rgb, depth, check_K(K)
+    K = check_K(K)
+    check_K_fits(K, depth.shape)
+    return rgb, depth, K
 
 
 def check_K(K: ArrayLike) -> np.ndarray:
@@ -79,33 +93,107 @@ def check_K(K: ArrayLike) -> np.ndarray:
     return K
 
 
+def check_K_fits(K: np.ndarray, shape: tuple[int, int]) -> None:
+    """Raise :class:`InputError` unless the pinhole ``K`` belongs to an (H, W) = ``shape`` image.
+
+    The principal point ``(cx, cy)`` must lie on the image (within ``[-0.5, W - 0.5] x [-0.5, H - 0.5]``,
+    the pixels' extent with pixel centres at integers): a K outside it was made for another
+    resolution or another camera (a cropped frame whose principal point falls off the image is
+    refused too). The field of view may not exceed :data:`MAX_FIELD_OF_VIEW_DEG` in x or y (a K
+    with focal lengths of about 1 is normalised, not in pixels).
+    """
+    h, w = shape
+    cx, cy = float(K[0, 2]), float(K[1, 2])
+    if not (-0.5 <= cx <= w - 0.5 and -0.5 <= cy <= h - 0.5):
+        raise InputError(f"K's principal point (cx, cy) = ({cx:.6g}, {cy:.6g}) px lies outside the {w}x{h} (WxH) image: "
+                         "is K for another resolution? scale fx, fy, cx, cy with the image (for a half-size image "
+                         "K[:2] *= 0.5); K must be in pixels of this image")
+    f_min = 0.5 * np.array([w, h]) / np.tan(np.radians(MAX_FIELD_OF_VIEW_DEG) / 2)
+    if K[0, 0] < f_min[0] or K[1, 1] < f_min[1]:
+        raise InputError(f"K's focal lengths (fx, fy) = ({K[0, 0]:.6g}, {K[1, 1]:.6g}) px give a {w}x{h} (WxH) image "
+                         f"a field of view over {MAX_FIELD_OF_VIEW_DEG:g} degrees: is K normalised (divided by the "
+                         "image size)? K must be in pixels")
+
+
 # -------------------------------------------------------------------------------------- detections
 
 
-def detection_mask(mask_or_bbox: ArrayLike, shape: tuple[int, int], box_format: BoxFormat = "xywh") -> np.ndarray:
-    """(H, W) bool mask of a detection: a boolean mask as it is, or the pixels inside a box.
+def check_detection(mask_or_bbox: ArrayLike, box_format: BoxFormat = "xywh", where: str = "mask_or_bbox") -> np.ndarray:
+    """A detection checked without the image: an (H, W) bool mask, or the box as 4 float64 numbers.
 
-    ``mask_or_bbox`` is an (H, W) mask (bool, or 0/1 / 0/255 integers) or 4 numbers: ``[x, y, w, h]``
-    (``box_format="xywh"``, the default) or ``[x0, y0, x1, y1]`` (``"xyxy"``), pixels; a box is
-    clipped to the image. Raises :class:`InputError` when the mask is empty, the box has no area
-    inside the image, or the mask's size differs from ``shape``.
+    Masks must be binary, so that no soft mask is read as nearly the whole image:
+
+    * bool: as it is;
+    * integers: 0 for the background and one positive foreground value (0/1, 0/255, or ``k`` of
+      an instance-id image holding only instance ``k``); several foreground values (an id map) or
+      negative values are refused;
+    * floats: only 0.0 and 1.0; anything else (a probability map, 0/255 floats) is refused with a
+      hint to threshold it (``mask > 0.5``), and so is NaN.
+
+    Boxes: see :func:`box_to_xyxy`. Raises :class:`InputError` for any other shape, dtype or content.
     """
     a = np.asarray(mask_or_bbox)
+    if a.shape == (1, 4):  # not read as a 1x4 mask: that is one box in a batch of boxes
+        raise InputError(f"{where}: got shape (1, 4): one box of a batch? pass its 4 numbers, e.g. boxes[0]")
+    if a.ndim == 2:
+        if a.dtype == bool:
+            mask = a.copy()
+        elif np.issubdtype(a.dtype, np.integer):
+            fg = a[a != 0]
+            lo, hi = (int(fg.min()), int(fg.max())) if fg.size else (0, 0)
+            if lo < 0 or lo != hi:
+                raise InputError(f"{where}: an integer mask must hold 0 (background) and one positive value (0/1 or 0/255); "
+                                 f"got values {_value_summary(a)} — an instance-id image? pass (ids == k) for one object")
+            mask = a != 0
+        elif np.issubdtype(a.dtype, np.floating):
+            if np.isnan(a).any():
+                raise InputError(f"{where}: the float mask holds {int(np.isnan(a).sum())} NaN values; "
+                                 "a mask must be binary: bool, or floats that are only 0.0 and 1.0")
+            if not ((a == 0) | (a == 1)).all():
+                raise InputError(f"{where}: a float mask must be binary (only 0.0 and 1.0), got values {_value_summary(a)}: "
+                                 "a soft mask / probability map? threshold it first, e.g. mask > 0.5")
+            mask = a == 1
+        else:
+            raise InputError(f"{where}: a mask must be bool, integer or float, got dtype {a.dtype}")
+        if not mask.any():
+            raise InputError(f"{where}: the mask is empty (no pixel set); nothing to estimate a pose from")
+        return mask
+    if a.shape != (4,):
+        raise InputError(f"{where} must be an (H, W) mask or a box of 4 numbers ({box_format}), got shape {a.shape}")
+    box_to_xyxy(a, box_format)
+    return a.astype(np.float64)
+
+
+def _value_summary(a: np.ndarray) -> str:
+    """Range and (up to 6) distinct values of an array, for error messages."""
+    finite = a[np.isfinite(a)] if np.issubdtype(a.dtype, np.floating) else a
+    values = np.unique(finite)
+    shown = ", ".join(f"{v:.4g}" for v in values[:6].tolist()) + (", ..." if len(values) > 6 else "")
+    return f"in [{values.min():.4g}, {values.max():.4g}] ({len(values)} distinct: {shown})" if len(values) else "none finite"
+
+
+def detection_mask(mask_or_bbox: ArrayLike, shape: tuple[int, int], box_format: BoxFormat = "xywh",
+                   where: str = "mask_or_bbox") -> np.ndarray:
+    """(H, W) bool mask of a detection: a binary mask as it is, or the pixels inside a box.
+
+    ``mask_or_bbox`` is an (H, W) binary mask (bool; integers 0 and one positive value such as
+    0/1 or 0/255; floats only 0.0 and 1.0: threshold a soft mask first, e.g. ``mask > 0.5``; see
+    :func:`check_detection`) or 4 numbers: ``[x, y, w, h]`` (``box_format="xywh"``, the default)
+    or ``[x0, y0, x1, y1]`` (``"xyxy"``), pixels; a box is clipped to the image. Raises
+    :class:`InputError` when the mask is empty or not binary, the box has no area inside the
+    image, or the mask's size differs from ``shape``.
+    """
+    a = check_detection(mask_or_bbox, box_format, where)
     h, w = shape
     if a.ndim == 2:
         if a.shape != (h, w):
-            raise InputError(f"mask is {a.shape[0]}x{a.shape[1]} (HxW) but the image is {h}x{w}")
-        mask = a.astype(bool) if a.dtype == bool else a > 0
-        if not mask.any():
-            raise InputError("mask_or_bbox: the mask is empty (no pixel set); nothing to estimate a pose from")
-        return mask
-    if a.shape != (4,):
-        raise InputError(f"mask_or_bbox must be an (H, W) mask or a box of 4 numbers ({box_format}), got shape {a.shape}")
+            raise InputError(f"{where}: mask is {a.shape[0]}x{a.shape[1]} (HxW) but the image is {h}x{w}")
+        return a
     x0, y0, x1, y1 = box_to_xyxy(a, box_format)
     c0, r0 = max(0, int(np.floor(x0))), max(0, int(np.floor(y0)))
     c1, r1 = min(w, int(np.ceil(x1))), min(h, int(np.ceil(y1)))
     if c1 <= c0 or r1 <= r0:
-        raise InputError(f"mask_or_bbox: box {a.tolist()} ({box_format}) has no area inside the {w}x{h} (WxH) image")
+        raise InputError(f"{where}: box {a.tolist()} ({box_format}) has no area inside the {w}x{h} (WxH) image")
     mask = np.zeros((h, w), dtype=bool)
     mask[r0:r1, c0:c1] = True
     return mask
@@ -135,6 +223,80 @@ def mask_box(mask: np.ndarray) -> tuple[float, float, float, float]:
     rows = np.flatnonzero(mask.any(axis=1))
     cols = np.flatnonzero(mask.any(axis=0))
     return float(cols[0]), float(rows[0]), float(cols[-1] + 1), float(rows[-1] + 1)
+
+
+# ------------------------------------------------------------------------------------------ options
+
+
+def check_int(value: Any, name: str, minimum: int) -> int:
+    """``value`` as an int, or :class:`InputError` unless it is an integer (not a bool) >= ``minimum``."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
+        raise InputError(f"{name} must be an integer >= {minimum}, got {value!r}")
+    return int(value)
+
+
+def check_device(device: Any, where: str = "device") -> str:
+    """``device`` as a string, or :class:`InputError` unless it is ``"cpu"``, ``"cuda"`` or ``"cuda:N"``
+    (a ``torch.device`` of those is fine) and, for CUDA, that GPU exists for torch."""
+    import re
+
+    import torch
+
+    name = str(device)
+    m = re.fullmatch(r"cpu|cuda(?::(\d+))?", name)
+    if m is None:
+        raise InputError(f"{where} must be 'cpu', 'cuda' or 'cuda:N', got {device!r}")
+    if name.startswith("cuda"):
+        if not torch.cuda.is_available():
+            raise InputError(f"{where} is {name!r} but torch sees no CUDA GPU (torch.cuda.is_available() is False); "
+                             "use device='cpu'")
+        index = int(m.group(1) or 0)
+        if index >= torch.cuda.device_count():
+            raise InputError(f"{where} is {name!r} but torch sees {torch.cuda.device_count()} CUDA GPU(s) "
+                             f"(cuda:0 .. cuda:{torch.cuda.device_count() - 1})")
+    return name
+
+
+# ------------------------------------------------------------------------------------------- poses
+
+
+def check_pose(T: ArrayLike, where: str = "pose", max_tz: float | None = MAX_PLAUSIBLE_DEPTH_M) -> np.ndarray:
+    """A validated ``T_cam_obj`` (4, 4) float64 (a copy), metres.
+
+    Checks: shape (4, 4); finite; last row (0, 0, 0, 1); R = T[:3, :3] orthonormal, every entry of
+    ``R^T R - I`` within :data:`ROTATION_TOL` (1e-4; scale is never folded into R), with
+    det(R) = +1 (no reflection); the object in front of the camera, ``0 < t_z <= max_tz`` metres
+    (default :data:`MAX_PLAUSIBLE_DEPTH_M`: more is probably millimetres; None: no upper bound).
+    Raises :class:`InputError` whose message starts with ``where``.
+    """
+    a = np.asarray(T)
+    if a.shape != (4, 4):
+        raise InputError(f"{where} must be a (4, 4) T_cam_obj, got shape {a.shape}")
+    try:
+        T = np.array(a, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"{where} must be a (4, 4) array of numbers, got dtype {a.dtype}") from exc
+    if not np.all(np.isfinite(T)):
+        raise InputError(f"{where} must be finite, got {T.tolist()}")
+    if not np.array_equal(T[3], [0.0, 0.0, 0.0, 1.0]):
+        raise InputError(f"{where}: the last row of a T_cam_obj must be (0, 0, 0, 1), got {T[3].tolist()}")
+    R = T[:3, :3]
+    err = float(np.abs(R.T @ R - np.eye(3)).max())
+    if err > ROTATION_TOL:
+        sv = np.linalg.svd(R, compute_uv=False)
+        raise InputError(f"{where}: R = T[:3, :3] must be orthonormal (|R^T R - I| <= {ROTATION_TOL:g}), got deviation "
+                         f"{err:.3g} and singular values {np.round(sv, 6).tolist()} — is a scale folded into R? "
+                         "scale the mesh instead and pass the rotation alone")
+    if np.linalg.det(R) < 0:
+        raise InputError(f"{where}: R = T[:3, :3] has det -1 (a reflection, e.g. a mirrored axis); a rotation has det +1")
+    tz = float(T[2, 3])
+    if tz <= 0:
+        raise InputError(f"{where}: t_z = T[2, 3] = {tz:.6g} m puts the object on or behind the camera plane; "
+                         "T_cam_obj must have t_z > 0 (metres, OpenCV camera: z forward)")
+    if max_tz is not None and tz > max_tz:
+        raise InputError(f"{where}: t_z = T[2, 3] = {tz:.6g} m — is the translation in millimetres? "
+                         f"pass metres (t * 0.001); accepted 0 < t_z <= {max_tz:g} m")
+    return T
 
 
 # ------------------------------------------------------------------------------------------ meshes
@@ -180,6 +342,9 @@ def mesh_model(vertices: ArrayLike, faces: ArrayLike, uv: ArrayLike | None = Non
     if f.ndim != 2 or f.shape[1] != 3 or len(f) < 1 or not np.issubdtype(f.dtype, np.integer):
         raise InputError(f"{where}: faces must be an integer (F >= 1, 3) array of triangles, got {f.dtype} {f.shape}")
     f = f.astype(np.int64)
+    if f.min() < 0 or f.max() >= len(v):
+        raise InputError(f"{where}: face indices must lie in [0, {len(v) - 1}] (V = {len(v)} vertices), "
+                         f"got [{f.min()}, {f.max()}]")
     tex = uvs = None
     if texture is not None and uv is not None:  # a texture without coordinates cannot be sampled
         tex = np.ascontiguousarray(np.asarray(texture, dtype=np.uint8)[..., :3])
@@ -209,12 +374,39 @@ def check_diameter(diameter: float, where: str = "mesh") -> None:
                          f"{MIN_DIAMETER_M} .. {MAX_DIAMETER_M} m); is it in another unit, or degenerate?")
 
 
+@contextmanager
+def reading_mesh_file(path: str | os.PathLike, note: str = "") -> Iterator[None]:
+    """Turn any error raised while parsing the mesh file ``path`` into an :class:`InputError` naming the
+    file (the original exception chained); a :class:`geometry.errors.UserError` passes unchanged.
+
+    A corrupt file can make a parser raise almost anything (ValueError, IndexError, KeyError,
+    struct errors, UnicodeDecodeError ...), hence the broad catch. ``note`` is added to the message.
+    """
+    try:
+        yield
+    except UserError:
+        raise
+    except Exception as exc:
+        detail = str(exc) if len(str(exc)) <= 300 else str(exc)[:300] + " ..."
+        raise InputError(f"mesh file {path} could not be read as a mesh ({type(exc).__name__}: {detail}){note}; "
+                         "expected a triangle mesh file (.ply, .obj, .stl, .glb, ...)") from exc
+
+
+def check_mesh_read(path: str | os.PathLike, vertices: ArrayLike, faces: ArrayLike) -> None:
+    """Raise :class:`InputError` naming ``path`` when what was read from it has no vertices or no faces."""
+    nv, nf = len(np.asarray(vertices)), len(np.asarray(faces))
+    if nv == 0 or nf == 0:
+        raise InputError(f"mesh file {path} could not be read as a mesh: it holds {nv} vertices and {nf} faces "
+                         "(empty, truncated, or a point cloud); expected a triangle mesh")
+
+
 def load_mesh(mesh: Any, check_scale: bool = True) -> MeshModel:
     """A :class:`MeshModel` from a ``trimesh.Trimesh`` (metres), a mesh file path (any format trimesh reads),
     or a :class:`MeshModel` (returned as it is). Textures and vertex colours are kept.
 
     A file holds no unit: a BOP ``.ply`` in millimetres fails the scale check with a message saying
-    so (read BOP models with :func:`inference.bop.load_bop_model`, which converts).
+    so (read BOP models with :func:`inference.bop.load_bop_model`, which converts). A file that
+    cannot be parsed, or holds no triangles, raises :class:`InputError` naming it.
     """
     if isinstance(mesh, MeshModel):
         if check_scale:
@@ -228,10 +420,23 @@ def load_mesh(mesh: Any, check_scale: bool = True) -> MeshModel:
         if not path.is_file():
             raise InputError(f"mesh file not found: {path}")
         where = f"mesh {path}"
-        mesh = trimesh.load(path, force="mesh", process=False)
+        with reading_mesh_file(path):
+            mesh = trimesh.load(path, force="mesh", process=False)
+            if not isinstance(mesh, trimesh.Trimesh):  # force="mesh" may still give a point cloud or an empty scene
+                raise InputError(f"mesh file {path} could not be read as a mesh: trimesh read a "
+                                 f"{type(mesh).__name__}, not a triangle mesh")
+            check_mesh_read(path, mesh.vertices, mesh.faces)
+            arrays = _trimesh_arrays(mesh)
+        return mesh_model(*arrays, check_scale=check_scale, where=where)
     if not isinstance(mesh, trimesh.Trimesh):
         raise InputError(f"mesh must be a trimesh.Trimesh (metres), a file path or an inference.MeshModel, "
                          f"got {type(mesh).__name__}")
+    return mesh_model(*_trimesh_arrays(mesh), check_scale=check_scale, where=where)
+
+
+def _trimesh_arrays(mesh: Any) -> tuple[np.ndarray, np.ndarray, Any, Any, Any]:
+    """``(vertices, faces, uv, texture, vertex_colors)`` of a ``trimesh.Trimesh`` (its visuals read here,
+    where a corrupt texture of a file first shows up)."""
     uv = texture = colors = None
     visual = mesh.visual
     if getattr(visual, "kind", None) == "texture" and getattr(visual, "uv", None) is not None:
@@ -240,7 +445,7 @@ def load_mesh(mesh: Any, check_scale: bool = True) -> MeshModel:
             uv, texture = np.asarray(visual.uv), np.asarray(image.convert("RGB"))
     elif getattr(visual, "kind", None) in ("vertex", "face"):
         colors = np.asarray(visual.vertex_colors)
-    return mesh_model(mesh.vertices, mesh.faces, uv, texture, colors, check_scale, where)
+    return np.asarray(mesh.vertices), np.asarray(mesh.faces), uv, texture, colors
 
 
 # -------------------------------------------------------------------------------------- symmetries
