@@ -259,7 +259,7 @@ def write_chunk_shard(out: Path, split: str, n: int, scenes: list[int]) -> tuple
     name = shard_name(split, n)
     samples = [smp for s in scenes for smp in read_scene_samples(out / "scenes" / f"{s:06d}", s)]
     write_shard(out / "shards" / name, samples)
-    entry = ShardIndex().add(name, [smp["__key__"] for smp in samples])
+    entry = ShardIndex().add(name, [smp["__key__"] for smp in samples], size=(out / "shards" / name).stat().st_size)
     entry["scenes"] = list(scenes)
     write_json(out / ".work" / INDEX_PARTS / f"{name}.json", {"name": name, "entry": entry})
     return name, entry

@@ -30,6 +30,11 @@ Outputs in ``out``:
 * ``per_object.csv`` and ``per_object.md``: the summary per obj_id;
 * ``errors.csv``: one row per target (tracking: per frame and object);
 * ``overlays/{scene:06d}_{im:06d}.png``: ground-truth contours in green, estimates in magenta.
+
+Device: ``device="auto"`` (the default) runs on CUDA when torch sees a GPU, else on the CPU; the first log
+line says which, with the work per target (hypotheses x iterations). Progress: ``progress=True`` shows a tqdm
+bar over targets (tracking: frames) with the running mean ADD-S and its AUC; without it, ``log`` gets a line
+per image (tracking: every 10 frames) with the same running numbers.
 """
 from __future__ import annotations
 
@@ -42,6 +47,7 @@ from pathlib import Path
 from typing import Any, Callable, Iterable, Sequence
 
 import numpy as np
+import torch
 from PIL import Image
 from scipy.spatial import cKDTree
 
@@ -160,7 +166,7 @@ def evaluate(
     track: bool = False,
     max_targets: int | None = None,
     max_frames: int | None = None,
-    device: str = "cpu",
+    device: str = "auto",
     n_views: int = 42,
     n_inplane: int = 12,
     iterations: int = 5,
@@ -172,21 +178,26 @@ def evaluate(
     max_points: int = 2000,
     max_overlays: int = 10,
     log: Log | None = None,
+    progress: bool = False,
 ) -> dict[str, Any]:
     """Evaluate estimation (or tracking) on ``dataset`` and write the outputs to ``out``; returns ``metrics.json``'s dict.
 
     ``refiner`` and ``ranker`` are exported model folders, unused when ``estimator`` is given.
     ``max_targets`` caps the targets (tracking: the objects per sequence); ``max_frames`` the
-    frames per sequence. Other arguments: see the module docstring and :class:`PoseEstimator`.
+    frames per sequence. ``device``: ``"auto"`` (CUDA when available, else CPU), ``"cpu"``, ``"cuda"`` or
+    ``"cuda:N"``. Other arguments: see the module docstring and :class:`PoseEstimator`.
     """
     ds = BopDataset(dataset, scenes_dir)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    device, why = resolve_device(device)
     if estimator is None:
         if refiner is None or ranker is None:
             raise ValueError("evaluate: give exported refiner and ranker folders, or an estimator")
         estimator = PoseEstimator.from_pretrained(refiner, ranker, device=device, n_views=n_views,
                                                   n_inplane=n_inplane, iterations=iterations, batch_size=batch_size)
+    else:
+        why = None  # a given estimator runs where it was built
     obj_ids = ds.split_objects(split) if split else None
     settings = {"dataset": str(ds.root), "scenes_dir": ds.scenes_dir.name, "split": split, "detections": str(detections),
                 "n_views": estimator.n_views, "n_inplane": estimator.n_inplane, "iterations": estimator.iterations,
@@ -194,10 +205,13 @@ def evaluate(
                 "refiner": None if refiner is None else str(refiner), "ranker": None if ranker is None else str(ranker),
                 "min_visib_fract": min_visib_fract, "max_points": max_points}
     objects = _Objects(ds, max_points)
+    on = f"on {estimator.device}" + (f" ({why})" if why else "")
     if track:
         settings.update(track_iterations=track_iterations, loss_threshold=loss_threshold, max_frames=max_frames)
+        if log:
+            log(f"tracking {ds.name} {on}: {track_iterations} refinement iteration(s) per object and frame")
         result = _track(ds, estimator, objects, out, obj_ids, max_targets, max_frames, track_iterations,
-                        loss_threshold, min_visib_fract, max_overlays, log)
+                        loss_threshold, min_visib_fract, max_overlays, log, progress)
     else:
         targets = ds.targets(obj_ids, min_visib_fract)
         if max_targets is not None:
@@ -205,7 +219,11 @@ def evaluate(
         if not targets:
             raise ValueError(f"{ds.root}: no targets to evaluate (split={split!r}, min_visib_fract={min_visib_fract})")
         dets = None if str(detections) == "gt" else read_detections(detections)
-        result = _estimate(ds, estimator, objects, out, targets, dets, max_overlays, log)
+        if log:
+            log(f"estimating {len(targets)} target(s) of {ds.name} {on}: {len(estimator.rotations)} hypotheses "
+                f"({estimator.n_views} views x {estimator.n_inplane} in-plane) x {estimator.iterations} refinement "
+                "iteration(s) each")
+        result = _estimate(ds, estimator, objects, out, targets, dets, max_overlays, log, progress)
     records, rows = result.pop("records"), result.pop("rows")
     csv_path = write_bop_csv(out / f"{METHOD}_{ds.name}.csv", rows)
     per_object = {str(o): summarise([r for r in records if r["obj_id"] == o])
@@ -219,8 +237,52 @@ def evaluate(
     return summary
 
 
+def resolve_device(device: str) -> tuple[str, str | None]:
+    """``(device, why)``: ``"auto"`` becomes ``"cuda"`` when torch sees a GPU, else ``"cpu"`` (``why`` says so);
+    any other value is returned as given (``why`` None) and checked by :class:`PoseEstimator`."""
+    if str(device) != "auto":
+        return str(device), None
+    if torch.cuda.is_available():
+        return "cuda", f"device auto: CUDA GPU {torch.cuda.get_device_name(0)}"
+    return "cpu", "device auto: no CUDA GPU"
+
+
+class _Progress:
+    """A tqdm bar (``enabled``) or nothing, with the running mean ADD-S (mm) and ADD-S AUC of the records so far."""
+
+    def __init__(self, total: int, unit: str, enabled: bool):
+        self.bar = None
+        self.adds: list[float] = []
+        if enabled:
+            from tqdm.auto import tqdm
+
+            self.bar = tqdm(total=total, unit=unit, desc="evaluate", dynamic_ncols=True)
+
+    def running(self) -> str:
+        """``ADD-S 12.3 mm (mean of 10 estimated), AUC 45.6 %`` over the records so far."""
+        a = np.asarray(self.adds, dtype=np.float64)
+        ok = a[np.isfinite(a)]
+        if not a.size:
+            return "ADD-S -"
+        mean = f"{1000.0 * ok.mean():.1f} mm" if ok.size else "-"
+        return f"ADD-S {mean} (mean of {ok.size} estimated), AUC {100.0 * auc(a):.1f} %"
+
+    def update(self, n: int, adds: Iterable[float]) -> None:
+        self.adds.extend(float(x) for x in adds)
+        if self.bar is not None:
+            a = np.asarray(self.adds, dtype=np.float64)
+            ok = a[np.isfinite(a)]
+            self.bar.set_postfix_str(f"ADD-S {1000.0 * ok.mean():.1f} mm, AUC {100.0 * auc(a):.1f} %" if ok.size
+                                     else "ADD-S -", refresh=False)
+            self.bar.update(n)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
 def _estimate(ds: BopDataset, est: PoseEstimator, objects: _Objects, out: Path, targets: list[Target],
-              dets: dict | None, max_overlays: int, log: Log | None) -> dict[str, Any]:
+              dets: dict | None, max_overlays: int, log: Log | None, progress: bool = False) -> dict[str, Any]:
     records: list[dict[str, Any]] = []
     rows: list[dict[str, Any]] = []
     failures: list[str] = []
@@ -228,64 +290,88 @@ def _estimate(ds: BopDataset, est: PoseEstimator, objects: _Objects, out: Path, 
     for t in targets:
         by_image.setdefault((t.scene_id, t.im_id), []).append(t)
     overlays, done, times = 0, 0, []
-    for (sid, im), tgts in by_image.items():
-        img = ds.image(sid, im)
-        h, w = img["depth"].shape
-        start = time.perf_counter()
-        try:
-            obs = est.observe(img["rgb"], img["depth"], img["K"])
-        except InputError as exc:  # e.g. an image without any depth: its targets fail, the evaluation goes on
-            obs = None
-            failures.append(f"scene {sid} image {im}: {exc}")
-        estimates: list[tuple[Target, np.ndarray | None, float]] = []
-        for t in tgts:
-            inst = img["instances"][t.inst]
-            det = _gt_detection(inst, (h, w)) if dets is None else _file_detection(dets.get((sid, im), []), inst, (h, w))
-            T_est, score = None, math.nan
-            if obs is None:
-                pass
-            elif det is None:
-                failures.append(f"scene {sid} image {im} obj {t.obj_id} (instance {t.inst}): no detection")
-            else:
+    bar = _Progress(len(targets), "target", progress)
+    try:
+        for (sid, im), tgts in by_image.items():
+            img = ds.image(sid, im)
+            h, w = img["depth"].shape
+            start = time.perf_counter()
+            try:
+                obs = est.observe(img["rgb"], img["depth"], img["K"])
+            except InputError as exc:  # e.g. an image without any depth: its targets fail, the evaluation goes on
+                obs = None
+                failures.append(f"scene {sid} image {im}: {exc}")
+            estimates: list[tuple[Target, np.ndarray | None, float]] = []
+            for t in tgts:
+                inst = img["instances"][t.inst]
+                det = (_gt_detection(inst, (h, w)) if dets is None
+                       else _file_detection(dets.get((sid, im), []), inst, (h, w)))
+                T_est, score = None, math.nan
+                if obs is None:
+                    pass
+                elif det is None:
+                    failures.append(f"scene {sid} image {im} obj {t.obj_id} (instance {t.inst}): no detection")
+                else:
+                    obj = objects[t.obj_id]
+                    try:
+                        res = est.register_observation(obs, det, obj.model, obj.info)
+                        T_est, score = res.pose, res.score
+                        times.append(res.timings["total"])
+                    except InputError as exc:
+                        failures.append(f"scene {sid} image {im} obj {t.obj_id} (instance {t.inst}): {exc}")
+                estimates.append((t, T_est, score))
+            image_time = time.perf_counter() - start
+            for t, T_est, score in estimates:
+                inst = img["instances"][t.inst]
                 obj = objects[t.obj_id]
-                try:
-                    res = est.register_observation(obs, det, obj.model, obj.info)
-                    T_est, score = res.pose, res.score
-                    times.append(res.timings["total"])
-                except InputError as exc:
-                    failures.append(f"scene {sid} image {im} obj {t.obj_id} (instance {t.inst}): {exc}")
-            estimates.append((t, T_est, score))
-        image_time = time.perf_counter() - start
-        for t, T_est, score in estimates:
-            inst = img["instances"][t.inst]
-            obj = objects[t.obj_id]
-            err = pose_errors(T_est, inst["T_cam_obj"], obj, img["K"], img["depth"], est)
-            records.append({"scene_id": sid, "im_id": im, "obj_id": t.obj_id, "inst": t.inst, "score": score,
-                            **err, "diameter": obj.diameter, "width": w})
-            if T_est is not None:
-                rows.append({"scene_id": sid, "im_id": im, "obj_id": t.obj_id, "score": score, "T_cam_obj": T_est,
-                             "time": image_time})
-        if overlays < max_overlays:
-            _overlay(out, sid, im, img, [(objects[t.obj_id].model, img["instances"][t.inst]["T_cam_obj"], T)
-                                         for t, T, _ in estimates], est)
-            overlays += 1
-        done += len(tgts)
-        if log:
-            log(f"[{done}/{len(targets)}] scene {sid} image {im}: {len(tgts)} target(s) in {image_time:.2f} s")
+                err = pose_errors(T_est, inst["T_cam_obj"], obj, img["K"], img["depth"], est)
+                records.append({"scene_id": sid, "im_id": im, "obj_id": t.obj_id, "inst": t.inst, "score": score,
+                                **err, "diameter": obj.diameter, "width": w})
+                if T_est is not None:
+                    rows.append({"scene_id": sid, "im_id": im, "obj_id": t.obj_id, "score": score,
+                                 "T_cam_obj": T_est, "time": image_time})
+            if overlays < max_overlays:
+                _overlay(out, sid, im, img, [(objects[t.obj_id].model, img["instances"][t.inst]["T_cam_obj"], T)
+                                             for t, T, _ in estimates], est)
+                overlays += 1
+            done += len(tgts)
+            bar.update(len(tgts), [r["adds"] for r in records[-len(tgts):]])
+            if log and bar.bar is None:
+                log(f"[{done}/{len(targets)}] scene {sid} image {im}: {len(tgts)} target(s) in {image_time:.2f} s; "
+                    f"{bar.running()}")
+    finally:
+        bar.close()
     return {"records": records, "rows": rows, "failures": failures,
             "time_per_target_s": float(np.mean(times)) if times else math.nan}
 
 
 def _track(ds: BopDataset, est: PoseEstimator, objects: _Objects, out: Path, obj_ids: set[int] | None,
            max_objects: int | None, max_frames: int | None, iterations: int, loss_threshold: float | None,
-           min_visib: float, max_overlays: int, log: Log | None) -> dict[str, Any]:
+           min_visib: float, max_overlays: int, log: Log | None, progress: bool = False) -> dict[str, Any]:
     records: list[dict[str, Any]] = []
     rows: list[dict[str, Any]] = []
     per_frame: list[dict[str, Any]] = []
     failures: list[str] = []
-    track_time, n_frames = 0.0, 0
-    for sid in ds.scene_ids():
-        frames = ds.image_ids(sid)[:max_frames] if max_frames else ds.image_ids(sid)
+    sequences = {sid: ds.image_ids(sid)[:max_frames] if max_frames else ds.image_ids(sid) for sid in ds.scene_ids()}
+    bar = _Progress(sum(max(0, len(f) - 1) for f in sequences.values() if len(f) >= 2), "frame", progress)
+    try:
+        _track_sequences(ds, est, objects, out, sequences, obj_ids, max_objects, iterations, loss_threshold,
+                         min_visib, max_overlays, log, bar, records, rows, per_frame, failures)
+    finally:
+        bar.close()
+    track_time = sum(f["time_s"] for f in per_frame)
+    n_frames = len(per_frame)
+    return {"records": records, "rows": rows, "failures": failures, "per_frame": per_frame,
+            "tracking_hz": n_frames / track_time if track_time > 0 else math.nan}
+
+
+def _track_sequences(ds: BopDataset, est: PoseEstimator, objects: _Objects, out: Path,
+                     sequences: dict[int, list[int]], obj_ids: set[int] | None, max_objects: int | None,
+                     iterations: int, loss_threshold: float | None, min_visib: float, max_overlays: int,
+                     log: Log | None, bar: _Progress, records: list, rows: list, per_frame: list,
+                     failures: list) -> None:
+    """Track every sequence (scene id -> frame ids), appending to the output lists (see :func:`_track`)."""
+    for sid, frames in sequences.items():
         if len(frames) < 2:
             failures.append(f"scene {sid}: {len(frames)} frame(s), tracking needs at least 2")
             continue
@@ -311,7 +397,6 @@ def _track(ds: BopDataset, est: PoseEstimator, objects: _Objects, out: Path, obj
             t0 = time.perf_counter()
             poses = tracker.track(img["rgb"], img["depth"], img["K"])
             dt = time.perf_counter() - t0
-            track_time, n_frames = track_time + dt, n_frames + 1
             frame_adds = []
             for i, T in poses.items():
                 ins = img["instances"][i] if i < len(img["instances"]) else None
@@ -337,10 +422,10 @@ def _track(ds: BopDataset, est: PoseEstimator, objects: _Objects, out: Path, obj
                 _overlay(out, sid, im, img, [(objects[first["instances"][i]["obj_id"]].model,
                                               img["instances"][i]["T_cam_obj"], T) for i, T in poses.items()
                                              if i < len(img["instances"])], est)
-            if log and n % 10 == 0:
-                log(f"scene {sid}: frame {n}/{len(frames) - 1}, {len(poses)} object(s), {dt * 1000:.0f} ms")
-    return {"records": records, "rows": rows, "failures": failures, "per_frame": per_frame,
-            "tracking_hz": n_frames / track_time if track_time > 0 else math.nan}
+            bar.update(1, frame_adds)
+            if log and bar.bar is None and n % 10 == 0:
+                log(f"scene {sid}: frame {n}/{len(frames) - 1}, {len(poses)} object(s), {dt * 1000:.0f} ms; "
+                    f"{bar.running()}")
 
 
 # -------------------------------------------------------------------------------------- detections

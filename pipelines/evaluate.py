@@ -8,6 +8,11 @@ with ``models/models_info.json``). Writes to --out: the estimates as a BOP resul
 (ADD / ADD-S AUC, ADD-0.1d, rotation and translation errors, BOP'19 AR_VSD / AR_MSSD / AR_MSPD / AR),
 per_object.csv / per_object.md, errors.csv and overlays/ (ground truth green, estimate magenta).
 The logic is ``inference.evaluate.evaluate``.
+
+--device auto (the default) runs on CUDA when torch sees a GPU, else on the CPU; the first line says which.
+On a terminal a progress bar over targets (tracking: frames) shows the running ADD-S; otherwise a line per
+image does. The paper's settings (42 views x 12 in-plane rotations x 5 iterations per target) take minutes per
+target on a CPU with the paper-size networks: --n-views 12 --n-inplane 6 --iterations 2 is a quick look.
 """
 from __future__ import annotations
 
@@ -35,7 +40,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--max-targets", type=int, default=None, help="at most N targets (tracking: objects per sequence)")
     p.add_argument("--max-frames", type=int, default=None, help="tracking: at most N frames per sequence")
     p.add_argument("--scenes-dir", default=None, help="folder of scene folders (default: scenes/ or test/ ...)")
-    p.add_argument("--device", default="cpu", help="cpu | cuda | cuda:N")
+    p.add_argument("--device", default="auto", help="auto (CUDA when available, else CPU) | cpu | cuda | cuda:N")
     p.add_argument("--n-views", type=int, default=42, help="viewpoints of the rotation grid")
     p.add_argument("--n-inplane", type=int, default=12, help="in-plane rotations per viewpoint")
     p.add_argument("--iterations", type=int, default=5, help="refinement iterations per hypothesis")
@@ -51,7 +56,8 @@ def main(argv: list[str] | None = None) -> int:
                      max_targets=a.max_targets, max_frames=a.max_frames, device=a.device, n_views=a.n_views,
                      n_inplane=a.n_inplane, iterations=a.iterations, track_iterations=a.track_iterations,
                      loss_threshold=a.loss_threshold, batch_size=a.batch_size, scenes_dir=a.scenes_dir,
-                     min_visib_fract=a.min_visib, max_overlays=a.overlays, log=lambda m: print(m, flush=True))
+                     min_visib_fract=a.min_visib, max_overlays=a.overlays, log=lambda m: print(m, flush=True),
+                     progress=sys.stderr.isatty())
     except (DatasetError, ExportedModelError, InputError, FileNotFoundError, ValueError) as exc:
         print(f"evaluate failed: {exc}", file=sys.stderr)
         return 1

@@ -1,9 +1,13 @@
 """Export a training checkpoint as a self-describing model folder.
 
     python pipelines/export.py --checkpoint RUN/checkpoints/step_00005000.pt --out DIR [--onnx]
+    python pipelines/export.py --checkpoint RUN/checkpoints/last.pt --out DIR --all    # e2e: DIR/refiner, DIR/ranker
 
 Writes DIR/model.safetensors and DIR/config.json (and DIR/model.onnx, checked against PyTorch with
-onnxruntime); ``training.models.load_exported(DIR)`` loads it back.
+onnxruntime); ``training.models.load_exported(DIR)`` loads it back. An e2e run trains both networks: its
+refiner checkpoints are RUN/checkpoints/*.pt and its ranker's RUN/checkpoints/ranker/*.pt. Without --all the
+given file's network is exported to DIR (and the other one is named); --all exports every network of the
+run's step to DIR/{refiner,ranker} (for a refine or rank run: DIR/refiner or DIR/ranker).
 """
 from __future__ import annotations
 
@@ -14,7 +18,7 @@ from pathlib import Path
 sys.path[0] = str(Path(__file__).resolve().parents[1])  # repo root, not pipelines/ (inspect.py would shadow the stdlib)
 
 from training.checkpoint import CheckpointError  # noqa: E402
-from training.export import ExportError, export_checkpoint  # noqa: E402
+from training.export import ExportError, export_checkpoint, export_run, run_checkpoints  # noqa: E402
 from training.models import read_export_config  # noqa: E402
 
 
@@ -23,16 +27,25 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--checkpoint", required=True, type=Path, help="training checkpoint (.pt from training.checkpoint)")
     ap.add_argument("--out", required=True, type=Path, help="output folder")
     ap.add_argument("--onnx", action="store_true", help="also write model.onnx (needs the export extra)")
+    ap.add_argument("--all", action="store_true",
+                    help="export every network of the run's step to OUT/{network} (e2e: OUT/refiner and OUT/ranker)")
     args = ap.parse_args(argv)
     try:
-        out = export_checkpoint(args.checkpoint, args.out, onnx=args.onnx)
+        outs = (export_run(args.checkpoint, args.out, onnx=args.onnx) if args.all else
+                {None: export_checkpoint(args.checkpoint, args.out, onnx=args.onnx)})
     except (FileNotFoundError, CheckpointError, ExportError) as exc:
         print(f"export failed: {exc}", file=sys.stderr)
         return 1
-    cfg = read_export_config(out)
-    onnx = f", onnx max abs diff {cfg['onnx']['max_abs_diff']:.2g}" if cfg["onnx"] else ""
-    print(f"exported {cfg['architecture']} ({cfg['weights']['num_parameters']:,} parameters, "
-          f"input {cfg['input']['size'][0]}x{cfg['input']['size'][1]}) to {out}{onnx}")
+    for out in outs.values():
+        cfg = read_export_config(out)
+        onnx = f", onnx max abs diff {cfg['onnx']['max_abs_diff']:.2g}" if cfg["onnx"] else ""
+        print(f"exported {cfg['architecture']} ({cfg['weights']['num_parameters']:,} parameters, "
+              f"input {cfg['input']['size'][0]}x{cfg['input']['size'][1]}) to {out}{onnx}")
+    run = {} if args.all else run_checkpoints(args.checkpoint)
+    for name, path in run.items():
+        if path != args.checkpoint:
+            print(f"note: this run also trained a {name}: {path} (not exported); --all exports every network, "
+                  f"to {args.out}/{{{','.join(run)}}}")
     return 0
 
 

@@ -10,6 +10,12 @@
 
 Any config entry can be overridden (trainer.max_steps=500 trainer=cpu data.batch_size=16 ...);
 `--cfg job` prints the composed config. Export a result with pipelines/export.py --checkpoint OUT/checkpoints/last.pt.
+Without data.root it trains on out/dataset (where `python pipelines/generate.py --scenes 1000` writes) when that
+folder exists in the current directory.
+
+A user error (a bad value such as trainer.max_steps=abc, a missing or damaged dataset or checkpoint) prints one
+line `error: ...` (and `hint: ...`) and exits with status 2; `--debug` (or FPSYNTH_DEBUG=1) shows its traceback.
+Internal errors keep their traceback. Hydra's own errors (an unknown key) are Hydra's (exit 1).
 """
 from __future__ import annotations
 
@@ -24,12 +30,20 @@ sys.path[0] = str(Path(__file__).resolve().parents[1])  # repo root, not pipelin
 import hydra  # noqa: E402
 from omegaconf import DictConfig  # noqa: E402
 
+from pipelines import cli  # noqa: E402
 from training.train import train  # noqa: E402
 
 
 @hydra.main(version_base="1.3", config_path="../configs", config_name="train")
 def main(cfg: DictConfig) -> None:
-    result = train(cfg)
+    try:
+        result = train(cfg)
+    except Exception as exc:  # Hydra prints any exception with its traceback; user errors get one line, exit 2
+        lines = cli.user_error_lines(exc)
+        if lines is None or cli.debug_enabled([]):
+            raise
+        print("\n".join(lines), file=sys.stderr)
+        raise SystemExit(cli.EXIT_USER_ERROR) from None
     if int(os.environ.get("RANK", 0)) == 0:
         logging.getLogger("train").info("done: %s", json.dumps({k: v for k, v in result.items() if k != "val"}))
         from training.validate import summary_lines
@@ -40,4 +54,7 @@ def main(cfg: DictConfig) -> None:
 
 
 if __name__ == "__main__":
+    if "--debug" in sys.argv:  # ours, not Hydra's: strip it before Hydra parses the command line
+        sys.argv.remove("--debug")
+        os.environ[cli.DEBUG_ENV] = "1"
     main()

@@ -13,7 +13,13 @@ A checkpoint is a dict of plain containers and tensors, loadable with ``torch.lo
       "optimizer": state_dict | None, "scheduler": state_dict | None, "scaler": state_dict | None,
       "rng": {"python": random.getstate(), "numpy": legacy global state, "torch": ByteTensor,
               "cuda": [ByteTensor per device] | None, "generators": {name: numpy bit_generator.state}},
+      "model_sha256": str,          hex SHA-256 of the model state dict (``state_dict_sha256``), checked on read
     }
+
+Integrity: ``read_checkpoint`` recomputes ``model_sha256`` and refuses a file whose weights differ ("model
+weights do not match their checksum: the file is corrupted"); a torch zip does not notice flipped bytes inside
+a tensor by itself. Checkpoints written before the checksum existed still load, with a warning. A file that
+is not a torch zip archive at all (random bytes, text, empty) is refused with one line saying what it is.
 
 Files are written atomically (temporary file in the same folder, fsync, rename), so a crash never
 leaves a truncated checkpoint under its final name. ``latest_checkpoint`` finds the newest
@@ -22,6 +28,8 @@ DDP each rank that should resume its own streams must save and load its own file
 """
 from __future__ import annotations
 
+import hashlib
+import logging
 import os
 import pickle
 import random
@@ -40,6 +48,8 @@ from training.models import ARCHITECTURES, clean_state_dict, model_spec, unwrap_
 from datagen.io_utils import apply_umask
 from geometry.errors import UserError
 
+log = logging.getLogger(__name__)
+
 CHECKPOINT_VERSION = 1
 REQUIRED_KEYS = ("format_version", "model_name", "model_args", "model", "step", "extra")
 _NAME = re.compile(r"^step_(\d{8,})\.pt$")
@@ -47,6 +57,26 @@ _NAME = re.compile(r"^step_(\d{8,})\.pt$")
 
 class CheckpointError(UserError, ValueError):
     """A checkpoint that cannot be read or does not fit; the message names the file and the problem."""
+
+
+class CheckpointNotFoundError(CheckpointError, FileNotFoundError):
+    """No file at the checkpoint path (a user error that is also a FileNotFoundError)."""
+
+
+def state_dict_sha256(state: Mapping[str, torch.Tensor]) -> str:
+    """Hex SHA-256 over a state dict in key order: each key, dtype, shape and the tensor's raw bytes (CPU).
+
+    Checkpoints store it for their ``clean_state_dict`` (no DDP / torch.compile prefixes)."""
+    h = hashlib.sha256()
+    for key, value in state.items():
+        if not torch.is_tensor(value):
+            h.update(f"{key}|{value!r}\n".encode())
+            continue
+        t = value.detach().cpu().contiguous()
+        h.update(f"{key}|{t.dtype}|{tuple(t.shape)}\n".encode())
+        if t.numel():
+            h.update(t.reshape(-1).view(torch.uint8).numpy().data)
+    return h.hexdigest()
 
 
 def checkpoint_path(folder: str | Path, step: int) -> Path:
@@ -84,11 +114,13 @@ def save_checkpoint(
     extra = dict(extra or {})
     _check_plain(extra, "extra")
     name, args = model_spec(model)
+    state = clean_state_dict(unwrap_model(model).state_dict())
     ckpt = {
         "format_version": CHECKPOINT_VERSION,
         "model_name": name,
         "model_args": args,
-        "model": clean_state_dict(unwrap_model(model).state_dict()),
+        "model": state,
+        "model_sha256": state_dict_sha256(state),
         "step": int(step),
         "extra": extra,
         "optimizer": optimizer.state_dict() if optimizer is not None else None,
@@ -119,15 +151,27 @@ def read_checkpoint(path: str | Path, map_location: str | torch.device = "cpu", 
     for a file you trust that holds other objects.
     """
     path = Path(path)
+    if path.is_dir():
+        raise CheckpointError(f"{path}: a folder, not a checkpoint file (such as RUN/checkpoints/last.pt)")
     if not path.is_file():
-        raise FileNotFoundError(f"checkpoint not found: {path}")
+        raise CheckpointNotFoundError(f"checkpoint not found: {path}")
+    if not zipfile.is_zipfile(path):
+        with open(path, "rb") as f:
+            zip_start = f.read(4) == b"PK\x03\x04"
+        if zip_start:
+            raise CheckpointError(f"{path}: not a readable torch checkpoint, truncated or corrupted? (a zip archive "
+                                  f"without its end: {path.stat().st_size} bytes, no central directory)")
+        raise CheckpointError(f"{path}: not a torch checkpoint: {_what_is(path)}, not the zip archive torch.save "
+                              "writes")
     try:
         ckpt = torch.load(path, map_location=map_location, weights_only=weights_only)
     except pickle.UnpicklingError as exc:
         hint = " If you trust this file, load it with weights_only=False." if weights_only else ""
-        raise CheckpointError(f"{path}: holds objects that weights_only loading refuses ({exc}).{hint}") from exc
-    except (RuntimeError, EOFError, zipfile.BadZipFile, ValueError, OSError) as exc:
-        raise CheckpointError(f"{path}: not a readable torch checkpoint, truncated or corrupted? ({exc})") from exc
+        raise CheckpointError(f"{path}: holds objects that weights_only loading refuses ({_one_line(exc)}).{hint}") \
+            from exc
+    except Exception as exc:  # noqa: BLE001 - a damaged zip fails in many ways inside torch
+        raise CheckpointError(f"{path}: not a readable torch checkpoint, truncated or corrupted? "
+                              f"({type(exc).__name__}: {_one_line(exc)})") from exc
     if not isinstance(ckpt, dict):
         raise CheckpointError(f"{path}: a checkpoint is a dict, got {type(ckpt).__name__}")
     missing = [k for k in REQUIRED_KEYS if k not in ckpt]
@@ -138,6 +182,15 @@ def read_checkpoint(path: str | Path, map_location: str | torch.device = "cpu", 
                               f"{CHECKPOINT_VERSION}")
     if ckpt["model_name"] not in ARCHITECTURES:
         raise CheckpointError(f"{path}: model_name {ckpt['model_name']!r} is not one of {sorted(ARCHITECTURES)}")
+    if not isinstance(ckpt["model"], Mapping):
+        raise CheckpointError(f"{path}: 'model' must be a state dict, got {type(ckpt['model']).__name__}")
+    expected = ckpt.get("model_sha256")
+    if expected is None:
+        log.warning("%s: no weights checksum (written before checkpoints carried one): corruption cannot be detected",
+                    path)
+    elif state_dict_sha256(clean_state_dict(ckpt["model"])) != expected:  # wrapper prefixes do not count
+        raise CheckpointError(f"{path}: model weights do not match their checksum: the file is corrupted",
+                              hint="use another checkpoint of the run (checkpoints/step_*.pt) or train again")
     return ckpt
 
 
@@ -238,6 +291,29 @@ def _check_plain(value: Any, where: str) -> None:
         return
     raise TypeError(f"save_checkpoint: {where} is a {type(value).__name__}; checkpoints hold only plain containers "
                     "and tensors (OmegaConf: OmegaConf.to_container(cfg, resolve=True))")
+
+
+def _what_is(path: Path) -> str:
+    """What a file that is not a zip archive looks like: empty, text, or other bytes (its first ones)."""
+    with open(path, "rb") as f:
+        head = f.read(64)
+    if not head:
+        return "the file is empty"
+    try:
+        text = head.decode("utf-8")
+    except UnicodeDecodeError as exc:  # a character cut at the end of the 64 bytes is still text
+        text = head[: exc.start].decode("utf-8") if exc.start >= len(head) - 3 else "\0"
+    if text and all(c.isprintable() or c in "\t\r\n" for c in text):
+        first = next((x for x in text.splitlines() if x.strip()), "")
+        return f"a text file starting {first[:40]!r}" if first else "a text file of blanks"
+    return f"it starts with bytes {head[:8].hex(' ')}"
+
+
+def _one_line(exc: BaseException, limit: int = 200) -> str:
+    """A one-line summary of an exception message (torch's can be a page long)."""
+    lines = [x.strip() for x in str(exc).splitlines() if x.strip()]
+    pick = next((x for x in lines if "WeightsUnpickler error" in x), lines[0] if lines else repr(exc))
+    return pick if len(pick) <= limit else pick[: limit - 3] + "..."
 
 
 def _args(args: Mapping[str, Any]) -> str:

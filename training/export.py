@@ -12,6 +12,15 @@ back with no training code. ``extra_config`` supplies what the network does not 
 The ONNX file (optional) is written with the TorchScript exporter (opset 17) with a dynamic batch
 axis (and K for the ranker), then run with onnxruntime on fresh inputs of another batch size; export
 fails unless the largest absolute difference from PyTorch is below ``onnx_atol`` (1e-4).
+
+Export refuses weights that are not finite (NaN or inf), naming the tensor: such a network would only
+fail later, in evaluation, with an error that points elsewhere. Training checkpoints are checked against
+their weights checksum when read (``training.checkpoint``).
+
+A run trains one network per stage, except e2e, which trains both: its checkpoints are
+``RUN/checkpoints/step_*.pt`` (refiner) and ``RUN/checkpoints/ranker/step_*.pt`` (same step; ``last.pt``
+alike). :func:`run_checkpoints` finds every network's checkpoint of a step from either file, and
+:func:`export_run` exports each to ``DIR/{network}``.
 """
 from __future__ import annotations
 
@@ -80,9 +89,10 @@ def export(
 
     net = unwrap_model(model)
     name, args = model_spec(net)
+    state = {k: v.detach().cpu().contiguous() for k, v in clean_state_dict(net.state_dict()).items()}
+    check_finite(state, f"export of the {name}")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    state = {k: v.detach().cpu().contiguous() for k, v in clean_state_dict(net.state_dict()).items()}
     w_path = out_dir / WEIGHTS_FILE
     _atomic(w_path, lambda tmp: save_file(state, str(tmp), metadata={"format": "pt", "architecture": name}))
 
@@ -116,9 +126,53 @@ def export(
 def export_checkpoint(checkpoint: str | Path, out_dir: str | Path, onnx: bool = False) -> Path:
     """Export the network of a training checkpoint (``training.checkpoint``); its ``extra`` gives the extra config."""
     ckpt = read_checkpoint(checkpoint)
+    check_finite(ckpt["model"], str(checkpoint))
     model = model_from_checkpoint(ckpt)
     extra = {**ckpt["extra"], "checkpoint_step": ckpt["step"]}
     return export(model, out_dir, extra, onnx=onnx)
+
+
+def run_checkpoints(checkpoint: str | Path) -> dict[str, Path]:
+    """{network: checkpoint file} of every network the stage of ``checkpoint`` trained, at the same file name
+    (module docstring); one entry for the refine and rank stages. The files are not opened except ``checkpoint``."""
+    path = Path(checkpoint)
+    ckpt = read_checkpoint(path)
+    extra = ckpt["extra"] if isinstance(ckpt["extra"], Mapping) else {}
+    me = str(extra.get("network") or ckpt["model_name"])
+    stage = ((extra.get("config") or {}).get("stage") or {}) if isinstance(extra.get("config"), Mapping) else {}
+    networks = [str(n) for n in stage.get("networks") or [me]]
+    if me not in networks:
+        return {me: path}
+    base = path.parent if me == networks[0] else path.parent.parent
+    return {n: base / path.name if n == networks[0] else base / n / path.name for n in networks}
+
+
+def export_run(checkpoint: str | Path, out_dir: str | Path, onnx: bool = False) -> dict[str, Path]:
+    """Export every network of the run step of ``checkpoint`` (:func:`run_checkpoints`) to ``out_dir/{network}``.
+
+    Raises ExportError when a network's checkpoint is missing or was saved at another step.
+    """
+    files = run_checkpoints(checkpoint)
+    steps = {}
+    for name, path in files.items():
+        if not Path(path).is_file():
+            raise ExportError(f"{path}: the {name} checkpoint of this run is missing (expected beside {checkpoint})")
+        steps[name] = int(read_checkpoint(path)["step"])
+    if len(set(steps.values())) > 1:
+        raise ExportError(f"{checkpoint}: the run's checkpoints are of different steps "
+                          f"({', '.join(f'{n}: {s}' for n, s in steps.items())}); pick a step_*.pt file")
+    return {name: export_checkpoint(path, Path(out_dir) / name, onnx=onnx) for name, path in files.items()}
+
+
+def check_finite(state: Mapping[str, torch.Tensor], where: str) -> None:
+    """Raise ExportError naming the first floating-point tensor of ``state`` with NaN or inf values."""
+    for key, value in state.items():
+        if torch.is_tensor(value) and value.is_floating_point():
+            bad = ~torch.isfinite(value)
+            if bool(bad.any()):
+                raise ExportError(f"{where}: weight tensor {key!r} holds {int(bad.sum())} non-finite value(s) (NaN "
+                                  f"or inf) of {value.numel()}: training diverged or the file is corrupted",
+                                  hint="export an earlier checkpoint of the run (checkpoints/step_*.pt)")
 
 
 def export_onnx(model: nn.Module, path: str | Path, atol: float = 1e-4, opset: int = ONNX_OPSET) -> dict[str, Any]:

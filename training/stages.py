@@ -43,6 +43,7 @@ from training.data.crops import XYZ_CLIP, crop_boxes, crop_K, inverse_K, normali
 from training.data.meshes import ObjectModels
 from training.data.render import HypothesisRenderer
 from training.losses import ranking_loss, refiner_loss
+from geometry.errors import ConfigError
 from training.models import ExportedModelError, load_exported, model_from_config, model_spec, unwrap_model
 from training.models.pose_update import apply_update
 
@@ -194,8 +195,8 @@ def wide_data_config(data: DictConfig, context: float, size: int) -> DictConfig:
     network's windows; the xyz map is not clipped (``UNCLIPPED_XYZ``).
     """
     if context < 1.0:
-        raise ValueError(f"context must be >= 1 (observed crops at least as wide as the network's window), "
-                         f"got {context}")
+        raise ConfigError(f"context must be >= 1 (observed crops at least as wide as the network's window), "
+                          f"got {context}")
     cfg = OmegaConf.create(OmegaConf.to_container(data, resolve=True))
     cfg.crop_size = int(round(context * size))
     cfg.refine.crop_ratio = float(data.refine.crop_ratio) * context
@@ -356,32 +357,41 @@ def build_stage(cfg: DictConfig, renderer: HypothesisRenderer | None = None) -> 
                         loss.get("weight_trans", 1.0), loss.get("weight_rot", 1.0), loss.get("kind", "triplet"),
                         loss.get("margin", 0.1), loss.get("temperature", 1.0), pos,
                         loss.get("weight_refiner", 1.0), loss.get("weight_ranker", 1.0), sym_aware)
-    raise ValueError(f"stage.name must be one of {sorted(STAGES)}, got {name!r} (configs/stage/*.yaml)")
+    raise ConfigError(f"stage.name must be one of {sorted(STAGES)}, got {name!r} (configs/stage/*.yaml)")
 
 
-def build_networks(cfg: DictConfig, names: Sequence[str]) -> dict[str, nn.Module]:
+def build_networks(cfg: DictConfig, names: Sequence[str],
+                   report: Callable[[str], None] | None = None) -> dict[str, nn.Module]:
     """The networks ``names`` from ``cfg.model``, each initialised from ``cfg.init[name]`` when that is set.
 
     ``init.NAME`` is a training checkpoint (``.pt``, e.g. the previous stage's ``checkpoints/last.pt``) or an
-    exported model folder; its architecture and arguments must equal ``cfg.model.NAME``'s.
+    exported model folder; its architecture and arguments must equal ``cfg.model.NAME``'s. ``report`` (e.g. a
+    logger's ``info``) gets one line per network initialised from ``init.*``: which key, file, network and step.
     """
     nets = {}
     for name in names:
         if name not in cfg.model:
-            raise KeyError(f"model config has no {name!r} section (configs/model/*.yaml needs refiner and ranker)")
+            raise ConfigError(f"model config has no {name!r} section (configs/model/*.yaml needs refiner and ranker)")
         net = model_from_config(OmegaConf.to_container(cfg.model[name], resolve=True))
         init = cfg.get("init") or {}
         if name == "ranker" and init.get("ranker_encoder") and not init.get("ranker"):
-            copy_pair_encoder(net, init["ranker_encoder"])
+            line = copy_pair_encoder(net, init["ranker_encoder"])
+            if report is not None:
+                report(line)
         if init.get(name):
-            load_init(net, init[name], name)
+            line = load_init(net, init[name], name)
+            if report is not None:
+                report(line)
         nets[name] = net
     check_compatible(cfg, nets)
     return nets
 
 
-def load_init(net: nn.Module, src: str | Path, name: str) -> None:
-    """Load weights into ``net`` from a training checkpoint file or an exported folder; clear error on mismatch."""
+def load_init(net: nn.Module, src: str | Path, name: str) -> str:
+    """Load weights into ``net`` from a training checkpoint file or an exported folder; clear error on mismatch.
+
+    Returns the line that says what was loaded (``init.refiner: refiner weights from FILE (step 500)``).
+    """
     from training.checkpoint import CheckpointError, load_checkpoint
 
     src = Path(src)
@@ -389,57 +399,75 @@ def load_init(net: nn.Module, src: str | Path, name: str) -> None:
         try:
             other = load_exported(src)
         except ExportedModelError as exc:
-            raise ValueError(f"init.{name}={src}: {exc}") from exc
+            raise ConfigError(f"init.{name}={src}: {exc}") from exc
         if model_spec(other) != model_spec(net):
-            raise ValueError(f"init.{name}={src}: exported {model_spec(other)} but the config builds "
-                             f"{model_spec(net)}; pick the matching model=... option")
+            raise ConfigError(f"init.{name}={src}: exported {model_spec(other)} but the config builds "
+                              f"{model_spec(net)}; pick the matching model=... option")
         net.load_state_dict(other.state_dict())
-        return
+        from training.models import read_export_config
+
+        step = (read_export_config(src).get("extra") or {}).get("checkpoint_step")
+        return f"init.{name}: {model_spec(net)[0]} weights from exported folder {src}" + \
+            (f" (step {step})" if step is not None else "")
     try:
-        load_checkpoint(src, net, restore_rng=False)
+        ckpt = load_checkpoint(src, net, restore_rng=False)
     except CheckpointError as exc:
-        raise ValueError(f"init.{name}={src}: {exc} (pick the model=... option the checkpoint was trained "
-                         "with)") from exc
+        hint = None if isinstance(exc, FileNotFoundError) else \
+            "pick the model=... option the checkpoint was trained with"
+        raise ConfigError(f"init.{name}={src}: {exc}", hint=hint) from exc
+    stage = (ckpt.get("extra") or {}).get("stage")
+    return f"init.{name}: {ckpt['model_name']} weights from {src} (step {ckpt['step']}" + \
+        (f" of stage {stage})" if stage else ")")
 
 
-def copy_pair_encoder(ranker: nn.Module, src: str | Path) -> None:
+def copy_pair_encoder(ranker: nn.Module, src: str | Path) -> str:
     """Start the ranker's pair encoder and positional embedding from a refiner (``init.ranker_encoder``).
 
     Both networks share that architecture (DESIGN "ranker net": "same encoder"), so the refiner's
     features, already trained to see how a render differs from the observation, spare the rank stage
     from learning them from its weaker ranking signal. Our addition; the paper trains the ranker from scratch.
+    Returns the line that says what was loaded.
     """
     from training.checkpoint import model_from_checkpoint
 
+    from training.checkpoint import read_checkpoint
+
     src = Path(src)
+    step = None
     try:
-        refiner = load_exported(src) if src.is_dir() else model_from_checkpoint(src)
+        if src.is_dir():
+            refiner = load_exported(src)
+        else:
+            ckpt = read_checkpoint(src)
+            refiner, step = model_from_checkpoint(ckpt), ckpt["step"]
     except Exception as exc:  # noqa: BLE001 - reported with the config key that named the file
-        raise ValueError(f"init.ranker_encoder={src}: {exc}") from exc
+        raise ConfigError(f"init.ranker_encoder={src}: {exc}") from exc
     if model_spec(refiner)[0] != "refiner":
-        raise ValueError(f"init.ranker_encoder={src}: holds a {model_spec(refiner)[0]}, expected a refiner")
+        raise ConfigError(f"init.ranker_encoder={src}: holds a {model_spec(refiner)[0]}, expected a refiner")
     theirs = {k: v for k, v in refiner.state_dict().items() if k.startswith("encoder.") or k == "pos_embed"}
     mine = unwrap_model(ranker).state_dict()
     wrong = [k for k, v in theirs.items() if k not in mine or mine[k].shape != v.shape]
     if wrong:
-        raise ValueError(f"init.ranker_encoder={src}: the refiner's encoder does not fit the ranker's "
-                         f"(e.g. {wrong[0]}); both need the same in_channels, width and input_size")
+        raise ConfigError(f"init.ranker_encoder={src}: the refiner's encoder does not fit the ranker's "
+                          f"(e.g. {wrong[0]}); both need the same in_channels, width and input_size")
     unwrap_model(ranker).load_state_dict(theirs, strict=False)
+    return (f"init.ranker_encoder: ranker pair encoder and positional embedding from the refiner in {src}"
+            + (f" (step {step})" if step is not None else ""))
 
 
 def check_compatible(cfg: DictConfig, nets: Mapping[str, nn.Module]) -> None:
-    """Raise ValueError unless crop size and rotation normaliser of the data config match the networks."""
+    """Raise ConfigError unless crop size and rotation normaliser of the data config match the networks."""
     size = int(cfg.data.crop_size)
     for name, net in nets.items():
         net = unwrap_model(net)
         if net.input_size != size:
-            raise ValueError(f"data.crop_size={size} but model.{name} takes {net.input_size}x{net.input_size} crops; "
-                             f"set data.crop_size={net.input_size}")
+            raise ConfigError(f"data.crop_size={size} but model.{name} takes {net.input_size}x{net.input_size} crops; "
+                              f"set data.crop_size={net.input_size}")
         if name == "refiner":
             a = math.degrees(net.max_rotation)
             if not math.isclose(a, float(cfg.data.target.rot_normalizer_deg), rel_tol=1e-6):
-                raise ValueError(f"data.target.rot_normalizer_deg={cfg.data.target.rot_normalizer_deg} but the "
-                                 f"refiner's max_rotation_deg is {a:g}; the targets must use the update's bound")
+                raise ConfigError(f"data.target.rot_normalizer_deg={cfg.data.target.rot_normalizer_deg} but the "
+                                  f"refiner's max_rotation_deg is {a:g}; the targets must use the update's bound")
 
 
 def _with_mode(data: DictConfig, mode: str) -> DictConfig:

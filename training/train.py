@@ -24,6 +24,17 @@ scaler, RNG) and restarting pass ``s // checkpoint_every`` (skipping ``s % check
 batches when the checkpoint is not at a pass boundary) reproduces the uninterrupted run's batches,
 steps and losses. Metric rows after ``s`` left by an interrupted run are dropped.
 
+Before anything runs, ``train`` checks the config's numbers, switches and choices
+(``training.config.check_train_config``), resolves ``data.root`` (unset: ``out/dataset``, generate.py's
+default output, when it exists) and checks the dataset and its shards against ``shards/index.json``
+(``training.data.dataset``, main process). Mistakes a user can fix raise ``geometry.errors.UserError``
+subclasses (``ConfigError``, ``DataError``, ``CheckpointError``) with one line naming the key or file;
+``pipelines/train.py`` prints that line and exits with status 2.
+
+Logging (rank 0): the first line names the dataset (views from the shard index), stage, networks and steps;
+one line per network initialised from ``init.*``; with ``trainer.progress=false`` (batch jobs, logs to files)
+a line every ``trainer.log_every`` steps with step/max, loss, lr, samples/s and ETA, else a tqdm bar.
+
 Epochs: with ``trainer.max_steps: null`` the run lasts ``stage.epochs`` epochs of
 ``trainer.steps_per_epoch`` steps, estimated (when null) as the number of training examples (views in
 the shards x instances per view passing ``data.instances``, counted from the BOP labels of up to 50
@@ -53,8 +64,11 @@ import torch.distributed as dist
 from omegaconf import DictConfig, OmegaConf
 from torch import nn
 
+from geometry.errors import ConfigError, DataError, UserError
 from training.checkpoint import (checkpoint_path, latest_checkpoint, load_checkpoint, restore_rng_state, rng_state,
                                  save_checkpoint)
+from training.config import GENERATE_HINT, check_train_config, resolve_data_root
+from training.data.dataset import DatasetSummary, check_dataset
 from training.data.pipeline import build_loader, hypothesis_renderer
 from training.stages import build_networks, build_stage
 
@@ -62,6 +76,10 @@ log = logging.getLogger(__name__)
 
 CHECKPOINTS = "checkpoints"
 LAST = "last.pt"
+
+
+class RunExistsError(UserError, FileExistsError):
+    """``out`` already holds a run's checkpoints and ``resume`` is false."""
 
 
 # ----------------------------------------------------------------------------- setup
@@ -94,13 +112,13 @@ def setup_distributed(trainer: DictConfig) -> DistContext:
         want = "cuda" if torch.cuda.is_available() else "cpu"
     if want.startswith("cuda"):
         if not torch.cuda.is_available():
-            raise RuntimeError(f"trainer.device={trainer.device} but CUDA is not available (use trainer.device=cpu)")
+            raise ConfigError(f"trainer.device={trainer.device} but CUDA is not available (use trainer.device=cpu)")
         device = torch.device("cuda", local if world > 1 or want == "cuda" else torch.device(want).index)
         torch.cuda.set_device(device)
     elif want == "cpu":
         device = torch.device("cpu")
     else:
-        raise ValueError(f"trainer.device must be auto, cpu, cuda or cuda:N, got {trainer.device!r}")
+        raise ConfigError(f"trainer.device must be auto, cpu, cuda or cuda:N, got {trainer.device!r}")
     if world > 1 and not dist.is_initialized():
         backend = trainer.get("dist_backend", "auto")
         if backend == "auto":
@@ -117,9 +135,9 @@ def resolve_precision(precision: str | int, device: torch.device) -> str:
             return "32"
         return "bf16" if torch.cuda.is_bf16_supported() else "16"
     if p not in ("32", "bf16", "16"):
-        raise ValueError(f"trainer.precision must be auto, 32, bf16 or 16, got {precision!r}")
+        raise ConfigError(f"trainer.precision must be auto, 32, bf16 or 16, got {precision!r}")
     if p != "32" and device.type != "cuda":
-        raise ValueError(f"trainer.precision={p} (mixed precision) needs CUDA; on {device} use trainer.precision=32")
+        raise ConfigError(f"trainer.precision={p} (mixed precision) needs CUDA; on {device} use trainer.precision=32")
     return p
 
 
@@ -128,7 +146,7 @@ def resolve_threads(threads: str | int, num_workers: int, local_world: int) -> i
     if str(threads) != "auto":
         n = int(threads)
         if n < 1:
-            raise ValueError(f"trainer.threads must be >= 1 or auto, got {threads}")
+            raise ConfigError(f"trainer.threads must be >= 1 or auto, got {threads}")
         return n
     cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
     return max(1, min(8, cpus // max(1, local_world) - int(num_workers)))
@@ -152,7 +170,7 @@ def make_optimizer(params: list[nn.Parameter], cfg: DictConfig) -> torch.optim.O
         return torch.optim.Adam(params, lr=lr, weight_decay=wd, betas=tuple(cfg.get("betas", (0.9, 0.999))))
     if name == "sgd":
         return torch.optim.SGD(params, lr=lr, weight_decay=wd, momentum=float(cfg.get("momentum", 0.9)))
-    raise ValueError(f"trainer.optimizer.name must be adamw, adam or sgd, got {cfg.name!r}")
+    raise ConfigError(f"trainer.optimizer.name must be adamw, adam or sgd, got {cfg.name!r}")
 
 
 def data_manifest_hash(root: str | Path) -> str:
@@ -161,7 +179,7 @@ def data_manifest_hash(root: str | Path) -> str:
     for rel in ("dataset.json", "shards/index.json"):
         p = Path(root) / rel
         if not p.is_file():
-            raise FileNotFoundError(f"{p} not found: data.root must be a dataset written by pipelines/generate.py")
+            raise DataError(f"{p} not found: data.root must be a dataset written by pipelines/generate.py")
         h.update(p.read_bytes())
         h.update(b"\0")
     return h.hexdigest()
@@ -242,7 +260,9 @@ class BatchStream:
             if n >= self.pass_steps:
                 return
             if sub > 0 and n == 0:
-                raise RuntimeError(f"data.root={self.data.root}: the training data yields no batches")
+                raise DataError(f"data.root={self.data.root}: the training data yields no batches of "
+                                f"data.batch_size={self.data.batch_size}: too few instances pass data.instances",
+                                hint="lower data.instances.min_px_count_visib / min_visib_fract, or data.batch_size")
 
     def batches(self, start_step: int) -> Iterator[dict[str, Any]]:
         """Batches for steps ``start_step + 1, start_step + 2, ...``."""
@@ -333,6 +353,8 @@ def train(cfg: DictConfig, batches: Callable[[int], Iterator[dict[str, Any]]] | 
     the first / last logged interval), ``val`` (last validation metrics, {} without val_root), ``samples_per_s``,
     ``wall_s``, ``device``, ``world_size``, ``precision``.
     """
+    check_train_config(cfg)
+    resolve_data_root(cfg)
     ctx = setup_distributed(cfg.trainer)
     try:
         return Trainer(cfg, ctx, batches).run()
@@ -347,7 +369,8 @@ class Trainer:
     def __init__(self, cfg: DictConfig, ctx: DistContext,
                  batches: Callable[[int], Iterator[dict[str, Any]]] | None = None):
         if OmegaConf.is_missing(cfg.data, "root"):
-            raise ValueError("data.root is required: the dataset folder from pipelines/generate.py (data.root=DIR)")
+            raise ConfigError("data.root is required: the dataset folder from pipelines/generate.py (data.root=DIR)",
+                              hint=GENERATE_HINT)
         self.cfg, self.ctx, self.tcfg = cfg, ctx, cfg.trainer
         self.batch_source = batches
         self.out = Path(cfg.out)
@@ -361,25 +384,40 @@ class Trainer:
             torch.backends.cudnn.benchmark = True
             torch.set_float32_matmul_precision("high")
 
+        # The dataset and its shards (index.json: files, sizes, sample counts) before anything is built.
+        pattern = str(cfg.data.shards.pattern)
+        self.dataset: DatasetSummary = check_dataset(
+            cfg.data.root, pattern, verify_shards=ctx.is_main,
+            hint=f"generate it: python pipelines/generate.py --scenes 1000 --dataset {cfg.data.root} (or point "
+                 "data.root=DIR at a generated dataset)")
+        if cfg.get("val_root") and ctx.is_main:
+            check_dataset(cfg.val_root, pattern, key="val_root",
+                          hint="generate held-out data: python pipelines/generate.py --split val --dataset DIR")
+
         random.seed(int(cfg.seed))
         np.random.seed(int(cfg.seed) % 2**32)
-        torch.manual_seed(int(cfg.seed))  # identical initial weights on every rank
         renderer = None
         if cfg.stage.name == "e2e":
             renderer = hypothesis_renderer(cfg.data, cfg.data.root, str(self.device))
         self.stage = build_stage(cfg, renderer)
         self.names = list(self.stage.networks)
-        self.nets = {n: net.to(self.device) for n, net in build_networks(cfg, self.names).items()}
-        self.params = [p for n in self.names for p in self.nets[n].parameters() if p.requires_grad]
-        torch.manual_seed(int(np.random.SeedSequence([int(cfg.seed), ctx.rank]).generate_state(1)[0]))  # dropout
 
         self.data = self.stage.data_config(cfg.data)
         self.global_batch = int(self.data.batch_size) * ctx.world_size
+        estimated = not self.tcfg.steps_per_epoch
         self.steps_per_epoch = int(self.tcfg.steps_per_epoch or estimate_steps_per_epoch(self.data, self.global_batch))
         self.max_steps = int(self.tcfg.max_steps or int(cfg.stage.epochs) * self.steps_per_epoch)
         stop_at = self.tcfg.get("stop_at_step")
         self.stop = min(self.max_steps, int(stop_at)) if stop_at else self.max_steps
         self.ckpt_every = max(1, int(self.tcfg.checkpoint_every))
+        if ctx.is_main:
+            log.info("%s", self.first_line(estimated))
+
+        torch.manual_seed(int(cfg.seed))  # identical initial weights on every rank
+        nets = build_networks(cfg, self.names, report=log.info if ctx.is_main else None)
+        self.nets = {n: net.to(self.device) for n, net in nets.items()}
+        self.params = [p for n in self.names for p in self.nets[n].parameters() if p.requires_grad]
+        torch.manual_seed(int(np.random.SeedSequence([int(cfg.seed), ctx.rank]).generate_state(1)[0]))  # dropout
 
         self.opt = make_optimizer(self.params, self.tcfg.optimizer)
         sc = self.tcfg.schedule
@@ -398,6 +436,19 @@ class Trainer:
             self.validator = Validator(cfg, self.device, self.amp)
 
     # ------------------------------------------------------------------ pieces
+    def first_line(self, estimated: bool) -> str:
+        """The run's first log line: stage, networks, dataset (views from the shard index), steps, device."""
+        t = self.tcfg
+        if t.max_steps:
+            how = "trainer.max_steps"
+        else:
+            how = (f"stage.epochs={int(self.cfg.stage.epochs)} x {self.steps_per_epoch} steps per epoch"
+                   + (", estimated from the dataset" if estimated else ""))
+        stop = f", stopping at step {self.stop}" if self.stop < self.max_steps else ""
+        world = f" x {self.ctx.world_size} processes" if self.ctx.distributed else ""
+        return (f"stage {self.cfg.stage.name}: training {' and '.join(self.names)} on {self.dataset.describe()} for "
+                f"{self.max_steps} steps ({how}{stop}), batch {int(self.data.batch_size)}{world}, on {self.device}")
+
     def amp(self) -> contextlib.AbstractContextManager:
         """Autocast for the networks' forward passes (CUDA mixed precision), else a no-op."""
         if self.precision == "32":
@@ -440,8 +491,8 @@ class Trainer:
         latest = latest_checkpoint(self.ckpt_dir)
         if not self.cfg.resume:
             if latest is not None:
-                raise FileExistsError(f"{self.ckpt_dir} already holds checkpoints ({latest.name}); pass resume=true to "
-                                      "continue that run, or choose another out=DIR")
+                raise RunExistsError(f"{self.ckpt_dir} already holds checkpoints ({latest.name}); pass resume=true to "
+                                     "continue that run, or choose another out=DIR")
             return 0
         if latest is None:
             if self.ctx.is_main:
@@ -451,8 +502,8 @@ class Trainer:
         ckpt = load_checkpoint(latest, self.nets[main], self.opt, self.sched, self.scaler,
                                restore_rng=self.ctx.is_main, map_location="cpu")
         if ckpt["extra"].get("stage") != self.cfg.stage.name:
-            raise ValueError(f"{latest}: written by stage {ckpt['extra'].get('stage')!r}, this run is stage "
-                             f"{self.cfg.stage.name!r}")
+            raise ConfigError(f"{latest}: written by stage {ckpt['extra'].get('stage')!r}, this run is stage "
+                              f"{self.cfg.stage.name!r}; choose another out=DIR for this stage")
         step = int(ckpt["step"])
         for name in self.names[1:]:
             load_checkpoint(self._net_ckpt(name, step), self.nets[name], restore_rng=False)
@@ -574,6 +625,11 @@ class Trainer:
                     rates.append(rate)
                     if bar is not None:
                         bar.set_postfix(loss=f"{row['loss']:.4f}", lr=f"{row['lr']:.2e}", sps=f"{rate:.1f}")
+                    elif ctx.is_main:
+                        done = step - self.start_step
+                        eta = (now - t_start) / done * (self.stop - step)
+                        log.info("step %d/%d  loss %.4f  lr %.2e  %.1f samples/s  ETA %s", step, self.stop,
+                                 row["loss"], row["lr"], rate, _duration(eta))
                     interval, n_examples, t_interval = {}, 0, time.perf_counter()
                 if bar is not None:
                     bar.update(1)
@@ -598,6 +654,16 @@ class Trainer:
             "wall_s": time.perf_counter() - t_start, "device": str(self.device), "world_size": ctx.world_size,
             "precision": self.precision, "threads": self.threads, "steps_per_epoch": self.steps_per_epoch,
         }
+
+
+def _duration(seconds: float) -> str:
+    """``42s``, ``3m05s``, ``2h07m``."""
+    s = int(round(max(0.0, seconds)))
+    if s < 60:
+        return f"{s}s"
+    if s < 3600:
+        return f"{s // 60}m{s % 60:02d}s"
+    return f"{s // 3600}h{s % 3600 // 60:02d}m"
 
 
 def _link(src: Path, dst: Path) -> None:

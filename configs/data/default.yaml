@@ -2,7 +2,9 @@
 # Lengths in metres, angles in degrees, crop sizes in pixels. Paper values unless noted.
 # Build a loader with training.data.build_loader(cfg.data); see training/data/batch.py for the batch schema.
 
-root: ???              # dataset folder from pipelines/generate.py (holds shards/, models/, objects.json)
+root: ???              # dataset folder from pipelines/generate.py (holds shards/, models/, objects.json);
+                       # pipelines/train.py without data.root reads out/dataset (generate.py's default output,
+                       # relative to the current directory) when it exists (training.config.resolve_data_root)
 mode: refine           # refine | rank: which batches to build (a stage config sets this)
 device: cpu            # where hypotheses are rendered and batches delivered: cpu | cuda | cuda:N
 batch_size: 32         # examples per batch (a ranker example holds rank.num_hypotheses hypotheses)

@@ -14,7 +14,9 @@ Shards are written with :mod:`tarfile` (fixed mtime, owner and mode) rather than
 same samples always give the same bytes: a resumed run reproduces an uninterrupted one exactly.
 ``webdataset.WebDataset`` reads them as usual.
 
-``index.json`` = ``{"version": 1, "shards": {"train-000000.tar": {"count": n, "keys": [...], "scenes": [...]}}}``.
+``index.json`` = ``{"version": 1, "shards": {"train-000000.tar": {"count": n, "keys": [...], "scenes": [...],
+"size": bytes}}}``; ``size`` (the tar file's size) is recorded where the writer knows it; training checks
+shards against count and size before it starts (``training.data.dataset``). Older indexes lack it.
 """
 from __future__ import annotations
 
@@ -236,14 +238,17 @@ def read_shard(path: str | os.PathLike) -> Iterator[dict[str, Any]]:
 
 @dataclass
 class ShardIndex:
-    """``shards/index.json``: shard file name -> {"count": int, "keys": [str], "scenes": [int]}."""
+    """``shards/index.json``: shard file name -> {"count": int, "keys": [str], "scenes": [int], "size": int}."""
 
     shards: dict[str, dict] = field(default_factory=dict)
 
-    def add(self, name: str, keys: Iterable[str]) -> dict:
-        """Record (or replace) the entry of shard ``name`` from its sample keys; returns the entry."""
+    def add(self, name: str, keys: Iterable[str], size: int | None = None) -> dict:
+        """Record (or replace) the entry of shard ``name`` from its sample keys (and file size in bytes, when
+        given); returns the entry."""
         keys = list(keys)
         entry = {"count": len(keys), "keys": keys, "scenes": sorted({parse_key(k)[0] for k in keys})}
+        if size is not None:
+            entry["size"] = int(size)
         self.shards[name] = entry
         return entry
 

@@ -102,7 +102,7 @@ def test_pose_errors_closed_forms(sequence):
     assert s["ADD_AUC"] == pytest.approx(0.5) and s["ADD_0.1d"] == 0.5 and s["AR_MSSD"] == 0.5 and s["AR_MSPD"] == 0.5
 
 
-def test_evaluate_cli_writes_bop_csv_metrics_and_overlays(dataset, tiny_models, tmp_path):
+def test_evaluate_cli_writes_bop_csv_metrics_and_overlays(dataset, tiny_models, tmp_path, capsys):
     from pipelines.evaluate import main
 
     ref, rank = tiny_models
@@ -110,7 +110,13 @@ def test_evaluate_cli_writes_bop_csv_metrics_and_overlays(dataset, tiny_models, 
     rc = main(["--dataset", str(dataset), "--refiner", str(ref), "--ranker", str(rank), "--out", str(out),
                "--max-targets", "3", "--n-views", "6", "--n-inplane", "2", "--iterations", "1", "--overlays", "1"])
     assert rc == 0
+    device = "cuda" if torch.cuda.is_available() else "cpu"  # --device auto
+    printed = capsys.readouterr().out
+    assert f"estimating 3 target(s) of {dataset.name}-scenes on {device} (device auto: " in printed
+    assert "12 hypotheses (6 views x 2 in-plane) x 1 refinement iteration(s) each" in printed
+    assert "[3/3] scene" in printed and "ADD-S" in printed  # per-image lines with the running ADD-S (no tty)
     summary = json.loads((out / "metrics.json").read_text())
+    assert summary["settings"]["device"].startswith(device)
     assert summary["mode"] == "estimation" and summary["n_targets"] == 3 and summary["n_estimated"] == 3
     m = summary["metrics"]
     for key in ("ADD_AUC", "ADD-S_AUC", "ADD_0.1d", "ADD-S_0.1d", "AR_VSD", "AR_MSSD", "AR_MSPD", "AR"):
@@ -157,10 +163,12 @@ def test_evaluate_with_a_detections_file(dataset, tiny_models, tmp_path):
     assert len(read_bop_csv(tmp_path / "out" / s["csv"])) == 2
 
 
-def test_evaluate_estimation_on_the_val_split_recovers_poses(sequence, tmp_path):
+def test_evaluate_estimation_on_the_val_split_recovers_poses(sequence, tmp_path, capsys):
     (sequence / "objects.json").write_text(json.dumps({"objects": {"1": {"split": "train"}, "2": {"split": "val"}}}))
     s = evaluate(sequence, None, None, tmp_path / "est", estimator=_standin_estimator(), split="val", max_targets=2,
-                 max_overlays=1)
+                 max_overlays=1, progress=True)
+    bar = capsys.readouterr().err  # tqdm over targets with the running ADD-S
+    assert "2/2" in bar and "ADD-S" in bar and "AUC" in bar
     assert set(s["per_object"]) == {"2"} and s["n_targets"] == 2 and s["n_estimated"] == 2
     m = s["metrics"]
     assert m["ADD-S_0.1d"] == 1.0 and m["ADD-S_AUC"] > 0.95 and m["rot_err_deg_median"] < 2.0

@@ -10,6 +10,7 @@ import torch
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
+from training.config import check_train_config
 from training.curves import ema, plot_learning_curve, read_metrics
 from training.models import model_from_config, unwrap_model
 from training.stages import RankStage, RefineStage, build_stage, compose_T, recrop_observed, wide_data_config
@@ -46,6 +47,8 @@ def test_every_group_option_composes_and_builds(tmp_path):
     for stage, mode in (("refine", "refine"), ("rank", "rank"), ("e2e", "rank")):
         no_models = ["stage.loss.symmetry_aware=false"] if stage == "refine" else []  # symmetries need a dataset
         cfg = compose_train(f"stage={stage}", "model=small", "data.root=/nowhere", "debug=default", *no_models)
+        check_train_config(cfg)  # the shipped values pass the checks train() makes first
+        check_train_config(compose_train(f"stage={stage}", "data.root=/nowhere", "trainer=cpu"))
         assert cfg.stage.name == stage and cfg.data.mode == mode and cfg.trainer.device == "cpu"
         assert cfg.data.loader.num_workers == 0 and cfg.trainer.max_steps <= 10
         if stage != "e2e":  # e2e needs a dataset (object models); built in test_train.py

@@ -1,0 +1,150 @@
+"""The check a training run makes of its dataset before the first step: folder, manifest, models, shard index, shards.
+
+:func:`check_dataset` (called by ``training.train`` in the main process, for ``data.root`` and ``val_root``)
+raises ``DataError`` with one line naming the folder or file, what is expected and what was found:
+
+* the folder is missing, empty, or not a dataset (no ``dataset.json``, no ``models/``);
+* ``shards/index.json`` is missing (with shards present: rebuild it with ``dataset_tools.py reindex``);
+* no shard matches ``data.shards.pattern``; a matching shard is not in the index, or the index lists a
+  shard whose file is gone;
+* a shard disagrees with its index entry: file size (when the index records it, as ``generate.py`` does),
+  sample count and keys, or a sample lacks a field the first one has. Samples are listed from the tar's
+  member names only (no data is read or decoded), which also finds a truncated file: ``tarfile`` stops at
+  a cut inside a member with "unexpected end of data", and a cut between members loses samples or fields.
+
+The check reads tar headers only (about 4 per sample), in parallel threads for many shards.
+"""
+from __future__ import annotations
+
+import fnmatch
+import tarfile
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+from datagen.writers.shards import INDEX_FILE, ShardIndex
+from geometry.errors import DataError
+
+MANIFEST = "dataset.json"
+SHARDS = "shards"
+MODELS = "models"
+
+
+@dataclass(frozen=True)
+class DatasetSummary:
+    """What a run trains on: the dataset folder, its shards matching the pattern (names), their views."""
+
+    root: Path
+    shards: tuple[str, ...]
+    views: int
+
+    def describe(self) -> str:
+        """``/data/ds (2 shards, 1000 views)``."""
+        return f"{self.root} ({len(self.shards)} shard{'s' * (len(self.shards) != 1)}, {self.views} views)"
+
+
+def check_dataset(root: str | Path, pattern: str = "*.tar", key: str = "data.root", verify_shards: bool = True,
+                  hint: str | None = None, workers: int = 8) -> DatasetSummary:
+    """Check the dataset folder ``root`` (module docstring); returns its summary.
+
+    ``key`` names the config key in messages (``data.root``, ``val_root``); ``hint`` replaces the default
+    hint of a missing or empty folder; ``verify_shards=False`` skips reading the shards (index checks only).
+    """
+    root = Path(root)
+    where = f"{key}={root}"
+    make = hint or "write one with: python pipelines/generate.py --scenes N --dataset DIR"
+    if not root.exists():
+        raise DataError(f"{where}: no such folder (expected a dataset written by pipelines/generate.py)", hint=make)
+    if not root.is_dir():
+        raise DataError(f"{where}: not a folder (expected a dataset written by pipelines/generate.py)", hint=make)
+    if not any(root.iterdir()):
+        raise DataError(f"{where}: the folder is empty (expected a dataset written by pipelines/generate.py)",
+                        hint=make)
+    shards_dir = root / SHARDS
+    if not (root / MANIFEST).is_file():
+        raise DataError(f"{where}: not a dataset: {MANIFEST} not found (expected a folder written by "
+                        "pipelines/generate.py: dataset.json, models/, scenes/, shards/)", hint=make)
+    if not (root / MODELS).is_dir():
+        raise DataError(f"{where}: {root / MODELS} not found (the object models training renders)",
+                        hint="re-run the same pipelines/generate.py command: it resumes and completes the dataset")
+    tars = sorted(p.name for p in shards_dir.glob("*.tar") if not p.name.startswith(".")) if shards_dir.is_dir() else []
+    if not (shards_dir / INDEX_FILE).is_file():
+        if tars:
+            raise DataError(f"{where}: {shards_dir / INDEX_FILE} not found ({len(tars)} shard file(s) without "
+                            "an index)", hint=f"rebuild it: python pipelines/dataset_tools.py reindex --dataset {root}")
+        raise DataError(f"{where}: no shards: {shards_dir / INDEX_FILE} not found (generation writes shards once "
+                        "every scene of a shard is done: writer.scenes_per_shard)",
+                        hint="let pipelines/generate.py finish (re-running it resumes)")
+    index = ShardIndex.load(shards_dir)
+    listed = sorted(n for n in index.shards if fnmatch.fnmatch(n, pattern))
+    found = [n for n in tars if fnmatch.fnmatch(n, pattern)]
+    if not listed and not found:
+        have = ", ".join(sorted(index.shards)[:3]) + (", ..." if len(index.shards) > 3 else "")
+        raise DataError(f"{where}: no shards match {shards_dir / pattern} (data.shards.pattern={pattern!r}); "
+                        f"{INDEX_FILE} lists {len(index.shards)}" + (f": {have}" if have else ""))
+    unlisted = sorted(set(found) - set(listed))
+    if unlisted:
+        raise DataError(f"{shards_dir / unlisted[0]}: not in {shards_dir / INDEX_FILE} ({len(unlisted)} shard(s) "
+                        "the index does not know)",
+                        hint=f"rebuild the index: python pipelines/dataset_tools.py reindex --dataset {root}")
+    gone = sorted(set(listed) - set(found))
+    if gone:
+        raise DataError(f"{shards_dir / gone[0]}: listed in {INDEX_FILE} ({index.shards[gone[0]]['count']} samples) "
+                        f"but the file is missing ({len(gone)} missing shard(s))",
+                        hint=f"re-run pipelines/generate.py into {root}, or rebuild the index: "
+                             f"python pipelines/dataset_tools.py reindex --dataset {root}")
+    if verify_shards:
+        paths = [shards_dir / n for n in listed]
+        if len(paths) > 4 and workers > 1:
+            with ThreadPoolExecutor(max_workers=min(workers, len(paths))) as pool:
+                problems = list(pool.map(lambda p: _shard_problem(p, index.shards[p.name]), paths))
+        else:
+            problems = [_shard_problem(p, index.shards[p.name]) for p in paths]
+        bad = [p for p in problems if p]
+        if bad:
+            more = f" ({len(bad)} shards disagree with the index)" if len(bad) > 1 else ""
+            raise DataError(bad[0] + more, hint=f"re-generate the dataset's damaged shards (delete them and re-run "
+                                                f"pipelines/generate.py into {root}: it resumes), or set "
+                                                "data.errors=skip to train on without them")
+    return DatasetSummary(root, tuple(listed), sum(int(index.shards[n]["count"]) for n in listed))
+
+
+def sample_fields(path: str | Path) -> tuple[dict[str, list[str]], str | None]:
+    """{sample key: its fields (``rgb.jpg``, ...)} of a tar shard in file order, from the member names only (no
+    data read), and the read error (None when the tar reads to its end)."""
+    samples: dict[str, list[str]] = {}
+    try:
+        with tarfile.open(path, "r") as tar:
+            for member in tar:
+                if member.isfile():
+                    key, _, name = Path(member.name).name.partition(".")
+                    samples.setdefault(key, []).append(name)
+    except (tarfile.TarError, OSError, EOFError) as exc:
+        return samples, str(exc) or type(exc).__name__
+    return samples, None
+
+
+def _shard_problem(path: Path, entry: dict) -> str | None:
+    """One line describing how shard ``path`` disagrees with its index ``entry``, or None."""
+    want_n, want_size = int(entry["count"]), entry.get("size")
+    size = path.stat().st_size
+    samples, error = sample_fields(path)
+    keys = list(samples)
+    says = f"{INDEX_FILE} says {want_n} samples" + (f", {want_size} bytes" if want_size is not None else "")
+    if error is not None:
+        return (f"{path}: {says}; the file has {size} bytes and is unreadable after {len(keys)} sample(s) "
+                f"({error}): truncated or corrupted")
+    if want_size is not None and int(want_size) != size:
+        return f"{path}: {says}; the file has {size} bytes and {len(keys)} samples: truncated or replaced"
+    if len(keys) != want_n:
+        return f"{path}: {says}; the file holds {len(keys)} samples: truncated or replaced"
+    if keys != list(entry["keys"]):
+        first = next(i for i, (a, b) in enumerate(zip(keys, entry["keys"])) if a != b)
+        return (f"{path}: sample {first} is {keys[first]!r}, {INDEX_FILE} says {entry['keys'][first]!r}: the file "
+                "was replaced")
+    fields = sorted(samples[keys[0]]) if keys else []
+    for key in keys:
+        if sorted(samples[key]) != fields:
+            return (f"{path}: sample {key!r} has fields {sorted(samples[key])}, the first sample {fields}: "
+                    "truncated or corrupted")
+    return None
