@@ -22,10 +22,8 @@ from pathlib import Path
 
 sys.path[0] = str(Path(__file__).resolve().parents[1])  # repo root, not pipelines/ (inspect.py would shadow the stdlib)
 
-from inference.bop import DatasetError  # noqa: E402
 from inference.evaluate import evaluate  # noqa: E402
-from inference.inputs import InputError  # noqa: E402
-from training.models import ExportedModelError  # noqa: E402
+from pipelines import cli  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -37,35 +35,32 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--split", default=None, help="only objects of this split in objects.json (train | val)")
     p.add_argument("--detections", default="gt", help="'gt' (ground-truth visible masks) or a BOP detections JSON")
     p.add_argument("--track", action="store_true", help="evaluate tracking: init from GT at frame 0, then track")
-    p.add_argument("--max-targets", type=int, default=None, help="at most N targets (tracking: objects per sequence)")
-    p.add_argument("--max-frames", type=int, default=None, help="tracking: at most N frames per sequence")
+    p.add_argument("--max-targets", type=cli.pos_int, default=None, help="at most N targets (tracking: objects per sequence)")
+    p.add_argument("--max-frames", type=cli.pos_int, default=None, help="tracking: at most N frames per sequence")
     p.add_argument("--scenes-dir", default=None, help="folder of scene folders (default: scenes/ or test/ ...)")
     p.add_argument("--device", default="auto", help="auto (CUDA when available, else CPU) | cpu | cuda | cuda:N")
-    p.add_argument("--n-views", type=int, default=42, help="viewpoints of the rotation grid")
-    p.add_argument("--n-inplane", type=int, default=12, help="in-plane rotations per viewpoint")
-    p.add_argument("--iterations", type=int, default=5, help="refinement iterations per hypothesis")
-    p.add_argument("--track-iterations", type=int, default=1, help="tracking: refinement iterations per frame")
+    p.add_argument("--n-views", type=cli.pos_int, default=42, help="viewpoints of the rotation grid")
+    p.add_argument("--n-inplane", type=cli.pos_int, default=12, help="in-plane rotations per viewpoint")
+    p.add_argument("--iterations", type=cli.nonneg_int, default=5, help="refinement iterations per hypothesis")
+    p.add_argument("--track-iterations", type=cli.pos_int, default=1, help="tracking: refinement iterations per frame")
     p.add_argument("--loss-threshold", type=float, default=None,
                    help="tracking: ranker score below which an object is lost and re-registered from its GT mask")
-    p.add_argument("--batch-size", type=int, default=None, help="crop pairs per network call (default: from memory)")
-    p.add_argument("--min-visib", type=float, default=0.1, help="smallest visible fraction of a target")
-    p.add_argument("--overlays", type=int, default=10, help="overlay images to write")
+    p.add_argument("--batch-size", type=cli.pos_int, default=None, help="crop pairs per network call (default: from memory)")
+    p.add_argument("--min-visib", type=cli.fraction, default=0.1, help="smallest visible fraction of a target")
+    p.add_argument("--overlays", type=cli.nonneg_int, default=10, help="overlay images to write")
+    cli.add_debug_flag(p)
     a = p.parse_args(argv)
-    try:
-        s = evaluate(a.dataset, a.refiner, a.ranker, a.out, split=a.split, detections=a.detections, track=a.track,
-                     max_targets=a.max_targets, max_frames=a.max_frames, device=a.device, n_views=a.n_views,
-                     n_inplane=a.n_inplane, iterations=a.iterations, track_iterations=a.track_iterations,
-                     loss_threshold=a.loss_threshold, batch_size=a.batch_size, scenes_dir=a.scenes_dir,
-                     min_visib_fract=a.min_visib, max_overlays=a.overlays, log=lambda m: print(m, flush=True),
-                     progress=sys.stderr.isatty())
-    except (DatasetError, ExportedModelError, InputError, FileNotFoundError, ValueError) as exc:
-        print(f"evaluate failed: {exc}", file=sys.stderr)
-        return 1
+    s = evaluate(a.dataset, a.refiner, a.ranker, a.out, split=a.split, detections=a.detections, track=a.track,
+                 max_targets=a.max_targets, max_frames=a.max_frames, device=a.device, n_views=a.n_views,
+                 n_inplane=a.n_inplane, iterations=a.iterations, track_iterations=a.track_iterations,
+                 loss_threshold=a.loss_threshold, batch_size=a.batch_size, scenes_dir=a.scenes_dir,
+                 min_visib_fract=a.min_visib, max_overlays=a.overlays, log=lambda m: print(m, flush=True),
+                 progress=sys.stderr.isatty())
     m = s["metrics"]
     print(f"\n{s['mode']} on {s['dataset']}: {s['n_estimated']}/{s['n_targets']} estimated")
     if not m.get("n"):
         print("no target was evaluated: " + "; ".join(s.get("failures", [])[:3]), file=sys.stderr)
-        return 1
+        return cli.EXIT_INCOMPLETE
     for k in ("ADD-S_AUC", "ADD_AUC", "ADD-S_0.1d", "ADD_0.1d", "AR", "AR_VSD", "AR_MSSD", "AR_MSPD"):
         print(f"  {k:12s} {100 * m[k]:6.1f} %")
     print(f"  rotation error median {m['rot_err_deg_median']:.1f} deg, translation error median "
@@ -77,4 +72,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(cli.run(main))

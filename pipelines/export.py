@@ -17,8 +17,8 @@ from pathlib import Path
 
 sys.path[0] = str(Path(__file__).resolve().parents[1])  # repo root, not pipelines/ (inspect.py would shadow the stdlib)
 
-from training.checkpoint import CheckpointError  # noqa: E402
-from training.export import ExportError, export_checkpoint, export_run, run_checkpoints  # noqa: E402
+from pipelines import cli  # noqa: E402
+from training.export import export_checkpoint, export_run, run_checkpoints  # noqa: E402
 from training.models import read_export_config  # noqa: E402
 
 
@@ -29,13 +29,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--onnx", action="store_true", help="also write model.onnx (needs the export extra)")
     ap.add_argument("--all", action="store_true",
                     help="export every network of the run's step to OUT/{network} (e2e: OUT/refiner and OUT/ranker)")
+    cli.add_debug_flag(ap)
     args = ap.parse_args(argv)
-    try:
-        outs = (export_run(args.checkpoint, args.out, onnx=args.onnx) if args.all else
-                {None: export_checkpoint(args.checkpoint, args.out, onnx=args.onnx)})
-    except (FileNotFoundError, CheckpointError, ExportError) as exc:
-        print(f"export failed: {exc}", file=sys.stderr)
-        return 1
+    outs = (export_run(args.checkpoint, args.out, onnx=args.onnx) if args.all else
+            {None: export_checkpoint(args.checkpoint, args.out, onnx=args.onnx)})
     for out in outs.values():
         cfg = read_export_config(out)
         onnx = f", onnx max abs diff {cfg['onnx']['max_abs_diff']:.2g}" if cfg["onnx"] else ""
@@ -50,4 +47,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(cli.run(main))

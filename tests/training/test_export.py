@@ -329,5 +329,5 @@ def test_export_cli_from_checkpoint(tmp_path, capsys):
     assert cfg["extra"] == {"note": "kept under extra", "checkpoint_step": 42}
 
     ck2 = save_checkpoint(tmp_path / "no_extra.pt", model, 1)
-    assert cli.main(["--checkpoint", str(ck2), "--out", str(tmp_path / "out2")]) == 1
+    assert cli.cli.run(cli.main, ["--checkpoint", str(ck2), "--out", str(tmp_path / "out2")]) == 2
     assert "extra_config lacks ['crop_ratio', 'normalisers', 'data_manifest_hash']" in capsys.readouterr().err
