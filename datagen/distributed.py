@@ -14,6 +14,10 @@ shard's index entry. The driver only writes models (once per obj_id), merges ind
 What does not depend on where a scene ran: its spec is sampled inside the task from (seed, scene id, config,
 catalogue) (:class:`datagen.generate.SceneJobs`), and a shard's bytes depend only on its scenes.
 
+Stopping: Ctrl-C or SIGTERM in the driver cancels every pending task with ``force=True``, which kills the
+task's Ray worker; its scene worker dies with it (:mod:`datagen.worker` never outlives its parent), and so it
+does when a node's Ray worker dies for any other reason. Exit statuses are those of ``pipelines/generate.py``.
+
 Failures: a scene whose worker dies or fails is reported as failed exactly as locally (its chunk goes on and
 its shard holds the other scenes); re-running the same command resumes. A task whose Ray worker itself dies
 (node lost, out of memory) is retried up to ``MAX_RETRIES`` times and keeps the scenes its earlier attempt
@@ -58,10 +62,18 @@ def init_ray(address: str = "local", num_cpus: int | None = None) -> bool:
     ray = import_ray()
     if ray.is_initialized():
         return False
-    if address == "local":
-        ray.init(num_cpus=num_cpus or os.cpu_count() or 1, include_dashboard=False, logging_level="warning")
-    else:
-        ray.init(address=address, logging_level="warning")
+    # ray.init replaces the SIGTERM handler with one that calls sys.exit; put the caller's back (pipelines/cli.py
+    # turns SIGTERM into KeyboardInterrupt), so that SIGTERM stops a Ray run like Ctrl-C, with exit status 143
+    main_thread = threading.current_thread() is threading.main_thread()
+    sigterm = signal.getsignal(signal.SIGTERM) if main_thread else None
+    try:
+        if address == "local":
+            ray.init(num_cpus=num_cpus or os.cpu_count() or 1, include_dashboard=False, logging_level="warning")
+        else:
+            ray.init(address=address, logging_level="warning")
+    finally:
+        if sigterm is not None:
+            signal.signal(signal.SIGTERM, sigterm)
     return True
 
 
@@ -72,11 +84,10 @@ def render_chunk(jobs, n: int, todo: list[int], done: list[int], fpsynth_env: di
     ``done``: the shard's scenes that had succeeded before (they are not rendered again). Returns
     ``{"n": n, "results": {scene_id: result}, "shard": (name, index entry)}``.
     """
-    from datagen.generate import kill_worker, scene_done, run_scene_job, write_chunk_shard
+    from datagen.generate import WorkerSet, run_scene_job, scene_done, write_chunk_shard
 
     _maybe_die_once(n, fpsynth_env)
-    procs: dict = {}
-    lock = threading.Lock()
+    running = WorkerSet()
     results: dict[int, dict] = {}
     try:
         for sid in todo:
@@ -84,11 +95,9 @@ def render_chunk(jobs, n: int, todo: list[int], done: list[int], fpsynth_env: di
                 results[sid] = read_json(jobs.out / ".work" / "results" / f"{sid:06d}.json")
                 continue
             results[sid] = run_scene_job(jobs.out, jobs.lib_root, jobs.spec_json(sid), sid, jobs.timeout,
-                                         jobs.threads, procs, lock, fpsynth_env)
+                                         jobs.threads, running, fpsynth_env)
     except BaseException:  # cancelled (KeyboardInterrupt) or crashed: leave no Blender behind
-        with lock:
-            for proc in list(procs.values()):
-                kill_worker(proc)
+        running.stop_all()
         raise
     ok = set(done) | {s for s, r in results.items() if r.get("status") == "ok"}
     scenes = sorted(ok)
@@ -125,6 +134,7 @@ def run_on_ray(address: str, jobs, todo: list[int], state, shards) -> None:
         refs = {task.remote(jobs_ref, n, sids, sorted(set(shards.members[n]) & state.ok), env): n
                 for n, sids in sorted(chunks.items())}
         pending = list(refs)
+        sigterm = _SigtermLatch()
         try:
             while pending:
                 ready, pending = ray.wait(pending, num_returns=1)
@@ -139,15 +149,46 @@ def run_on_ray(address: str, jobs, todo: list[int], state, shards) -> None:
                         state.add(sid, out["results"][sid])
                     shards.record(*out["shard"])
                 shards.flush(state.ok, state.finished)  # only writes shards whose task failed
-        except KeyboardInterrupt:
+        except KeyboardInterrupt:  # Ctrl-C or SIGTERM: kill the tasks' Ray workers; their scene workers die with them
             for ref in pending:
-                ray.cancel(ref)
+                ray.cancel(ref, force=True)
+            sigterm.replay()
             raise
         finally:
+            sigterm.close()
             shards.save()
     finally:
         if started:
             ray.shutdown()
+
+
+class _SigtermLatch:
+    """Records SIGTERM while Ray waits, to raise the caller's own exception for it afterwards.
+
+    Ray's wait loop turns whatever a Python signal handler raises into a plain ``KeyboardInterrupt``, so the
+    ``Terminated`` of ``pipelines/cli.py`` would arrive as Ctrl-C (exit status 130 instead of 143). The latch
+    wraps the handler in place (when it is a Python function) and :meth:`replay` calls it again outside Ray.
+    """
+
+    def __init__(self) -> None:
+        self.seen = False
+        main_thread = threading.current_thread() is threading.main_thread()
+        self._previous = signal.getsignal(signal.SIGTERM) if main_thread else None
+        if callable(self._previous):
+            signal.signal(signal.SIGTERM, self._on_sigterm)
+
+    def _on_sigterm(self, signum, frame) -> None:
+        self.seen = True
+        self._previous(signum, frame)
+
+    def replay(self) -> None:
+        if self.seen and callable(self._previous):
+            self.close()
+            self._previous(signal.SIGTERM, None)
+
+    def close(self) -> None:
+        if callable(self._previous) and signal.getsignal(signal.SIGTERM) == self._on_sigterm:
+            signal.signal(signal.SIGTERM, self._previous)
 
 
 def _chunk_failed(jobs, n: int, sids: list[int], exc: Exception, state) -> None:

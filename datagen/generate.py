@@ -9,6 +9,17 @@ resumes: finished scenes and up-to-date shards are kept, the rest is done.
 Two schedulers share this code path (:func:`run_scene_job` per scene, :func:`write_chunk_shard` per shard):
 the local thread pool below, and Ray (``ray="local" | "auto" | ADDRESS``, see :mod:`datagen.distributed`),
 where one task renders the scenes of one shard and writes that shard itself.
+
+Before anything is written, every option and the whole config are validated (:mod:`datagen.config`), and an
+existing dataset in ``out`` is checked to match (seed, split, config): a refused command leaves no folder and
+no file behind, and the corrected command then works on the same folder. Errors a user can fix are
+:class:`geometry.errors.ConfigError`.
+
+Workers never outlive the run: each worker dies with the process that started it, however that process dies
+(:mod:`datagen.worker`), Ctrl-C or SIGTERM (``KeyboardInterrupt`` from ``pipelines/cli.py``) kills every
+running worker before the exception goes on, and a per-scene lock (``.work/locks/``, held by the worker's
+process group) makes a re-run skip, and report as failed, a scene whose old worker is somehow still alive
+rather than run it twice.
 """
 from __future__ import annotations
 
@@ -32,12 +43,16 @@ from tqdm import tqdm
 
 from datagen.assets.library import Library
 from datagen.catalogue import build_catalogue, catalogue_from_json, catalogue_to_json, variants_map
-from datagen.config import config_to_dict, load_generate_config
+from datagen.config import config_to_dict, format_value, load_generate_config
 from datagen.io_utils import read_json, write_bytes, write_json
 from datagen.scene_spec import CatalogueEntry, sample_scene
+from geometry.errors import ConfigError
 
 DATASET_VERSION = 1
 ROOT = Path(__file__).resolve().parents[1]
+DEFAULT_DATASET = Path("out/dataset")
+"""Where ``pipelines/generate.py`` writes without ``--dataset`` and ``pipelines/train.py`` reads without
+``data.root`` (relative to the working directory)."""
 
 
 @dataclass
@@ -49,6 +64,19 @@ class GenerateSummary:
     images: int = 0
     seconds: float = 0.0
     shards_written: int = 0
+    out: Path | None = None         # the dataset folder
+
+    @property
+    def complete(self) -> bool:
+        """Whether every requested scene is present (finished before or now)."""
+        return self.done_before + self.done_now >= self.requested
+
+    def incomplete_line(self) -> str:
+        """What a run that left scenes missing says (with exit status 1 in ``pipelines/generate.py``)."""
+        missing = self.requested - self.done_before - self.done_now
+        where = f" (reasons in {self.out / 'failures.json'})" if self.out is not None else ""
+        return (f"{missing} of {self.requested} requested scenes failed{where}; run the same command again to "
+                f"retry them")
 
     def lines(self) -> list[str]:
         out = [f"{self.requested} scenes requested: {self.done_before} already done, {self.done_now} generated now, "
@@ -87,35 +115,64 @@ def _package_versions() -> dict[str, str]:
     return out
 
 
-def _open_or_create(out: Path, cfg: DictConfig, lib: Library, seed: int, split: str | None,
-                    preset: str) -> tuple[dict, list[CatalogueEntry]]:
-    """Load the manifest of an existing dataset (checking it matches) or create a new one."""
+def _open_existing(out: Path, cfg: DictConfig, lib: Library, seed: int,
+                   split: str | None) -> tuple[dict, list[CatalogueEntry]] | None:
+    """The manifest and catalogue of the dataset already in ``out``, or None when there is none yet.
+
+    Refuses (ConfigError) a dataset made with another seed, split or config: its scenes would not match the
+    new ones. Reads only, so a refused command leaves the folder as it was.
+    """
     manifest_path = out / "dataset.json"
+    if not manifest_path.exists():
+        return None
+    manifest = read_json(manifest_path, "dataset manifest")
     resolved = config_to_dict(cfg)
-    if manifest_path.exists():
-        manifest = read_json(manifest_path, "dataset manifest")
-        mismatches = [name for name, have, want in (("seed", manifest.get("seed"), seed),
-                                                    ("split", manifest.get("split"), split),
-                                                    ("config", manifest.get("config"), resolved))
-                      if have != want]
-        if mismatches:
-            raise ValueError(f"{out} already holds a dataset made with a different {', '.join(mismatches)}; "
-                             f"resume with the same arguments or choose another --out")
-        catalogue = catalogue_from_json(read_json(out / "objects.json", "objects file")["catalogue"])
-        missing = sorted({e.asset_key for e in catalogue} - set(lib.assets))
-        if missing:
-            raise ValueError(f"{out}/objects.json uses assets missing from library {lib.root}: {missing[:5]}")
-        return manifest, catalogue
+    differences = [f"{name} ({format_value(want)} here, {format_value(have)} in the dataset)"
+                   for name, have, want in (("seed", manifest.get("seed"), seed),
+                                            ("split", manifest.get("split"), split))
+                   if have != want]
+    if manifest.get("config") != resolved:
+        keys = _config_differences(manifest.get("config") or {}, resolved)
+        shown = "; ".join(keys[:3]) + ("; ..." if len(keys) > 3 else "")
+        differences.append(f"config ({shown})" if keys else "config")
+    if differences:
+        finished = (out / "scenes").is_dir() and any((out / "scenes").iterdir())
+        hint = ("resume with the same --seed, --split, --preset and overrides, or write to another folder"
+                if finished else f"it holds no finished scene yet: delete {out} or write to another folder")
+        raise ConfigError(f"{out} already holds a dataset made with a different {', '.join(differences)}", hint=hint)
+    catalogue = catalogue_from_json(read_json(out / "objects.json", "objects file")["catalogue"])
+    missing = sorted({e.asset_key for e in catalogue} - set(lib.assets))
+    if missing:
+        raise ConfigError(f"{out}/objects.json uses assets missing from library {lib.root}: {missing[:5]}",
+                          hint="resume with the --assets library the dataset was made from")
+    return manifest, catalogue
+
+
+def _create(out: Path, cfg: DictConfig, lib: Library, seed: int, split: str | None,
+            preset: str) -> tuple[dict, list[CatalogueEntry]]:
+    """Write the catalogue (``objects.json``) and the manifest (``dataset.json``) of a new dataset."""
     catalogue = build_catalogue(lib, split, seed, int(cfg.objects.sizes_per_asset), tuple(cfg.objects.size),
                                 cfg.objects.max_assets)
     objects = {"catalogue": catalogue_to_json(catalogue),
                "objects": {str(e.obj_id): _object_record(lib, e) for e in catalogue}}
     write_json(out / "objects.json", objects, indent=1)
     manifest = {"format_version": DATASET_VERSION, "preset": preset, "seed": seed, "split": split,
-                "library": str(lib.root.resolve()), "config": resolved, "versions": _package_versions(),
+                "library": str(lib.root.resolve()), "config": config_to_dict(cfg), "versions": _package_versions(),
                 "created": time.strftime("%Y-%m-%dT%H:%M:%S"), "counts": {}}
-    write_json(manifest_path, manifest)
+    write_json(out / "dataset.json", manifest)
     return manifest, catalogue
+
+
+def _config_differences(have: dict, want: dict, prefix: str = "") -> list[str]:
+    """``key: new here, old in the dataset`` for every leaf that differs."""
+    out = []
+    for key in sorted(set(have) | set(want)):
+        a, b = have.get(key), want.get(key)
+        if isinstance(a, dict) and isinstance(b, dict):
+            out += _config_differences(a, b, f"{prefix}{key}.")
+        elif a != b:
+            out.append(f"{prefix}{key}: {format_value(b)} here, {format_value(a)} in the dataset")
+    return out
 
 
 def _object_record(lib: Library, e: CatalogueEntry) -> dict[str, Any]:
@@ -342,15 +399,50 @@ def scene_done(out: Path, sid: int) -> bool:
         return False
 
 
+class WorkerSet:
+    """The scene worker processes one scheduler waits on, so that it can stop them all at once.
+
+    Shared by the threads of the local pool (or the loop of a Ray chunk task). After :meth:`stop_all` no worker
+    is started any more, and one that a thread starts in the meantime is killed as soon as it is added.
+    """
+
+    def __init__(self) -> None:
+        self._procs: dict[int, subprocess.Popen] = {}
+        self._lock = threading.Lock()
+        self._stopping = False
+
+    @property
+    def stopping(self) -> bool:
+        return self._stopping
+
+    def add(self, sid: int, proc: subprocess.Popen) -> None:
+        with self._lock:
+            if not self._stopping:
+                self._procs[sid] = proc
+                return
+        kill_worker(proc)
+
+    def remove(self, sid: int) -> None:
+        with self._lock:
+            self._procs.pop(sid, None)
+
+    def stop_all(self) -> None:
+        """SIGKILL every worker's process group (Blender included) and reap them."""
+        with self._lock:
+            self._stopping = True
+            procs = list(self._procs.values())
+        for proc in procs:
+            kill_worker(proc)
+
+
 def run_scene_job(out: Path, lib_root: Path, spec_json: str, sid: int, timeout: float, threads: int,
-                  procs: dict[int, subprocess.Popen], lock: threading.Lock,
-                  fpsynth_env: dict[str, str] | None = None) -> dict[str, Any]:
+                  workers: WorkerSet, fpsynth_env: dict[str, str] | None = None) -> dict[str, Any]:
     """One scene, wherever it runs: the worker process, then ``scene.usda`` if it succeeded. Returns the result.
 
     ``fpsynth_env`` (a Ray task passes the driver's ``FPSYNTH_*`` variables) replaces this process's
     ``FPSYNTH_*`` variables in the worker's environment, so fault injection and settings follow the driver.
     """
-    result = _run_worker(out, lib_root, spec_json, sid, timeout, threads, procs, lock, fpsynth_env)
+    result = _run_worker(out, lib_root, spec_json, sid, timeout, threads, workers, fpsynth_env)
     if result.get("status") == "ok" and usd_available():
         from datagen.writers.usd import write_scene_usd_from_run
 
@@ -362,37 +454,82 @@ def run_scene_job(out: Path, lib_root: Path, spec_json: str, sid: int, timeout: 
     return result
 
 
+LOCKS = "locks"
+
+
+def _claim_scene(work: Path, sid: int) -> int | None:
+    """An open descriptor holding the exclusive ``flock`` of ``.work/locks/{sid:06d}.lock``, or None when a
+    worker of scene ``sid`` still holds it (one whose scheduler was killed, or one of a concurrent run).
+
+    The descriptor is passed to the worker, whose whole process group inherits it, so the lock is held exactly
+    as long as any process of that worker lives, and a re-run never starts a second worker for the scene.
+    (Workers also die with their scheduler, see :mod:`datagen.worker`; the lock covers what that cannot: a
+    scheduler that is still alive, on this node or another one sharing the folder.)
+    """
+    import fcntl
+
+    path = work / LOCKS / f"{sid:06d}.lock"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        os.close(fd)
+        return None
+    return fd
+
+
+def _lock_holder(work: Path, sid: int) -> str:
+    try:
+        text = (work / LOCKS / f"{sid:06d}.lock").read_text().split()
+    except OSError:
+        text = []
+    return f"pid {text[1]} on {text[0]}" if len(text) == 2 else "another process"
+
+
 def _run_worker(out: Path, lib_root: Path, spec_json: str, sid: int, timeout: float, threads: int,
-                procs: dict[int, subprocess.Popen], lock: threading.Lock,
-                fpsynth_env: dict[str, str] | None = None) -> dict[str, Any]:
+                workers: WorkerSet, fpsynth_env: dict[str, str] | None = None) -> dict[str, Any]:
     work = out / ".work"
     spec_path = work / "specs" / f"{sid:06d}.json"
     result_path = work / "results" / f"{sid:06d}.json"
     log_path = work / "logs" / f"{sid:06d}.log"
-    write_bytes(spec_path, spec_json.encode())
-    if result_path.exists():
-        result_path.unlink()
-    env = dict(os.environ)
-    if fpsynth_env is not None:
-        env = {k: v for k, v in env.items() if not k.startswith("FPSYNTH_")} | dict(fpsynth_env)
-    env.update(FPSYNTH_RENDER_THREADS=str(threads),
-               PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    cmd = [sys.executable, "-m", "datagen.worker", "--spec", str(spec_path), "--library", str(lib_root),
-           "--out", str(out / "scenes" / f"{sid:06d}"), "--result", str(result_path)]
-    t_start = time.perf_counter()
-    with open(log_path, "w") as log:
-        proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, cwd=str(ROOT), env=env,
-                                start_new_session=True)
-        with lock:
-            procs[sid] = proc
-        try:
-            rc = proc.wait(timeout=timeout)
-        except subprocess.TimeoutExpired:
-            kill_worker(proc)
-            return {"scene_id": sid, "status": "failed", "reason": f"timed out after {timeout:.0f} s (log: {log_path})"}
-        finally:
-            with lock:
-                procs.pop(sid, None)
+    if workers.stopping:
+        return {"scene_id": sid, "status": "failed", "reason": "not started: the run was stopped"}
+    lock_fd = _claim_scene(work, sid)
+    if lock_fd is None:  # its files belong to that worker: touch none of them
+        return {"scene_id": sid, "status": "failed",
+                "reason": f"not started: an earlier worker ({_lock_holder(work, sid)}) is still running this scene "
+                          f"(lock {work / LOCKS / f'{sid:06d}.lock'})"}
+    try:
+        write_bytes(spec_path, spec_json.encode())
+        if result_path.exists():
+            result_path.unlink()
+        env = dict(os.environ)
+        if fpsynth_env is not None:
+            env = {k: v for k, v in env.items() if not k.startswith("FPSYNTH_")} | dict(fpsynth_env)
+        env.update(FPSYNTH_RENDER_THREADS=str(threads),
+                   PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+        # --parent-pid: the worker dies with this process. Linux's parent-death signal fires when the *thread*
+        # that started the worker ends, so the thread that starts a worker is the one that waits for it (below)
+        cmd = [sys.executable, "-m", "datagen.worker", "--spec", str(spec_path), "--library", str(lib_root),
+               "--out", str(out / "scenes" / f"{sid:06d}"), "--result", str(result_path),
+               "--parent-pid", str(os.getpid())]
+        t_start = time.perf_counter()
+        with open(log_path, "w") as log:
+            proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, cwd=str(ROOT), env=env,
+                                    start_new_session=True, pass_fds=(lock_fd,))
+        os.ftruncate(lock_fd, 0)
+        os.write(lock_fd, f"{platform.node() or 'localhost'} {proc.pid}\n".encode())
+    finally:
+        os.close(lock_fd)  # the worker's copy holds the lock from here on
+    workers.add(sid, proc)
+    try:
+        rc = proc.wait(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        kill_worker(proc)
+        return {"scene_id": sid, "status": "failed", "reason": f"timed out after {timeout:.0f} s (log: {log_path})"}
+    finally:
+        workers.remove(sid)
     result = {}
     if result_path.exists():
         try:
@@ -490,16 +627,20 @@ def generate_dataset(out: str | Path, n_scenes: int, assets: str | Path | None =
     renders with ``render.threads`` threads (1 when 0) on as many CPUs. The dataset is the same either way.
     """
     t0 = time.time()
+    _check_arguments(n_scenes, start, workers, seed, split, ray)
     out = Path(out).resolve()
     cfg = load_generate_config(preset, overrides)
-    lib_root = (Path(assets) if assets else ensure_builtin_library(progress=progress)).resolve()
-    lib = Library.open(lib_root)
+    hdr_files = _hdr_files(cfg)
+    lib = _open_library(Path(assets) if assets else ensure_builtin_library(progress=progress))
+    lib_root = lib.root
+    existing = _open_existing(out, cfg, lib, seed, split)
+    # everything above only reads: a refused command leaves no folder and no file behind
     out.mkdir(parents=True, exist_ok=True)
-    for sub in ("specs", "results", "logs", INDEX_PARTS):
+    for sub in ("specs", "results", "logs", INDEX_PARTS, LOCKS):
         (out / ".work" / sub).mkdir(parents=True, exist_ok=True)
-    manifest, catalogue = _open_or_create(out, cfg, lib, seed, split, preset)
+    manifest, catalogue = existing or _create(out, cfg, lib, seed, split, preset)
     wanted = list(range(start, start + n_scenes))
-    summary = GenerateSummary(requested=n_scenes)
+    summary = GenerateSummary(requested=n_scenes, out=out)
     done = {s for s in wanted if scene_done(out, s)}
     summary.done_before = len(done)
     todo = [s for s in wanted if s not in done]
@@ -518,7 +659,7 @@ def generate_dataset(out: str | Path, n_scenes: int, assets: str | Path | None =
     else:
         threads = int(cfg.render.threads) or 1
     jobs = SceneJobs(out=out, lib_root=lib_root, config=config_to_dict(cfg), seed=seed, catalogue=tuple(catalogue),
-                     variants=variants_map(catalogue), hdr_files=tuple(_hdr_files(cfg)),
+                     variants=variants_map(catalogue), hdr_files=tuple(hdr_files),
                      timeout=float(cfg.writer.scene_timeout_s), threads=threads, split=split or "all",
                      scenes_per_shard=int(cfg.writer.scenes_per_shard))
     state = RunState(summary, models, wanted, done, progress, t0)
@@ -548,28 +689,51 @@ def _backfill_usd(out: Path, sid: int) -> None:
         warnings.warn(f"scene {sid:06d}: cannot write scene.usda ({type(exc).__name__}: {exc})", stacklevel=2)
 
 
+def _check_arguments(n_scenes: Any, start: Any, workers: Any, seed: Any, split: Any, ray: Any) -> None:
+    """The options of :func:`generate_dataset`, named as ``pipelines/generate.py`` spells them."""
+    for option, value, low in (("--scenes", n_scenes, 1), ("--start", start, 0), ("--seed", seed, 0)):
+        if not _is_integer(value) or value < low:
+            raise ConfigError(f"{option}: expected an integer >= {low}, got {format_value(value)}")
+    if workers is not None and (not _is_integer(workers) or workers < 1):
+        raise ConfigError(f"--workers: expected an integer >= 1 (or none: one per core), got {format_value(workers)}")
+    if split not in ("train", "val", None):
+        raise ConfigError(f"--split: expected train, val or all, got {format_value(split)}")
+    if ray is not None and (not isinstance(ray, str) or not ray.strip()):
+        raise ConfigError(f"--ray: expected local, auto or a cluster address, got {format_value(ray)}")
+
+
+def _is_integer(v: Any) -> bool:
+    return isinstance(v, (int, np.integer)) and not isinstance(v, bool)
+
+
+def _open_library(root: Path) -> Library:
+    try:
+        return Library.open(root.resolve())
+    except FileNotFoundError as exc:
+        raise ConfigError(f"--assets: {exc}") from None
+
+
 def _run_local(jobs: SceneJobs, todo: list[int], workers: int, state: RunState, shards: ShardScheduler) -> None:
-    """Scenes in a pool of ``workers`` threads, each waiting on its scene's worker process."""
-    procs: dict[int, subprocess.Popen] = {}
-    lock = threading.Lock()
+    """Scenes in a pool of ``workers`` threads, each waiting on its scene's worker process.
+
+    Ctrl-C, or SIGTERM turned into ``KeyboardInterrupt`` by ``pipelines/cli.py``, kills every running worker
+    (and its process group) before the exception goes on: finished scenes are kept, the rest is done on resume.
+    """
+    running = WorkerSet()
     pool = ThreadPoolExecutor(max_workers=workers)
     futures = {}
     try:
         for sid in todo:
             futures[pool.submit(run_scene_job, jobs.out, jobs.lib_root, jobs.spec_json(sid), sid, jobs.timeout,
-                                jobs.threads, procs, lock)] = sid
+                                jobs.threads, running)] = sid
         pending = set(futures)
         while pending:
             finished_now, pending = wait(pending, return_when=FIRST_COMPLETED)
             for fut in finished_now:
                 state.add(futures[fut], fut.result())
             shards.flush(state.ok, state.finished)
-    except KeyboardInterrupt:
-        for fut in futures:
-            fut.cancel()
-        with lock:
-            for proc in list(procs.values()):
-                kill_worker(proc)
+    except BaseException:
+        running.stop_all()
         raise
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
@@ -581,10 +745,12 @@ def _hdr_files(cfg: DictConfig) -> list[str]:
         return []
     root = Path(d).expanduser()
     if not root.is_dir():
-        raise FileNotFoundError(f"dome.hdr_dir {root} does not exist")
+        raise ConfigError(f"dome.hdr_dir: expected a folder of .hdr/.exr environment maps, got {str(root)!r} "
+                          f"(no such folder)")
     files = sorted(str(p.resolve()) for p in root.iterdir() if p.suffix.lower() in (".hdr", ".exr"))
     if not files:
-        raise ValueError(f"dome.hdr_dir {root} holds no .hdr or .exr file")
+        raise ConfigError(f"dome.hdr_dir: expected a folder of .hdr/.exr environment maps, got {str(root)!r} "
+                          f"(it holds none)")
     return files
 
 

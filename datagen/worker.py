@@ -4,6 +4,13 @@
 
 Exit code 0 = written, 3 = the scene failed for a recorded reason (e.g. objects fell through the platform),
 anything else = a crash (the scheduler records stderr). The result JSON holds timings and counts.
+
+A worker never outlives its scheduler. With ``--parent-pid PID`` (what :mod:`datagen.generate` passes) it
+first arranges to be killed the moment that process dies, however it dies, SIGKILL included
+(:func:`datagen.procutil.die_with_parent`: the kernel's parent-death signal on Linux, a polling thread
+elsewhere). The scheduler starts each worker in a session of its own, so the worker leads a process group;
+a worker that leads one also forks a small reaper that SIGKILLs the whole group once the worker is gone,
+so processes Blender may have started cannot linger either.
 """
 from __future__ import annotations
 
@@ -18,6 +25,7 @@ from dataclasses import replace
 from pathlib import Path
 
 EXIT_FAILED = 3
+REAPER_POLL_S = 0.2
 
 
 def run(spec_path: Path, lib_root: Path, out_dir: Path, result_path: Path) -> int:
@@ -77,13 +85,46 @@ def _maybe_inject_fault(scene_id: int) -> None:
         os.kill(os.getpid(), signal.SIGKILL)
 
 
+def stay_with_parent(parent_pid: int) -> None:
+    """Die with the scheduler ``parent_pid``; as a process-group leader, take the whole group along (docstring)."""
+    from datagen.procutil import die_with_parent
+
+    die_with_parent(parent_pid)
+    if os.getpgid(0) == os.getpid():
+        _fork_group_reaper()
+
+
+def _fork_group_reaper() -> None:
+    """Fork a child that waits for this process to end (its parent changes), then SIGKILLs the process group.
+
+    Called before anything heavy is imported, so the fork is cheap and the process has a single thread. The
+    reaper is in the group too and goes with it; it also holds what the worker inherited (the scene lock of
+    :mod:`datagen.generate`), so that is released only when the last process of the group is gone.
+    """
+    worker = os.getpid()
+    if os.fork() != 0:
+        return
+    try:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        while os.getppid() == worker:
+            time.sleep(REAPER_POLL_S)
+        os.killpg(os.getpgid(0), signal.SIGKILL)
+    finally:
+        os._exit(0)
+
+
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__)
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--spec", type=Path, required=True)
     p.add_argument("--library", type=Path, required=True)
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--result", type=Path, required=True)
+    p.add_argument("--parent-pid", type=int, default=None,
+                   help="the scheduler's pid: die as soon as it does (and take this process group along)")
     a = p.parse_args(argv)
+    if a.parent_pid is not None:
+        stay_with_parent(a.parent_pid)
     return run(a.spec, a.library, a.out, a.result)
 
 

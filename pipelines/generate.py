@@ -8,7 +8,16 @@
     python pipelines/generate.py --scenes 1 --sequence 60 --moving-object --preset fast --dataset out/seq
 
 Re-running into the same --dataset resumes (finished scenes are kept). key=value overrides any config entry,
-e.g. render.samples=32 objects.count=[20,30] (see configs/generate/paper.yaml).
+e.g. render.samples=32 objects.count=[20,30] (see configs/generate/paper.yaml). Options and overrides are
+checked before anything is written: a refused command leaves no folder behind.
+
+Exit status (the same with --ray):
+    0    every requested scene is in the dataset (finished now or before)
+    1    some scenes failed: the tool says how many; their reasons are in DATASET/failures.json, and running
+         the same command again retries them
+    2    a user error (a bad option or override, a dataset made with other settings): one line naming it
+    130  interrupted by Ctrl-C; 143: stopped by SIGTERM. Scene workers are stopped, finished scenes kept, and
+         the same command resumes. Workers also die when this process is killed (SIGKILL).
 """
 from __future__ import annotations
 
@@ -51,7 +60,10 @@ def main(argv: list[str] | None = None) -> int:
                                start=a.start, ray=a.ray)
     print("\n".join(summary.lines()))
     print(f"dataset: {dataset.resolve()}")
-    return 1 if summary.failed and not summary.done_now and not summary.done_before else 0
+    if not summary.complete:
+        print(summary.incomplete_line(), file=sys.stderr)
+        return cli.EXIT_INCOMPLETE
+    return cli.EXIT_OK
 
 
 if __name__ == "__main__":
