@@ -35,6 +35,7 @@ from datagen.io_utils import atomic_path, read_json, write_json
 from datagen.writers.bop import (RgbFormat, decode_image, depth_path, depth_to_uint16, encode_png, encode_rgb,
                                  inst_path, parse_camera, parse_instances, read_scene_json, rgb_path,
                                  uint16_to_depth, view_ids)
+from geometry.errors import DataError
 
 INDEX_FILE = "index.json"
 INDEX_VERSION = 1
@@ -54,7 +55,7 @@ def parse_key(key: str) -> tuple[int, int]:
     """(scene_id, view_id) from a sample key."""
     parts = key.split("_")
     if len(parts) != 2 or not all(p.isdigit() for p in parts):
-        raise ValueError(f"sample key {key!r} is not of the form SCENE_VIEW (digits, e.g. '000017_000001')")
+        raise DataError(f"sample key {key!r} is not of the form SCENE_VIEW (digits, e.g. '000017_000001')")
     return int(parts[0]), int(parts[1])
 
 
@@ -151,15 +152,15 @@ def decode_sample(sample: dict[str, Any]) -> dict[str, Any]:
     rgb_field = "rgb.jpg" if "rgb.jpg" in sample else "rgb.png"
     for f in (rgb_field, "depth.png", "inst.png", "meta.json"):
         if f not in sample:
-            raise KeyError(f"sample {key!r} lacks field {f!r} (has {sorted(sample)})")
+            raise DataError(f"sample {key!r} lacks field {f!r} (has {sorted(sample)})")
     try:
         meta = json.loads(sample["meta.json"])
     except json.JSONDecodeError as exc:
-        raise ValueError(f"sample {key!r} meta.json is not valid JSON: {exc}") from exc
+        raise DataError(f"sample {key!r} meta.json is not valid JSON: {exc}") from exc
     depth_raw = decode_image(sample["depth.png"], f"sample {key!r} depth.png")
     inst = decode_image(sample["inst.png"], f"sample {key!r} inst.png")
     if depth_raw.dtype != np.uint16 or inst.dtype != np.uint16:
-        raise ValueError(f"sample {key!r}: depth.png and inst.png must be 16-bit, got {depth_raw.dtype}, {inst.dtype}")
+        raise DataError(f"sample {key!r}: depth.png and inst.png must be 16-bit, got {depth_raw.dtype}, {inst.dtype}")
     return {"__key__": key, "rgb": decode_image(sample[rgb_field], f"sample {key!r} {rgb_field}"),
             "depth": uint16_to_depth(depth_raw, meta["depth_scale"]), "inst": inst, "meta": meta}
 
@@ -213,7 +214,7 @@ def shard_keys(path: str | os.PathLike) -> list[str]:
                     if not keys or keys[-1] != key:
                         keys.append(key)
     except (tarfile.TarError, OSError) as exc:
-        raise ValueError(f"cannot read shard {path}: {exc}") from exc
+        raise DataError(f"cannot read shard {path}: {exc}") from exc
     return keys
 
 
@@ -278,17 +279,17 @@ class ShardIndex:
             return cls()
         data = read_json(path, "shard index")
         if not isinstance(data, dict) or data.get("version") != INDEX_VERSION:
-            raise ValueError(f"{path}: field 'version' must be {INDEX_VERSION}, got "
+            raise DataError(f"{path}: field 'version' must be {INDEX_VERSION}, got "
                              f"{data.get('version') if isinstance(data, dict) else data!r}")
         shards = data.get("shards")
         if not isinstance(shards, dict):
-            raise ValueError(f"{path}: field 'shards' must be an object of shard name -> entry")
+            raise DataError(f"{path}: field 'shards' must be an object of shard name -> entry")
         for name, entry in shards.items():
             for f in ("count", "keys", "scenes"):
                 if f not in entry:
-                    raise ValueError(f"{path}: shard {name!r} lacks field {f!r}")
+                    raise DataError(f"{path}: shard {name!r} lacks field {f!r}")
             if entry["count"] != len(entry["keys"]):
-                raise ValueError(f"{path}: shard {name!r} count {entry['count']} != {len(entry['keys'])} keys")
+                raise DataError(f"{path}: shard {name!r} count {entry['count']} != {len(entry['keys'])} keys")
         return cls(shards=dict(shards))
 
 
@@ -301,5 +302,5 @@ def recompute_index(shards_dir: str | os.PathLike) -> ShardIndex:
     """Rebuild the index by reading every shard's member names; does not save it (call ``.save``)."""
     index = ShardIndex()
     for path in shard_files(shards_dir):
-        index.add(path.name, shard_keys(path))
+        index.add(path.name, shard_keys(path), size=path.stat().st_size)
     return index

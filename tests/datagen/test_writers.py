@@ -249,13 +249,14 @@ def test_index_counts_and_recompute(tmp_path, views):
     for n, samples in enumerate((s1, s2)):
         name = shard_name("train", n)
         write_shard(shards / name, samples)
-        index.add(name, [s["__key__"] for s in samples])
+        index.add(name, [s["__key__"] for s in samples], size=(shards / name).stat().st_size)
     index.save(shards)
     (shards / ".train-000002.tar.tmp.tar").write_bytes(b"junk")  # a stale temporary is not a shard
     data = json.loads((shards / "index.json").read_text())
     assert data["version"] == 1 and list(data["shards"]) == ["train-000000.tar", "train-000001.tar"]
     e = data["shards"]["train-000001.tar"]
-    assert e == {"count": 3, "keys": ["000002_000000", "000003_000001", "000003_000000"], "scenes": [2, 3]}
+    assert e == {"count": 3, "keys": ["000002_000000", "000003_000001", "000003_000000"], "scenes": [2, 3],
+                 "size": (shards / "train-000001.tar").stat().st_size}
     assert index.count == 5 and index.scene_ids() == {1, 2, 3}
     assert ShardIndex.load(shards) == index
     assert recompute_index(shards) == index
