@@ -3,18 +3,40 @@
 Keys are content hashes, so a re-run only processes assets that are new; rejected assets are remembered with
 their reason in ``rejected.json`` and not retried unless ``retry_rejected``. The library file is saved every few
 assets, so an interrupted run keeps what it finished.
+
+Worker processes (our own small pool, :class:`_WorkerPool`; not ``concurrent.futures``, whose
+``max_tasks_per_child`` deadlocks on CPython 3.11 after a few recycles): each worker takes one asset at a time
+through its own pipe, so the parent always knows which asset a worker holds. That gives, per asset:
+
+- a crash (a segfault in a mesh library, the OOM killer) costs only that asset: it is retried once, alone,
+  in a fresh worker, then rejected with the worker's exit status as the reason;
+- a time limit (``asset_timeout_s``): a stuck worker (V-HACD looping) is killed and its asset rejected with the
+  reason "timed out after N s" (retried on a later run only with ``retry_rejected``);
+- recycling: a worker is replaced after ``recycle_after`` assets, because the mesh libraries leak memory.
+
+Workers die with the build (``datagen.procutil.die_with_parent``), even when it is killed with SIGKILL. On
+Ctrl-C (or SIGTERM turned into ``KeyboardInterrupt`` by ``pipelines/cli.py``) the build kills its workers,
+removes their half-written ``assets/.KEY.*`` folders, saves what finished and re-raises. Hidden temporary
+folders left by a build that was killed outright (half-built ``assets/.KEY.*``, worker scratch folders
+``assets/.worker.*``) are removed when the next build of the library starts; a lock
+file (``LIB/.build.lock``) makes a second build of the same library wait for the first instead of removing
+its folders.
 """
 from __future__ import annotations
 
+import multiprocessing
 import os
 import shutil
+import signal
+import sys
 import tempfile
 import time
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-from concurrent.futures.process import BrokenProcessPool
-from dataclasses import asdict, dataclass, field, replace
+from collections import deque
+from contextlib import contextmanager
+from dataclasses import dataclass, field, replace
+from multiprocessing.connection import wait as wait_ready
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterator
 
 import numpy as np
 import trimesh
@@ -24,7 +46,20 @@ from datagen.assets.library import Library, stable_split
 from datagen.assets.normalize import (MeshRejected, NormaliseOptions, convex_decomposition, decimate, load_mesh,
                                       normalise_mesh)
 from datagen.assets.sources import SourceAsset, list_source
+from datagen.procutil import die_with_parent, reset_signals_in_worker
+from geometry.errors import ConfigError
 
+DEFAULT_ASSET_TIMEOUT_S = 600.0
+"""Per-asset time limit (s), wall clock. Most built-in assets take under a second; V-HACD on the procedural
+plates took 40 s to 4 min on 2 busy cores, and 5 of the 13 plates ran past 300 s there (plate 0 alone: 166 s),
+so the limit leaves room for a loaded machine: a limit that trips on slow assets rejects them for good."""
+DEFAULT_RECYCLE_AFTER = 50
+"""Assets a worker process handles before it is replaced by a fresh one (the mesh libraries leak)."""
+SECONDS_PER_BUILTIN_ASSET = 10.0
+"""Worker-seconds per built-in asset, for the estimate printed before a build. Measured on 2 shared cores with
+2 workers: the 272 assets' own times add up to 2451 s (9 s each; the 13 plates 1766 s of it), plus a little
+for the tail; a first build there took 1596 s wall, 5 plates of it stopped at a 300 s limit."""
+BUILD_LOCK = ".build.lock"
 NO_SYMMETRIES = {"symmetries_continuous": [], "symmetries_discrete": []}
 
 
@@ -174,89 +209,331 @@ def _safe_process(asset, lib_root, opts, key, val_fraction, split_seed):
 def build_library(source: str | list[SourceAsset], out: str | Path, limit: int | None = None,
                   workers: int | None = None, opts: NormaliseOptions | None = None, val_fraction: float = 0.1,
                   split_seed: int = 0, retry_rejected: bool = False, progress: bool = True,
-                  save_every: int = 10, **source_kwargs) -> BuildSummary:
-    """Add the assets of ``source`` (a spec such as ``builtin`` or ``folder:DIR``, or a list) to the library at ``out``."""
+                  save_every: int = 10, asset_timeout_s: float | None = DEFAULT_ASSET_TIMEOUT_S,
+                  recycle_after: int = DEFAULT_RECYCLE_AFTER, **source_kwargs) -> BuildSummary:
+    """Add the assets of ``source`` (a spec such as ``builtin`` or ``folder:DIR``, or a list) to the library at ``out``.
+
+    ``limit``: take only the first N assets of the source (``None``: all). ``workers``: worker processes
+    (``None``: one per usable core). ``save_every``: write library.json after every N finished assets.
+    ``asset_timeout_s``: seconds one asset may take before its worker is killed and the asset rejected
+    (``None``: no limit). ``recycle_after``: assets per worker process before it is replaced. ``progress``: a
+    tqdm bar and a first line that says what is built where and about how long it takes (stderr).
+    """
+    _check_int("limit", limit, minimum=0, allow_none=True, expected="None (all assets) or an integer >= 0")
+    _check_int("workers", workers, minimum=1, allow_none=True, expected="None (one per core) or an integer >= 1")
+    _check_int("save_every", save_every, minimum=1, expected="an integer >= 1")
+    _check_int("recycle_after", recycle_after, minimum=1, expected="an integer >= 1")
+    if asset_timeout_s is not None and not (isinstance(asset_timeout_s, (int, float)) and asset_timeout_s > 0):
+        raise ConfigError(f"asset_timeout_s is {asset_timeout_s!r}; expected None (no limit) or seconds > 0")
     t0 = time.time()
     opts = opts or NormaliseOptions()
     assets = list_source(source, **source_kwargs) if isinstance(source, str) else list(source)
     if limit is not None:
         assets = assets[:limit]
-    lib = Library.open(out, create=True)
-    (lib.root / "assets").mkdir(parents=True, exist_ok=True)
-    rejected = lib.load_rejected()
-    summary = BuildSummary(total=len(assets))
-    todo: list[tuple[str, SourceAsset]] = []
-    seen: set[str] = set()
-    for asset in assets:
+    (Path(out) / "assets").mkdir(parents=True, exist_ok=True)
+    with _build_lock(Path(out)):
+        _remove_temp_folders(Path(out) / "assets")  # left by a build that was killed outright
+        lib = Library.open(out, create=True)
+        rejected = lib.load_rejected()
+        summary = BuildSummary(total=len(assets))
+        todo: list[tuple[str, SourceAsset]] = []
+        seen: set[str] = set()
+        for asset in assets:
+            try:
+                key = asset.content_key()
+            except OSError as exc:
+                summary.rejected[asset.source_id] = f"unreadable: {exc}"
+                rejected[asset.source_id] = {"source": asset.source, "reason": summary.rejected[asset.source_id]}
+                continue
+            if key in seen:
+                summary.skipped_existing += 1  # the same content twice in one source
+                continue
+            seen.add(key)
+            if key in lib.assets and (lib.root / lib.assets[key]["files"]["visual"]).exists():
+                summary.skipped_existing += 1
+            elif key in rejected and not retry_rejected:
+                summary.skipped_rejected += 1
+            else:
+                todo.append((key, asset))
+        workers = max(1, min(workers or _usable_cores(), len(todo) or 1))
+        if progress and todo:
+            print(_announcement(source, lib.root, len(todo), workers, asset_timeout_s), file=sys.stderr, flush=True)
         try:
-            key = asset.content_key()
-        except OSError as exc:
-            summary.rejected[asset.source_id] = f"unreadable: {exc}"
-            rejected[asset.source_id] = {"source": asset.source, "reason": summary.rejected[asset.source_id]}
-            continue
-        if key in seen:
-            summary.skipped_existing += 1  # the same content twice in one source
-            continue
-        seen.add(key)
-        if key in lib.assets and (lib.root / lib.assets[key]["files"]["visual"]).exists():
-            summary.skipped_existing += 1
-        elif key in rejected and not retry_rejected:
-            summary.skipped_rejected += 1
-        else:
-            todo.append((key, asset))
-    workers = max(1, min(workers or os.cpu_count() or 1, len(todo) or 1))
-    _run_pool(todo, lib, opts, val_fraction, split_seed, workers, progress, save_every, rejected, summary)
-    lib.save()
-    lib.save_rejected(rejected)
+            _run_pool(todo, lib, opts, val_fraction, split_seed, workers, progress, save_every, rejected, summary,
+                      asset_timeout_s, recycle_after)
+        finally:  # interrupted too: keep what finished
+            lib.save()
+            lib.save_rejected(rejected)
     summary.seconds = time.time() - t0
     return summary
 
 
-def _run_pool(todo, lib, opts, val_fraction, split_seed, workers, progress, save_every, rejected, summary):
-    """Process ``todo`` over a process pool; a crashed worker (e.g. a segfault in a mesh library) costs only its asset."""
+def _check_int(name: str, value: Any, minimum: int, expected: str, allow_none: bool = False) -> None:
+    if value is None and allow_none:
+        return
+    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+        raise ConfigError(f"{name} is {value!r}; expected {expected}")
+
+
+def _usable_cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return os.cpu_count() or 1
+
+
+def _announcement(source: Any, root: Path, n_todo: int, workers: int, timeout_s: float | None) -> str:
+    """One line that says what a build does, where, and about how long it takes."""
+    if source == "builtin":
+        what = f"the built-in asset library ({n_todo} assets)"
+        # an average over the whole library (a few plates take minutes, most assets a second): said only for a
+        # large share of it, as on first use
+        minutes = n_todo * SECONDS_PER_BUILTIN_ASSET / workers / 60
+        eta = f", about {minutes:.0f} min" if n_todo >= 50 else ""
+    else:
+        name = source if isinstance(source, str) else "the given assets"
+        what, eta = f"an asset library from {name} ({n_todo} assets)", ""
+    limit = f"; an asset taking over {timeout_s:g} s is skipped" if timeout_s else ""
+    return f"building {what} at {root}{eta} on {workers} worker process{'es' if workers > 1 else ''}{limit}"
+
+
+@contextmanager
+def _build_lock(root: Path) -> Iterator[None]:
+    """Hold ``root/.build.lock`` for the build; a second build of the same library waits (and says so)."""
+    try:
+        import fcntl
+    except ImportError:  # not POSIX: no lock
+        yield
+        return
+    with open(root / BUILD_LOCK, "a+") as f:
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            print(f"another build of the asset library at {root} is running; waiting for it to finish",
+                  file=sys.stderr, flush=True)
+            fcntl.flock(f, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
+
+
+def _remove_temp_folders(assets_dir: Path, key: str | None = None) -> None:
+    """Remove the hidden half-built folders (``.KEY.xxxxxx``) of one asset, or of all assets."""
+    pattern = f".{key}.*" if key else ".*"
+    for path in assets_dir.glob(pattern):
+        if path.is_dir():
+            shutil.rmtree(path, ignore_errors=True)
+
+
+# ------------------------------------------------------------------------------------------ worker pool
+def _worker_main(conn, parent_pid: int, scratch: str, lib_root: str, opts: NormaliseOptions, val_fraction: float,
+                 split_seed: int) -> None:
+    """A worker process: asset after asset from ``conn`` until it reads ``None`` or the pipe closes."""
+    die_with_parent(parent_pid)
+    reset_signals_in_worker()
+    tempfile.tempdir = scratch  # V-HACD's scratch files: removed by the parent even when this worker is killed
+    while True:
+        try:
+            task = conn.recv()
+        except (EOFError, OSError):
+            return
+        if task is None:
+            return
+        key, asset = task
+        conn.send(_safe_process(asset, lib_root, opts, key, val_fraction, split_seed))
+
+
+@dataclass(eq=False)
+class _Worker:
+    process: Any                   # multiprocessing.Process
+    conn: Any                      # our end of its pipe
+    scratch: Path                  # its tempfile.tempdir
+    finished: int = 0              # assets it has returned
+    key: str | None = None         # the asset it holds now
+    started: float = 0.0           # time.monotonic() when it got that asset
+
+
+class _WorkerPool:
+    """Up to ``size`` worker processes, each replaced after ``recycle_after`` assets or when it dies."""
+
+    def __init__(self, size: int, recycle_after: int, scratch_root: Path, worker_args: tuple):
+        # fork where it is the platform's way: workers start in milliseconds with the libraries already imported
+        method = "fork" if sys.platform.startswith("linux") else "spawn"
+        self._ctx = multiprocessing.get_context(method)
+        if method == "fork":
+            _preload_worker_modules()
+        self._recycle_after = recycle_after
+        self._scratch_root = scratch_root
+        self._args = worker_args
+        self.slots: list[_Worker | None] = [None] * size
+
+    def busy(self) -> list[_Worker]:
+        return [w for w in self.slots if w is not None and w.key is not None]
+
+    def submit(self, key: str, asset: SourceAsset) -> bool:
+        """Give ``key`` to an idle slot (starting or replacing its worker as needed); False when none is idle."""
+        for i, w in enumerate(self.slots):
+            if w is not None and w.key is not None:
+                continue
+            for _ in range(2):  # a worker that died while idle breaks the pipe: replace it and try again
+                if w is None or w.finished >= self._recycle_after or not w.process.is_alive():
+                    if w is not None:
+                        self.stop(w)
+                    w = self.slots[i] = self._start()
+                try:
+                    w.conn.send((key, asset))
+                except (BrokenPipeError, OSError):
+                    w.finished = self._recycle_after
+                    continue
+                w.key, w.started = key, time.monotonic()
+                return True
+            raise RuntimeError(f"could not start an asset worker process (exit status {w.process.exitcode})")
+        return False
+
+    def _start(self) -> _Worker:
+        # hidden, in the library: what a killed build leaves there, the next build removes
+        scratch = Path(tempfile.mkdtemp(prefix=".worker.", dir=self._scratch_root))
+        ours, theirs = self._ctx.Pipe()
+        process = self._ctx.Process(target=_worker_main, args=(theirs, os.getpid(), str(scratch), *self._args),
+                                    name="fpsynth-asset-worker", daemon=True)
+        process.start()
+        theirs.close()
+        return _Worker(process, ours, scratch)
+
+    def stop(self, w: _Worker, kill: bool = False) -> None:
+        """End ``w`` (politely after its current asset, or with SIGKILL) and remove its scratch folder."""
+        if w.process.is_alive():
+            if not kill:
+                try:
+                    w.conn.send(None)
+                except (BrokenPipeError, OSError):
+                    pass
+                w.process.join(5)
+            if w.process.is_alive():
+                w.process.kill()
+        w.process.join()
+        w.conn.close()
+        shutil.rmtree(w.scratch, ignore_errors=True)
+        self.slots = [None if s is w else s for s in self.slots]
+
+    def wait(self, timeout: float | None) -> list[_Worker]:
+        """Busy workers that returned a result or died, waiting at most ``timeout`` seconds."""
+        busy = self.busy()
+        handles = {}
+        for w in busy:
+            handles[id(w.conn)] = w
+            handles[w.process.sentinel] = w
+        ready = wait_ready([w.conn for w in busy] + [w.process.sentinel for w in busy], timeout)
+        out = []
+        for r in ready:
+            w = handles[r if isinstance(r, int) else id(r)]
+            if w not in out:
+                out.append(w)
+        return out
+
+    def close(self) -> None:
+        """Kill every worker (the build is over or interrupted); their assets' temp folders are the caller's."""
+        for w in [w for w in self.slots if w is not None]:
+            self.stop(w, kill=w.key is not None)
+
+
+def _preload_worker_modules() -> None:
+    """Import once, here, what every worker imports, so that forked workers start with it, and pybullet's
+    banner (written to stderr from C on import) appears never instead of once per worker."""
+    import datagen.assets.procedural  # noqa: F401
+
+    sys.stderr.flush()
+    saved, devnull = os.dup(2), os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 2)
+        import pybullet  # noqa: F401
+    finally:
+        os.dup2(saved, 2)
+        os.close(devnull)
+        os.close(saved)
+
+
+def _exit_description(exitcode: int | None) -> str:
+    if exitcode is not None and exitcode < 0:
+        try:
+            return f"killed by {signal.Signals(-exitcode).name}"
+        except ValueError:
+            return f"killed by signal {-exitcode}"
+    return f"exit status {exitcode}"
+
+
+def _run_pool(todo, lib, opts, val_fraction, split_seed, workers, progress, save_every, rejected, summary,
+              timeout_s: float | None = DEFAULT_ASSET_TIMEOUT_S, recycle_after: int = DEFAULT_RECYCLE_AFTER):
+    """Process ``todo`` (``[(key, asset)]``) over ``workers`` processes, recording into ``lib``, ``rejected`` and
+    ``summary``; see the module docstring for crashes, time limits and recycling."""
     by_key = dict(todo)
-    pending = list(by_key)
+    queue = deque(by_key)
+    retry: deque[str] = deque()  # crashed once: run again alone, in case the crash came from memory pressure
     crashes: dict[str, int] = {}
-    processed: set[str] = set()
-    bar = tqdm(total=len(pending), desc="assets", unit="asset", disable=not progress, dynamic_ncols=True)
-    done_since_save = 0
-    while pending:
-        with ProcessPoolExecutor(max_workers=workers, max_tasks_per_child=50) as pool:
-            futures = {pool.submit(_safe_process, by_key[k], str(lib.root), opts, k, val_fraction, split_seed): k
-                       for k in pending}
-            pending = []
-            not_done = set(futures)
-            try:
-                while not_done:
-                    done, not_done = wait(not_done, return_when=FIRST_COMPLETED)
-                    for fut in done:
-                        key, entry, reason = fut.result()
-                        processed.add(key)
-                        asset = by_key[key]
-                        if entry is not None:
-                            lib.assets[key] = entry
-                            summary.added += 1
-                            rejected.pop(key, None)
-                        else:
-                            summary.rejected[asset.source_id] = reason
-                            rejected[key] = {"source_id": asset.source_id, "source": asset.source, "reason": reason}
-                        bar.update(1)
-                        done_since_save += 1
-                        if done_since_save >= save_every:
-                            lib.save()
-                            lib.save_rejected(rejected)
-                            done_since_save = 0
-            except BrokenProcessPool:
-                for key in (k for k in futures.values() if k not in processed):
-                    crashes[key] = crashes.get(key, 0) + 1
-                    if crashes[key] >= 2:
-                        asset = by_key[key]
-                        reason = "worker process crashed while processing this asset"
-                        summary.rejected[asset.source_id] = reason
-                        rejected[key] = {"source_id": asset.source_id, "source": asset.source, "reason": reason}
-                        processed.add(key)
-                        bar.update(1)
+    assets_dir = lib.root / "assets"
+    pool = _WorkerPool(workers, recycle_after, assets_dir, (str(lib.root), opts, val_fraction, split_seed))
+    bar = tqdm(total=len(queue), desc="assets", unit="asset", disable=not progress, dynamic_ncols=True)
+    since_save = 0
+
+    def record(key: str, entry: dict | None, reason: str | None) -> None:
+        nonlocal since_save
+        asset = by_key[key]
+        if entry is not None:
+            lib.assets[key] = entry
+            summary.added += 1
+            rejected.pop(key, None)
+        else:
+            summary.rejected[asset.source_id] = reason
+            rejected[key] = {"source_id": asset.source_id, "source": asset.source, "reason": reason}
+        bar.update(1)
+        since_save += 1
+        if since_save >= save_every:
+            lib.save()
+            lib.save_rejected(rejected)
+            since_save = 0
+
+    try:
+        while queue or retry or pool.busy():
+            while queue and pool.submit(queue[0], by_key[queue[0]]):
+                queue.popleft()
+            if not queue and retry and not pool.busy():
+                pool.submit(retry[0], by_key[retry[0]])
+                retry.popleft()
+            busy = pool.busy()
+            timeout = None
+            if timeout_s is not None:
+                timeout = max(0.0, min(w.started + timeout_s for w in busy) - time.monotonic())
+            ready = pool.wait(timeout)
+            for w in busy:
+                key = w.key
+                if w in ready and w.conn.poll():
+                    try:
+                        _, entry, reason = w.conn.recv()
+                    except (EOFError, OSError):
+                        pass  # it died: below
                     else:
-                        pending.append(key)
-                workers = 1  # isolate the culprit on the retry
-    bar.close()
+                        w.key = None
+                        w.finished += 1
+                        record(key, entry, reason)
+                        continue
+                if w in ready or not w.process.is_alive():  # it died holding ``key``
+                    w.process.join(2)  # reap it, so that its exit status is its own and not our SIGKILL
+                    pool.stop(w, kill=True)
+                    _remove_temp_folders(assets_dir, key)
+                    crashes[key] = crashes.get(key, 0) + 1
+                    if crashes[key] < 2:
+                        retry.append(key)
+                    else:
+                        record(key, None, f"worker process crashed while processing this asset "
+                                          f"({_exit_description(w.process.exitcode)}), twice")
+                elif timeout_s is not None and time.monotonic() >= w.started + timeout_s:
+                    pool.stop(w, kill=True)
+                    _remove_temp_folders(assets_dir, key)
+                    record(key, None, f"timed out after {timeout_s:g} s")
+    finally:
+        in_flight = [w.key for w in pool.busy()]
+        pool.close()
+        for key in in_flight:
+            _remove_temp_folders(assets_dir, key)
+        bar.close()
