@@ -96,10 +96,16 @@ def ensure_builtin_library(path: Path | None = None, limit: int | None = None, p
     from datagen.assets.build import build_library
 
     path = path or default_library_dir()
-    if not (path / "library.json").exists():
-        print(f"building the built-in asset library at {path} (first use) ...", file=sys.stderr)
-        build_library("builtin", path, limit=limit, progress=progress)
+    done = path / BUILTIN_DONE
+    if not done.exists():  # first use, or a first build that was interrupted: build_library resumes it
+        summary = build_library("builtin", path, limit=limit, progress=progress)
+        if limit is None:
+            write_json(done, {"assets": summary.total, "rejected": len(summary.rejected)})
     return path
+
+
+BUILTIN_DONE = ".builtin_complete.json"
+"""Marker of a finished built-in library build (an interrupted first build has a partial library.json)."""
 
 
 # -------------------------------------------------------------------------------------------- manifest

@@ -14,6 +14,7 @@ from pathlib import Path
 sys.path[0] = str(Path(__file__).resolve().parents[1])  # repo root, not pipelines/ (inspect.py would shadow the stdlib)
 
 from datagen.assets import NormaliseOptions, build_library  # noqa: E402
+from datagen.assets.build import DEFAULT_ASSET_TIMEOUT_S  # noqa: E402
 from pipelines import cli  # noqa: E402
 
 
@@ -27,6 +28,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--face-budget", type=cli.pos_int, default=20_000, help="faces of the decimated physics/render copy")
     p.add_argument("--val-fraction", type=cli.fraction, default=0.1, help="share of assets in the val split")
     p.add_argument("--retry-rejected", action="store_true", help="try previously rejected assets again")
+    p.add_argument("--asset-timeout", type=float, default=DEFAULT_ASSET_TIMEOUT_S, metavar="SECONDS",
+                   help=f"skip (and record in rejected.json) an asset that takes longer (default "
+                        f"{DEFAULT_ASSET_TIMEOUT_S:.0f} s)")
     p.add_argument("--download", action="store_true", help="objaverse: download annotations and objects (network)")
     p.add_argument("--categories", default=None, help="objaverse: comma-separated LVIS categories")
     p.add_argument("--per-category", type=cli.pos_int, default=None, help="objaverse: at most N objects per category")
@@ -40,7 +44,7 @@ def main(argv: list[str] | None = None) -> int:
                   "categories": args.categories.split(",") if args.categories else None}
     summary = build_library(args.source, args.assets, limit=args.limit, workers=args.workers,
                             opts=NormaliseOptions(face_budget=args.face_budget), val_fraction=args.val_fraction,
-                            retry_rejected=args.retry_rejected, **kwargs)
+                            retry_rejected=args.retry_rejected, asset_timeout_s=args.asset_timeout, **kwargs)
     print("\n".join(summary.lines()))
     print(f"library: {args.assets / 'library.json'}")
     return 0
