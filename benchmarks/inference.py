@@ -41,7 +41,7 @@ from geometry.render import MeshRenderer  # noqa: E402
 from geometry.se3 import make_T, rotation_about_axis  # noqa: E402
 from inference import PoseEstimator, PoseTracker  # noqa: E402
 from training.export import export  # noqa: E402
-from training.models import create_model  # noqa: E402
+from posenet.models import create_model  # noqa: E402
 
 K = np.array([[600.0, 0.0, 319.5], [0.0, 600.0, 239.5], [0.0, 0.0, 1.0]])
 W, H = 640, 480

@@ -19,7 +19,7 @@ import time
 
 import torch
 
-from training.models import create_model, list_models
+from posenet.models import create_model, list_models
 
 
 def _batch(model, batch: int, k: int, device: str):

@@ -8,7 +8,7 @@
    ``crop x crop`` windows, torch outputs) by batch size and mesh size (textured icospheres of
    about 1k, 5k and 20k faces, random poses 0.5-1.0 m away, crop ratio 1.2).
 3. Training step (optional, ``--model``): samples/s of forward + backward + Adam of a registered
-   network (``training.models.create_model``) at its own input size, to say which side is slower.
+   network (``posenet.models.create_model``) at its own input size, to say which side is slower.
 
 On a CPU shared with other jobs, torch's intra-op threads contend badly for the small tensors of
 the data stages (10-100x slower in a measurement here), so pipeline rows run with ``--threads 1``
@@ -33,7 +33,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from geometry.se3 import make_T, random_rotation  # noqa: E402
 from training.data import build_loader, load_data_config  # noqa: E402
-from training.data.crops import crop_boxes, crop_K  # noqa: E402
+from posenet.crops import crop_boxes, crop_K  # noqa: E402
 from training.data.render import make_backend  # noqa: E402
 
 FULL_K = np.array([[600.0, 0.0, 319.5], [0.0, 600.0, 239.5], [0.0, 0.0, 1.0]])
@@ -95,9 +95,9 @@ def render_rate(device: str, subdivisions: int, batch: int, crop: int, min_secon
 
 def train_step_rate(name: str, batch: int, k: int, device: str, steps: int,
                     min_seconds: float) -> tuple[int, float] | None:
-    """(input size, samples/s) of forward + backward + Adam, or None when training.models is missing."""
+    """(input size, samples/s) of forward + backward + Adam, or None when posenet.models is missing."""
     try:
-        from training.models import create_model
+        from posenet.models import create_model
     except ImportError as exc:
         print(f"(training step not measured: {exc})")
         return None

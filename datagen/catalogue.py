@@ -10,7 +10,7 @@ from dataclasses import asdict
 
 import numpy as np
 
-from datagen.assets.library import Library
+from assets.library import Library
 from datagen.scene_spec import CatalogueEntry
 from geometry.errors import ConfigError
 

@@ -37,7 +37,7 @@ import warnings
 from pathlib import Path
 from typing import Any
 
-from datagen.io_utils import read_json, write_json
+from dataset.io import read_json, write_json
 
 RAY_EXTRA = "pip install -e '.[distributed]'"
 MAX_RETRIES = 3

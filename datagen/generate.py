@@ -41,10 +41,10 @@ import numpy as np
 from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
-from datagen.assets.library import Library
+from assets.library import Library
 from datagen.catalogue import build_catalogue, catalogue_from_json, catalogue_to_json, variants_map
 from datagen.config import config_to_dict, format_value, load_generate_config
-from datagen.io_utils import read_json, write_bytes, write_json
+from dataset.io import read_json, write_bytes, write_json
 from datagen.scene_spec import CatalogueEntry, sample_scene
 from geometry.errors import ConfigError
 
@@ -93,7 +93,7 @@ def default_library_dir() -> Path:
 
 
 def ensure_builtin_library(path: Path | None = None, limit: int | None = None, progress: bool = True) -> Path:
-    from datagen.assets.build import build_library
+    from assets.build import build_library
 
     path = path or default_library_dir()
     done = path / BUILTIN_DONE
@@ -197,7 +197,7 @@ class ModelWriter:
     """Writes BOP models (mm) for obj_ids as scenes start using them, and keeps models_info.json current."""
 
     def __init__(self, out: Path, lib: Library, catalogue: list[CatalogueEntry]):
-        from datagen.writers.models import read_models_info
+        from dataset.models import read_models_info
 
         self.dir = out / "models"
         self.dir.mkdir(parents=True, exist_ok=True)
@@ -208,8 +208,8 @@ class ModelWriter:
         self._usd_done: set[int] = set()
 
     def ensure(self, obj_ids) -> None:
-        from datagen.assets.build import scale_symmetries
-        from datagen.writers.models import model_file_name, models_info_entry, write_models_info, write_ply_model
+        from assets.build import scale_symmetries
+        from dataset.models import model_file_name, models_info_entry, write_models_info, write_ply_model
 
         new = [i for i in obj_ids if i not in self.info]
         for obj_id in new:
@@ -242,7 +242,7 @@ class ModelWriter:
         look like the observed objects. Visual meshes above the face budget keep the untextured copy."""
         import trimesh
 
-        from datagen.assets.normalize import NormaliseOptions
+        from assets.normalize import NormaliseOptions
 
         mesh = trimesh.load(self.lib.path(key, "collision"), force="mesh", process=False)
         tex, visual = self.lib.path(key, "texture"), self.lib.path(key, "visual")
@@ -255,7 +255,7 @@ class ModelWriter:
 
     def _ensure_usd(self, obj_ids) -> None:
         """``obj_XXXXXX.usda`` beside each PLY (the mesh that ``scene.usda`` files reference)."""
-        from datagen.writers.models import model_file_name
+        from dataset.models import model_file_name
         from datagen.writers.usd import model_usd_name, write_model_usd
 
         for obj_id in obj_ids:
@@ -273,7 +273,7 @@ def rewrite_models(out: str | os.PathLike) -> list[int]:
     For datasets made before texture variants' models carried their textures; scenes, shards and
     labels are untouched (they never depend on the model files). Returns the rewritten obj_ids.
     """
-    from datagen.writers.models import read_models_info
+    from dataset.models import read_models_info
     from datagen.writers.usd import model_usd_name
 
     out = Path(out)
@@ -317,7 +317,7 @@ def write_chunk_shard(out: Path, split: str, n: int, scenes: list[int]) -> tuple
     shard's bytes depend only on its scenes. The entry is also saved to ``.work/shard_index/{name}.json``
     so that it survives a driver that dies before merging it into ``shards/index.json``.
     """
-    from datagen.writers.shards import ShardIndex, read_scene_samples, shard_name, write_shard
+    from dataset.shards import ShardIndex, read_scene_samples, shard_name, write_shard
 
     name = shard_name(split, n)
     samples = [smp for s in scenes for smp in read_scene_samples(out / "scenes" / f"{s:06d}", s)]
@@ -335,7 +335,7 @@ class ShardScheduler:
     """Writes shard n (scenes [n*S, (n+1)*S) that succeeded, in order) once every scene in it is finished."""
 
     def __init__(self, out: Path, split: str, scenes_per_shard: int, wanted: list[int]):
-        from datagen.writers.shards import ShardIndex
+        from dataset.shards import ShardIndex
 
         self.out, self.split, self.S = out, split, scenes_per_shard
         self.dir = out / "shards"
@@ -374,7 +374,7 @@ class ShardScheduler:
                 p.unlink(missing_ok=True)
 
     def up_to_date(self, n: int, scenes: list[int]) -> bool:
-        from datagen.writers.shards import shard_name
+        from dataset.shards import shard_name
 
         name = shard_name(self.split, n)
         have = self.index.shards.get(name)
@@ -769,7 +769,7 @@ def _finish_manifest(out: Path, manifest: dict, wanted: list[int], ok: set[int],
     write_json(failures_path, dict(sorted(failures.items())))
     scenes = sorted(int(p.name) for p in (out / "scenes").iterdir() if p.is_dir() and p.name.isdigit()) \
         if (out / "scenes").exists() else []
-    from datagen.writers.shards import ShardIndex
+    from dataset.shards import ShardIndex
 
     index = ShardIndex.load(out / "shards")
     manifest["counts"] = {"scenes": len(scenes), "images": index.count, "failed_scenes": len(failures),

@@ -19,8 +19,8 @@ from typing import Any
 import numpy as np
 
 from datagen.tools import iter_shard_metas
-from datagen.writers.models import read_models_info
-from datagen.writers.shards import ShardIndex, decode_sample, read_shard, shard_files
+from dataset.models import read_models_info
+from dataset.shards import ShardIndex, decode_sample, read_shard, shard_files
 from geometry.errors import DataError
 
 VIS_BINS = np.linspace(0.0, 1.0, 11)
@@ -35,7 +35,7 @@ def _shard_keys(root: Path) -> dict[str, list[str]]:
     index = ShardIndex.load(shards)
     if index.shards:
         return {name: e["keys"] for name, e in sorted(index.shards.items())}
-    from datagen.writers.shards import shard_keys
+    from dataset.shards import shard_keys
 
     return {p.name: shard_keys(p) for p in shard_files(shards)}
 

@@ -38,9 +38,9 @@ from pathlib import Path
 from typing import Any, Iterator
 
 from datagen.generate import usd_available
-from datagen.io_utils import read_json, write_json
-from datagen.writers.models import model_file_name, read_models_info, write_models_info
-from datagen.writers.shards import (ShardIndex, parse_key, read_shard, recompute_index, sample_key, shard_files,
+from dataset.io import read_json, write_json
+from dataset.models import model_file_name, read_models_info, write_models_info
+from dataset.shards import (ShardIndex, parse_key, read_shard, recompute_index, sample_key, shard_files,
                                     shard_name, write_shard)
 from geometry.errors import ConfigError, DataError
 

@@ -7,7 +7,7 @@ anything else = a crash (the scheduler records stderr). The result JSON holds ti
 
 A worker never outlives its scheduler. With ``--parent-pid PID`` (what :mod:`datagen.generate` passes) it
 first arranges to be killed the moment that process dies, however it dies, SIGKILL included
-(:func:`datagen.procutil.die_with_parent`: the kernel's parent-death signal on Linux, a polling thread
+(:func:`assets.procutil.die_with_parent`: the kernel's parent-death signal on Linux, a polling thread
 elsewhere). The scheduler starts each worker in a session of its own, so the worker leads a process group;
 a worker that leads one also forks a small reaper that SIGKILLs the whole group once the worker is gone,
 so processes Blender may have started cannot linger either.
@@ -29,7 +29,7 @@ REAPER_POLL_S = 0.2
 
 
 def run(spec_path: Path, lib_root: Path, out_dir: Path, result_path: Path) -> int:
-    from datagen.io_utils import write_json
+    from dataset.io import write_json
     from datagen.scene_spec import SceneSpec
 
     spec = SceneSpec.from_json(spec_path.read_text())
@@ -39,11 +39,11 @@ def run(spec_path: Path, lib_root: Path, out_dir: Path, result_path: Path) -> in
     result = {"scene_id": spec.scene_id, "status": "failed"}
     t_start = time.perf_counter()
     try:
-        from datagen.assets.library import Library
+        from assets.library import Library
         from datagen.blender.execute import run_scene
         from datagen.blender.physics import SceneFailed
         from datagen.labels import SceneMeshes, view_labels
-        from datagen.writers.bop import write_bop_scene
+        from dataset.bop import write_bop_scene
 
         lib = Library.open(lib_root)
         with tempfile.TemporaryDirectory(prefix=f"scene{spec.scene_id:06d}_") as work:
@@ -87,7 +87,7 @@ def _maybe_inject_fault(scene_id: int) -> None:
 
 def stay_with_parent(parent_pid: int) -> None:
     """Die with the scheduler ``parent_pid``; as a process-group leader, take the whole group along (docstring)."""
-    from datagen.procutil import die_with_parent
+    from assets.procutil import die_with_parent
 
     die_with_parent(parent_pid)
     if os.getpgid(0) == os.getpid():

@@ -2,6 +2,8 @@
 
 Conventions: metres, radians, float64; OpenCV camera (x right, y down, z forward), the
 centre of pixel (u, v) at (u, v); poses ``T_a_b`` map frame-b points into frame a.
+
+Layer rule (tests/test_layers.py): ``geometry`` is the lowest layer and imports no other package of the project.
 """
 
 from geometry.camera import (

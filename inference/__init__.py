@@ -8,8 +8,11 @@
     poses = tracker.track(rgb_next, depth_next, K)            # {"mug": 4x4}
 
 Needs no training code: the networks are rebuilt from their export folders by
-``training.models.load_exported``; crops and renders reuse the stateless pieces of
+``posenet.models.load_exported``; crops and renders reuse the stateless pieces of
 ``training.data`` so inference pre-processing is exactly training's.
+
+Layer rule (tests/test_layers.py): ``inference`` imports ``posenet``, ``dataset`` and ``geometry``; never
+``training`` (both stand on ``posenet``), ``datagen`` or ``textures``.
 """
 from inference.bop import BopDataset, DatasetError, Target, read_bop_csv, read_detections, write_bop_csv
 from inference.estimator import EstimateResult, PoseEstimator

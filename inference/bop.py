@@ -33,8 +33,8 @@ from typing import Any, Iterable
 
 import numpy as np
 
-from datagen.writers.bop import depth_path, read_image, rgb_path, uint16_to_depth
-from datagen.writers.models import model_file_name, read_models_info, read_ply
+from dataset.bop import depth_path, read_image, rgb_path, uint16_to_depth
+from dataset.models import model_file_name, read_models_info, read_ply
 from inference.inputs import MeshModel, check_mesh_read, mesh_model, reading_mesh_file
 from geometry.errors import UserError
 

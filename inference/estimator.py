@@ -11,7 +11,7 @@ Steps (DESIGN.md "estimation"; timings reported under the names in brackets):
    ``geometry.rotations.cluster_rotations``. Each rotation with that translation is a hypothesis.
 2. [refine] ``iterations`` refiner steps on every hypothesis: render the hypothesis into its
    pose-conditioned window (refiner crop ratio and input size from its export config), crop the
-   observation in the same window, run the refiner, apply ``training.models.apply_update``. Pairs
+   observation in the same window, run the refiner, apply ``posenet.models.apply_update``. Pairs
    go through the network in batches of ``batch_size`` (from free CUDA memory by default).
 3. [select] The ranker scores all N refined hypotheses together: one group of K = N for its
    cross-hypothesis attention (the per-pair encoder runs in chunks; see
@@ -41,10 +41,10 @@ from inference.inputs import (BoxFormat, InputError, MeshModel, check_device, ch
 from inference.models import NetInput, auto_batch_size, load_network, pair_features, rank_all, score_features
 from inference.observation import Observation, observe
 from inference.render import CropRenderer
-from training.data.crops import crop_boxes, crop_K
+from posenet.crops import crop_boxes, crop_K
 from training.data.examples import DepthFilterSpec
-from training.models import Ranker
-from training.models.pose_update import MAX_ROTATION_RAD, apply_update
+from posenet.models import Ranker
+from posenet.pose_update import MAX_ROTATION_RAD, apply_update
 
 
 @dataclass
@@ -73,7 +73,7 @@ class PoseEstimator:
 
     Args:
         refiner: module with ``forward(rendered (B, 6, S, S), observed (B, 6, S, S)) -> {"dt", "w"}``
-            ((B, 3) each, see ``training.models.pose_update``); its ``max_rotation`` (rad) is the
+            ((B, 3) each, see ``posenet.pose_update``); its ``max_rotation`` (rad) is the
             rotation bound of one step (default 20 deg).
         ranker: module with ``forward(rendered (B, K, 6, S, S), observed (B, K, 6, S, S)) -> (B, K)``.
         refiner_input, ranker_input: crop size, crop ratio and normalisation of each network.
@@ -217,7 +217,7 @@ class PoseEstimator:
     def score_together(self, obs: Observation, mesh: MeshModel, T: np.ndarray) -> np.ndarray:
         """Ranker scores (N,) of N hypotheses of one object, attending across all of them (one group of K = N).
 
-        For a :class:`training.models.Ranker`, renders, crops and the per-pair encoder run in
+        For a :class:`posenet.models.Ranker`, renders, crops and the per-pair encoder run in
         chunks of ``batch_size``; only the (N, D) features meet in the cross-hypothesis attention
         (see :func:`inference.models.rank_all`). Other modules get all N crops in one call.
         """

@@ -333,7 +333,7 @@ class MeshModel:
 def mesh_model(vertices: ArrayLike, faces: ArrayLike, uv: ArrayLike | None = None, texture: ArrayLike | None = None,
                vertex_colors: ArrayLike | None = None, check_scale: bool = True, where: str = "mesh") -> MeshModel:
     """A :class:`MeshModel` from arrays in metres; with ``check_scale`` the diameter must lie in [5 mm, 3 m]."""
-    from datagen.writers.models import mesh_diameter
+    from dataset.models import mesh_diameter
 
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces)

@@ -1,13 +1,13 @@
 """The two networks at inference: loading exported folders, input normalisation, chunked evaluation.
 
-An exported folder (``training.models`` docstring) says what the network was trained on:
+An exported folder (``posenet.models`` docstring) says what the network was trained on:
 ``input.size`` (crop side S), ``input.crop_ratio`` and ``input.normalisers``. :class:`NetInput`
-holds those; :func:`load_network` reads a folder with no training code (``training.models.load_exported``).
+holds those; :func:`load_network` reads a folder with no training code (``posenet.models.load_exported``).
 
 Normalisers applied here to both crops of a pair, after rendering/cropping (RGB in [0, 1], xyz
 normalised by the object radius): ``{"rgb": {"mean": [3], "std": [3]}}`` gives
 ``rgb = (rgb - mean) / std`` (absent: no change); ``{"xyz": {"zero_beyond": c}}`` is the
-normalised-xyz clip (absent: 2, :data:`training.data.crops.XYZ_CLIP`).
+normalised-xyz clip (absent: 2, :data:`posenet.crops.XYZ_CLIP`).
 """
 from __future__ import annotations
 
@@ -18,9 +18,9 @@ from typing import Any, Mapping
 import torch
 from torch import Tensor, nn
 
-from training.data.crops import XYZ_CLIP
-from training.models import ExportedModelError, Ranker, load_exported, read_export_config
-from training.models.blocks import to_tokens
+from posenet.crops import XYZ_CLIP
+from posenet.models import ExportedModelError, Ranker, load_exported, read_export_config
+from posenet.models.blocks import to_tokens
 
 
 @dataclass(frozen=True)
@@ -80,7 +80,7 @@ def rank_all(ranker: nn.Module, rendered: Tensor, observed: Tensor, chunk: int) 
     """Scores (N,) of N hypotheses of one object, attending across all N at once.
 
     The ranker's second-level attention couples the hypotheses, so the N hypotheses are one
-    group of K = N. For a :class:`training.models.Ranker` the per-hypothesis part (pair encoder,
+    group of K = N. For a :class:`posenet.models.Ranker` the per-hypothesis part (pair encoder,
     token attention, pooling: :func:`pair_features`) runs in chunks of ``chunk`` pairs to bound
     memory, then the cross-hypothesis layers and the scoring (:func:`score_features`) run once on
     all N features; the result equals ``ranker(rendered[None], observed[None])[0]``. Any other

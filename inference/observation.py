@@ -2,10 +2,10 @@
 
 Pre-processing is training's, step for step (``training.data.examples.ExampleMaker``): the depth is
 eroded and bilateral-filtered (:class:`training.data.examples.DepthFilterSpec`), back-projected to
-a camera-frame xyz map (as :func:`training.data.crops.depth_to_xyz_map`); crops are taken with
-:func:`training.data.crops.warp_crops` (RGB bilinear, xyz nearest) in the pose-conditioned windows of
-:func:`training.data.crops.crop_boxes`, and the xyz crop is normalised by the hypothesis translation
-and the object radius (:func:`training.data.crops.normalize_xyz`). Only augmentation is left out.
+a camera-frame xyz map (as :func:`posenet.crops.depth_to_xyz_map`); crops are taken with
+:func:`posenet.crops.warp_crops` (RGB bilinear, xyz nearest) in the pose-conditioned windows of
+:func:`posenet.crops.crop_boxes`, and the xyz crop is normalised by the hypothesis translation
+and the object radius (:func:`posenet.crops.normalize_xyz`). Only augmentation is left out.
 
 The depth filters run lazily, only on the image regions that crops (and translation guesses) read:
 each region is filtered with a margin of ``erode_radius + bilateral_radius`` pixels, which makes
@@ -21,7 +21,7 @@ import torch
 from numpy.typing import ArrayLike
 
 from inference.inputs import InputError, check_frame
-from training.data.crops import XYZ_CLIP, depth_to_xyz_map, normalize_xyz, warp_crops
+from posenet.crops import XYZ_CLIP, depth_to_xyz_map, normalize_xyz, warp_crops
 from training.data.examples import DepthFilterSpec
 
 

@@ -4,7 +4,7 @@ into crop windows exactly as training renders them.
 Training's :class:`training.data.render.HypothesisRenderer` reads meshes from a dataset folder by
 obj_id; at inference the mesh comes from the caller, so this wraps the same warp backend
 (:func:`training.data.render.make_backend`) and the same normalisation
-(:func:`training.data.crops.normalize_xyz`), with meshes registered by their content key.
+(:func:`posenet.crops.normalize_xyz`), with meshes registered by their content key.
 """
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ import numpy as np
 import torch
 
 from inference.inputs import MeshModel
-from training.data.crops import XYZ_CLIP, normalize_xyz
+from posenet.crops import XYZ_CLIP, normalize_xyz
 from training.data.render import make_backend
 
 

@@ -12,10 +12,9 @@ import argparse
 import sys
 from pathlib import Path
 
-sys.path[0] = str(Path(__file__).resolve().parents[1])  # repo root, not pipelines/ (inspect.py would shadow the stdlib)
 
-from pipelines import cli  # noqa: E402
-from textures import augment_library, contact_sheet, load_config  # noqa: E402
+from pipelines import cli
+from textures import augment_library, contact_sheet, load_config
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -39,7 +38,7 @@ def main(argv: list[str] | None = None) -> int:
     summary = augment_library(args.assets, cfg, progress=not args.no_progress)
     print(summary.format())
     if args.sheet is not None:
-        from datagen.assets.library import Library
+        from assets.library import Library
         lib = Library.open(args.assets)
         print(f"contact sheet: {contact_sheet(lib, lib.keys(originals_only=True)[:6], args.sheet)}")
     if summary.failed:
@@ -49,5 +48,10 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def entry_point() -> int:
+    """The ``fpsynth-augment-textures`` console script."""
+    return cli.run(main)
+
+
 if __name__ == "__main__":
-    sys.exit(cli.run(main))
+    raise SystemExit(entry_point())

@@ -16,13 +16,11 @@ before texture variants' models carried their textures). See datagen/tools.py fo
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
-sys.path[0] = str(Path(__file__).resolve().parents[1])  # repo root, not pipelines/ (inspect.py would shadow the stdlib)
 
-from datagen.tools import merge_datasets, reindex, split_by_object  # noqa: E402
-from pipelines import cli  # noqa: E402
+from datagen.tools import merge_datasets, reindex, split_by_object
+from pipelines import cli
 
 
 def _dataset_arg(parser: argparse.ArgumentParser) -> None:
@@ -72,5 +70,10 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def entry_point() -> int:
+    """The ``fpsynth-dataset-tools`` console script."""
+    return cli.run(main)
+
+
 if __name__ == "__main__":
-    raise SystemExit(cli.run(main))
+    raise SystemExit(entry_point())

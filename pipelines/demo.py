@@ -13,9 +13,8 @@ import sys
 import time
 from pathlib import Path
 
-sys.path[0] = str(Path(__file__).resolve().parents[1])  # repo root, not pipelines/ (inspect.py would shadow the stdlib)
 
-from pipelines import cli  # noqa: E402
+from pipelines import cli
 
 
 def _stage(name: str):
@@ -43,8 +42,8 @@ def main(argv: list[str] | None = None) -> int:
     lines: list[str] = ["# Demo report", ""]
 
     t = _stage("1/7 asset library (built-in: pybullet_data meshes + procedural objects)")
-    from datagen.assets import Library, build_library
-    from datagen.assets.sheet import asset_sheet
+    from assets import Library, build_library
+    from assets.sheet import asset_sheet
 
     lib_dir = out / "library"
     summary = build_library("builtin", lib_dir, limit=a.assets_limit, workers=a.workers)
@@ -123,7 +122,7 @@ def _export_untrained(out: Path, data_root: Path) -> None:
     import torch
 
     from training.export import export
-    from training.models import create_model
+    from posenet.models import create_model
 
     torch.manual_seed(0)
     manifest = hashlib.sha256((data_root / "dataset.json").read_bytes()).hexdigest()
@@ -177,5 +176,10 @@ def _report_sections(out: Path, lib, timings: dict[str, float]) -> list[str]:
     return lines
 
 
+def entry_point() -> int:
+    """The ``fpsynth-demo`` console script."""
+    return cli.run(main)
+
+
 if __name__ == "__main__":
-    raise SystemExit(cli.run(main))
+    raise SystemExit(entry_point())

@@ -20,10 +20,9 @@ import argparse
 import sys
 from pathlib import Path
 
-sys.path[0] = str(Path(__file__).resolve().parents[1])  # repo root, not pipelines/ (inspect.py would shadow the stdlib)
 
-from inference.evaluate import evaluate  # noqa: E402
-from pipelines import cli  # noqa: E402
+from inference.evaluate import evaluate
+from pipelines import cli
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -71,5 +70,10 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def entry_point() -> int:
+    """The ``fpsynth-evaluate`` console script."""
+    return cli.run(main)
+
+
 if __name__ == "__main__":
-    sys.exit(cli.run(main))
+    raise SystemExit(entry_point())

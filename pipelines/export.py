@@ -4,7 +4,7 @@
     python pipelines/export.py --checkpoint RUN/checkpoints/last.pt --out DIR --all    # e2e: DIR/refiner, DIR/ranker
 
 Writes DIR/model.safetensors and DIR/config.json (and DIR/model.onnx, checked against PyTorch with
-onnxruntime); ``training.models.load_exported(DIR)`` loads it back. An e2e run trains both networks: its
+onnxruntime); ``posenet.models.load_exported(DIR)`` loads it back. An e2e run trains both networks: its
 refiner checkpoints are RUN/checkpoints/*.pt and its ranker's RUN/checkpoints/ranker/*.pt. Without --all the
 given file's network is exported to DIR (and the other one is named); --all exports every network of the
 run's step to DIR/{refiner,ranker} (for a refine or rank run: DIR/refiner or DIR/ranker).
@@ -12,14 +12,12 @@ run's step to DIR/{refiner,ranker} (for a refine or rank run: DIR/refiner or DIR
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
-sys.path[0] = str(Path(__file__).resolve().parents[1])  # repo root, not pipelines/ (inspect.py would shadow the stdlib)
 
-from pipelines import cli  # noqa: E402
-from training.export import export_checkpoint, export_run, run_checkpoints  # noqa: E402
-from training.models import read_export_config  # noqa: E402
+from pipelines import cli
+from training.export import export_checkpoint, export_run, run_checkpoints
+from posenet.models import read_export_config
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -46,5 +44,10 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def entry_point() -> int:
+    """The ``fpsynth-export`` console script."""
+    return cli.run(main)
+
+
 if __name__ == "__main__":
-    sys.exit(cli.run(main))
+    raise SystemExit(entry_point())

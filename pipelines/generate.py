@@ -25,10 +25,9 @@ import argparse
 import sys
 from pathlib import Path
 
-sys.path[0] = str(Path(__file__).resolve().parents[1])  # repo root, not pipelines/ (inspect.py would shadow the stdlib)
 
-from datagen.generate import DEFAULT_DATASET, generate_dataset  # noqa: E402
-from pipelines import cli  # noqa: E402
+from datagen.generate import DEFAULT_DATASET, generate_dataset
+from pipelines import cli
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -66,5 +65,10 @@ def main(argv: list[str] | None = None) -> int:
     return cli.EXIT_OK
 
 
+def entry_point() -> int:
+    """The ``fpsynth-generate`` console script."""
+    return cli.run(main)
+
+
 if __name__ == "__main__":
-    raise SystemExit(cli.run(main))
+    raise SystemExit(entry_point())

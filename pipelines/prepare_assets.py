@@ -8,14 +8,12 @@
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
-sys.path[0] = str(Path(__file__).resolve().parents[1])  # repo root, not pipelines/ (inspect.py would shadow the stdlib)
 
-from datagen.assets import NormaliseOptions, build_library  # noqa: E402
-from datagen.assets.build import DEFAULT_ASSET_TIMEOUT_S  # noqa: E402
-from pipelines import cli  # noqa: E402
+from assets import NormaliseOptions, build_library
+from assets.build import DEFAULT_ASSET_TIMEOUT_S
+from pipelines import cli
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -50,5 +48,10 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def entry_point() -> int:
+    """The ``fpsynth-prepare-assets`` console script."""
+    return cli.run(main)
+
+
 if __name__ == "__main__":
-    raise SystemExit(cli.run(main))
+    raise SystemExit(entry_point())

@@ -20,18 +20,15 @@ Internal errors keep their traceback. Hydra's own errors (an unknown key) are Hy
 from __future__ import annotations
 
 import json
-import os
 import logging
+import os
 import sys
-from pathlib import Path
 
-sys.path[0] = str(Path(__file__).resolve().parents[1])  # repo root, not pipelines/ (inspect.py would shadow the stdlib)
+import hydra
+from omegaconf import DictConfig
 
-import hydra  # noqa: E402
-from omegaconf import DictConfig  # noqa: E402
-
-from pipelines import cli  # noqa: E402
-from training.train import train  # noqa: E402
+from pipelines import cli
+from training.train import train
 
 
 @hydra.main(version_base="1.3", config_path="../configs", config_name="train")
@@ -53,8 +50,13 @@ def main(cfg: DictConfig) -> None:
         print(f"checkpoint: {result['checkpoint']}")
 
 
-if __name__ == "__main__":
+def entry_point() -> None:
+    """The ``fpsynth-train`` console script (and ``python pipelines/train.py``)."""
     if "--debug" in sys.argv:  # ours, not Hydra's: strip it before Hydra parses the command line
         sys.argv.remove("--debug")
         os.environ[cli.DEBUG_ENV] = "1"
     main()
+
+
+if __name__ == "__main__":
+    entry_point()

@@ -50,8 +50,8 @@ def one_torch_thread():
 @pytest.fixture(scope="session")
 def tiny_library(tmp_path_factory) -> Path:
     """A library of 8 procedural objects (one per category), built once per session."""
-    from datagen.assets import build_library
-    from datagen.assets.sources import SourceAsset
+    from assets import build_library
+    from assets.sources import SourceAsset
 
     root = tmp_path_factory.mktemp("lib")
     assets = [SourceAsset("builtin", f"procedural/{c}/0000", c, "MIT", procedural=(c, 0)) for c in CATEGORIES]

@@ -10,6 +10,9 @@ Public API (heavy backends import their dependencies only when built):
 - :func:`parse_description`, :func:`synthesize_procedural`: description -> appearance -> texture.
 - :func:`ensure_uv`, :func:`write_textured_obj`: UVs and the OBJ + MTL + PNG writer.
 - :func:`contact_sheet`: assets x variants, rendered and captioned, as one PNG.
+
+Layer rule (tests/test_layers.py): ``textures`` imports ``assets``, ``dataset`` and ``geometry``; never ``datagen``,
+``training`` or ``inference`` (its siblings).
 """
 from textures.appearance import Appearance, parse_description
 from textures.augment import AugmentSummary, augment_library

@@ -25,8 +25,8 @@ from typing import Any
 from omegaconf import DictConfig
 from tqdm import tqdm
 
-from datagen.assets.library import Library
-from datagen.io_utils import read_json, write_json
+from assets.library import Library
+from dataset.io import read_json, write_json
 from textures.config import load_config, to_dict
 from textures.describe import AnswerCache, Description, describe, fill_level2
 from textures.llm import LLMBackend, build_llm

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Sequence
 
-from datagen.io_utils import read_json, write_json
+from dataset.io import read_json, write_json
 from textures.llm import LLMBackend
 from textures.llm_template import normalise_tag, template_description
 

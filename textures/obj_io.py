@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
-from datagen.io_utils import atomic_path
+from dataset.io import atomic_path
 from textures.uv import UVMesh
 
 MATERIAL_NAME = "texture_variant"

@@ -11,7 +11,7 @@ from typing import Sequence
 
 import numpy as np
 
-from datagen.assets.library import Library
+from assets.library import Library
 from textures.raster import render_mesh
 from textures.uv import load_mesh, mesh_uv
 

@@ -4,7 +4,7 @@ A checkpoint is a dict of plain containers and tensors, loadable with ``torch.lo
 
     {
       "format_version": 1,
-      "model_name": str,            architecture ("refiner" | "ranker"), see training.models.ARCHITECTURES
+      "model_name": str,            architecture ("refiner" | "ranker"), see posenet.models.ARCHITECTURES
       "model_args": dict,           its constructor arguments: ARCHITECTURES[model_name](**model_args) rebuilds it
       "model": state_dict,          no DDP "module." / torch.compile "_orig_mod." prefixes
       "step": int,                  optimiser steps taken
@@ -44,8 +44,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from training.models import ARCHITECTURES, clean_state_dict, model_spec, unwrap_model
-from datagen.io_utils import apply_umask
+from posenet.models import ARCHITECTURES, clean_state_dict, model_spec, unwrap_model
+from dataset.io import apply_umask
 from geometry.errors import UserError
 
 log = logging.getLogger(__name__)

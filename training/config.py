@@ -149,7 +149,7 @@ def resolve_data_root(cfg: DictConfig) -> Path:
     """``cfg.data.root`` (unset: ``out/dataset`` when it exists) as an absolute path, written back into ``cfg``.
 
     Raises ConfigError (with the generate.py command as its hint) when it is unset and the default folder does
-    not exist; a given folder that is missing or not a dataset is reported by ``training.data.dataset``.
+    not exist; a given folder that is missing or not a dataset is reported by ``dataset.integrity``.
     """
     try:
         missing = OmegaConf.is_missing(cfg.data, "root")

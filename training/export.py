@@ -1,6 +1,6 @@
 """Export a trained network as a self-describing folder: ``model.safetensors`` + ``config.json`` (+ ``model.onnx``).
 
-The folder schema is in ``training.models`` (its docstring); ``training.models.load_exported`` reads it
+The folder schema is in ``posenet.models`` (its docstring); ``posenet.models.load_exported`` reads it
 back with no training code. ``extra_config`` supplies what the network does not know itself:
 
     crop_ratio: float            crop side / projected object diameter (paper: refiner 1.2, ranker 1.1)
@@ -37,7 +37,7 @@ import torch
 from torch import nn
 
 from training.checkpoint import model_from_checkpoint, read_checkpoint
-from training.models import (
+from posenet.models import (
     CONFIG_FILE,
     EXPORT_FORMAT,
     EXPORT_VERSION,
@@ -48,7 +48,7 @@ from training.models import (
     model_spec,
     unwrap_model,
 )
-from datagen.io_utils import apply_umask
+from dataset.io import apply_umask
 from geometry.errors import UserError
 
 REQUIRED_EXTRA = ("crop_ratio", "normalisers", "data_manifest_hash")

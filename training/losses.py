@@ -11,7 +11,7 @@ Refiner::
 ``dR_target`` is the rotation from hypothesis to ground truth as a camera-frame rotation vector
 divided by ``max_rot``: ``log(R_gt R_hyp^T) / max_rot``, which is ``dR`` from
 ``training.data.targets.pose_targets`` or ``tanh(w_target)`` from
-``training.models.pose_update.targets``. The rotation term ("dR") thus compares the bounded steps
+``posenet.pose_update.targets``. The rotation term ("dR") thus compares the bounded steps
 the update actually applies (``tanh(w) * max_rot``), both terms are dimensionless and O(1), and a
 component beyond ``max_rot`` (clipped to +-1) asks for the largest step the update can make.
 

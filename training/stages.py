@@ -39,13 +39,13 @@ from omegaconf import DictConfig, OmegaConf
 from torch import Tensor, nn
 
 from training.data.batch import flatten_hypotheses
-from training.data.crops import XYZ_CLIP, crop_boxes, crop_K, inverse_K, normalize_xyz
+from posenet.crops import XYZ_CLIP, crop_boxes, crop_K, inverse_K, normalize_xyz
 from training.data.meshes import ObjectModels
 from training.data.render import HypothesisRenderer
 from training.losses import ranking_loss, refiner_loss
 from geometry.errors import ConfigError
-from training.models import ExportedModelError, load_exported, model_from_config, model_spec, unwrap_model
-from training.models.pose_update import apply_update
+from posenet.models import ExportedModelError, load_exported, model_from_config, model_spec, unwrap_model
+from posenet.pose_update import apply_update
 
 Amp = Callable[[], ContextManager]
 UNCLIPPED_XYZ = 1.0e4
@@ -111,11 +111,11 @@ def symmetric_refiner_targets(sym: Symmetries, obj_ids: Sequence[int], T_hyp: Te
     """Refiner targets ``(dt, dR)`` (N, 3) towards the symmetric equivalent of the GT closest to each hypothesis.
 
     ``dt`` in object radii; ``dR = tanh(w_target)``: the rotation vector in units of ``max_rot``, components
-    clipped to (-1, 1) (``training.models.pose_update.targets``). For an object without symmetries these
+    clipped to (-1, 1) (``posenet.pose_update.targets``). For an object without symmetries these
     equal the data pipeline's ``dt``/``dR`` (up to that clipping). Rotation about a symmetry axis cannot be
     seen in the crops, so without this reduction its target is noise the network cannot fit.
     """
-    from training.models.pose_update import targets
+    from posenet.pose_update import targets
 
     R_gt = sym.closest_gt(obj_ids, T_gt[:, :3, :3].float(), T_hyp[:, :3, :3].float())
     dt, w = targets(T_hyp[:, :3, :3].float(), T_hyp[:, :3, 3].float(), R_gt, T_gt[:, :3, 3].float(),
@@ -124,7 +124,7 @@ def symmetric_refiner_targets(sym: Symmetries, obj_ids: Sequence[int], T_hyp: Te
 
 
 def window_intrinsics(t: Tensor, K: Tensor, radius: Tensor, crop_ratio: float, size: int) -> Tensor:
-    """(N, 3, 3) intrinsics of the ``size``-px pose-conditioned windows (training.data.crops) of translations
+    """(N, 3, 3) intrinsics of the ``size``-px pose-conditioned windows (posenet.crops) of translations
     t (N, 3) m, full-image K (N, 3, 3), radii (N,) m."""
     t_np = t.detach().double().cpu().numpy().copy()
     t_np[:, 2] = np.maximum(t_np[:, 2], MIN_WINDOW_DEPTH)
@@ -404,7 +404,7 @@ def load_init(net: nn.Module, src: str | Path, name: str) -> str:
             raise ConfigError(f"init.{name}={src}: exported {model_spec(other)} but the config builds "
                               f"{model_spec(net)}; pick the matching model=... option")
         net.load_state_dict(other.state_dict())
-        from training.models import read_export_config
+        from posenet.models import read_export_config
 
         step = (read_export_config(src).get("extra") or {}).get("checkpoint_step")
         return f"init.{name}: {model_spec(net)[0]} weights from exported folder {src}" + \

@@ -27,7 +27,7 @@ steps and losses. Metric rows after ``s`` left by an interrupted run are dropped
 Before anything runs, ``train`` checks the config's numbers, switches and choices
 (``training.config.check_train_config``), resolves ``data.root`` (unset: ``out/dataset``, generate.py's
 default output, when it exists) and checks the dataset and its shards against ``shards/index.json``
-(``training.data.dataset``, main process). Mistakes a user can fix raise ``geometry.errors.UserError``
+(``dataset.integrity``, main process). Mistakes a user can fix raise ``geometry.errors.UserError``
 subclasses (``ConfigError``, ``DataError``, ``CheckpointError``) with one line naming the key or file;
 ``pipelines/train.py`` prints that line and exits with status 2.
 
@@ -68,7 +68,7 @@ from geometry.errors import ConfigError, DataError, UserError
 from training.checkpoint import (checkpoint_path, latest_checkpoint, load_checkpoint, restore_rng_state, rng_state,
                                  save_checkpoint)
 from training.config import GENERATE_HINT, check_train_config, resolve_data_root
-from training.data.dataset import DatasetSummary, check_dataset
+from dataset.integrity import DatasetSummary, check_dataset
 from training.data.pipeline import build_loader, hypothesis_renderer
 from training.stages import build_networks, build_stage
 

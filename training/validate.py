@@ -36,8 +36,8 @@ from torch import Tensor, nn
 from training.data.batch import flatten_hypotheses
 from training.data.meshes import ObjectModels
 from training.data.pipeline import build_loader, hypothesis_renderer
-from training.models import unwrap_model
-from training.models.pose_update import apply_update
+from posenet.models import unwrap_model
+from posenet.pose_update import apply_update
 from training.stages import Amp, PairBuilder, Symmetries, compose_T, no_amp, wide_data_config
 
 

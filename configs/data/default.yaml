@@ -32,7 +32,7 @@ instances:             # which labelled instances become examples (one example p
                            # addition: visib_fract cannot see truncation at the image border, and 12-28% of the
                            # fast preset's instances have under half of the object in the image; 0 = keep all
 
-depth:                 # observed-depth pre-processing before cropping (training.data.depth)
+depth:                 # observed-depth pre-processing before cropping (posenet.depth)
   erode: true
   erode_radius: 2          # window (2r+1)^2 pixels
   erode_diff_thresh: 0.005 # neighbours differing by more than this (m) count as bad. FoundationPose's code uses

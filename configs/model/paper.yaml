@@ -1,7 +1,7 @@
 # Networks exactly as in the FoundationPose paper (DESIGN.md, "Paper settings"): ~17 M parameters each,
 # 160x160 crops, 20x20 tokens of 512, transformer layers with 4 heads and FF 512.
-# Each network: `name` is an architecture (training.models.ARCHITECTURES), `args` its constructor arguments;
-# build one with training.models.model_from_config(cfg.model.refiner). Same values as the registered
+# Each network: `name` is an architecture (posenet.models.ARCHITECTURES), `args` its constructor arguments;
+# build one with posenet.models.model_from_config(cfg.model.refiner). Same values as the registered
 # variants refiner_paper / ranker_paper (a test keeps them equal).
 name: paper
 refiner:

@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from datagen.assets.library import Library
+from assets.library import Library
 from datagen.blender import require_bpy
 from datagen.blender.build import build_dome, build_light, build_object, build_platform, reset_scene
 from datagen.blender.physics import SceneFailed, check_containment, simulate

@@ -47,9 +47,9 @@ try:
 except ImportError as exc:  # this module is the USD backend: importing it means USD is wanted
     raise ImportError("USD export needs usd-core (the `pxr` module): pip install -e '.[datagen]'") from exc
 
-from datagen.io_utils import atomic_path, read_json
-from datagen.writers.bop import SCENE_CAMERA, parse_camera
-from datagen.writers.models import read_ply_model, vertex_normals
+from dataset.io import atomic_path, read_json
+from dataset.bop import SCENE_CAMERA, parse_camera
+from dataset.models import read_ply_model, vertex_normals
 
 SCENE_USD = "scene.usda"
 APERTURE_MM = 36.0

@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 
 from datagen.generate import SceneJobs, generate_dataset
-from datagen.writers.shards import read_shard
+from dataset.shards import read_shard
 
 from tests.conftest import TINY
 

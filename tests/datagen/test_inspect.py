@@ -12,7 +12,7 @@ from PIL import Image
 
 from datagen.inspect_dataset import (box_corners, contact_sheet, dataset_summary, overlay_masks, pick_samples,
                                      project_points)
-from datagen.writers.models import read_models_info
+from dataset.models import read_models_info
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -76,21 +76,23 @@ def test_contact_sheet_and_cli(dataset, tmp_path):
     with Image.open(tmp_path / "sheet.png") as im:
         assert im.size[0] > 800 and im.size[1] > 300
     assert summary["drawn_boxes"] >= 4 and 0 < summary["pixel_depth_m"]["min"] < summary["pixel_depth_m"]["max"]
-    run = subprocess.run([sys.executable, str(ROOT / "pipelines" / "inspect.py"), "dataset", str(dataset),
-                          "--out", str(tmp_path / "cli.png"), "--n", "2"], capture_output=True, text=True, timeout=120)
+    run = subprocess.run([sys.executable, str(ROOT / "pipelines" / "inspect_data.py"), "dataset", "--dataset",
+                          str(dataset), "--out", str(tmp_path / "cli.png"), "--n", "2"], capture_output=True, text=True, timeout=120)
     assert run.returncode == 0, run.stderr
     assert "images: 6" in run.stdout and (tmp_path / "cli.png").is_file()
 
 
 def test_cli_reports_a_missing_dataset(tmp_path):
-    run = subprocess.run([sys.executable, str(ROOT / "pipelines" / "inspect.py"), "dataset", str(tmp_path / "none"),
-                          "--out", str(tmp_path / "x.png")], capture_output=True, text=True, timeout=60)
+    run = subprocess.run([sys.executable, str(ROOT / "pipelines" / "inspect_data.py"), "dataset", "--dataset",
+                          str(tmp_path / "none"), "--out", str(tmp_path / "x.png")], capture_output=True, text=True, timeout=60)
     assert run.returncode == 2 and "does not exist" in run.stderr
 
 
-@pytest.mark.parametrize("script", ["inspect.py", "prepare_assets.py", "generate.py"])
-def test_pipeline_scripts_start_despite_the_inspect_name(script):
-    """pipelines/inspect.py must not shadow the stdlib's inspect (numpy imports it) in any script there."""
-    run = subprocess.run([sys.executable, str(ROOT / "pipelines" / script), "--help"], capture_output=True,
+@pytest.mark.parametrize("script", sorted(p.name for p in (ROOT / "pipelines").glob("*.py") if p.name not in
+                                           ("__init__.py", "cli.py")))
+def test_pipeline_scripts_start_with_help(script):
+    """Every entry point starts from any working directory with no sys.path edit (nothing in pipelines/ shadows
+    the standard library) and answers --help."""
+    run = subprocess.run([sys.executable, str(ROOT / "pipelines" / script), "--help"], capture_output=True, cwd="/",
                          text=True, timeout=120)
     assert run.returncode == 0, run.stderr

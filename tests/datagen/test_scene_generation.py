@@ -14,11 +14,11 @@ import numpy as np
 import pytest
 import trimesh
 
-from datagen.assets import Library
+from assets import Library
 from datagen.generate import generate_dataset
-from datagen.writers import read_bop_scene
-from datagen.writers.models import read_ply_model
-from datagen.writers.shards import read_shard
+from dataset import read_bop_scene
+from dataset.models import read_ply_model
+from dataset.shards import read_shard
 from geometry.camera import depth_to_xyz
 from geometry.render import MeshRenderer
 from geometry.se3 import invert_T, transform_points

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from datagen.assets.library import Library
+from assets.library import Library
 from datagen.catalogue import build_catalogue, variants_map
 from datagen.config import load_generate_config
 from datagen.scene_spec import SceneSpec, resolve_camera, sample_scene

@@ -13,8 +13,8 @@ from pathlib import Path
 import pytest
 
 from datagen.tools import asset_splits, iter_shard_metas, merge_datasets, reindex, split_by_object
-from datagen.writers.models import model_file_name, read_ply_model
-from datagen.writers.shards import parse_key, read_shard, sample_key
+from dataset.models import model_file_name, read_ply_model
+from dataset.shards import parse_key, read_shard, sample_key
 
 from tests.conftest import TINY
 

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from datagen.writers.bop import parse_camera, read_scene_json
+from dataset.bop import parse_camera, read_scene_json
 
 from tests.conftest import TINY
 

@@ -18,7 +18,7 @@ from scipy.spatial import cKDTree
 from torch import nn
 
 from geometry.render import MeshRenderer
-from training.models.pose_update import MAX_ROTATION_RAD, so3_exp, so3_log
+from posenet.pose_update import MAX_ROTATION_RAD, so3_exp, so3_log
 
 
 def _kabsch(P: np.ndarray, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -142,8 +142,8 @@ def write_bop_dataset(root, meshes: list[trimesh.Trimesh], poses: np.ndarray, K:
     """
     from pathlib import Path
 
-    from datagen.writers.bop import write_bop_scene
-    from datagen.writers.models import models_info_entry, write_models_info, write_ply_model
+    from dataset.bop import write_bop_scene
+    from dataset.models import models_info_entry, write_models_info, write_ply_model
 
     root = Path(root)
     (root / "models").mkdir(parents=True, exist_ok=True)

@@ -16,7 +16,7 @@ from inference.bop import BopDataset, decode_rle
 from inference.evaluate import _Objects, pose_errors, summarise
 from tests.inference.standins import AgreementRanker, ICPRefiner, asymmetric_mesh, pose, small_rotation, write_bop_dataset
 from training.export import export
-from training.models import create_model
+from posenet.models import create_model
 
 
 @pytest.fixture(scope="module")

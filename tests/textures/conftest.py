@@ -1,7 +1,7 @@
 """A tiny asset library for the texture tests: a box with UVs, a cylinder without UVs, a UV sphere.
 
 Meshes are centred at the origin and scaled to unit diameter (bounding-sphere diameter 1), as the library's
-normalised meshes are; the library.json follows the schema in datagen/assets/library.py.
+normalised meshes are; the library.json follows the schema in assets/library.py.
 """
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from datagen.assets.library import Library
+from assets.library import Library
 
 
 def write_obj(path: Path, vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray | None = None) -> None:

@@ -9,7 +9,7 @@ import numpy as np
 import trimesh
 from PIL import Image
 
-from datagen.assets.library import Library
+from assets.library import Library
 from textures import augment_library, contact_sheet, load_config, variant_key, variant_seed
 from textures.augment import FAILURES_FILE
 from textures.llm_template import template_description
@@ -161,7 +161,7 @@ def test_variant_models_carry_their_texture(tiny_library, tmp_path):
     copy it shares with its original has no UVs, so hypothesis renders look like what Blender rendered."""
     from datagen.catalogue import build_catalogue
     from datagen.generate import ModelWriter
-    from datagen.writers.models import model_file_name, read_ply_model
+    from dataset.models import model_file_name, read_ply_model
 
     augment_library(tiny_library, _cfg(), progress=False)
     lib = Library.open(tiny_library)

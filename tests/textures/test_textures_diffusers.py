@@ -88,7 +88,7 @@ def test_missing_model_dir_is_a_clear_error(tmp_path):
 
 
 def test_augment_library_with_diffusers(tiny_library, tiny_sd):
-    from datagen.assets.library import Library
+    from assets.library import Library
     from textures import augment_library, load_config
     cfg = load_config(["variants=1", "limit=1", "texture.backend=diffusers", f"texture.diffusers.model_dir={tiny_sd}",
                        "texture.diffusers.steps=1", "texture.diffusers.size=32", "texture.diffusers.device=cpu",

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from datagen.assets.library import Library
+from assets.library import Library
 from textures import ensure_uv, write_textured_obj
 from textures.raster import render_mesh
 from textures.uv import load_mesh, uv_area

@@ -61,7 +61,7 @@ def test_transformers_missing_dir_is_a_clear_error(tmp_path):
 
 
 def test_augment_library_with_transformers(tiny_lm, tiny_library):
-    from datagen.assets.library import Library
+    from assets.library import Library
     from textures import augment_library
     cfg = load_config(["variants=1", "limit=2", "llm.backend=transformers", f"llm.transformers.model_dir={tiny_lm}",
                        "llm.transformers.max_new_tokens=10", "texture.resolution=16"])

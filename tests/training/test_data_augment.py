@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from training.data.augment import AugmentSpec, augment_crops
-from training.data.crops import crop_K, depth_to_xyz_map, warp_crops
+from posenet.crops import crop_K, depth_to_xyz_map, warp_crops
 
 S = 32
 K_FULL = np.array([[300.0, 0, 63.5], [0, 300.0, 47.5], [0, 0, 1]])

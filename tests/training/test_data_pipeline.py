@@ -8,8 +8,8 @@ import pytest
 import torch
 from omegaconf.errors import MissingMandatoryValue
 
-from datagen.io_utils import read_json
-from datagen.writers.shards import decode_sample, read_shard, shard_files
+from dataset.io import read_json
+from dataset.shards import decode_sample, read_shard, shard_files
 from geometry.rotations import symmetric_distance
 from geometry.se3 import geodesic_distance
 from training.data import ObjectModels, apply_update, build_loader, flatten_hypotheses, load_data_config

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 import torch
 
-from datagen.writers.shards import decode_sample, read_shard, shard_files
-from training.data.crops import crop_boxes, crop_K, warp_crops
+from dataset.shards import decode_sample, read_shard, shard_files
+from posenet.crops import crop_boxes, crop_K, warp_crops
 from training.data.meshes import MeshCache, ObjectModels
 from training.data.render import HypothesisRenderer, make_backend
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from datagen.writers.shards import sample_key, write_shard
+from dataset.shards import sample_key, write_shard
 from training.data.shards import (Consumer, batched, current_consumer, decode, epoch_shards, expand, list_shards,
                                   read_tasks, resampled_shards, shuffle)
 

@@ -67,10 +67,10 @@ def test_bad_radius_is_rejected():
 
 
 def test_targets_agree_with_the_refiner_pose_update():
-    """The data targets are the networks' update rule inverted: dR == tanh(w_target) of training.models."""
-    pu = pytest.importorskip("training.models.pose_update")
+    """The data targets are the networks' update rule inverted: dR == tanh(w_target) of posenet.models."""
+    pu = pytest.importorskip("posenet.pose_update")
     if not all(hasattr(pu, n) for n in ("targets", "apply_update", "bounded_rotation")):
-        pytest.skip("training.models.pose_update lacks targets/apply_update/bounded_rotation")
+        pytest.skip("posenet.pose_update lacks targets/apply_update/bounded_rotation")
     rng = np.random.default_rng(3)
     T_gt = _poses(rng, 32)
     w = rng.normal(size=(32, 3))

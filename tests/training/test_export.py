@@ -21,7 +21,7 @@ from training.checkpoint import (
     save_checkpoint,
 )
 from training.export import ExportError, export
-from training.models import (
+from posenet.models import (
     EXPORT_VERSION,
     ExportedModelError,
     create_model,

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from training.losses import infonce_ranking_loss, ranking_loss, refiner_loss, triplet_ranking_loss
-from training.models import MAX_ROTATION_RAD, so3_exp, targets
+from posenet.models import MAX_ROTATION_RAD, so3_exp, targets
 
 DEG = math.pi / 180.0
 

@@ -18,7 +18,7 @@ from hydra import compose, initialize_config_dir
 from training.checkpoint import read_checkpoint
 from training.data import build_loader
 from training.export import export_checkpoint
-from training.models import create_model, load_exported
+from posenet.models import create_model, load_exported
 from training.stages import PairBuilder, build_networks, wide_data_config
 from training.train import data_manifest_hash, train
 from training.validate import Validator
@@ -243,7 +243,7 @@ def test_ddp_two_cpu_processes_with_torchrun(dataset, tmp_path):
 def test_symmetric_targets_point_at_the_closest_equivalent_pose(dataset, tmp_path):
     """Without symmetries the targets are the pipeline's; with them, the update lands on an equivalent pose."""
     from training.data.meshes import ObjectModels
-    from training.models.pose_update import apply_update
+    from posenet.pose_update import apply_update
     from training.stages import Symmetries, compose_T, symmetric_refiner_targets
 
     cfg = cfg_for(tmp_path, dataset, "sym", "data.augment.enabled=false", "data.batch_size=16")

@@ -12,7 +12,7 @@ from omegaconf import OmegaConf
 
 from training.config import check_train_config
 from training.curves import ema, plot_learning_curve, read_metrics
-from training.models import model_from_config, unwrap_model
+from posenet.models import model_from_config, unwrap_model
 from training.stages import RankStage, RefineStage, build_stage, compose_T, recrop_observed, wide_data_config
 from training.train import make_optimizer, resolve_precision, resolve_threads, warmup_cosine
 from training.validate import spearman

@@ -13,14 +13,14 @@ from pathlib import Path
 import pytest
 import torch
 
-from datagen.writers.shards import ShardIndex, write_shard
+from dataset.shards import ShardIndex, write_shard
 from geometry.errors import ConfigError, DataError, UserError
 from tests.training.test_train import SHRINK, cfg_for
 from training.checkpoint import CheckpointError, read_checkpoint, save_checkpoint
 from training.config import DEFAULT_DATA_ROOT
-from training.data.dataset import check_dataset
+from dataset.integrity import check_dataset
 from training.export import ExportError, export, export_checkpoint
-from training.models import create_model, load_exported
+from posenet.models import create_model, load_exported
 from training.train import train
 
 ROOT = Path(__file__).resolve().parents[2]

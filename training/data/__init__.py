@@ -8,8 +8,8 @@ from ``configs/data/default.yaml``).
 """
 from training.data.augment import AugmentSpec, augment_crops
 from training.data.batch import collate, flatten_hypotheses, to_device
-from training.data.crops import XYZ_CLIP, crop_boxes, crop_K, depth_to_xyz_map, normalize_xyz, warp_crops
-from training.data.depth import bilateral_filter_depth, erode_depth
+from posenet.crops import XYZ_CLIP, crop_boxes, crop_K, depth_to_xyz_map, normalize_xyz, warp_crops
+from posenet.depth import bilateral_filter_depth, erode_depth
 from training.data.examples import DepthFilterSpec, ExampleMaker, HypothesisSpec, InstanceFilter
 from training.data.meshes import MeshCache, MeshData, ObjectModels
 from training.data.perturb import PerturbSpec, perturb_pose, rank_hypotheses

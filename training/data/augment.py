@@ -26,7 +26,7 @@ import kornia
 import numpy as np
 import torch
 
-from training.data.crops import inverse_K
+from posenet.crops import inverse_K
 
 
 @dataclass(frozen=True)

@@ -6,7 +6,7 @@ Per view (all instances of the view at once, so the depth filters and kornia cro
 2. erode and bilateral-filter the observed depth (:class:`DepthFilterSpec`), back-project it to a
    camera-frame xyz map;
 3. draw the hypotheses of each instance (:class:`HypothesisSpec`: 1 for the refiner, K for the
-   ranker) and their pose-conditioned windows (:mod:`training.data.crops`);
+   ranker) and their pose-conditioned windows (:mod:`posenet.crops`);
 4. crop RGB (bilinear) and xyz (nearest) into every window, augment (:mod:`training.data.augment`),
    normalise xyz by the hypothesis translation and the object radius;
 5. compute refiner targets (:mod:`training.data.targets`) and, for the ranker, rotation errors.
@@ -41,8 +41,8 @@ from numpy.typing import ArrayLike
 from geometry.camera import project
 from geometry.rotations import symmetric_distance
 from training.data.augment import AugmentSpec, augment_crops
-from training.data.crops import XYZ_CLIP, crop_boxes, crop_K, depth_to_xyz_map, normalize_xyz, warp_crops
-from training.data.depth import bilateral_filter_depth, erode_depth
+from posenet.crops import XYZ_CLIP, crop_boxes, crop_K, depth_to_xyz_map, normalize_xyz, warp_crops
+from posenet.depth import bilateral_filter_depth, erode_depth
 from training.data.meshes import ObjectModels
 from training.data.perturb import PerturbSpec, perturb_pose, rank_hypotheses
 from training.data.targets import ROT_NORMALIZER, pose_targets
@@ -104,7 +104,7 @@ class InstanceFilter:
 
 @dataclass(frozen=True)
 class DepthFilterSpec:
-    """Observed-depth pre-processing (:mod:`training.data.depth`); radii in pixels, thresholds in metres."""
+    """Observed-depth pre-processing (:mod:`posenet.depth`); radii in pixels, thresholds in metres."""
 
     erode: bool = True
     erode_radius: int = 2
@@ -166,7 +166,7 @@ class HypothesisSpec:
 
 
 class ExampleMaker:
-    """Turns decoded views (``datagen.writers.shards.decode_sample`` dicts) into examples (module docstring)."""
+    """Turns decoded views (``dataset.shards.decode_sample`` dicts) into examples (module docstring)."""
 
     def __init__(self, models: ObjectModels, hypotheses: HypothesisSpec, instances: InstanceFilter | None = None,
                  depth: DepthFilterSpec | None = None, augment: AugmentSpec | None = None,

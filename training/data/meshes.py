@@ -2,7 +2,7 @@
 
 ``models/models_info.json`` (BOP, millimetres) gives each object's diameter; the object radius
 used everywhere in training is ``diameter / 2`` in metres. ``models/obj_{obj_id:06d}.ply`` are
-read with :func:`datagen.writers.models.read_ply_model` (metres, per-vertex UVs in the OBJ
+read with :func:`dataset.models.read_ply_model` (metres, per-vertex UVs in the OBJ
 convention, v = 0 at the texture's bottom row) with the texture PNG named in the PLY beside it.
 """
 from __future__ import annotations
@@ -16,7 +16,7 @@ from typing import Any, Hashable, Iterable
 import numpy as np
 from PIL import Image
 
-from datagen.writers.models import model_file_name, read_models_info, read_ply_model
+from dataset.models import model_file_name, read_models_info, read_ply_model
 from geometry.se3 import rotation_about_axis
 
 

@@ -23,7 +23,7 @@ import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-from datagen.io_utils import read_json
+from dataset.io import read_json
 from training.data.augment import AugmentSpec
 from training.data.batch import collate, to_device
 from training.data.examples import DepthFilterSpec, ExampleMaker, HypothesisSpec, InstanceFilter

@@ -1,7 +1,7 @@
 """Hypothesis rendering inside crop windows: RGB, xyz and mask at ``size x size``, meshes cached per obj_id.
 
 Every hypothesis is rendered straight into its crop window by passing the crop's intrinsics
-``K_crop`` (see :mod:`training.data.crops`) to the project's renderer, so nothing outside the
+``K_crop`` (see :mod:`posenet.crops`) to the project's renderer, so nothing outside the
 window is traced and the render aligns pixel for pixel with the observed crop of the same window.
 
 Backends (``backend=``):
@@ -22,7 +22,7 @@ from typing import Any, Sequence
 import numpy as np
 import torch
 
-from training.data.crops import XYZ_CLIP, normalize_xyz
+from posenet.crops import XYZ_CLIP, normalize_xyz
 from training.data.meshes import MeshCache, ObjectModels
 
 BACKENDS = ("warp", "nvdiffrast")
@@ -72,7 +72,7 @@ class HypothesisRenderer:
         size: crop side in pixels (160 in the paper).
         ambient: ambient fraction of the headlight shading, [0, 1].
         max_meshes: most meshes kept registered at once (least recently used are dropped); None: all.
-        clip: normalised-xyz limit (:func:`training.data.crops.normalize_xyz`).
+        clip: normalised-xyz limit (:func:`posenet.crops.normalize_xyz`).
     """
 
     def __init__(self, models_dir: str | os.PathLike, device: str = "cpu", backend: str = "warp", size: int = 160,

@@ -16,8 +16,8 @@ Shard assignment, for the consumer ``c = rank * num_workers + worker`` of
   replacement from its own generator seeded by (seed, rank, worker); an endless stream.
 
 Tar files are read by ``webdataset.tarfile_to_samples``; samples are dicts of bytes as
-``datagen.writers.shards`` writes them (``__key__``, ``rgb.jpg``, ``depth.png``, ``inst.png``,
-``meta.json``) and are decoded by :func:`datagen.writers.shards.decode_sample`.
+``dataset.shards`` writes them (``__key__``, ``rgb.jpg``, ``depth.png``, ``inst.png``,
+``meta.json``) and are decoded by :func:`dataset.shards.decode_sample`.
 """
 from __future__ import annotations
 
@@ -31,7 +31,7 @@ from typing import Any, Callable, Iterable, Iterator, Literal, Sequence
 
 import numpy as np
 
-from datagen.writers.shards import decode_sample
+from dataset.shards import decode_sample
 
 log = logging.getLogger(__name__)
 

@@ -26,7 +26,7 @@ perturbation (rotation at most 20 deg = ``a``) ``|dR| <= 1``; with translation n
 (0.02, 0.02, 0.05) m, ``|dt|`` is up to 0.05 / r per axis. The target is taken to the labelled
 ground truth as it is (no reduction over object symmetries).
 
-Relation to the networks (``training.models.pose_update``, written separately, checked by
+Relation to the networks (``posenet.pose_update``, written separately, checked by
 ``tests/training/test_data_targets.py``): its raw targets ``(dt_raw, w_raw) = targets(...)`` have
 ``dt_raw == dt`` and ``tanh(w_raw) == dR`` whenever every component of ``dR`` lies in (-1, 1),
 which always holds for rotations below 20 deg; larger components are clipped there (one step
@@ -45,7 +45,7 @@ import torch
 from numpy.typing import ArrayLike
 
 from geometry.se3 import so3_exp, so3_log
-from training.models import pose_update
+from posenet import pose_update
 
 ROT_NORMALIZER: float = math.radians(20.0)
 """Default ``a`` of the update rule, radians (the paper's 20 deg)."""

@@ -16,7 +16,7 @@ same samples always give the same bytes: a resumed run reproduces an uninterrupt
 
 ``index.json`` = ``{"version": 1, "shards": {"train-000000.tar": {"count": n, "keys": [...], "scenes": [...],
 "size": bytes}}}``; ``size`` (the tar file's size) is recorded where the writer knows it; training checks
-shards against count and size before it starts (``training.data.dataset``). Older indexes lack it.
+shards against count and size before it starts (``dataset.integrity``). Older indexes lack it.
 """
 from __future__ import annotations
 
@@ -31,8 +31,8 @@ from typing import Any, Iterable, Iterator
 import numpy as np
 from PIL import Image
 
-from datagen.io_utils import atomic_path, read_json, write_json
-from datagen.writers.bop import (RgbFormat, decode_image, depth_path, depth_to_uint16, encode_png, encode_rgb,
+from dataset.io import atomic_path, read_json, write_json
+from dataset.bop import (RgbFormat, decode_image, depth_path, depth_to_uint16, encode_png, encode_rgb,
                                  inst_path, parse_camera, parse_instances, read_scene_json, rgb_path,
                                  uint16_to_depth, view_ids)
 from geometry.errors import DataError
@@ -94,7 +94,7 @@ def _meta_bytes(meta: dict) -> bytes:
 
 def view_to_sample(scene_id: int, view: dict, depth_scale: float = 0.1, rgb_format: RgbFormat = "jpg",
                    jpg_quality: int = 95) -> dict[str, Any]:
-    """Encode an in-memory view (see ``datagen.writers.bop``) as a shard sample.
+    """Encode an in-memory view (see ``dataset.bop``) as a shard sample.
 
     The image codecs are those of the BOP writer, so this gives the same image bytes as
     :func:`read_scene_samples` on the scene folder written from the same view. Prefer that path when the

@@ -11,7 +11,7 @@ from omegaconf import OmegaConf
 
 from geometry.se3 import so3_exp as np_so3_exp
 from geometry.se3 import so3_log as np_so3_log
-from training.models import (
+from posenet.models import (
     ARCHITECTURES,
     MAX_ROTATION_RAD,
     VARIANTS,
@@ -25,7 +25,7 @@ from training.models import (
     so3_log,
     targets,
 )
-from training.models.blocks import sincos_pos_embed
+from posenet.models.blocks import sincos_pos_embed
 
 ROOT = Path(__file__).resolve().parents[2]
 DEG = math.pi / 180.0

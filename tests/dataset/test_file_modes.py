@@ -9,10 +9,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from datagen.io_utils import atomic_path, current_umask, make_temp_dir, write_json
-from datagen.writers import write_bop_scene
-from datagen.writers.shards import read_scene_samples, recompute_index, shard_name, write_shard
-from tests.datagen.test_writers import _view
+from dataset.io import atomic_path, current_umask, make_temp_dir, write_json
+from dataset import write_bop_scene
+from dataset.shards import read_scene_samples, recompute_index, shard_name, write_shard
+from tests.dataset.test_writers import _view
 
 
 @pytest.fixture(params=[0o022, 0o027])
@@ -59,7 +59,7 @@ def test_checkpoint_and_export_follow_the_umask(tmp_path, umask):
 
     from training.checkpoint import save_checkpoint
     from training.export import export
-    from training.models import create_model
+    from posenet.models import create_model
 
     torch.manual_seed(0)
     net = create_model("refiner_small")

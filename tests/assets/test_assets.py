@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 import trimesh
 
-from datagen.assets import Library, MeshRejected, build_library, list_source, load_mesh, normalise_mesh, stable_split
-from datagen.assets.build import scale_symmetries
-from datagen.assets.normalize import geometry_only, mesh_diameter
+from assets import Library, MeshRejected, build_library, list_source, load_mesh, normalise_mesh, stable_split
+from assets.build import scale_symmetries
+from assets.normalize import geometry_only, mesh_diameter
 
 
 def _write(mesh: trimesh.Trimesh, path: Path) -> Path:

@@ -18,7 +18,7 @@ from typing import Any, Mapping
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError
 
-from datagen.io_utils import atomic_path, read_json, write_json
+from dataset.io import atomic_path, read_json, write_json
 from geometry.errors import DataError
 
 MODELS_INFO = "models_info.json"

@@ -23,7 +23,7 @@ The in-memory view (one dict per rendered view, metres, OpenCV camera)::
                  mask: (H, W) bool (amodal), mask_visib: (H, W) bool}, ...]
 
 Millimetres exist only in the files; the conversion lives here. The image codecs below are shared with
-``datagen.writers.shards`` so a shard built from a scene folder carries the very same bytes.
+``dataset.shards`` so a shard built from a scene folder carries the very same bytes.
 """
 from __future__ import annotations
 
@@ -39,7 +39,7 @@ from typing import Any, Literal, Sequence
 import numpy as np
 from PIL import Image
 
-from datagen.io_utils import make_temp_dir
+from dataset.io import make_temp_dir
 from geometry.errors import UserError
 
 SCENE_CAMERA = "scene_camera.json"

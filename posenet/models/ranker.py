@@ -11,7 +11,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-from training.models.blocks import (PairEncoder, PooledHead, TransformerLayer, check_crops, init_weights,
+from posenet.models.blocks import (PairEncoder, PooledHead, TransformerLayer, check_crops, init_weights,
                                     sincos_pos_embed, to_tokens)
 
 

@@ -14,7 +14,7 @@ through its own pipe, so the parent always knows which asset a worker holds. Tha
   reason "timed out after N s" (retried on a later run only with ``retry_rejected``);
 - recycling: a worker is replaced after ``recycle_after`` assets, because the mesh libraries leak memory.
 
-Workers die with the build (``datagen.procutil.die_with_parent``), even when it is killed with SIGKILL. On
+Workers die with the build (``assets.procutil.die_with_parent``), even when it is killed with SIGKILL. On
 Ctrl-C (or SIGTERM turned into ``KeyboardInterrupt`` by ``pipelines/cli.py``) the build kills its workers,
 removes their half-written ``assets/.KEY.*`` folders, saves what finished and re-raises. Hidden temporary
 folders left by a build that was killed outright (half-built ``assets/.KEY.*``, worker scratch folders
@@ -42,11 +42,11 @@ import numpy as np
 import trimesh
 from tqdm import tqdm
 
-from datagen.assets.library import Library, stable_split
-from datagen.assets.normalize import (MeshRejected, NormaliseOptions, convex_decomposition, decimate, load_mesh,
+from assets.library import Library, stable_split
+from assets.normalize import (MeshRejected, NormaliseOptions, convex_decomposition, decimate, load_mesh,
                                       normalise_mesh)
-from datagen.assets.sources import SourceAsset, list_source
-from datagen.procutil import die_with_parent, reset_signals_in_worker
+from assets.sources import SourceAsset, list_source
+from assets.procutil import die_with_parent, reset_signals_in_worker
 from geometry.errors import ConfigError
 
 DEFAULT_ASSET_TIMEOUT_S = 600.0
@@ -100,7 +100,7 @@ def scale_symmetries(sym: dict, scale: float, shift: np.ndarray) -> dict:
 
 def _load_source_mesh(asset: SourceAsset) -> tuple[trimesh.Trimesh, dict]:
     if asset.procedural is not None:
-        from datagen.assets.procedural import generate
+        from assets.procedural import generate
 
         obj = generate(*asset.procedural)
         return obj.mesh, obj.symmetries
@@ -441,7 +441,7 @@ class _WorkerPool:
 def _preload_worker_modules() -> None:
     """Import once, here, what every worker imports, so that forked workers start with it, and pybullet's
     banner (written to stderr from C on import) appears never instead of once per worker."""
-    import datagen.assets.procedural  # noqa: F401
+    import assets.procedural  # noqa: F401
 
     sys.stderr.flush()
     saved, devnull = os.dup(2), os.open(os.devnull, os.O_WRONLY)

@@ -9,7 +9,7 @@ import trimesh
 from geometry.camera import depth_to_xyz, project
 from geometry.render import MeshRenderer
 from geometry.se3 import make_T, random_rotation
-from training.data.crops import (crop_boxes, crop_K, depth_to_xyz_map, inverse_K, normalize_xyz, warp_crops)
+from posenet.crops import (crop_boxes, crop_K, depth_to_xyz_map, inverse_K, normalize_xyz, warp_crops)
 
 K = np.array([[500.0, 0.0, 159.5], [0.0, 500.0, 119.5], [0.0, 0.0, 1.0]])
 W, H = 320, 240

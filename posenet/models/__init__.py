@@ -28,11 +28,11 @@ from typing import Any
 import torch
 from torch import nn
 
-from training.models import ranker as _ranker
-from training.models import refiner as _refiner
-from training.models.pose_update import MAX_ROTATION_RAD, apply_update, rotation_angle, so3_exp, so3_log, targets
-from training.models.ranker import Ranker
-from training.models.refiner import Refiner
+from posenet.models import ranker as _ranker
+from posenet.models import refiner as _refiner
+from posenet.pose_update import MAX_ROTATION_RAD, apply_update, rotation_angle, so3_exp, so3_log, targets
+from posenet.models.ranker import Ranker
+from posenet.models.refiner import Refiner
 from geometry.errors import UserError
 
 EXPORT_FORMAT = "fpsynth.model"

@@ -1,7 +1,7 @@
 """Look at generated data: contact sheets a person checks label quality on.
 
-    python pipelines/inspect.py dataset --dataset DIR --out sheet.png [--n 16] [--seed S]
-    python pipelines/inspect.py assets --assets LIB --out sheet.png
+    python pipelines/inspect_data.py dataset --dataset DIR --out sheet.png [--n 16] [--seed S]
+    python pipelines/inspect_data.py assets --assets LIB --out sheet.png
 
 dataset: samples with instance masks, projected 3D boxes and object axes, depth as a colour map, and a
 summary (images, instances, objects per image, visibility histogram, depth range), also printed.
@@ -9,14 +9,10 @@ assets: every asset of a library rendered in a captioned grid.
 """
 from __future__ import annotations
 
-import sys
+import argparse
 from pathlib import Path
 
-sys.path[0] = str(Path(__file__).resolve().parents[1])  # repo root, not pipelines/ (this file would shadow the stdlib)
-
-import argparse  # noqa: E402
-
-from pipelines import cli  # noqa: E402
+from pipelines import cli
 
 
 def _dataset(a: argparse.Namespace) -> int:
@@ -29,7 +25,7 @@ def _dataset(a: argparse.Namespace) -> int:
 
 
 def _assets(a: argparse.Namespace) -> int:
-    from datagen.assets.sheet import asset_sheet
+    from assets.sheet import asset_sheet
 
     print(f"asset sheet: {asset_sheet(a.assets, a.out)}")
     return 0
@@ -58,5 +54,10 @@ def main(argv: list[str] | None = None) -> int:
     return a.run(a)
 
 
+def entry_point() -> int:
+    """The ``fpsynth-inspect`` console script."""
+    return cli.run(main)
+
+
 if __name__ == "__main__":
-    raise SystemExit(cli.run(main))
+    raise SystemExit(entry_point())

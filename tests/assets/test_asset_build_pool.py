@@ -17,8 +17,8 @@ from pathlib import Path
 import pytest
 import trimesh
 
-from datagen.assets import Library, build_library
-from datagen.assets import build as build_mod
+from assets import Library, build_library
+from assets import build as build_mod
 from geometry.errors import ConfigError
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -179,7 +179,7 @@ _SCRIPT = """
 import os, sys, tempfile, time
 sys.path.insert(0, {root!r})
 from pathlib import Path
-from datagen.assets import build as build_mod
+from assets import build as build_mod
 
 real = build_mod.process_asset
 def process_asset(asset, lib_root, opts, key, val_fraction, split_seed):

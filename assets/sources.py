@@ -31,7 +31,7 @@ class SourceAsset:
     license: str | None = None
     mesh_path: str | None = None
     texture_path: str | None = None
-    procedural: tuple[str, int] | None = None  # (category, seed) of datagen.assets.procedural
+    procedural: tuple[str, int] | None = None  # (category, seed) of assets.procedural
     fuse_parts: bool = False                   # fragmented model: alpha-wrap instead of keeping one part
 
     def content_key(self) -> str:
@@ -97,7 +97,7 @@ def builtin_assets(n_per_category: int = 13, n_blobs: int = 24) -> list[SourceAs
     """The offline default: pybullet_data meshes, a fixed sample of its random blobs, and procedural objects."""
     import pybullet_data
 
-    from datagen.assets.procedural import builtin_catalogue
+    from assets.procedural import builtin_catalogue
 
     root = Path(pybullet_data.getDataPath())
     meshes = []

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from datagen.assets.library import Library
+from assets.library import Library
 from geometry.camera import look_at
 from geometry.render import MeshRenderer
 from geometry.se3 import invert_T

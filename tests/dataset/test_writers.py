@@ -12,12 +12,12 @@ import webdataset as wds
 from PIL import Image
 from scipy.spatial.transform import Rotation
 
-from datagen.writers import (BopFormatError, ShardIndex, decode_sample, depth_to_uint16, mesh_diameter,
+from dataset import (BopFormatError, ShardIndex, decode_sample, depth_to_uint16, mesh_diameter,
                              models_info_entry, parse_key, read_bop_scene, read_models_info, read_ply_model,
                              read_scene_samples, recompute_index, sample_key, shard_name, uint16_to_depth,
                              vertex_normals, view_to_sample, write_bop_scene, write_models_info,
                              write_ply_model, write_shard)
-from datagen.writers.models import read_ply
+from dataset.models import read_ply
 
 H, W = 24, 32
 SCALE = 0.1  # mm per depth unit

@@ -42,7 +42,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterator
 
-from datagen.io_utils import read_json, write_json
+from dataset.io import read_json, write_json
 from geometry.errors import DataError
 
 LIBRARY_VERSION = 1

@@ -270,7 +270,7 @@ def convex_decomposition(mesh_path: Path, out_path: Path, resolution: int = 50_0
         if not geoms:
             raise MeshRejected("convex decomposition produced no hulls")
         text = _multi_object_obj(geoms)
-    from datagen.io_utils import write_bytes
+    from dataset.io import write_bytes
 
     write_bytes(out_path, text.encode())
     return len(geoms)

@@ -22,7 +22,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
-from datagen.writers.shards import INDEX_FILE, ShardIndex
+from dataset.shards import INDEX_FILE, ShardIndex
 from geometry.errors import DataError
 
 MANIFEST = "dataset.json"

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from training.data.depth import bilateral_filter_depth, erode_depth
+from posenet.depth import bilateral_filter_depth, erode_depth
 
 
 def _step(h=40, w=60, near=0.5, far=0.9):

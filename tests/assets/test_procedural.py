@@ -1,4 +1,4 @@
-"""Tests for datagen.assets.procedural: validity, size, UVs, determinism and symmetries."""
+"""Tests for assets.procedural: validity, size, UVs, determinism and symmetries."""
 from __future__ import annotations
 
 import functools
@@ -10,7 +10,7 @@ import pytest
 import trimesh
 from scipy.spatial import cKDTree
 
-from datagen.assets.procedural import CATEGORIES, builtin_catalogue, generate
+from assets.procedural import CATEGORIES, builtin_catalogue, generate
 
 SEEDS = (0, 5)
 SYM_TOL = 5e-4   # m; a rotation is a symmetry when every vertex lands this close to the surface

@@ -12,8 +12,8 @@ import math
 import torch
 from torch import Tensor, nn
 
-from training.models.blocks import PairEncoder, PooledHead, check_crops, init_weights, sincos_pos_embed, to_tokens
-from training.models.pose_update import apply_update
+from posenet.models.blocks import PairEncoder, PooledHead, check_crops, init_weights, sincos_pos_embed, to_tokens
+from posenet.pose_update import apply_update
 
 
 class Refiner(nn.Module):
