@@ -1,4 +1,4 @@
-"""BOP ``models/``: PLY meshes in millimetres and ``models_info.json``.
+"""BOP ``models/``: PLY meshes in millimetres, ``models_info.json``, object sizes and symmetries.
 
 PLY layout written (binary little-endian)::
 
@@ -7,11 +7,19 @@ PLY layout written (binary little-endian)::
     element face F:   list uchar int vertex_indices (triangles)
 
 ``texture_u``/``texture_v`` are passed through as given (the OBJ convention: v = 0 at the image's bottom row).
-In memory everything is metres; the mm conversion lives here only.
+In memory everything is metres; the mm conversion of models lives here only: :func:`read_ply_model` and
+:func:`dataset.mesh.load_bop_model` give metres, :func:`model_info` reads a ``models_info.json`` entry as
+metres (:class:`ModelInfo`), :func:`models_info_entry` writes one in mm.
+
+One diameter (:func:`mesh_diameter`, the largest vertex distance) serves the asset normaliser's unit
+diameter, ``models_info.json`` and :class:`dataset.mesh.MeshModel`; one function expands symmetries into
+rotations (:func:`symmetry_rotations`, one density parameter ``continuous_steps``) for training, evaluation
+and the estimator, on top of :func:`geometry.metrics.symmetry_transforms` (BOP's expansion).
 """
 from __future__ import annotations
 
 import os
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -19,20 +27,21 @@ import numpy as np
 from scipy.spatial import ConvexHull, QhullError
 
 from dataset.io import atomic_path, read_json, write_json
+from dataset.layout import MODELS_INFO, model_file_name
 from geometry.errors import DataError
+from geometry.metrics import symmetry_transforms
 
-MODELS_INFO = "models_info.json"
+__all__ = ["BOP_INFO_KEYS", "MODELS_INFO", "ModelInfo", "mesh_diameter", "model_file_name", "model_info",
+           "models_info_entry", "ply_model_arrays", "read_model_infos", "read_models_info", "read_ply",
+           "read_ply_model", "scale_symmetries", "symmetry_rotations", "vertex_normals", "write_models_info",
+           "write_ply_model"]
+
 BOP_INFO_KEYS = ("diameter", "min_x", "min_y", "min_z", "size_x", "size_y", "size_z",
                  "symmetries_continuous", "symmetries_discrete")
 
 _PLY_TYPES = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "i2", "int16": "i2",
               "ushort": "u2", "uint16": "u2", "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
               "float": "f4", "float32": "f4", "double": "f8", "float64": "f8"}
-
-
-def model_file_name(obj_id: int) -> str:
-    """``obj_{obj_id:06d}.ply``."""
-    return f"obj_{int(obj_id):06d}.ply"
 
 
 # ---------------------------------------------------------------- PLY
@@ -177,15 +186,30 @@ def _ply_type(path: Path, name: str) -> str:
     return _PLY_TYPES[name]
 
 
-def read_ply_model(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, str | None]:
-    """(vertices (V, 3) metres, faces (F, 3) int64, uv (V, 2) or None, texture file name or None) of a BOP PLY."""
-    vert, faces, comments = read_ply(path)
+def ply_model_arrays(vert: np.ndarray, comments: list[str]) -> tuple[np.ndarray, np.ndarray | None, str | None,
+                                                                    np.ndarray | None]:
+    """(vertices (V, 3) metres, uv (V, 2) or None, texture file name or None, vertex colours (V, 3) uint8 or
+    None) of a BOP PLY's vertex element and header comments (as :func:`read_ply` returns them)."""
+    names = vert.dtype.names or ()
+    if not {"x", "y", "z"} <= set(names):
+        raise DataError(f"the PLY's vertices lack x, y, z (they have {list(names)})")
     v = np.stack([vert["x"], vert["y"], vert["z"]], axis=1).astype(np.float64) / 1000.0
-    names = vert.dtype.names
     uv = (np.stack([vert["texture_u"], vert["texture_v"]], axis=1).astype(np.float64)
           if "texture_u" in names and "texture_v" in names else None)
     texture = next((c.split(None, 1)[1].strip() for c in comments
                     if c.startswith("TextureFile") and len(c.split(None, 1)) > 1), None)
+    colors = (np.stack([vert["red"], vert["green"], vert["blue"]], axis=1).astype(np.uint8)
+              if all(c in names for c in ("red", "green", "blue")) else None)
+    return v, uv, texture, colors
+
+
+def read_ply_model(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, str | None]:
+    """(vertices (V, 3) metres, faces (F, 3) int64, uv (V, 2) or None, texture file name or None) of a BOP PLY.
+
+    For a model with its texture image and vertex colours loaded, see :func:`dataset.mesh.load_bop_model`.
+    """
+    vert, faces, comments = read_ply(path)
+    v, uv, texture, _ = ply_model_arrays(vert, comments)
     return v, faces, uv, texture
 
 
@@ -293,3 +317,89 @@ def read_models_info(models_dir: str | os.PathLike) -> dict[int, dict]:
     """``models_info.json`` keyed by int obj id."""
     data = read_json(Path(models_dir) / MODELS_INFO, "models_info.json")
     return {int(k): v for k, v in data.items()}
+
+
+def model_info(entry: Mapping[str, Any]) -> "ModelInfo":
+    """A ``models_info.json`` entry (mm) as :class:`ModelInfo` (metres)."""
+    try:
+        lo = np.array([entry[f"min_{a}"] for a in "xyz"], dtype=np.float64) / 1000.0
+        size = np.array([entry[f"size_{a}"] for a in "xyz"], dtype=np.float64) / 1000.0
+        diameter = float(entry["diameter"]) / 1000.0
+    except KeyError as exc:
+        raise DataError(f"models_info entry lacks field {exc.args[0]!r} (has {sorted(entry)})") from None
+    return ModelInfo(diameter=diameter, box_min=lo, box_size=size, entry=dict(entry))
+
+
+@dataclass(frozen=True, eq=False)
+class ModelInfo:
+    """One ``models_info.json`` entry in metres.
+
+    Attributes:
+        diameter: largest vertex distance, metres (``radius`` = half of it: the unit of normalised xyz maps
+            and of the refiner's ``dt``).
+        box_min, box_size: (3,) the axis-aligned bounding box in the object frame, metres.
+        entry: the entry as stored (BOP, mm), with our extras (asset key, category, ...).
+    """
+
+    diameter: float
+    box_min: np.ndarray
+    box_size: np.ndarray
+    entry: dict
+
+    @property
+    def radius(self) -> float:
+        return 0.5 * self.diameter
+
+    def box_corners(self) -> np.ndarray:
+        """(8, 3) corners of the box in metres, object frame; bit k of the index = max on axis k."""
+        bits = np.array([[(i >> k) & 1 for k in range(3)] for i in range(8)], dtype=np.float64)
+        return self.box_min + bits * self.box_size
+
+    def symmetries(self, continuous_steps: int) -> np.ndarray:
+        """:func:`symmetry_rotations` of this entry."""
+        return symmetry_rotations(self.entry, continuous_steps)
+
+
+def read_model_infos(models_dir: str | os.PathLike) -> dict[int, ModelInfo]:
+    """``models_info.json`` of ``models_dir`` read as metres, keyed by int obj id."""
+    return {obj_id: model_info(e) for obj_id, e in read_models_info(models_dir).items()}
+
+
+# ---------------------------------------------------------------- symmetries
+
+def symmetry_rotations(entry: Mapping[str, Any], continuous_steps: int) -> np.ndarray:
+    """Object-frame symmetry rotations (S, 3, 3) of a BOP ``models_info.json`` entry, the identity first.
+
+    ``symmetries_discrete`` give their rotation parts; a continuous symmetry is sampled at ``continuous_steps``
+    angles ``360 k / continuous_steps`` degrees (k = 0 .. continuous_steps - 1), and every product with the
+    discrete ones is included. Only rotations (offsets of an axis move points, not orientations). An entry
+    without symmetries gives the identity alone, (1, 3, 3). The expansion is BOP's
+    (:func:`geometry.metrics.symmetry_transforms`), with its step set so that it draws exactly
+    ``continuous_steps`` angles.
+    """
+    n = int(continuous_steps)
+    if n < 1 or n != continuous_steps:
+        raise ValueError(f"continuous_steps must be an integer >= 1, got {continuous_steps!r}")
+    e = dict(entry)
+    if e.get("symmetries_continuous") and not float(e.get("diameter") or 0) > 0:
+        e["diameter"] = 1.0  # the sampling does not depend on it; BOP's function asks for one
+    # ceil(pi / step) angles: a step of pi / (n - 0.5) gives n exactly, where pi / n may round up to n + 1
+    return symmetry_transforms(e, max_sym_disc_step=np.pi / (n - 0.5))[:, :3, :3]
+
+
+def scale_symmetries(sym: Mapping[str, Any], scale: float, shift: np.ndarray) -> dict:
+    """BOP symmetries (metres, object frame) expressed after ``x -> (x + shift) * scale`` (a normalisation of
+    the mesh, or the scaling of a unit-diameter asset to an object's size)."""
+    out: dict[str, list] = {"symmetries_continuous": [], "symmetries_discrete": []}
+    for s in sym.get("symmetries_continuous", []):
+        offset = (np.asarray(s.get("offset", [0, 0, 0]), float) + shift) * scale
+        out["symmetries_continuous"].append({"axis": [float(a) for a in s["axis"]], "offset": offset.tolist()})
+    for flat in sym.get("symmetries_discrete", []):
+        T = np.asarray(flat, float).reshape(4, 4)
+        # conjugate by the similarity S: x' = scale*(x+shift); S T S^-1 keeps R and maps t accordingly
+        R, t = T[:3, :3], T[:3, 3]
+        t_new = scale * (t + shift - R @ shift)
+        T2 = np.eye(4)
+        T2[:3, :3], T2[:3, 3] = R, t_new
+        out["symmetries_discrete"].append(T2.reshape(-1).tolist())
+    return out

@@ -6,6 +6,7 @@ A sample (the schema, see DESIGN "Dataset contract")::
     "rgb.jpg" | "rgb.png":  encoded uint8 RGB
     "depth.png": uint16 PNG, metres = value * depth_scale / 1000 (0 = no hit)
     "inst.png":  uint16 PNG, 0 = background, i + 1 = meta["instances"][i]
+    (one field per layer of ``dataset.layers.LAYERS`` with a shard key, encoded by the layer's codec)
     "meta.json": UTF-8 JSON {scene_id, view_id, width, height, K (3x3 nested), depth_scale, T_world_cam (4x4),
                  instances: [{obj_id, T_cam_obj (4x4, metres), bbox_obj, bbox_visib, px_count_all,
                  px_count_visib, visib_fract}]}
@@ -29,15 +30,18 @@ from pathlib import Path
 from typing import Any, Iterable, Iterator
 
 import numpy as np
-from PIL import Image
 
+from dataset.bop import layer_file, parse_camera, parse_instances, read_scene_json, view_ids
 from dataset.io import atomic_path, read_json, write_json
-from dataset.bop import (RgbFormat, decode_image, depth_path, depth_to_uint16, encode_png, encode_rgb,
-                                 inst_path, parse_camera, parse_instances, read_scene_json, rgb_path,
-                                 uint16_to_depth, view_ids)
+from dataset.layers import SHARD_LAYERS, Encoding, RgbFormat, check_array, codec, image_size, shard_field
+from dataset.layout import SHARD_INDEX as INDEX_FILE
+from dataset.layout import shard_name
 from geometry.errors import DataError
 
-INDEX_FILE = "index.json"
+__all__ = ["INDEX_FILE", "ShardIndex", "decode_sample", "iter_shard_metas", "make_meta", "parse_key",
+           "read_scene_samples", "read_shard", "recompute_index", "sample_key", "shard_files", "shard_keys",
+           "shard_name", "view_to_sample", "write_shard"]
+
 INDEX_VERSION = 1
 META_INSTANCE_FIELDS = ("obj_id", "T_cam_obj", "bbox_obj", "bbox_visib", "px_count_all", "px_count_visib",
                         "visib_fract")
@@ -57,11 +61,6 @@ def parse_key(key: str) -> tuple[int, int]:
     if len(parts) != 2 or not all(p.isdigit() for p in parts):
         raise DataError(f"sample key {key!r} is not of the form SCENE_VIEW (digits, e.g. '000017_000001')")
     return int(parts[0]), int(parts[1])
-
-
-def shard_name(split: str, index: int) -> str:
-    """``{split}-{index:06d}.tar``, e.g. ``train-000000.tar``."""
-    return f"{split}-{int(index):06d}.tar"
 
 
 # ---------------------------------------------------------------- building samples
@@ -100,39 +99,38 @@ def view_to_sample(scene_id: int, view: dict, depth_scale: float = 0.1, rgb_form
     :func:`read_scene_samples` on the scene folder written from the same view. Prefer that path when the
     scene is already on disk: it re-encodes nothing.
     """
-    meta = make_meta(scene_id, view["view_id"], view["width"], view["height"], view["K"], depth_scale,
+    enc = Encoding(depth_scale=depth_scale, rgb_format=rgb_format, jpg_quality=jpg_quality)
+    vid = view["view_id"]
+    meta = make_meta(scene_id, vid, view["width"], view["height"], view["K"], depth_scale,
                      view["T_world_cam"], view["instances"])
-    depth_u16, _ = depth_to_uint16(view["depth"], depth_scale)
-    inst = np.asarray(view["inst"])
-    if inst.dtype != np.uint16:
-        raise ValueError(f"view {view['view_id']} inst must be uint16, got {inst.dtype}")
-    return {"__key__": sample_key(scene_id, view["view_id"]),
-            f"rgb.{rgb_format}": encode_rgb(view["rgb"], rgb_format, jpg_quality),
-            "depth.png": encode_png(depth_u16), "inst.png": encode_png(inst), "meta.json": _meta_bytes(meta)}
+    sample: dict[str, Any] = {"__key__": sample_key(scene_id, vid)}
+    for lay in SHARD_LAYERS:
+        array = check_array(lay, view[lay.name], int(view["height"]), int(view["width"]), f"view {vid}")
+        sample[shard_field(lay, enc)] = codec(lay).encode(array, enc, f"view {vid}")
+    sample["meta.json"] = _meta_bytes(meta)
+    return sample
 
 
 def read_scene_samples(scene_dir: str | os.PathLike, scene_id: int) -> list[dict[str, Any]]:
     """Shard samples of every view of a BOP scene folder, ascending view id, straight from its files.
 
-    RGB, depth and instance PNG bytes are copied as they are (no re-encoding); meta comes from the JSONs
-    (mm converted back to metres) and width/height from the RGB file's header.
+    The image bytes of every shard layer are copied as they are (no re-encoding); meta comes from the JSONs
+    (mm converted back to metres) and width/height from the first layer's (RGB) file header.
     """
     scene_dir = Path(scene_dir)
     cams, gts, infos = read_scene_json(scene_dir)
     samples = []
     for vid in view_ids(cams):
         K, T_world_cam, depth_scale = parse_camera(scene_dir, cams[str(vid)], vid)
-        rgb_file = rgb_path(scene_dir, vid)
-        rgb_bytes = _read_file(rgb_file)
-        with Image.open(io.BytesIO(rgb_bytes)) as im:
-            width, height = im.size
+        sample: dict[str, Any] = {"__key__": sample_key(scene_id, vid)}
+        for lay in SHARD_LAYERS:
+            path = layer_file(scene_dir, lay, vid)
+            sample[f"{lay.shard_key}{path.suffix}"] = _read_file(path)
+        width, height = image_size(sample[next(k for k in sample if k != "__key__")])
         meta = make_meta(scene_id, vid, width, height, K, depth_scale, T_world_cam,
                          parse_instances(scene_dir, gts, infos, vid))
-        samples.append({"__key__": sample_key(scene_id, vid),
-                        f"rgb{rgb_file.suffix}": rgb_bytes,
-                        "depth.png": _read_file(depth_path(scene_dir, vid)),
-                        "inst.png": _read_file(inst_path(scene_dir, vid)),
-                        "meta.json": _meta_bytes(meta)})
+        sample["meta.json"] = _meta_bytes(meta)
+        samples.append(sample)
     return samples
 
 
@@ -145,24 +143,39 @@ def _read_file(path: Path) -> bytes:
 def decode_sample(sample: dict[str, Any]) -> dict[str, Any]:
     """Decode a sample of bytes (as ``webdataset.WebDataset`` yields it, or as written).
 
-    Returns ``{"rgb": (H, W, 3) uint8, "depth": (H, W) float32 metres, "inst": (H, W) uint16, "meta": dict,
-    "__key__": str}``.
+    Returns ``{"__key__": str, "rgb": (H, W, 3) uint8, "depth": (H, W) float32 metres, "inst": (H, W) uint16,
+    "meta": dict}``: one array per shard layer of ``dataset.layers.LAYERS``.
     """
     key = sample.get("__key__", "?")
-    rgb_field = "rgb.jpg" if "rgb.jpg" in sample else "rgb.png"
-    for f in (rgb_field, "depth.png", "inst.png", "meta.json"):
+    fields = {}
+    for lay in SHARD_LAYERS:
+        names = [f"{lay.shard_key}.{ext}" for ext in codec(lay).exts]
+        fields[lay.name] = next((n for n in names if n in sample), names[0])
+    for f in (*fields.values(), "meta.json"):
         if f not in sample:
             raise DataError(f"sample {key!r} lacks field {f!r} (has {sorted(sample)})")
     try:
         meta = json.loads(sample["meta.json"])
     except json.JSONDecodeError as exc:
         raise DataError(f"sample {key!r} meta.json is not valid JSON: {exc}") from exc
-    depth_raw = decode_image(sample["depth.png"], f"sample {key!r} depth.png")
-    inst = decode_image(sample["inst.png"], f"sample {key!r} inst.png")
-    if depth_raw.dtype != np.uint16 or inst.dtype != np.uint16:
-        raise DataError(f"sample {key!r}: depth.png and inst.png must be 16-bit, got {depth_raw.dtype}, {inst.dtype}")
-    return {"__key__": key, "rgb": decode_image(sample[rgb_field], f"sample {key!r} {rgb_field}"),
-            "depth": uint16_to_depth(depth_raw, meta["depth_scale"]), "inst": inst, "meta": meta}
+    enc = Encoding(depth_scale=meta["depth_scale"])
+    out: dict[str, Any] = {"__key__": key}
+    for lay in SHARD_LAYERS:
+        try:
+            out[lay.name] = codec(lay).decode(sample[fields[lay.name]], enc, f"sample {key!r} {fields[lay.name]}")
+        except ValueError as exc:
+            raise DataError(str(exc)) from None
+    out["meta"] = meta
+    return out
+
+
+def iter_shard_metas(path: str | os.PathLike) -> Iterator[tuple[str, dict]]:
+    """(key, meta dict) of every sample of a shard, reading only the ``meta.json`` members."""
+    with tarfile.open(path, "r") as tar:
+        for member in tar:
+            if member.isfile() and member.name.endswith(".meta.json"):
+                key = Path(member.name).name.split(".", 1)[0]
+                yield key, json.loads(tar.extractfile(member).read())
 
 
 # ---------------------------------------------------------------- tar files

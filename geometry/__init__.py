@@ -45,6 +45,7 @@ from geometry.rotations import (
 from geometry.se3 import (
     geodesic_distance,
     invert_T,
+    rigid_problem,
     make_T,
     orthonormalize,
     perturb_rotation,
@@ -77,6 +78,7 @@ __all__ = [
     "icosphere_vertices",
     "intrinsics_to_blender",
     "invert_T",
+    "rigid_problem",
     "look_at",
     "make_T",
     "opencv_to_blender_world",

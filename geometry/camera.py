@@ -35,7 +35,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import ArrayLike
 
-from geometry.se3 import make_T, rotation_about_axis
+from geometry.se3 import make_T, rigid_problem, rotation_about_axis
 
 SensorFit = Literal["HORIZONTAL", "VERTICAL", "AUTO"]
 
@@ -282,7 +282,6 @@ def _check_size(size: tuple[int, int], name: str) -> tuple[int, int]:
 def _check_rigid(T: np.ndarray, name: str, tol: float = 1e-5) -> None:
     if T.shape != (4, 4):
         raise ValueError(f"{name} must have shape (4, 4), got {T.shape}")
-    R = T[:3, :3]
-    if not np.allclose(R.T @ R, np.eye(3), atol=tol) or np.linalg.det(R) < 0 or not np.allclose(T[3], (0, 0, 0, 1)):
+    if rigid_problem(T, tol) is not None:
         raise ValueError(f"{name} must be a rigid transform (orthonormal rotation, det +1, last row 0 0 0 1; "
                          f"remove any object scale from the camera); got {T.tolist()}")

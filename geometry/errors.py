@@ -25,3 +25,8 @@ class ConfigError(UserError, ValueError):
 
 class DataError(UserError, ValueError):
     """An input file or folder that is missing a part, unreadable, or not in the expected format."""
+
+
+class InputError(UserError, ValueError):
+    """An argument handed to a function (an array, a mesh, a pose, an option) with the wrong shape, unit or
+    content; the message says which and what was expected (``inference`` re-exports it)."""

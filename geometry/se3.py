@@ -129,6 +129,20 @@ def invert_T(T: ArrayLike) -> np.ndarray:
     return make_T(Rt, -(Rt @ T[..., :3, 3, None])[..., 0])
 
 
+def rigid_problem(T: ArrayLike, tol: float = 1e-5) -> str | None:
+    """Why ``T`` is not a rigid 4x4 transform (shape, orthonormal rotation with det +1, last row 0 0 0 1),
+    or None when it is one; ``tol`` bounds the entries of ``R R^T - I``. Scale is never folded into R."""
+    T = np.asarray(T, dtype=np.float64)
+    if T.shape != (4, 4):
+        return f"must be a (4, 4) matrix, got shape {T.shape}"
+    R = T[:3, :3]
+    if not np.allclose(R @ R.T, np.eye(3), atol=tol) or np.linalg.det(R) < 0:
+        return "rotation is not orthonormal with det +1 (scale must not be folded into R)"
+    if not np.allclose(T[3], [0, 0, 0, 1]):
+        return f"last row must be [0, 0, 0, 1], got {T[3].tolist()}"
+    return None
+
+
 def transform_points(T: ArrayLike, pts: ArrayLike) -> np.ndarray:
     """Apply poses (..., 4, 4) to points (..., N, 3) in metres -> (..., N, 3).
 

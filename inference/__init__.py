@@ -11,10 +11,15 @@ Needs no training code: the networks are rebuilt from their export folders by
 ``posenet.models.load_exported``; crops and renders reuse the stateless pieces of
 ``training.data`` so inference pre-processing is exactly training's.
 
+The dataset reader (``BopDataset``, ``Target``, ``DatasetError``), the BOP results and detections files and the
+mesh type (``MeshModel``, ``load_mesh``, ``mesh_model``) belong to the ``dataset`` layer (``dataset.reader``,
+``dataset.results``, ``dataset.mesh``) and are re-exported here under their old names.
+
 Layer rule (tests/test_layers.py): ``inference`` imports ``posenet``, ``dataset`` and ``geometry``; never
 ``training`` (both stand on ``posenet``), ``datagen`` or ``textures``.
 """
-from inference.bop import BopDataset, DatasetError, Target, read_bop_csv, read_detections, write_bop_csv
+from dataset.reader import BopDataset, DatasetError, Target
+from dataset.results import read_bop_csv, read_detections, write_bop_csv
 from inference.estimator import EstimateResult, PoseEstimator
 from inference.evaluate import evaluate, pose_errors, summarise
 from inference.inputs import (MAX_DIAMETER_M, MIN_DIAMETER_M, InputError, MeshModel, detection_mask, load_mesh,

@@ -24,7 +24,7 @@ rotation and translation errors, BOP'19 AR_VSD / AR_MSSD / AR_MSPD / AR. Fractio
 
 Outputs in ``out``:
 
-* ``fpsynth_{dataset}-{split}.csv``: estimates in the BOP results format (:mod:`inference.bop`);
+* ``fpsynth_{dataset}-{split}.csv``: estimates in the BOP results format (:mod:`dataset.results`);
 * ``metrics.json``: ``{"mode", "dataset", "n_targets", "n_estimated", "metrics": {...}, "per_object": {...},
   "failures": [...], "settings": {...}}`` (tracking adds ``"per_frame"`` and ``"tracking_hz"``);
 * ``per_object.csv`` and ``per_object.md``: the summary per obj_id;
@@ -54,7 +54,8 @@ from scipy.spatial import cKDTree
 from geometry.metrics import (BOP19_VSD_TAUS, add, add_recall, adds, auc, bop19_average_recall, mspd, mssd,
                               symmetry_transforms, vsd)
 from geometry.rotations import symmetric_distance
-from inference.bop import (BopDataset, Target, box_iou, detection_to_mask_or_box, read_detections, write_bop_csv)
+from dataset.reader import BopDataset, Target
+from dataset.results import box_iou, detection_to_mask_or_box, read_detections, write_bop_csv
 from inference.estimator import PoseEstimator
 from inference.inputs import InputError, MeshModel
 from inference.overlay import ESTIMATE_COLOR, GT_COLOR, draw_contours

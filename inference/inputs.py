@@ -13,24 +13,23 @@ probability map is refused with a hint to threshold it, never read as ``mask > 0
 """
 from __future__ import annotations
 
-import hashlib
-import os
-from contextlib import contextmanager
-from dataclasses import dataclass, field
-from pathlib import Path
-from typing import Any, Iterator, Literal, Mapping
+from typing import Any, Literal, Mapping
 
 import numpy as np
 from numpy.typing import ArrayLike
-from geometry.errors import UserError
+
+from dataset.mesh import (MAX_DIAMETER_M, MIN_DIAMETER_M, MeshModel, check_diameter, check_mesh_read, load_mesh,
+                          mesh_model, reading_mesh_file)
+from dataset.models import symmetry_rotations as expand_symmetries
+from geometry.errors import InputError
+
+__all__ = ["BoxFormat", "InputError", "MAX_DIAMETER_M", "MAX_FIELD_OF_VIEW_DEG", "MAX_PLAUSIBLE_DEPTH_M",
+           "MIN_DIAMETER_M", "MeshModel", "ROTATION_TOL", "box_to_xyxy", "check_K", "check_K_fits",
+           "check_detection", "check_device", "check_diameter", "check_frame", "check_int", "check_mesh_read",
+           "check_pose", "detection_mask", "load_mesh", "mask_box", "mesh_model", "reading_mesh_file",
+           "symmetry_rotations"]
 
 BoxFormat = Literal["xywh", "xyxy"]
-
-MIN_DIAMETER_M: float = 0.005
-"""Smallest mesh diameter accepted (5 mm); below it the mesh is probably not in metres."""
-
-MAX_DIAMETER_M: float = 3.0
-"""Largest mesh diameter accepted (3 m); above it the mesh is probably in millimetres."""
 
 MAX_PLAUSIBLE_DEPTH_M: float = 20.0
 """A median valid depth above this (metres) means the depth map is probably in millimetres; a pose
@@ -41,10 +40,6 @@ ROTATION_TOL: float = 1e-4
 
 MAX_FIELD_OF_VIEW_DEG: float = 170.0
 """Widest field of view (degrees) a pinhole ``K`` may give its image; beyond it K is probably normalised."""
-
-
-class InputError(UserError, ValueError):
-    """A user input with the wrong shape, unit or content; the message says which and what was expected."""
 
 
 # ------------------------------------------------------------------------------------------ frames
@@ -302,150 +297,8 @@ def check_pose(T: ArrayLike, where: str = "pose", max_tz: float | None = MAX_PLA
 # ------------------------------------------------------------------------------------------ meshes
 
 
-@dataclass(frozen=True, eq=False)
-class MeshModel:
-    """An object model ready to render, in metres (object frame = the mesh's frame).
-
-    Attributes:
-        vertices: (V, 3) float64 metres.
-        faces: (F, 3) int64.
-        uv: (V, 2) texture coordinates (OBJ convention, v = 1 at the texture's top row) or None.
-        texture: (H, W, 3) uint8 or None (needs ``uv``).
-        vertex_colors: (V, 3) uint8 or None (ignored when a texture is given).
-        diameter: largest vertex distance, metres.
-        key: content hash; two models with the same geometry and appearance share a key.
-    """
-
-    vertices: np.ndarray
-    faces: np.ndarray
-    uv: np.ndarray | None = None
-    texture: np.ndarray | None = None
-    vertex_colors: np.ndarray | None = None
-    diameter: float = field(default=0.0)
-    key: str = ""
-
-    @property
-    def radius(self) -> float:
-        """Half the diameter, metres (the unit of normalised xyz maps and of the refiner's ``dt``)."""
-        return 0.5 * self.diameter
-
-
-def mesh_model(vertices: ArrayLike, faces: ArrayLike, uv: ArrayLike | None = None, texture: ArrayLike | None = None,
-               vertex_colors: ArrayLike | None = None, check_scale: bool = True, where: str = "mesh") -> MeshModel:
-    """A :class:`MeshModel` from arrays in metres; with ``check_scale`` the diameter must lie in [5 mm, 3 m]."""
-    from dataset.models import mesh_diameter
-
-    v = np.asarray(vertices, dtype=np.float64)
-    f = np.asarray(faces)
-    if v.ndim != 2 or v.shape[1] != 3 or len(v) < 3 or not np.all(np.isfinite(v)):
-        raise InputError(f"{where}: vertices must be finite (V >= 3, 3) metres, got shape {v.shape}")
-    if f.ndim != 2 or f.shape[1] != 3 or len(f) < 1 or not np.issubdtype(f.dtype, np.integer):
-        raise InputError(f"{where}: faces must be an integer (F >= 1, 3) array of triangles, got {f.dtype} {f.shape}")
-    f = f.astype(np.int64)
-    if f.min() < 0 or f.max() >= len(v):
-        raise InputError(f"{where}: face indices must lie in [0, {len(v) - 1}] (V = {len(v)} vertices), "
-                         f"got [{f.min()}, {f.max()}]")
-    tex = uvs = None
-    if texture is not None and uv is not None:  # a texture without coordinates cannot be sampled
-        tex = np.ascontiguousarray(np.asarray(texture, dtype=np.uint8)[..., :3])
-        uvs = np.asarray(uv, dtype=np.float64)
-    cols = None
-    if vertex_colors is not None and tex is None:
-        c = np.asarray(vertex_colors)
-        if c.shape[0] == len(v) and c.ndim == 2 and c.shape[1] in (3, 4):
-            cols = (np.clip(c[:, :3], 0, 1) * 255).round().astype(np.uint8) if c.dtype.kind == "f" else c[:, :3].astype(np.uint8)
-    diameter = mesh_diameter(v)
-    if check_scale:
-        check_diameter(diameter, where)
-    h = hashlib.sha1()
-    for a in (v, f, uvs, tex, cols):
-        h.update(b"-" if a is None else np.ascontiguousarray(a).tobytes())
-    return MeshModel(v, f, uvs, tex, cols, float(diameter), h.hexdigest()[:16])
-
-
-def check_diameter(diameter: float, where: str = "mesh") -> None:
-    """Raise :class:`InputError` unless the diameter (metres) lies in [MIN_DIAMETER_M, MAX_DIAMETER_M]."""
-    if diameter > MAX_DIAMETER_M:
-        raise InputError(f"{where}: mesh diameter is {diameter:.4g} m — is it in millimetres? scale it by 0.001 "
-                         f"(trimesh: mesh.apply_scale(0.001)); meshes must be in metres (accepted diameters "
-                         f"{MIN_DIAMETER_M} .. {MAX_DIAMETER_M} m)")
-    if diameter < MIN_DIAMETER_M:
-        raise InputError(f"{where}: mesh diameter is {diameter:.4g} m — meshes must be in metres (accepted diameters "
-                         f"{MIN_DIAMETER_M} .. {MAX_DIAMETER_M} m); is it in another unit, or degenerate?")
-
-
-@contextmanager
-def reading_mesh_file(path: str | os.PathLike, note: str = "") -> Iterator[None]:
-    """Turn any error raised while parsing the mesh file ``path`` into an :class:`InputError` naming the
-    file (the original exception chained); a :class:`geometry.errors.UserError` passes unchanged.
-
-    A corrupt file can make a parser raise almost anything (ValueError, IndexError, KeyError,
-    struct errors, UnicodeDecodeError ...), hence the broad catch. ``note`` is added to the message.
-    """
-    try:
-        yield
-    except UserError:
-        raise
-    except Exception as exc:
-        detail = str(exc) if len(str(exc)) <= 300 else str(exc)[:300] + " ..."
-        raise InputError(f"mesh file {path} could not be read as a mesh ({type(exc).__name__}: {detail}){note}; "
-                         "expected a triangle mesh file (.ply, .obj, .stl, .glb, ...)") from exc
-
-
-def check_mesh_read(path: str | os.PathLike, vertices: ArrayLike, faces: ArrayLike) -> None:
-    """Raise :class:`InputError` naming ``path`` when what was read from it has no vertices or no faces."""
-    nv, nf = len(np.asarray(vertices)), len(np.asarray(faces))
-    if nv == 0 or nf == 0:
-        raise InputError(f"mesh file {path} could not be read as a mesh: it holds {nv} vertices and {nf} faces "
-                         "(empty, truncated, or a point cloud); expected a triangle mesh")
-
-
-def load_mesh(mesh: Any, check_scale: bool = True) -> MeshModel:
-    """A :class:`MeshModel` from a ``trimesh.Trimesh`` (metres), a mesh file path (any format trimesh reads),
-    or a :class:`MeshModel` (returned as it is). Textures and vertex colours are kept.
-
-    A file holds no unit: a BOP ``.ply`` in millimetres fails the scale check with a message saying
-    so (read BOP models with :func:`inference.bop.load_bop_model`, which converts). A file that
-    cannot be parsed, or holds no triangles, raises :class:`InputError` naming it.
-    """
-    if isinstance(mesh, MeshModel):
-        if check_scale:
-            check_diameter(mesh.diameter)
-        return mesh
-    import trimesh
-
-    where = "mesh"
-    if isinstance(mesh, (str, os.PathLike)):
-        path = Path(mesh)
-        if not path.is_file():
-            raise InputError(f"mesh file not found: {path}")
-        where = f"mesh {path}"
-        with reading_mesh_file(path):
-            mesh = trimesh.load(path, force="mesh", process=False)
-            if not isinstance(mesh, trimesh.Trimesh):  # force="mesh" may still give a point cloud or an empty scene
-                raise InputError(f"mesh file {path} could not be read as a mesh: trimesh read a "
-                                 f"{type(mesh).__name__}, not a triangle mesh")
-            check_mesh_read(path, mesh.vertices, mesh.faces)
-            arrays = _trimesh_arrays(mesh)
-        return mesh_model(*arrays, check_scale=check_scale, where=where)
-    if not isinstance(mesh, trimesh.Trimesh):
-        raise InputError(f"mesh must be a trimesh.Trimesh (metres), a file path or an inference.MeshModel, "
-                         f"got {type(mesh).__name__}")
-    return mesh_model(*_trimesh_arrays(mesh), check_scale=check_scale, where=where)
-
-
-def _trimesh_arrays(mesh: Any) -> tuple[np.ndarray, np.ndarray, Any, Any, Any]:
-    """``(vertices, faces, uv, texture, vertex_colors)`` of a ``trimesh.Trimesh`` (its visuals read here,
-    where a corrupt texture of a file first shows up)."""
-    uv = texture = colors = None
-    visual = mesh.visual
-    if getattr(visual, "kind", None) == "texture" and getattr(visual, "uv", None) is not None:
-        image = getattr(visual.material, "image", None) or getattr(visual.material, "baseColorTexture", None)
-        if image is not None:
-            uv, texture = np.asarray(visual.uv), np.asarray(image.convert("RGB"))
-    elif getattr(visual, "kind", None) in ("vertex", "face"):
-        colors = np.asarray(visual.vertex_colors)
-    return np.asarray(mesh.vertices), np.asarray(mesh.faces), uv, texture, colors
+# The mesh type and its loaders live in the dataset layer (dataset.mesh), shared with training and evaluation;
+# imported here so that the estimator's inputs are checked in one module.
 
 
 # -------------------------------------------------------------------------------------- symmetries
@@ -455,23 +308,20 @@ def symmetry_rotations(symmetries: Any, diameter: float, continuous_steps: int =
     """Object-frame symmetry rotations (S, 3, 3), identity included, or None when there are none.
 
     ``symmetries`` is a BOP ``models_info.json`` entry (or any mapping with its
-    ``symmetries_discrete`` / ``symmetries_continuous`` keys, translations and offsets in mm), or
-    an array of rotations (S, 3, 3) or rigid transforms (S, 4, 4). Continuous symmetries are
-    sampled every ``360 / continuous_steps`` degrees. Only rotations matter for clustering
-    hypotheses (offsets of a symmetry axis move points, not orientations).
+    ``symmetries_discrete`` / ``symmetries_continuous`` keys, translations and offsets in mm), expanded by
+    :func:`dataset.models.symmetry_rotations` (continuous symmetries every ``360 / continuous_steps``
+    degrees), or an array of rotations (S, 3, 3) or rigid transforms (S, 4, 4). Only rotations matter for
+    clustering hypotheses (offsets of a symmetry axis move points, not orientations).
     """
     if symmetries is None:
         return None
     if isinstance(symmetries, Mapping):
-        from geometry.metrics import symmetry_transforms
-
         entry = dict(symmetries)
         entry.setdefault("diameter", diameter * 1000.0)
         if not (entry.get("symmetries_discrete") or entry.get("symmetries_continuous")):
             return None
-        step = np.pi / continuous_steps
         try:
-            S = symmetry_transforms(entry, max_sym_disc_step=step)[:, :3, :3]
+            S = expand_symmetries(entry, continuous_steps)
         except ValueError as exc:
             raise InputError(f"symmetries: {exc}") from exc
     else:

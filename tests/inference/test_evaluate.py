@@ -12,7 +12,8 @@ import torch
 
 from geometry.rotations import viewpoint_rotations
 from inference import NetInput, PoseEstimator, evaluate, read_bop_csv, write_bop_csv
-from inference.bop import BopDataset, decode_rle
+from dataset.reader import BopDataset
+from dataset.results import decode_rle
 from inference.evaluate import _Objects, pose_errors, summarise
 from tests.inference.standins import AgreementRanker, ICPRefiner, asymmetric_mesh, pose, small_rotation, write_bop_dataset
 from training.export import export

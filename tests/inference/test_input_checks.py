@@ -10,7 +10,7 @@ from dataset.models import write_ply_model
 from geometry.errors import UserError
 from geometry.rotations import viewpoint_rotations
 from inference import InputError, NetInput, PoseEstimator, PoseTracker, detection_mask, load_mesh, mesh_model
-from inference.bop import load_bop_model
+from dataset.mesh import load_bop_model
 from inference.inputs import check_pose
 from tests.inference.standins import (H_TEST, K_TEST, W_TEST, AgreementRanker, ICPRefiner, asymmetric_mesh, pose,
                                       render_frames)
