@@ -1,6 +1,6 @@
 """Latency of pose estimation (register) by stage, and tracking rate, for the small and paper networks.
 
-Randomly initialised networks are exported (``training.export``) and loaded back with
+Randomly initialised networks are exported (``posenet.export``) and loaded back with
 ``PoseEstimator.from_pretrained``: timing does not depend on the weights. The scene is a 640x480
 RGB-D frame of a ~12 cm vertex-coloured object (3k faces) 0.6 m away, rendered with the project's
 renderer; tracking follows it (and copies of it, for several objects) along a smooth path.
@@ -40,7 +40,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from geometry.render import MeshRenderer  # noqa: E402
 from geometry.se3 import make_T, rotation_about_axis  # noqa: E402
 from inference import PoseEstimator, PoseTracker  # noqa: E402
-from training.export import export  # noqa: E402
+from posenet.export import export  # noqa: E402
 from posenet.models import create_model  # noqa: E402
 
 K = np.array([[600.0, 0.0, 319.5], [0.0, 600.0, 239.5], [0.0, 0.0, 1.0]])

@@ -33,8 +33,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from geometry.se3 import make_T, random_rotation  # noqa: E402
 from training.data import build_loader, load_data_config  # noqa: E402
-from posenet.crops import crop_boxes, crop_K  # noqa: E402
-from training.data.render import make_backend  # noqa: E402
+from posenet.crops import crop_windows  # noqa: E402
+from posenet.render import make_backend  # noqa: E402
 
 FULL_K = np.array([[600.0, 0.0, 319.5], [0.0, 600.0, 239.5], [0.0, 0.0, 1.0]])
 
@@ -68,19 +68,26 @@ def sphere(subdivisions: int, rng: np.random.Generator):
     return mesh, uv, rng.integers(0, 256, (512, 512, 3), dtype=np.uint8)
 
 
+def trimesh_with_texture(mesh, uv: np.ndarray, texture: np.ndarray):
+    """The mesh as a render backend takes it: vertices, faces, uv, texture (posenet.render)."""
+    from types import SimpleNamespace
+
+    return SimpleNamespace(vertices=mesh.vertices, faces=mesh.faces, uv=uv, texture=texture, vertex_colors=None)
+
+
 def render_rate(device: str, subdivisions: int, batch: int, crop: int, min_seconds: float,
                 rng: np.random.Generator) -> tuple[int, float]:
     """(faces, renders/s) of the pipeline's render backend."""
     backend = make_backend("warp", device)
     mesh, uv, tex = sphere(subdivisions, rng)
-    backend.renderer.add_mesh(0, mesh.vertices, mesh.faces, uv=uv, texture=tex)
+    backend.add_mesh(0, trimesh_with_texture(mesh, uv, tex))
     z = rng.uniform(0.5, 1.0, batch)
     T = make_T(random_rotation(rng, batch), np.stack([rng.uniform(-0.2, 0.2, batch) * z,
                                                        rng.uniform(-0.15, 0.15, batch) * z, z], 1))
-    Kc = crop_K(FULL_K, crop_boxes(T[:, :3, 3], FULL_K, np.full(batch, 0.2), 1.2), crop)
+    _, Kc = crop_windows(T[:, :3, 3], FULL_K, np.full(batch, 0.2), 1.2, crop)
 
     def call():
-        out = backend.render([0] * batch, T, Kc, crop, 0.3)
+        out = backend.render_crops([0] * batch, T, Kc, crop, 0.3)
         if device.startswith("cuda"):
             torch.cuda.synchronize()
         return out

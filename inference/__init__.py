@@ -8,8 +8,9 @@
     poses = tracker.track(rgb_next, depth_next, K)            # {"mug": 4x4}
 
 Needs no training code: the networks are rebuilt from their export folders by
-``posenet.models.load_exported``; crops and renders reuse the stateless pieces of
-``training.data`` so inference pre-processing is exactly training's.
+``posenet.export.load_exported``, which also says how their crops were made (crop ratio, normalisers,
+depth filters, render backend, preprocessing profile). Crops, depth filters, renders and the pose update
+are ``posenet``'s, the same functions training uses, so inference pre-processing is exactly training's.
 
 The dataset reader (``BopDataset``, ``Target``, ``DatasetError``), the BOP results and detections files and the
 mesh type (``MeshModel``, ``load_mesh``, ``mesh_model``) belong to the ``dataset`` layer (``dataset.reader``,
@@ -24,10 +25,11 @@ from inference.estimator import EstimateResult, PoseEstimator
 from inference.evaluate import evaluate, pose_errors, summarise
 from inference.inputs import (MAX_DIAMETER_M, MIN_DIAMETER_M, InputError, MeshModel, detection_mask, load_mesh,
                               mesh_model, symmetry_rotations)
-from inference.models import NetInput, load_network, rank_all
+from inference.models import load_network, rank_all
 from inference.observation import Observation, observe
 from inference.render import CropRenderer
 from inference.tracker import PoseTracker, TrackState
+from posenet.export import NetInput
 
 __all__ = [
     "BopDataset", "CropRenderer", "DatasetError", "EstimateResult", "InputError", "MAX_DIAMETER_M", "MIN_DIAMETER_M",

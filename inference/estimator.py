@@ -2,6 +2,11 @@
 
 Steps (DESIGN.md "estimation"; timings reported under the names in brackets):
 
+Defaults come from the networks' preprocessing profile (``posenet.profiles``; the refiner's export
+names it, ``fpsynth`` when it names none): the rotation grid, the refinement iterations and, when the
+export does not record them, the depth filters. The renderer is the backend the networks were trained
+with (``input.render_backend`` of their exports).
+
 1. [hypotheses] Depth erosion and bilateral filter (training's filters and settings). The
    translation is the detection centre back-projected at the median filtered depth inside the
    detection: the centre of the mask's tight box (or of the box), as FoundationPose does. Rotations:
@@ -11,10 +16,11 @@ Steps (DESIGN.md "estimation"; timings reported under the names in brackets):
    ``geometry.rotations.cluster_rotations``. Each rotation with that translation is a hypothesis.
 2. [refine] ``iterations`` refiner steps on every hypothesis: render the hypothesis into its
    pose-conditioned window (refiner crop ratio and input size from its export config), crop the
-   observation in the same window, run the refiner, apply ``posenet.models.apply_update``. Pairs
+   observation in the same window, run the refiner, apply ``posenet.pose_update.apply_update`` with the
+   refiner's own ``max_rotation``. Pairs
    go through the network in batches of ``batch_size`` (from free CUDA memory by default).
 3. [select] The ranker scores all N refined hypotheses together: one group of K = N for its
-   cross-hypothesis attention (the per-pair encoder runs in chunks; see
+   cross-hypothesis attention (``forward_features`` runs in chunks, ``forward_head`` once; see
    :func:`inference.models.rank_all`), so the scores are exactly those of one
    ``ranker(rendered[None], observed[None])`` call. The best-scoring hypothesis is returned.
 
@@ -38,13 +44,14 @@ from geometry.camera import backproject
 from geometry.rotations import cluster_rotations, viewpoint_rotations
 from inference.inputs import (BoxFormat, InputError, MeshModel, check_device, check_int, detection_mask, load_mesh,
                               mask_box, symmetry_rotations)
-from inference.models import NetInput, auto_batch_size, load_network, pair_features, rank_all, score_features
+from inference.models import auto_batch_size, check_ranker, load_network, score_group
 from inference.observation import Observation, observe
 from inference.render import CropRenderer
-from posenet.crops import crop_boxes, crop_K
-from training.data.examples import DepthFilterSpec
-from posenet.models import Ranker
-from posenet.pose_update import MAX_ROTATION_RAD, apply_update
+from posenet.crops import crop_windows
+from posenet.depth import DepthFilterSpec
+from posenet.export import NetInput
+from posenet.pose_update import apply_update
+from posenet.profiles import Profile, get_profile
 
 
 @dataclass
@@ -73,29 +80,43 @@ class PoseEstimator:
 
     Args:
         refiner: module with ``forward(rendered (B, 6, S, S), observed (B, 6, S, S)) -> {"dt", "w"}``
-            ((B, 3) each, see ``posenet.pose_update``); its ``max_rotation`` (rad) is the
-            rotation bound of one step (default 20 deg).
-        ranker: module with ``forward(rendered (B, K, 6, S, S), observed (B, K, 6, S, S)) -> (B, K)``.
-        refiner_input, ranker_input: crop size, crop ratio and normalisation of each network.
+            ((B, 3) each, see ``posenet.pose_update``) and ``max_rotation`` (rad), the rotation bound of
+            one step (``posenet.models.Refiner``: from its ``max_rotation_deg`` argument).
+        ranker: module with ``forward_features(rendered (N, 6, S, S), observed (N, 6, S, S)) -> (N, D)``,
+            ``forward_head(features (B, K, D)) -> (B, K)`` and ``forward`` = the two (``posenet.models``).
+        refiner_input, ranker_input: crop size, crop ratio, normalisation, depth filters, render backend
+            and profile of each network (``posenet.export.NetInput``).
         device: ``"cpu"``, ``"cuda"`` or ``"cuda:N"``: networks, renders and crops all run there.
-        n_views, n_inplane: rotation grid (42 x 12 in the paper); integers >= 1.
+        n_views, n_inplane: rotation grid (42 x 12 in the paper); integers >= 1; None: the profile's.
         iterations: refinement steps per hypothesis (5 in the paper); an integer >= 0 (0: rank the
-            unrefined grid).
+            unrefined grid); None: the profile's.
         batch_size: crop pairs per network call (an integer >= 1); None: from free CUDA memory, else
             64 on the CPU.
-        depth_filter: depth pre-processing; None: training's defaults.
+        depth_filter: depth pre-processing; None: the refiner's training settings (its export), else the
+            profile's.
         ambient: ambient shading fraction of the hypothesis renders, in [0, 1] (training's default 0.3).
         symmetry_cluster_deg: symmetric duplicates closer than this are removed (degrees, in [0, 360)).
         check_scale: refuse meshes with a diameter outside [5 mm, 3 m] (likely not metres).
         box_format: how a 4-number detection is read: ``"xywh"`` (BOP / COCO ``[x, y, w, h]``, the
             default) or ``"xyxy"`` (``[x0, y0, x1, y1]``).
+        profile: the preprocessing profile (a name of ``posenet.profiles.PROFILES`` or a Profile); None: the
+            refiner's (``refiner_input.profile``).
     """
 
     def __init__(self, refiner: nn.Module, ranker: nn.Module, refiner_input: NetInput, ranker_input: NetInput,
-                 device: str = "cpu", n_views: int = 42, n_inplane: int = 12, iterations: int = 5,
-                 batch_size: int | None = None, depth_filter: DepthFilterSpec | None = None, ambient: float = 0.3,
-                 symmetry_cluster_deg: float = 15.0, check_scale: bool = True, box_format: BoxFormat = "xywh"):
-        iterations = check_int(iterations, "PoseEstimator: iterations (refiner steps per hypothesis)", 0)
+                 device: str = "cpu", n_views: int | None = None, n_inplane: int | None = None,
+                 iterations: int | None = None, batch_size: int | None = None,
+                 depth_filter: DepthFilterSpec | None = None, ambient: float = 0.3, symmetry_cluster_deg: float = 15.0,
+                 check_scale: bool = True, box_format: BoxFormat = "xywh", profile: str | Profile | None = None):
+        try:
+            self.profile = get_profile(refiner_input.profile if profile is None else profile)
+        except KeyError as exc:
+            raise InputError(f"PoseEstimator: {exc.args[0]}") from None
+        p = self.profile
+        iterations = check_int(p.iterations if iterations is None else iterations,
+                               "PoseEstimator: iterations (refiner steps per hypothesis)", 0)
+        n_views = p.n_views if n_views is None else n_views
+        n_inplane = p.n_inplane if n_inplane is None else n_inplane
         n_views = check_int(n_views, "PoseEstimator: n_views (icosphere viewpoints)", 1)
         n_inplane = check_int(n_inplane, "PoseEstimator: n_inplane (in-plane rotations per viewpoint)", 1)
         if batch_size is not None:
@@ -109,18 +130,27 @@ class PoseEstimator:
             raise InputError(f"PoseEstimator: box_format must be 'xywh' ([x, y, w, h], BOP / COCO) or 'xyxy', "
                              f"got {box_format!r}")
         device = check_device(device, "PoseEstimator: device")
-        self.renderer = CropRenderer(device, ambient)
+        if refiner_input.render_backend != ranker_input.render_backend:
+            raise InputError(f"PoseEstimator: the refiner was trained on {refiner_input.render_backend!r} renders and "
+                             f"the ranker on {ranker_input.render_backend!r} renders; use networks of one training "
+                             "setup")
+        bound = getattr(refiner, "max_rotation", None)
+        if isinstance(bound, bool) or not isinstance(bound, (int, float)) or not bound > 0:
+            raise TypeError(f"PoseEstimator: the refiner ({type(refiner).__name__}) needs max_rotation (rad, a number "
+                            f"> 0), the rotation bound of its update (posenet.models.Refiner has it), got {bound!r}")
+        check_ranker(ranker, "PoseEstimator")
+        self.renderer = CropRenderer(device, ambient, refiner_input.render_backend)
         self.device = self.renderer.torch_device
         self.refiner = refiner.to(self.device).eval()
         self.ranker = ranker.to(self.device).eval()
         self.refiner_input, self.ranker_input = refiner_input, ranker_input
-        self.max_rotation = float(getattr(refiner, "max_rotation", MAX_ROTATION_RAD))
+        self.max_rotation = float(refiner.max_rotation)
         self.rotations = viewpoint_rotations(n_views, n_inplane)
         self.n_views, self.n_inplane, self.iterations = n_views, n_inplane, int(iterations)
         width = float(dict(getattr(refiner, "args", None) or {}).get("width", 1.0))
         self.batch_size = batch_size if batch_size is not None else auto_batch_size(
             self.device, max(refiner_input.size, ranker_input.size), width)
-        self.depth_filter = depth_filter or DepthFilterSpec()
+        self.depth_filter = depth_filter or refiner_input.depth or p.depth
         self.symmetry_cluster = float(np.radians(symmetry_cluster_deg))
         self.check_scale, self.box_format = check_scale, box_format
         self._clustered: dict[bytes, np.ndarray] = {}
@@ -128,7 +158,7 @@ class PoseEstimator:
     @classmethod
     def from_pretrained(cls, refiner_dir: str | Path, ranker_dir: str | Path, device: str = "cpu",
                         **kwargs: Any) -> "PoseEstimator":
-        """Load exported refiner and ranker folders (``training.export``); ``kwargs`` as the constructor."""
+        """Load exported refiner and ranker folders (``posenet.export``); ``kwargs`` as the constructor."""
         device = check_device(device, "PoseEstimator.from_pretrained: device")  # before loading anything
         refiner, r_in = load_network(refiner_dir, "refiner", "cpu")
         ranker, k_in = load_network(ranker_dir, "ranker", "cpu")
@@ -217,21 +247,15 @@ class PoseEstimator:
     def score_together(self, obs: Observation, mesh: MeshModel, T: np.ndarray) -> np.ndarray:
         """Ranker scores (N,) of N hypotheses of one object, attending across all of them (one group of K = N).
 
-        For a :class:`posenet.models.Ranker`, renders, crops and the per-pair encoder run in
-        chunks of ``batch_size``; only the (N, D) features meet in the cross-hypothesis attention
-        (see :func:`inference.models.rank_all`). Other modules get all N crops in one call.
+        Renders, crops and ``ranker.forward_features`` run in chunks of ``batch_size``; only the (N, D)
+        features meet in ``ranker.forward_head`` (see :func:`inference.models.rank_all`).
         """
         keys, diam = self._per_item([mesh], len(T))
-        if not isinstance(self.ranker, Ranker):
-            rendered, observed = self._pairs(obs, keys, T, diam, self.ranker_input)
-            scores = rank_all(self.ranker, rendered, observed, self.batch_size)
-        else:
-            feats = []
-            for s in range(0, len(T), self.batch_size):
-                sl = slice(s, s + self.batch_size)
-                feats.append(pair_features(self.ranker, *self._pairs(obs, keys[sl], T[sl], diam[sl], self.ranker_input)))
-            scores = score_features(self.ranker, torch.cat(feats))
-        return scores.float().cpu().numpy().astype(np.float64)
+        feats = []
+        for s in range(0, len(T), self.batch_size):
+            sl = slice(s, s + self.batch_size)
+            feats.append(self.ranker.forward_features(*self._pairs(obs, keys[sl], T[sl], diam[sl], self.ranker_input)))
+        return score_group(self.ranker, torch.cat(feats)).float().cpu().numpy().astype(np.float64)
 
     @torch.inference_mode()
     def score_each(self, obs: Observation, meshes: Sequence[MeshModel], T: np.ndarray) -> np.ndarray:
@@ -262,8 +286,7 @@ class PoseEstimator:
     def _pairs(self, obs: Observation, keys: list[str], T: np.ndarray, diam: np.ndarray,
                net: NetInput) -> tuple[torch.Tensor, torch.Tensor]:
         """(rendered, observed) network inputs (N, 6, S, S) for poses T in their windows."""
-        boxes = crop_boxes(T[:, :3, 3], obs.K, diam, net.crop_ratio)
-        K_crop = crop_K(obs.K, boxes, net.size)
+        boxes, K_crop = crop_windows(T[:, :3, 3], obs.K, diam, net.crop_ratio, net.size)
         radius = torch.as_tensor(0.5 * diam, dtype=torch.float32, device=self.device)
         t = torch.as_tensor(T[:, :3, 3], dtype=torch.float32, device=self.device)
         rendered = self.renderer.render_inputs(keys, T, K_crop, net.size, radius, net.xyz_clip)

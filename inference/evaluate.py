@@ -120,7 +120,7 @@ def pose_errors(T_est: np.ndarray | None, T_gt: np.ndarray, obj: _Object, K: np.
         "trans_m": float(np.linalg.norm(t - tg)),
         "mssd": float(mssd(R, t, Rg, tg, obj.pts, obj.symmetries)),
         "mspd": mspd_px,
-        "vsd": [float(x) for x in vsd(depth, K, R, t, Rg, tg, estimator.renderer.renderer, key, obj.diameter)],
+        "vsd": [float(x) for x in vsd(depth, K, R, t, Rg, tg, estimator.renderer.backend, key, obj.diameter)],
     }
 
 
@@ -168,10 +168,10 @@ def evaluate(
     max_targets: int | None = None,
     max_frames: int | None = None,
     device: str = "auto",
-    n_views: int = 42,
-    n_inplane: int = 12,
-    iterations: int = 5,
-    track_iterations: int = 1,
+    n_views: int | None = None,
+    n_inplane: int | None = None,
+    iterations: int | None = None,
+    track_iterations: int | None = None,
     loss_threshold: float | None = None,
     batch_size: int | None = None,
     scenes_dir: str | None = None,
@@ -186,7 +186,9 @@ def evaluate(
     ``refiner`` and ``ranker`` are exported model folders, unused when ``estimator`` is given.
     ``max_targets`` caps the targets (tracking: the objects per sequence); ``max_frames`` the
     frames per sequence. ``device``: ``"auto"`` (CUDA when available, else CPU), ``"cpu"``, ``"cuda"`` or
-    ``"cuda:N"``. Other arguments: see the module docstring and :class:`PoseEstimator`.
+    ``"cuda:N"``. ``n_views``, ``n_inplane``, ``iterations``, ``track_iterations``: None takes the networks'
+    preprocessing profile's (``posenet.profiles``; ``fpsynth``: 42, 12, 5, 1). Other arguments: see the module
+    docstring and :class:`PoseEstimator`.
     """
     ds = BopDataset(dataset, scenes_dir)
     out = Path(out)
@@ -199,6 +201,8 @@ def evaluate(
                                                   n_inplane=n_inplane, iterations=iterations, batch_size=batch_size)
     else:
         why = None  # a given estimator runs where it was built
+    if track_iterations is None:
+        track_iterations = estimator.profile.track_iterations
     obj_ids = ds.split_objects(split) if split else None
     settings = {"dataset": str(ds.root), "scenes_dir": ds.scenes_dir.name, "split": split, "detections": str(detections),
                 "n_views": estimator.n_views, "n_inplane": estimator.n_inplane, "iterations": estimator.iterations,

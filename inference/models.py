@@ -1,68 +1,21 @@
-"""The two networks at inference: loading exported folders, input normalisation, chunked evaluation.
+"""The two networks at inference: loading exported folders, ranking many hypotheses at once, batch sizes.
 
-An exported folder (``posenet.models`` docstring) says what the network was trained on:
-``input.size`` (crop side S), ``input.crop_ratio`` and ``input.normalisers``. :class:`NetInput`
-holds those; :func:`load_network` reads a folder with no training code (``posenet.models.load_exported``).
+An exported folder says how its network's crops were made (``posenet.export``, ``config.json``'s ``input``):
+:func:`load_network` returns the network with its :class:`posenet.export.NetInput` (crop size and ratio,
+normalisers, depth filters, render backend, profile), read with no training code.
 
-Normalisers applied here to both crops of a pair, after rendering/cropping (RGB in [0, 1], xyz
-normalised by the object radius): ``{"rgb": {"mean": [3], "std": [3]}}`` gives
-``rgb = (rgb - mean) / std`` (absent: no change); ``{"xyz": {"zero_beyond": c}}`` is the
-normalised-xyz clip (absent: 2, :data:`posenet.crops.XYZ_CLIP`).
+Rankers are used through their two levels (``posenet.models``: ``forward_features`` per pair,
+``forward_head`` across a group), whatever their design: :func:`rank_all` encodes pairs in chunks and
+scores all of them together.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping
 
 import torch
 from torch import Tensor, nn
 
-from posenet.crops import XYZ_CLIP
-from posenet.models import ExportedModelError, Ranker, load_exported, read_export_config
-from posenet.models.blocks import to_tokens
-
-
-@dataclass(frozen=True)
-class NetInput:
-    """How a network's crops are made.
-
-    Attributes:
-        size: crop side S, pixels.
-        crop_ratio: window side / projected object diameter (paper: refiner 1.2, ranker 1.1).
-        rgb_mean, rgb_std: per-channel RGB normalisation (identity: 0 and 1).
-        xyz_clip: normalised-xyz components with abs >= this zero their pixel.
-    """
-
-    size: int
-    crop_ratio: float
-    rgb_mean: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    rgb_std: tuple[float, float, float] = (1.0, 1.0, 1.0)
-    xyz_clip: float = XYZ_CLIP
-
-    def __post_init__(self) -> None:
-        if self.size < 8 or self.crop_ratio <= 0 or self.xyz_clip <= 0 or min(self.rgb_std) <= 0:
-            raise ValueError(f"NetInput: need size >= 8, crop_ratio > 0, xyz_clip > 0, rgb_std > 0; got {self}")
-
-    @classmethod
-    def from_export_config(cls, cfg: Mapping[str, Any]) -> "NetInput":
-        """From a ``config.json`` dict (``read_export_config``)."""
-        inp = cfg["input"]
-        norm = inp.get("normalisers") or {}
-        rgb = norm.get("rgb") or {}
-        xyz = norm.get("xyz") or {}
-        return cls(size=int(inp["size"][0]), crop_ratio=float(inp["crop_ratio"]),
-                   rgb_mean=tuple(float(x) for x in rgb.get("mean", (0.0, 0.0, 0.0))),
-                   rgb_std=tuple(float(x) for x in rgb.get("std", (1.0, 1.0, 1.0))),
-                   xyz_clip=float(xyz.get("zero_beyond", XYZ_CLIP)))
-
-    def normalise(self, crops: Tensor) -> Tensor:
-        """Apply the RGB normalisation to (..., 6, S, S) crops (a no-op for the identity)."""
-        if self.rgb_mean == (0.0, 0.0, 0.0) and self.rgb_std == (1.0, 1.0, 1.0):
-            return crops
-        mean = torch.tensor(self.rgb_mean, dtype=crops.dtype, device=crops.device).view(3, 1, 1)
-        std = torch.tensor(self.rgb_std, dtype=crops.dtype, device=crops.device).view(3, 1, 1)
-        return torch.cat([(crops[..., :3, :, :] - mean) / std, crops[..., 3:, :, :]], dim=-3)
+from posenet.export import ExportedModelError, NetInput, load_exported, read_export_config
 
 
 def load_network(path: str | Path, architecture: str, device: str | torch.device = "cpu") -> tuple[nn.Module, NetInput]:
@@ -72,38 +25,38 @@ def load_network(path: str | Path, architecture: str, device: str | torch.device
         raise ExportedModelError(f"{Path(path) / 'config.json'}: holds a {cfg['architecture']!r}, but a "
                                  f"{architecture!r} is needed here (refiner and ranker folders swapped?)")
     net = load_exported(path, map_location=device)
-    return net, NetInput.from_export_config(cfg)
+    try:
+        return net, NetInput.from_export_config(cfg)
+    except ValueError as exc:
+        raise ExportedModelError(f"{Path(path) / 'config.json'}: {exc}") from exc
 
 
 @torch.no_grad()
 def rank_all(ranker: nn.Module, rendered: Tensor, observed: Tensor, chunk: int) -> Tensor:
     """Scores (N,) of N hypotheses of one object, attending across all N at once.
 
-    The ranker's second-level attention couples the hypotheses, so the N hypotheses are one
-    group of K = N. For a :class:`posenet.models.Ranker` the per-hypothesis part (pair encoder,
-    token attention, pooling: :func:`pair_features`) runs in chunks of ``chunk`` pairs to bound
-    memory, then the cross-hypothesis layers and the scoring (:func:`score_features`) run once on
-    all N features; the result equals ``ranker(rendered[None], observed[None])[0]``. Any other
-    module (a stand-in) is called that way directly. ``rendered``/``observed`` (N, C, S, S).
+    The ranker's second-level attention couples the hypotheses, so the N hypotheses are one group of
+    K = N: ``ranker.forward_features`` runs on chunks of ``chunk`` pairs to bound memory, then
+    ``ranker.forward_head`` once on all N features; the result equals ``ranker(rendered[None],
+    observed[None])[0]``. ``rendered``/``observed`` (N, C, S, S).
     """
-    if not isinstance(ranker, Ranker):
-        return ranker(rendered[None], observed[None])[0]
     step = max(1, chunk)
-    feats = [pair_features(ranker, rendered[s:s + step], observed[s:s + step]) for s in range(0, len(rendered), step)]
-    return score_features(ranker, torch.cat(feats))
+    feats = [ranker.forward_features(rendered[s:s + step], observed[s:s + step]) for s in range(0, len(rendered), step)]
+    return score_group(ranker, torch.cat(feats))
 
 
-@torch.no_grad()
-def pair_features(ranker: Ranker, rendered: Tensor, observed: Tensor) -> Tensor:
-    """Per-hypothesis features (n, D) of a :class:`Ranker` (its forward up to the cross-hypothesis layers)."""
-    f = ranker.encoder(rendered, observed)
-    return ranker.pair_head(to_tokens(f) + ranker.pos_embed)
+def score_group(ranker: nn.Module, features: Tensor) -> Tensor:
+    """Scores (N,) from the features (N, D) of all N hypotheses of one object (one group of K = N)."""
+    return ranker.forward_head(features[None])[0]
 
 
-@torch.no_grad()
-def score_features(ranker: Ranker, features: Tensor) -> Tensor:
-    """Scores (N,) from the features (N, D) of all N hypotheses of one object (one group)."""
-    return ranker.score(ranker.across(features[None])).squeeze(-1)[0]
+def check_ranker(ranker: nn.Module, where: str) -> None:
+    """Raise TypeError unless ``ranker`` has the two levels inference uses (``posenet.models`` docstring)."""
+    missing = [m for m in ("forward_features", "forward_head") if not callable(getattr(ranker, m, None))]
+    if missing:
+        raise TypeError(f"{where}: the ranker ({type(ranker).__name__}) lacks {missing}: a ranker encodes pairs with "
+                        "forward_features(rendered, observed) -> (N, D) and scores groups with forward_head((B, K, D)) "
+                        "-> (B, K)")
 
 
 def auto_batch_size(device: torch.device, size: int, width: float = 1.0, cpu_default: int = 64,

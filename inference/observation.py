@@ -1,14 +1,14 @@
 """One camera frame on the inference device: filtered depth, the xyz map, and observed crops.
 
-Pre-processing is training's, step for step (``training.data.examples.ExampleMaker``): the depth is
-eroded and bilateral-filtered (:class:`training.data.examples.DepthFilterSpec`), back-projected to
-a camera-frame xyz map (as :func:`posenet.crops.depth_to_xyz_map`); crops are taken with
+Pre-processing is training's, step for step (training's ``ExampleMaker`` uses the same posenet
+functions): the depth is eroded and bilateral-filtered (:class:`posenet.depth.DepthFilterSpec`, the
+networks' training settings from their export), back-projected to a camera-frame xyz map (as :func:`posenet.crops.depth_to_xyz_map`); crops are taken with
 :func:`posenet.crops.warp_crops` (RGB bilinear, xyz nearest) in the pose-conditioned windows of
 :func:`posenet.crops.crop_boxes`, and the xyz crop is normalised by the hypothesis translation
 and the object radius (:func:`posenet.crops.normalize_xyz`). Only augmentation is left out.
 
 The depth filters run lazily, only on the image regions that crops (and translation guesses) read:
-each region is filtered with a margin of ``erode_radius + bilateral_radius`` pixels, which makes
+each region is filtered with a margin of ``DepthFilterSpec.margin`` pixels, which makes
 its values identical to filtering the whole image (both filters are local), while a tracked
 object costs a 100x100 patch instead of the whole frame. Filtered regions are cached per frame.
 """
@@ -22,7 +22,7 @@ from numpy.typing import ArrayLike
 
 from inference.inputs import InputError, check_frame
 from posenet.crops import XYZ_CLIP, depth_to_xyz_map, normalize_xyz, warp_crops
-from training.data.examples import DepthFilterSpec
+from posenet.depth import DepthFilterSpec
 
 
 class Observation:
@@ -42,7 +42,7 @@ class Observation:
         self._filtered = torch.zeros_like(depth)
         self._xyz = torch.zeros((3,) + tuple(depth.shape), dtype=torch.float32, device=depth.device)
         self._done = np.zeros(depth.shape, dtype=bool)
-        self.margin = (spec.erode_radius if spec.erode else 0) + (spec.bilateral_radius if spec.bilateral else 0)
+        self.margin = spec.margin
 
     @property
     def shape(self) -> tuple[int, int]:

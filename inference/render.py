@@ -1,10 +1,10 @@
 """Hypothesis renders for inference: meshes given by the user (not a dataset's ``models/``), rendered
 into crop windows exactly as training renders them.
 
-Training's :class:`training.data.render.HypothesisRenderer` reads meshes from a dataset folder by
-obj_id; at inference the mesh comes from the caller, so this wraps the same warp backend
-(:func:`training.data.render.make_backend`) and the same normalisation
-(:func:`posenet.crops.normalize_xyz`), with meshes registered by their content key.
+The backend is the one the networks were trained with (the exported folder's ``input.render_backend``,
+built by :func:`posenet.render.make_backend`); meshes are registered by their content key through a
+:class:`posenet.render.MeshSet`, and the network input is made by :func:`posenet.render.render_inputs`,
+the function training's ``HypothesisRenderer`` uses too.
 """
 from __future__ import annotations
 
@@ -14,8 +14,8 @@ import numpy as np
 import torch
 
 from inference.inputs import MeshModel
-from posenet.crops import XYZ_CLIP, normalize_xyz
-from training.data.render import make_backend
+from posenet.crops import XYZ_CLIP
+from posenet.render import DEFAULT_BACKEND, MeshSet, RenderBackend, make_backend, render_inputs
 
 
 class CropRenderer:
@@ -24,16 +24,17 @@ class CropRenderer:
     Args:
         device: ``"cpu"``, ``"cuda"`` or ``"cuda:N"``.
         ambient: ambient fraction of the headlight shading (training's ``data.render.ambient``).
+        backend: a name of :data:`posenet.render.BACKENDS` (the networks' ``input.render_backend``).
     """
 
-    def __init__(self, device: str = "cpu", ambient: float = 0.3):
-        self.backend = make_backend("warp", str(device))
+    def __init__(self, device: str = "cpu", ambient: float = 0.3, backend: str = DEFAULT_BACKEND):
+        self.meshes = MeshSet(make_backend(backend, str(device)))
         self.ambient = float(ambient)
 
     @property
-    def renderer(self):
-        """The underlying :class:`geometry.render.MeshRenderer` (meshes keyed by ``MeshModel.key``)."""
-        return self.backend.renderer
+    def backend(self) -> RenderBackend:
+        """The render backend (meshes keyed by ``MeshModel.key``); also what ``geometry.metrics.vsd`` renders with."""
+        return self.meshes.backend
 
     @property
     def torch_device(self) -> torch.device:
@@ -42,26 +43,18 @@ class CropRenderer:
 
     def add(self, mesh: MeshModel) -> str:
         """Register ``mesh`` once (by its content key); returns the key."""
-        if not self.renderer.has_mesh(mesh.key):
-            self.renderer.add_mesh(mesh.key, mesh.vertices, mesh.faces, uv=mesh.uv, texture=mesh.texture,
-                                   vertex_colors=mesh.vertex_colors if mesh.texture is None else None)
-        return mesh.key
+        return self.meshes.add(mesh.key, mesh)
 
     def render_inputs(self, keys: Sequence[str], T: np.ndarray, K_crop: np.ndarray, size: int,
                       radius: torch.Tensor, clip: float = XYZ_CLIP) -> torch.Tensor:
         """Rendered network input (N, 6, size, size): RGB [0, 1] then normalised xyz, 0 off the object.
 
-        ``T`` (N, 4, 4) hypotheses ``T_cam_obj`` (metres), ``K_crop`` (N, 3, 3), ``radius`` (N,) float32
-        on the device.
+        ``T`` (N, 4, 4) hypotheses ``T_cam_obj`` (metres), ``K_crop`` (N, 3, 3), ``radius`` (N,) metres.
         """
-        out = self.backend.render(list(keys), np.asarray(T, dtype=np.float64), np.asarray(K_crop, dtype=np.float64),
-                                  int(size), self.ambient)
-        t = torch.as_tensor(np.asarray(T)[:, :3, 3], dtype=torch.float32, device=out["xyz"].device)
-        xyz = normalize_xyz(out["xyz"], t, radius.to(out["xyz"].device), out["mask"], clip)
-        return torch.cat([out["rgb"], xyz], dim=1)
+        return render_inputs(self.backend, keys, T, K_crop, size, radius, self.ambient, clip)[0]
 
     def render_full(self, keys: Sequence[str], T: np.ndarray, K: np.ndarray, width: int, height: int,
                     outputs: Sequence[str] = ("depth", "mask")) -> dict[str, np.ndarray]:
-        """Full-image renders as numpy arrays (for overlays and VSD); see ``MeshRenderer.render``."""
-        return self.renderer.render(list(keys), np.asarray(T, dtype=np.float64), K, width, height, outputs=outputs,
-                                    ambient=self.ambient)
+        """Full-image renders as numpy arrays (for overlays and VSD); see ``RenderBackend.render``."""
+        return self.backend.render(list(keys), np.asarray(T, dtype=np.float64), K, width, height, outputs=outputs,
+                                   ambient=self.ambient)

@@ -5,7 +5,8 @@ Per frame (:meth:`PoseTracker.track`):
 1. the frame is pre-processed once (depth filters, xyz map) for every object;
 2. objects waiting for registration (added with a detection instead of a pose, or lost) are
    registered with the estimator's full pipeline when a detection is at hand;
-3. every other object gets ``iterations`` refiner steps (1 in the paper) from its previous pose,
+3. every other object gets ``iterations`` refiner steps (1 in the paper; by default the estimator's
+   profile's ``track_iterations``) from its previous pose,
    all objects in one batch (one render launch and one network call per step);
 4. with ``loss_threshold`` set, each refined pose is scored by the ranker on its own (K = 1) and
    an object whose score falls below the threshold is *lost*. A lost object is re-registered in
@@ -67,15 +68,18 @@ class PoseTracker:
 
     Args:
         estimator: provides the refiner, the ranker, pre-processing and registration.
-        iterations: refiner steps per frame (an integer >= 1; 1 in the paper).
+        iterations: refiner steps per frame (an integer >= 1; 1 in the paper); None: the estimator's profile's
+            ``track_iterations``.
         loss_threshold: ranker score below which an object is lost (a finite number); None: no loss
             detection (and no ranker call per frame).
         detector: optional ``detector(rgb, depth, K, obj_id) -> mask_or_bbox | None`` consulted for
             lost or pending objects that have no detection in ``track(..., detections=)``.
     """
 
-    def __init__(self, estimator: PoseEstimator, iterations: int = 1, loss_threshold: float | None = None,
+    def __init__(self, estimator: PoseEstimator, iterations: int | None = None, loss_threshold: float | None = None,
                  detector: Detector | None = None):
+        if iterations is None:
+            iterations = estimator.profile.track_iterations
         if isinstance(iterations, bool) or not isinstance(iterations, (int, np.integer)) or iterations < 1:
             raise InputError(f"PoseTracker: iterations must be an integer >= 1 (refiner steps per frame), got {iterations!r}")
         if loss_threshold is not None:

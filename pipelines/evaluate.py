@@ -38,10 +38,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--max-frames", type=cli.pos_int, default=None, help="tracking: at most N frames per sequence")
     p.add_argument("--scenes-dir", default=None, help="folder of scene folders (default: scenes/ or test/ ...)")
     p.add_argument("--device", default="auto", help="auto (CUDA when available, else CPU) | cpu | cuda | cuda:N")
-    p.add_argument("--n-views", type=cli.pos_int, default=42, help="viewpoints of the rotation grid")
-    p.add_argument("--n-inplane", type=cli.pos_int, default=12, help="in-plane rotations per viewpoint")
-    p.add_argument("--iterations", type=cli.nonneg_int, default=5, help="refinement iterations per hypothesis")
-    p.add_argument("--track-iterations", type=cli.pos_int, default=1, help="tracking: refinement iterations per frame")
+    p.add_argument("--n-views", type=cli.pos_int, default=None,
+                   help="viewpoints of the rotation grid (default: the networks' profile's, 42)")
+    p.add_argument("--n-inplane", type=cli.pos_int, default=None,
+                   help="in-plane rotations per viewpoint (default: the profile's, 12)")
+    p.add_argument("--iterations", type=cli.nonneg_int, default=None,
+                   help="refinement iterations per hypothesis (default: the profile's, 5)")
+    p.add_argument("--track-iterations", type=cli.pos_int, default=None,
+                   help="tracking: refinement iterations per frame (default: the profile's, 1)")
     p.add_argument("--loss-threshold", type=float, default=None,
                    help="tracking: ranker score below which an object is lost and re-registered from its GT mask")
     p.add_argument("--batch-size", type=cli.pos_int, default=None, help="crop pairs per network call (default: from memory)")

@@ -4,7 +4,7 @@
     python pipelines/export.py --checkpoint RUN/checkpoints/last.pt --out DIR --all    # e2e: DIR/refiner, DIR/ranker
 
 Writes DIR/model.safetensors and DIR/config.json (and DIR/model.onnx, checked against PyTorch with
-onnxruntime); ``posenet.models.load_exported(DIR)`` loads it back. An e2e run trains both networks: its
+onnxruntime); ``posenet.export.load_exported(DIR)`` loads it back. An e2e run trains both networks: its
 refiner checkpoints are RUN/checkpoints/*.pt and its ranker's RUN/checkpoints/ranker/*.pt. Without --all the
 given file's network is exported to DIR (and the other one is named); --all exports every network of the
 run's step to DIR/{refiner,ranker} (for a refine or rank run: DIR/refiner or DIR/ranker).
@@ -16,8 +16,8 @@ from pathlib import Path
 
 
 from pipelines import cli
+from posenet.export import read_export_config
 from training.export import export_checkpoint, export_run, run_checkpoints
-from posenet.models import read_export_config
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -13,7 +13,9 @@ in the pixel-area convention of :mod:`geometry.camera` (pixel (u, v) covers
 ``crop_affine(box)`` through kornia (``align_corners=True``: pixel centres at integers on both
 sides), so a render with ``K_crop`` and the image crop align pixel for pixel. The hypothesis
 centre lands at crop pixel ``((size - 1) / 2, (size - 1) / 2)``. Parts of the window outside the
-image read as 0.
+image read as 0. :func:`crop_windows` gives both, the windows and their intrinsics, for any pose
+hypotheses: it is what training (examples, re-cropping) and inference use, and the crop intrinsics
+formula itself lives once, in :func:`geometry.camera.crop_intrinsics`.
 
 Normalised xyz (DESIGN "refiner input"): ``(xyz - t_hyp) / radius`` per pixel, with the whole
 pixel set to 0 where the point is invalid (depth 0 / no render hit) or any of its three
@@ -49,9 +51,17 @@ def crop_boxes(t_cam: ArrayLike, K: ArrayLike, diameter: ArrayLike, crop_ratio: 
     return np.stack([uv[:, 0] - half, uv[:, 1] - half, uv[:, 0] + half, uv[:, 1] + half], axis=1)
 
 
-def crop_K(K: ArrayLike, boxes: ArrayLike, size: int) -> np.ndarray:
-    """(N, 3, 3) intrinsics of the ``size x size`` crops of ``boxes`` (N, 4) from full-image ``K``."""
-    return crop_intrinsics(np.asarray(K, dtype=np.float64), np.asarray(boxes, dtype=np.float64), (size, size))
+def crop_windows(t_cam: ArrayLike, K: ArrayLike, diameter: ArrayLike, crop_ratio: float,
+                 size: int) -> tuple[np.ndarray, np.ndarray]:
+    """Pose-conditioned windows and their intrinsics: ``(boxes (N, 4), K_crop (N, 3, 3))`` float64.
+
+    ``t_cam`` (N, 3) hypothesis translations (m, ``t_z > 0``), ``K`` (3, 3) or (N, 3, 3) full-image
+    intrinsics, ``diameter`` (N,) or a scalar (m), ``crop_ratio`` as :func:`crop_boxes`, ``size`` the crop
+    side in pixels; ``K_crop = crop_intrinsics(K, box, (size, size))``.
+    """
+    boxes = crop_boxes(t_cam, K, diameter, crop_ratio)
+    Ks = np.broadcast_to(np.asarray(K, dtype=np.float64), (len(boxes), 3, 3))
+    return boxes, crop_intrinsics(Ks, boxes, (int(size), int(size)))
 
 
 def warp_crops(image: torch.Tensor, boxes: ArrayLike, size: int, mode: str = "bilinear") -> torch.Tensor:

@@ -3,9 +3,14 @@
 Both filters take planar depth ``(H, W)`` or ``(B, H, W)`` in metres, 0 = invalid, and look at the
 ``(2 radius + 1)^2`` window around each pixel. They run on
 the tensor's device and keep 0 wherever the input was invalid.
+
+:class:`DepthFilterSpec` is the settings of both, as training (``data.depth``) and inference (the
+exported folder's ``normalisers.depth``, else the preprocessing profile's) apply them. Its defaults are
+the ``fpsynth`` profile's and equal ``configs/data/default.yaml``'s ``depth`` (a test keeps them equal).
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Iterator
 
 import torch
@@ -79,3 +84,31 @@ def bilateral_filter_depth(depth: torch.Tensor, radius: int = 2, sigma_spatial: 
         den.add_(wgt)
     out = torch.where(d > 0, num / den.clamp_min(1e-12), torch.zeros_like(d))
     return out[0] if single else out
+
+
+@dataclass(frozen=True)
+class DepthFilterSpec:
+    """Observed-depth pre-processing: erosion then bilateral filter; radii in pixels, thresholds in metres."""
+
+    erode: bool = True
+    erode_radius: int = 2
+    erode_diff_thresh: float = 0.005
+    erode_ratio_thresh: float = 0.8
+    bilateral: bool = True
+    bilateral_radius: int = 2
+    bilateral_sigma_spatial: float = 2.0
+    bilateral_sigma_range: float = 0.01
+
+    @property
+    def margin(self) -> int:
+        """Pixels around a region that its filtered values depend on (both filters are local)."""
+        return (self.erode_radius if self.erode else 0) + (self.bilateral_radius if self.bilateral else 0)
+
+    def apply(self, depth: torch.Tensor) -> torch.Tensor:
+        """Filtered copy of planar depth (H, W) metres."""
+        if self.erode:
+            depth = erode_depth(depth, self.erode_radius, self.erode_diff_thresh, self.erode_ratio_thresh)
+        if self.bilateral:
+            depth = bilateral_filter_depth(depth, self.bilateral_radius, self.bilateral_sigma_spatial,
+                                           self.bilateral_sigma_range)
+        return depth

@@ -1,33 +1,37 @@
-"""The refiner's pose update rule and its inverse (training targets), in torch.
+"""The refiner's pose update and its inverse (the training targets), in torch: the one definition.
+
+Training (targets, losses, e2e refinement, validation) and inference (estimation, tracking) all call
+:func:`apply_update` and :func:`targets` from here; there is no other implementation, numpy or torch.
 
 Poses are ``T_cam_obj``: ``R`` (..., 3, 3) maps object directions into the OpenCV camera frame,
 ``t`` (..., 3) is the object origin in the camera frame, metres. ``radius`` (...) is the object's
 radius (half its diameter), metres. The refiner predicts raw, unbounded outputs ``dt_raw`` and
 ``w_raw`` (..., 3) and the update is (DESIGN.md, "pose update")::
 
-    t+ = t + dt_raw * radius                       translation step in the camera frame, in object radii
-    R+ = exp(tanh(w_raw) * max_rot) @ R            rotation step about the object origin, camera axes
+    t+ = t + dt_raw * radius                           translation step in the camera frame, in object radii
+    R+ = exp(tanh(w_raw) * max_rotation) @ R           rotation step about the object origin, camera axes
 
-``tanh`` acts per component, so each component of the rotation vector lies in (-max_rot, max_rot)
-(max_rot = 20 deg by default) and the step angle is below sqrt(3) * max_rot. Translation and
-rotation are decoupled: the rotation turns the object about its own origin, it does not move it.
+``tanh`` acts per component, so each component of the rotation vector lies in (-max_rotation,
+max_rotation) and the step angle is below sqrt(3) * max_rotation. Translation and rotation are
+decoupled: the rotation turns the object about its own origin, it does not move it.
+
+The rotation bound ``max_rotation`` (radians) is an argument of the refiner and nothing else: the
+model argument ``max_rotation_deg`` (``configs/model/*.yaml``, paper 20) gives ``Refiner.max_rotation``,
+and every caller passes that attribute of the network it runs. No function here has a default for it,
+and no data or training config key repeats it.
 
 ``targets`` inverts the rule: the raw outputs that take a hypothesis exactly onto the ground truth.
 The translation target is exact for any offset. The rotation target is exact only when every
-component of ``log(R_gt @ R_hyp^T)`` is smaller than ``max_rot`` in magnitude; a larger component
-cannot be reached in one step and is clipped to ``+-(1 - eps) * max_rot`` (the step then goes as far
-as it can in the right direction). ``bounded_rotation(w_target)`` is the clipped rotation vector
-in units of ``max_rot``, which is what the refiner loss compares.
+component of ``log(R_gt @ R_hyp^T)`` is smaller than ``max_rotation`` in magnitude; a larger
+component cannot be reached in one step and is clipped to ``+-(1 - eps) * max_rotation`` (the step
+then goes as far as it can in the right direction). ``bounded_rotation(w_target)`` is the clipped
+rotation vector in units of ``max_rotation`` (``dR``), which is what the refiner loss compares with
+``bounded_rotation(w_pred)``.
 """
 from __future__ import annotations
 
-import math
-
 import torch
 from torch import Tensor
-
-MAX_ROTATION_RAD = math.radians(20.0)
-"""Paper bound on each rotation-vector component of one update step (rad)."""
 
 _CLIP_EPS = 1e-6  # keeps atanh finite for clipped rotation targets
 
@@ -78,7 +82,7 @@ def rotation_angle(R1: Tensor, R2: Tensor) -> Tensor:
 
 
 def bounded_rotation(w_raw: Tensor) -> Tensor:
-    """``tanh(w_raw)``: the rotation step in units of ``max_rot``, each component in (-1, 1)."""
+    """``tanh(w_raw)``: the rotation step in units of ``max_rotation``, each component in (-1, 1)."""
     return torch.tanh(w_raw)
 
 
@@ -88,7 +92,7 @@ def apply_update(
     dt_raw: Tensor,
     w_raw: Tensor,
     radius: Tensor | float,
-    max_rot: float = MAX_ROTATION_RAD,
+    max_rotation: float,
 ) -> tuple[Tensor, Tensor]:
     """Refined pose ``(R+, t+)`` from a hypothesis and raw refiner outputs.
 
@@ -96,15 +100,15 @@ def apply_update(
         R: (..., 3, 3) hypothesis ``R_cam_obj``.
         t: (..., 3) hypothesis translation, camera frame, metres.
         dt_raw: (..., 3) translation step in object radii, camera frame.
-        w_raw: (..., 3) raw rotation output; the step is ``tanh(w_raw) * max_rot`` (rad, camera axes).
+        w_raw: (..., 3) raw rotation output; the step is ``tanh(w_raw) * max_rotation`` (rad, camera axes).
         radius: (...) or a float: object radius, metres.
-        max_rot: per-component bound of the rotation step, rad.
+        max_rotation: per-component bound of the rotation step, rad: the refiner's ``max_rotation``.
     Returns:
         ``R+`` (..., 3, 3) and ``t+`` (..., 3); differentiable in every input.
     """
     radius = torch.as_tensor(radius, dtype=t.dtype, device=t.device)
     t_new = t + dt_raw * radius[..., None]
-    R_new = so3_exp(bounded_rotation(w_raw) * max_rot) @ R
+    R_new = so3_exp(bounded_rotation(w_raw) * max_rotation) @ R
     return R_new, t_new
 
 
@@ -115,20 +119,28 @@ def targets(
     R_gt: Tensor,
     t_gt: Tensor,
     radius: Tensor | float,
-    max_rot: float = MAX_ROTATION_RAD,
+    max_rotation: float,
 ) -> tuple[Tensor, Tensor]:
     """Raw outputs ``(dt_target, w_target)`` (..., 3) with ``apply_update(R_hyp, t_hyp, *targets) == (R_gt, t_gt)``.
 
-    ``dt_target = (t_gt - t_hyp) / radius``. ``w_target = atanh(clip(log(R_gt R_hyp^T) / max_rot))``,
-    where components of magnitude >= ``max_rot`` are clipped to ``+-(1 - 1e-6)`` before the atanh:
+    ``dt_target = (t_gt - t_hyp) / radius``. ``w_target = atanh(clip(log(R_gt R_hyp^T) / max_rotation))``,
+    where components of magnitude >= ``max_rotation`` are clipped to ``+-(1 - 1e-6)`` before the atanh:
     for those the round trip stops short of the ground truth (see the module docstring).
     Shapes as in ``apply_update``; no gradient.
     """
     radius = torch.as_tensor(radius, dtype=t_hyp.dtype, device=t_hyp.device)
     dt = (t_gt - t_hyp) / radius[..., None]
     rotvec = so3_log(R_gt @ R_hyp.transpose(-1, -2))
-    unit = (rotvec / max_rot).clamp(-1.0 + _CLIP_EPS, 1.0 - _CLIP_EPS)
+    unit = (rotvec / max_rotation).clamp(-1.0 + _CLIP_EPS, 1.0 - _CLIP_EPS)
     return dt, torch.atanh(unit)
+
+
+def compose_T(R: Tensor, t: Tensor) -> Tensor:
+    """4x4 poses (..., 4, 4) from ``R`` (..., 3, 3) and ``t`` (..., 3), e.g. the output of :func:`apply_update`."""
+    top = torch.cat([R, t[..., None]], dim=-1)
+    bottom = torch.zeros_like(top[..., :1, :])
+    bottom[..., 0, 3] = 1.0
+    return torch.cat([top, bottom], dim=-2)
 
 
 def _matrix_to_quaternion(R: Tensor) -> Tensor:

@@ -63,8 +63,6 @@ def test_every_package_exists():
     assert not missing, f"packages of the layer rule without __init__.py: {missing}"
 
 
-@pytest.mark.xfail(strict=True, reason="redesign in progress: inference still imports training's depth filter and "
-                                        "renderer backend until they move to posenet")
 def test_imports_follow_the_layer_rule():
     bad = _violations()
     assert not bad, f"{len(bad)} imports break the layer rule:\n" + "\n".join(bad)

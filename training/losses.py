@@ -5,15 +5,15 @@ Each loss returns a dict of tensors: ``"loss"`` (scalar, to backpropagate) plus 
 Refiner::
 
     loss_trans = mean_b || dt_pred - dt_target ||^2                    translation in object radii (camera frame)
-    loss_rot   = mean_b || tanh(w_pred) - clip(dR_target, -1, 1) ||^2  rotation vector in units of max_rot
+    loss_rot   = mean_b || tanh(w_pred) - clip(dR_target, -1, 1) ||^2  rotation vector in units of max_rotation
     loss       = weight_trans * loss_trans + weight_rot * loss_rot      (paper: weights 1, 1)
 
 ``dR_target`` is the rotation from hypothesis to ground truth as a camera-frame rotation vector
-divided by ``max_rot``: ``log(R_gt R_hyp^T) / max_rot``, which is ``dR`` from
-``training.data.targets.pose_targets`` or ``tanh(w_target)`` from
-``posenet.pose_update.targets``. The rotation term ("dR") thus compares the bounded steps
-the update actually applies (``tanh(w) * max_rot``), both terms are dimensionless and O(1), and a
-component beyond ``max_rot`` (clipped to +-1) asks for the largest step the update can make.
+divided by the refiner's ``max_rotation``: ``log(R_gt R_hyp^T) / max_rotation``, i.e.
+``bounded_rotation(w_target)`` of ``posenet.pose_update.targets`` (``training.stages.refiner_targets``).
+The rotation term ("dR") thus compares the bounded steps the update actually applies
+(``tanh(w) * max_rotation``), both terms are dimensionless and O(1), and a component beyond
+``max_rotation`` (clipped to +-1) asks for the largest step the update can make.
 
 Ranker, over K hypotheses per object with scores ``s`` (B, K) (higher = better) and rotation errors
 ``e`` (B, K) (rad, ideally symmetry-aware). Hypothesis i is a *valid positive* when ``e_i < threshold``

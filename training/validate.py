@@ -4,7 +4,7 @@ Refiner: for the perturbed hypotheses of the val split (the training perturbatio
 mean rotation error (deg, up to object symmetry), translation error (mm), ADD and ADD-S (mm, over up
 to ``val.add_points`` model vertices) and the ADD-S < 0.1 diameter recall, before refinement and after
 each of ``val.iterations`` refinement steps (default 1 and 3). Each step re-cuts the observed window
-around the current pose (``training.stages.PairBuilder``) and renders the pose in it, as inference does.
+around the current pose (``training.recrop.PairBuilder``) and renders the pose in it, as inference does.
 
 Ranker: for K hypotheses per object (the ranker perturbation, at least one within 10 deg), the top-1
 accuracy of picking the hypothesis with the smallest rotation error (chance: 1/K), the mean Spearman
@@ -37,8 +37,9 @@ from training.data.batch import flatten_hypotheses
 from training.data.meshes import ObjectModels
 from training.data.pipeline import build_loader, hypothesis_renderer
 from posenet.models import unwrap_model
-from posenet.pose_update import apply_update
-from training.stages import Amp, PairBuilder, Symmetries, compose_T, no_amp, wide_data_config
+from posenet.pose_update import apply_update, compose_T
+from training.recrop import PairBuilder, wide_data_config
+from training.stages import Amp, Symmetries, no_amp
 
 
 class Validator:

@@ -11,6 +11,8 @@ batch_size: 32         # examples per batch (a ranker example holds rank.num_hyp
 seed: 0                # every random choice derives from (seed, rank, worker)
 errors: raise          # raise | warn | skip: what a corrupt shard, sample or view does
 crop_size: 160         # side of the square crops fed to the networks
+profile: fpsynth       # preprocessing profile recorded in exports (posenet.profiles); crop ratios, xyz clip and
+                       # depth filters below are its values (a test keeps them equal)
 
 shards:
   pattern: "*.tar"     # glob under ROOT/shards, e.g. "train-*.tar"
@@ -63,12 +65,12 @@ rank:
     trans_dist: uniform
     rot_dist: uniform
 
-target:
-  rot_normalizer_deg: 20.0  # a in R+ = exp(dR * a) R (training.data.targets); the refiner must use the same
+target:                # refiner targets use the refiner's own rotation bound (model.refiner.args.max_rotation_deg)
   xyz_clip: 2.0             # normalised xyz pixels with any |component| >= this are zeroed
 
 render:
-  backend: warp        # warp (geometry.render.MeshRenderer, CPU or CUDA) | nvdiffrast (not implemented)
+  backend: warp        # a render backend of posenet.render.BACKENDS: warp (geometry.render.MeshRenderer, CPU or
+                       # CUDA); recorded in exports, so inference renders with the same one
   where: auto          # worker: render in DataLoader workers; main: in the training process;
                        # auto: worker when device is cpu, main otherwise
   ambient: 0.3         # ambient fraction of the headlight shading

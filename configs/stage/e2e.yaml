@@ -4,7 +4,6 @@
 #   init.refiner=out/train/refine/checkpoints/last.pt init.ranker=out/train/rank/checkpoints/last.pt
 stage:
   name: e2e
-  networks: [refiner, ranker]
   epochs: 5
   context: 1.5               # observed crops are read this many times wider, then re-cropped around each pose
                              # (refined poses move by a few cm; wider costs memory: (context * S)^2 px per crop)

@@ -2,7 +2,6 @@
 # Stage 2: the ranker alone, K = 5 hypotheses per object (paper: 25 epochs).
 stage:
   name: rank
-  networks: [ranker]
   epochs: 25
   loss:
     kind: triplet            # triplet (paper) | infonce (ablation)

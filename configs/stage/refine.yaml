@@ -2,7 +2,6 @@
 # Stage 1: the refiner alone (paper: 50 epochs, 1 refinement iteration per training example).
 stage:
   name: refine
-  networks: [refiner]        # networks built and updated
   epochs: 50                 # used when trainer.max_steps is null
   loss:
     weight_trans: 1.0        # L2 on dt (object radii)

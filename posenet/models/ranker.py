@@ -5,6 +5,10 @@ pair encoder as the refiner; a transformer layer attends over that pair's tokens
 its 512-feature; a second transformer layer attends across the K features (no positional encoding,
 so the scores are permutation-equivariant in K); a linear layer scores each hypothesis. Higher is
 better.
+
+The two levels are public: :meth:`Ranker.forward_features` encodes any number of pairs independently
+(so inference can run it in chunks) and :meth:`Ranker.forward_head` scores groups of K features
+together; ``forward`` is one after the other.
 """
 from __future__ import annotations
 
@@ -66,10 +70,20 @@ class Ranker(nn.Module):
         """(B, K, C, S, S) x 2 -> scores (B, K)."""
         check_crops(rendered, observed, self.in_channels, self.input_size, 2, "Ranker")
         B, K = rendered.shape[0], rendered.shape[1]
-        feat = self.encoder(rendered.flatten(0, 1), observed.flatten(0, 1))  # (B*K, D, h, w)
-        pair = self.pair_head(to_tokens(feat) + self.pos_embed)  # (B*K, D)
-        hyp = self.across(pair.reshape(B, K, -1))  # (B, K, D)
-        return self.score(hyp).squeeze(-1)
+        pair = self.forward_features(rendered.flatten(0, 1), observed.flatten(0, 1))  # (B*K, D)
+        return self.forward_head(pair.reshape(B, K, -1))
+
+    def forward_features(self, rendered: Tensor, observed: Tensor) -> Tensor:
+        """Per-pair features (N, D) of N independent (rendered, observed) pairs (N, C, S, S) x 2."""
+        check_crops(rendered, observed, self.in_channels, self.input_size, 1, "Ranker.forward_features")
+        feat = self.encoder(rendered, observed)  # (N, D, h, w)
+        return self.pair_head(to_tokens(feat) + self.pos_embed)
+
+    def forward_head(self, features: Tensor) -> Tensor:
+        """Scores (B, K) of B groups of K hypothesis features (B, K, D), attending across each group."""
+        if features.dim() != 3:
+            raise ValueError(f"Ranker.forward_head: features must be (B, K, D), got {tuple(features.shape)}")
+        return self.score(self.across(features)).squeeze(-1)
 
     def example_inputs(self, batch: int = 2, k: int = 3, generator: torch.Generator | None = None) -> tuple[Tensor, Tensor]:
         """Random crops (batch, k, C, S, S) x 2, for shape checks and export tracing."""

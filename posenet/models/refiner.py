@@ -2,8 +2,9 @@
 
 Input: two 6-channel crops of the same window, ``rendered`` (the mesh rendered at the hypothesis) and
 ``observed`` (the camera image), each RGB plus the xyz map (xyz minus the hypothesis translation, in
-object radii). Output: the raw pose update ``dt`` and ``w`` (B, 3), applied by ``update_pose``
-(see ``pose_update.py``: ``t+ = t + dt * radius``, ``R+ = exp(tanh(w) * max_rot) @ R``, camera frame).
+object radii). Output: the raw pose update ``dt`` and ``w`` (B, 3), applied by
+:func:`posenet.pose_update.apply_update` with this network's ``max_rotation`` (``t+ = t + dt * radius``,
+``R+ = exp(tanh(w) * max_rotation) @ R``, camera frame).
 """
 from __future__ import annotations
 
@@ -13,7 +14,6 @@ import torch
 from torch import Tensor, nn
 
 from posenet.models.blocks import PairEncoder, PooledHead, check_crops, init_weights, sincos_pos_embed, to_tokens
-from posenet.pose_update import apply_update
 
 
 class Refiner(nn.Module):
@@ -27,7 +27,8 @@ class Refiner(nn.Module):
         head_layers: transformer-encoder layers in each of the translation and rotation heads.
         ff_ratio: feed-forward width of the head layers as a multiple of the token width (paper: 512 / 512).
         dropout: dropout inside the transformer layers.
-        max_rotation_deg: per-component bound of one rotation step, degrees (paper: 20).
+        max_rotation_deg: per-component bound of one rotation step, degrees (paper: 20). The one source of
+            the bound: ``self.max_rotation`` (rad) is what every caller of ``apply_update`` passes.
     """
 
     architecture = "refiner"
@@ -68,10 +69,6 @@ class Refiner(nn.Module):
         check_crops(rendered, observed, self.in_channels, self.input_size, 1, "Refiner")
         tokens = to_tokens(self.encoder(rendered, observed)) + self.pos_embed
         return {"dt": self.trans_head(tokens), "w": self.rot_head(tokens)}
-
-    def update_pose(self, R: Tensor, t: Tensor, out: dict[str, Tensor], radius: Tensor | float) -> tuple[Tensor, Tensor]:
-        """Refined ``(R+, t+)`` from hypothesis ``R`` (B, 3, 3), ``t`` (B, 3) metres and this network's output."""
-        return apply_update(R, t, out["dt"], out["w"], radius, self.max_rotation)
 
     def example_inputs(self, batch: int = 2, generator: torch.Generator | None = None) -> tuple[Tensor, Tensor]:
         """Random crops (batch, C, S, S) x 2, for shape checks and export tracing."""

@@ -4,7 +4,8 @@
   found by point-to-point ICP between the rendered and the observed normalised xyz crops. In the
   normalised frame the hypothesis' object origin is at 0, so the ICP motion ``q = R p + d`` is the
   refiner's update exactly: ``dt = d`` (object radii) and ``tanh(w) * max_rot = log(R)``.
-* :class:`AgreementRanker`: scores each (rendered, observed) pair by how well the xyz crops agree.
+* :class:`AgreementRanker`: scores each (rendered, observed) pair by how well the xyz crops agree; a
+  ranker design of its own with the two levels every ranker has (``forward_features``, ``forward_head``).
 * :func:`scene`: an asymmetric coloured mesh rendered with ``geometry.render.MeshRenderer``.
 """
 from __future__ import annotations
@@ -18,7 +19,10 @@ from scipy.spatial import cKDTree
 from torch import nn
 
 from geometry.render import MeshRenderer
-from posenet.pose_update import MAX_ROTATION_RAD, so3_exp, so3_log
+from posenet.pose_update import so3_exp, so3_log
+
+PAPER_MAX_ROTATION = math.radians(20.0)
+"""The paper's rotation bound (a refiner built with max_rotation_deg=20 has it as ``max_rotation``)."""
 
 
 def _kabsch(P: np.ndarray, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -46,7 +50,7 @@ class ICPRefiner(nn.Module):
     """forward(rendered (B, 6, S, S), observed (B, 6, S, S)) -> {"dt", "w"} from ICP on the xyz channels."""
 
     def __init__(self, inner: int = 15, max_rendered: int = 4000, max_observed: int = 500,
-                 max_rotation: float = MAX_ROTATION_RAD):
+                 max_rotation: float = PAPER_MAX_ROTATION):
         super().__init__()
         self.inner, self.max_rotation = inner, max_rotation
         self.max_rendered, self.max_observed = max_rendered, max_observed  # dense targets, sparse queries
@@ -79,12 +83,21 @@ class AgreementRanker(nn.Module):
     """
 
     def forward(self, rendered: torch.Tensor, observed: torch.Tensor) -> torch.Tensor:
-        r, o = rendered[:, :, 3:], observed[:, :, 3:]
-        rv, ov = (r != 0).any(2), (o != 0).any(2)
-        diff = (r - o).norm(dim=2).clamp(max=1.0)
+        B, K = rendered.shape[:2]
+        return self.forward_head(self.forward_features(rendered.flatten(0, 1), observed.flatten(0, 1)).reshape(B, K, 1))
+
+    def forward_features(self, rendered: torch.Tensor, observed: torch.Tensor) -> torch.Tensor:
+        """(N, 1): the mean disagreement of each pair (N, 6, S, S) x 2."""
+        r, o = rendered[:, 3:], observed[:, 3:]
+        rv, ov = (r != 0).any(1), (o != 0).any(1)
+        diff = (r - o).norm(dim=1).clamp(max=1.0)
         cost = torch.where(rv & ov, diff, torch.ones_like(diff))
         union = (rv | ov).float()
-        return -(cost * union).sum((-1, -2)) / union.sum((-1, -2)).clamp(min=1.0)
+        return ((cost * union).sum((-1, -2)) / union.sum((-1, -2)).clamp(min=1.0))[:, None]
+
+    def forward_head(self, features: torch.Tensor) -> torch.Tensor:
+        """(B, K, 1) disagreements -> scores (B, K), higher is better (no coupling across hypotheses)."""
+        return -features[..., 0]
 
 
 def asymmetric_mesh() -> trimesh.Trimesh:

@@ -12,8 +12,8 @@ from geometry.se3 import geodesic_distance
 from inference import InputError, NetInput, PoseEstimator, rank_all
 from tests.inference.standins import (H_TEST, K_TEST, W_TEST, AgreementRanker, ICPRefiner, asymmetric_mesh, pose,
                                       render_frames)
-from training.export import export
-from posenet.models import ExportedModelError, create_model
+from posenet.export import ExportedModelError, export
+from posenet.models import create_model
 
 GRID = (6, 2)  # 12 hypotheses: enough to hold the ground truth, fast on 2 cores
 
@@ -228,7 +228,7 @@ def test_box_format_xyxy(scene, mesh):
 def test_lazy_depth_filtering_equals_filtering_the_whole_frame(scene):
     """Regions are filtered with a margin, so their values are those of training's whole-image filters."""
     from posenet.crops import depth_to_xyz_map
-    from training.data.examples import DepthFilterSpec
+    from posenet.depth import DepthFilterSpec
 
     rgb, depth, _, _ = scene
     full = DepthFilterSpec().apply(torch.as_tensor(depth))

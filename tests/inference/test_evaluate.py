@@ -16,7 +16,7 @@ from dataset.reader import BopDataset
 from dataset.results import decode_rle
 from inference.evaluate import _Objects, pose_errors, summarise
 from tests.inference.standins import AgreementRanker, ICPRefiner, asymmetric_mesh, pose, small_rotation, write_bop_dataset
-from training.export import export
+from posenet.export import export
 from posenet.models import create_model
 
 

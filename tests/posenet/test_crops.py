@@ -9,7 +9,8 @@ import trimesh
 from geometry.camera import depth_to_xyz, project
 from geometry.render import MeshRenderer
 from geometry.se3 import make_T, random_rotation
-from posenet.crops import (crop_boxes, crop_K, depth_to_xyz_map, inverse_K, normalize_xyz, warp_crops)
+from geometry.camera import crop_intrinsics
+from posenet.crops import crop_boxes, crop_windows, depth_to_xyz_map, inverse_K, normalize_xyz, warp_crops
 
 K = np.array([[500.0, 0.0, 159.5], [0.0, 500.0, 119.5], [0.0, 0.0, 1.0]])
 W, H = 320, 240
@@ -19,8 +20,9 @@ def test_window_centres_projected_translation_and_scales_with_diameter():
     rng = np.random.default_rng(0)
     t = np.stack([rng.uniform(-0.1, 0.1, 20), rng.uniform(-0.08, 0.08, 20), rng.uniform(0.3, 1.2, 20)], 1)
     d = rng.uniform(0.05, 0.3, 20)
-    boxes = crop_boxes(t, K, d, 1.2)
-    Kc = crop_K(K, boxes, 160)
+    boxes, Kc = crop_windows(t, K, d, 1.2, 160)
+    np.testing.assert_array_equal(boxes, crop_boxes(t, K, d, 1.2))
+    np.testing.assert_array_equal(Kc, crop_intrinsics(np.broadcast_to(K, (20, 3, 3)), boxes, (160, 160)))
     uv = project(Kc, t[:, None, :])[:, 0]
     np.testing.assert_allclose(uv, 79.5, atol=1e-9)  # crop centre in pixel-centre coordinates
     side = boxes[:, 2] - boxes[:, 0]
@@ -55,7 +57,7 @@ def test_unit_scale_window_render_is_the_slice_of_the_full_render():
     n, r0, c0 = 96, 70, 120
     box = np.array([[c0 - 0.5, r0 - 0.5, c0 + n - 0.5, r0 + n - 0.5]])
     full = r.render([0], T[None], K, W, H, outputs=("mask", "xyz"))
-    win = r.render([0], T[None], crop_K(K, box, n), n, n, outputs=("mask", "xyz"))
+    win = r.render([0], T[None], crop_intrinsics(K, box, (n, n)), n, n, outputs=("mask", "xyz"))
     assert win["mask"][0].sum() > 1000
     np.testing.assert_array_equal(win["mask"][0], full["mask"][0, r0:r0 + n, c0:c0 + n])
     np.testing.assert_allclose(win["xyz"][0], full["xyz"][0, r0:r0 + n, c0:c0 + n], atol=1e-6)
@@ -75,7 +77,7 @@ def test_render_in_window_matches_crop_of_full_render():
     box = crop_boxes(T[None, :3, 3], K, [diam], 1.2)[0]
     box = np.array([box[0], box[1], box[0] + side / 2, box[1] + side / 2])  # 40 px window -> 80 px crop
     full = r.render([0], T[None], K, W, H, outputs=("mask", "xyz"))
-    crop = r.render([0], T[None], crop_K(K, box[None], side), side, side, outputs=("mask", "xyz"))
+    crop = r.render([0], T[None], crop_intrinsics(K, box[None], (side, side)), side, side, outputs=("mask", "xyz"))
     # Nearest-neighbour crop of the full render vs the window render: equal up to silhouette-edge pixels.
     m_full = warp_crops(torch.as_tensor(full["mask"][0], dtype=torch.float32)[None], box[None], side, "nearest")[0, 0]
     m_crop = torch.as_tensor(crop["mask"][0], dtype=torch.float32)

@@ -6,7 +6,8 @@ import pytest
 import torch
 
 from training.data.augment import AugmentSpec, augment_crops
-from posenet.crops import crop_K, depth_to_xyz_map, warp_crops
+from geometry.camera import crop_intrinsics
+from posenet.crops import depth_to_xyz_map, warp_crops
 
 S = 32
 K_FULL = np.array([[300.0, 0, 63.5], [0, 300.0, 47.5], [0, 0, 1]])
@@ -18,7 +19,7 @@ def _crops(n=4):
     boxes = np.array([[10.0 + 5 * i, 10.0, 74.0 + 5 * i, 74.0] for i in range(n)])
     xyz = warp_crops(depth_to_xyz_map(depth, K_FULL), boxes, S, "nearest")
     rgb = torch.rand(n, 3, S, S, generator=torch.Generator().manual_seed(0))
-    return rgb, xyz, crop_K(K_FULL, boxes, S)
+    return rgb, xyz, crop_intrinsics(K_FULL, boxes, (S, S))
 
 
 def test_disabled_or_zero_probability_is_identity():

@@ -12,7 +12,8 @@ from dataset.io import read_json
 from dataset.shards import decode_sample, read_shard, shard_files
 from geometry.rotations import symmetric_distance
 from geometry.se3 import geodesic_distance
-from training.data import ObjectModels, apply_update, build_loader, flatten_hypotheses, load_data_config
+from posenet.pose_update import apply_update, compose_T, targets
+from training.data import ObjectModels, build_loader, flatten_hypotheses, load_data_config
 
 SMALL = ["instances.min_px_count_visib=30", "shuffle.views=4", "shuffle.examples=8", "batch_size=4"]
 EXACT = ["augment.enabled=false", "refine.perturb.trans_max=[0,0,0]", "refine.perturb.rot_max_deg=0",
@@ -39,17 +40,20 @@ def test_refiner_batch_schema_targets_and_windows(dataset):
     (b,) = _take(build_loader(_cfg(dataset), num_workers=0), 1)
     B, S = 4, 160
     shapes = {"rendered": (B, 6, S, S), "render_mask": (B, 1, S, S), "observed": (B, 6, S, S), "T_hyp": (B, 4, 4),
-              "T_gt": (B, 4, 4), "dt": (B, 3), "dR": (B, 3), "rot_err": (B,), "K_crop": (B, 3, 3), "K": (B, 3, 3),
+              "T_gt": (B, 4, 4), "rot_err": (B,), "K_crop": (B, 3, 3), "K": (B, 3, 3),
               "box": (B, 4), "radius": (B,), "visib_fract": (B,), "obj_id": (B,)}
     for name, shape in shapes.items():
         assert tuple(b[name].shape) == shape, name
         assert b[name].dtype == {"render_mask": torch.bool, "obj_id": torch.int64}.get(name, torch.float32), name
     assert len(b["key"]) == B
     T_hyp, T_gt = b["T_hyp"].double().numpy(), b["T_gt"].double().numpy()
-    # Targets invert the update rule; hypotheses lie within the paper's perturbation.
-    up = apply_update(T_hyp, b["dt"].double().numpy(), b["dR"].double().numpy(), b["radius"].double().numpy(),
-                      math.radians(20))
-    np.testing.assert_allclose(up, T_gt, atol=2e-5)
+    # Targets come from the fields the batch carries and invert the update rule; no target field in the batch.
+    assert not {"dt", "dR"} & set(b)
+    Th, Tg, r = b["T_hyp"].double(), b["T_gt"].double(), b["radius"].double()
+    dt, w = targets(Th[:, :3, :3], Th[:, :3, 3], Tg[:, :3, :3], Tg[:, :3, 3], r, math.radians(20))
+    up = compose_T(*apply_update(Th[:, :3, :3], Th[:, :3, 3], dt, w, r, math.radians(20)))
+    np.testing.assert_allclose(up.numpy(), T_gt, atol=2e-5)
+    # Hypotheses lie within the paper's perturbation.
     assert np.all(np.abs(T_hyp[:, :3, 3] - T_gt[:, :3, 3]) <= np.array([0.02, 0.02, 0.05]) + 1e-5)
     ang = geodesic_distance(T_hyp[:, :3, :3], T_gt[:, :3, :3])
     assert np.all(ang <= math.radians(20) + 1e-4)
@@ -135,7 +139,7 @@ def test_rendering_in_a_worker_equals_rendering_in_the_main_process(dataset):
                                 num_workers=1), 2)
     for a, b in zip(main, worker):
         assert a["key"] == b["key"]
-        for name in ("rendered", "observed", "T_hyp", "dt", "dR"):
+        for name in ("rendered", "observed", "T_hyp", "T_gt", "radius"):
             torch.testing.assert_close(a[name], b[name], atol=0, rtol=0)
 
 

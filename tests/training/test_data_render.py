@@ -6,9 +6,10 @@ import pytest
 import torch
 
 from dataset.shards import decode_sample, read_shard, shard_files
-from posenet.crops import crop_boxes, crop_K, warp_crops
-from training.data.meshes import MeshCache, ObjectModels
-from training.data.render import HypothesisRenderer, make_backend
+from posenet.crops import crop_windows, warp_crops
+from posenet.render import MeshSet, make_backend
+from training.data.meshes import ObjectModels
+from training.data.render import HypothesisRenderer
 
 
 def _views(dataset):
@@ -22,14 +23,14 @@ def _unoccluded(view):
 
 def test_gt_render_reproduces_blender_mask_and_depth(dataset):
     hr = HypothesisRenderer(dataset / "models")
-    renderer = hr.cache.renderer
+    backend = hr.backend
     checked = 0
     for view in _views(dataset):
         meta = view["meta"]
         K, W, H = np.asarray(meta["K"]), meta["width"], meta["height"]
         for i, ins in _unoccluded(view):
-            hr.cache.ensure([ins["obj_id"]])
-            out = renderer.render([ins["obj_id"]], np.asarray(ins["T_cam_obj"])[None], K, W, H,
+            hr.meshes.ensure([ins["obj_id"]])
+            out = backend.render([ins["obj_id"]], np.asarray(ins["T_cam_obj"])[None], K, W, H,
                                   outputs=("mask", "depth"))
             mask, depth = out["mask"][0], out["depth"][0]
             blender = view["inst"] == i + 1
@@ -49,8 +50,8 @@ def test_crop_window_render_aligns_with_blender_crop(dataset):
         K = np.asarray(view["meta"]["K"])
         for i, ins in _unoccluded(view):
             T = np.asarray(ins["T_cam_obj"])[None]
-            box = crop_boxes(T[:, :3, 3], K, [hr.models.diameter(ins["obj_id"])], 1.2)
-            mask = hr.render([ins["obj_id"]], T, crop_K(K, box, 64))["mask"][0, 0]
+            box, K_crop = crop_windows(T[:, :3, 3], K, [hr.models.diameter(ins["obj_id"])], 1.2, 64)
+            mask = hr.render([ins["obj_id"]], T, K_crop)["mask"][0, 0]
             blender = torch.as_tensor(view["inst"] == i + 1, dtype=torch.float32)[None]
             crop = warp_crops(blender, box, 64, "nearest")[0, 0] > 0
             inside = warp_crops(torch.ones_like(blender), box, 64, "nearest")[0, 0] > 0  # window part in the image
@@ -64,14 +65,14 @@ def test_meshes_load_once_and_lru_evicts(dataset):
     models = ObjectModels(dataset / "models")
     ids = sorted(models.info)[:3]
     backend = make_backend("warp", "cpu")
-    cache = MeshCache(models, backend.renderer)
+    cache = MeshSet(backend, models.load)
     cache.ensure([ids[0], ids[1], ids[0]])
     cache.ensure([ids[1]])
     assert cache.loads == 2
-    small = MeshCache(models, make_backend("warp", "cpu").renderer, max_meshes=2)
+    small = MeshSet(make_backend("warp", "cpu"), models.load, max_meshes=2)
     small.ensure(ids[:2])
     small.ensure([ids[2]])
-    assert small.loads == 3 and not small.renderer.has_mesh(ids[0]) and small.renderer.has_mesh(ids[2])
+    assert small.loads == 3 and not small.backend.has_mesh(ids[0]) and small.backend.has_mesh(ids[2])
     with pytest.raises(ValueError, match="max_meshes"):
         small.ensure(ids)
     assert models.radius(ids[0]) == pytest.approx(models.info[ids[0]]["diameter"] / 2000.0)
@@ -94,8 +95,7 @@ def test_cpu_and_gpu_renders_agree(dataset):
     T = np.stack([np.asarray(ins["T_cam_obj"]) for ins in inst])
     obj = [ins["obj_id"] for ins in inst]
     models = ObjectModels(dataset / "models")
-    boxes = crop_boxes(T[:, :3, 3], K, [models.diameter(o) for o in obj], 1.2)
-    Kc = crop_K(K, boxes, 160)
+    _, Kc = crop_windows(T[:, :3, 3], K, [models.diameter(o) for o in obj], 1.2, 160)
     radius = models.radii(obj)
     cpu, mc = HypothesisRenderer(dataset / "models", "cpu").render_inputs(obj, T, Kc, radius)
     gpu, mg = HypothesisRenderer(dataset / "models", "cuda:0").render_inputs(obj, T, Kc, radius)
@@ -106,11 +106,8 @@ def test_cpu_and_gpu_renders_agree(dataset):
     assert (cpu - gpu.cpu())[both].abs().median() < 1e-4
 
 
-def test_unknown_or_missing_backend_errors(dataset):
+def test_unknown_backend_is_a_clear_error(dataset):
     with pytest.raises(ValueError, match="backend"):
         HypothesisRenderer(dataset / "models", backend="opengl")
-    try:
-        import nvdiffrast.torch  # noqa: F401
-    except ImportError:
-        with pytest.raises(ImportError, match="nvdiffrast"):
-            make_backend("nvdiffrast", "cuda")
+    with pytest.raises(ValueError, match="warp"):
+        make_backend("nvdiffrast", "cpu")  # not registered: the error lists the registered backends

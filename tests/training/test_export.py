@@ -20,16 +20,9 @@ from training.checkpoint import (
     model_from_checkpoint,
     save_checkpoint,
 )
-from training.export import ExportError, export
-from posenet.models import (
-    EXPORT_VERSION,
-    ExportedModelError,
-    create_model,
-    file_sha256,
-    list_models,
-    load_exported,
-    read_export_config,
-)
+from posenet.export import (EXPORT_VERSION, ExportedModelError, ExportError, export, file_sha256, load_exported,
+                            read_export_config)
+from posenet.models import create_model, list_models
 
 ROOT = Path(__file__).resolve().parents[2]
 EXTRA = {
@@ -116,7 +109,8 @@ def test_config_json_describes_the_network(exported):
     cfg = read_export_config(out)
     assert cfg["version"] == EXPORT_VERSION and cfg["architecture"] == "refiner"
     assert cfg["arguments"] == model.args
-    assert cfg["input"] == {"size": [96, 96], "channels": 6, "crop_ratio": 1.2, "normalisers": EXTRA["normalisers"]}
+    assert cfg["input"] == {"size": [96, 96], "channels": 6, "crop_ratio": 1.2, "normalisers": EXTRA["normalisers"],
+                            "render_backend": "warp", "profile": "fpsynth"}
     assert cfg["rotation_representation"] == "axis_angle_tanh"
     assert cfg["pose_update"]["max_rotation_rad"] == pytest.approx(np.radians(20.0))
     assert cfg["training_data"] == {"manifest_hash": "0123456789abcdef"}

@@ -7,9 +7,10 @@ import pytest
 import torch
 
 from training.losses import infonce_ranking_loss, ranking_loss, refiner_loss, triplet_ranking_loss
-from posenet.models import MAX_ROTATION_RAD, so3_exp, targets
+from posenet.pose_update import so3_exp, targets
 
 DEG = math.pi / 180.0
+MAX_ROT = math.radians(20.0)
 
 
 def _t(rows) -> torch.Tensor:
@@ -39,11 +40,11 @@ def test_refiner_loss_is_zero_at_the_pose_update_targets():
     R_hyp = torch.eye(3, dtype=torch.float64).expand(2, 3, 3)
     R_gt = so3_exp(_t([[0.0, 0.1, 0.0], [30 * DEG, 0.0, 0.0]]))
     t = torch.zeros(2, 3, dtype=torch.float64)
-    dt, w = targets(R_hyp, t, R_gt, t + 0.01, 0.05)
-    torch.testing.assert_close(torch.tanh(w)[0], _t([0.0, 0.1 / MAX_ROTATION_RAD, 0.0]))
+    dt, w = targets(R_hyp, t, R_gt, t + 0.01, 0.05, MAX_ROT)
+    torch.testing.assert_close(torch.tanh(w)[0], _t([0.0, 0.1 / MAX_ROT, 0.0]))
     out = refiner_loss({"dt": dt, "w": w}, dt, torch.tanh(w))
     assert out["loss"].item() == 0.0
-    dR_unclipped = _t([[0.0, 0.1, 0.0], [30 * DEG, 0.0, 0.0]]) / MAX_ROTATION_RAD
+    dR_unclipped = _t([[0.0, 0.1, 0.0], [30 * DEG, 0.0, 0.0]]) / MAX_ROT
     assert refiner_loss({"dt": dt, "w": w}, dt, dR_unclipped)["loss_rot"].item() < 1e-11
 
 

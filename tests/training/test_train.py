@@ -17,9 +17,11 @@ from hydra import compose, initialize_config_dir
 
 from training.checkpoint import read_checkpoint
 from training.data import build_loader
+from posenet.export import load_exported
+from posenet.models import create_model
 from training.export import export_checkpoint
-from posenet.models import create_model, load_exported
-from training.stages import PairBuilder, build_networks, wide_data_config
+from training.networks import build_networks
+from training.recrop import PairBuilder, wide_data_config
 from training.train import data_manifest_hash, train
 from training.validate import Validator
 
@@ -139,12 +141,15 @@ def test_rank_then_e2e_from_checkpoints(dataset, tmp_path):
 
 
 class _OracleRefiner(torch.nn.Module):
-    """Returns the exact update for the first step of each batch (from the batch targets), zero afterwards."""
+    """Returns the exact update for the first step of each batch (the pose update's targets), zero afterwards."""
 
     def __init__(self, batches, steps: int):
         super().__init__()
-        self.targets = [(b["dt"].float(), torch.atanh(b["dR"].float().clamp(-1 + 1e-6, 1 - 1e-6))) for b in batches]
+        from posenet.pose_update import targets
+
         self.steps, self.calls, self.max_rotation = steps, 0, math.radians(20.0)
+        self.targets = [targets(b["T_hyp"][:, :3, :3], b["T_hyp"][:, :3, 3], b["T_gt"][:, :3, :3], b["T_gt"][:, :3, 3],
+                                b["radius"], self.max_rotation) for b in batches]
 
     def forward(self, rendered, observed):
         b, it = divmod(self.calls, self.steps)
@@ -241,21 +246,23 @@ def test_ddp_two_cpu_processes_with_torchrun(dataset, tmp_path):
 
 
 def test_symmetric_targets_point_at_the_closest_equivalent_pose(dataset, tmp_path):
-    """Without symmetries the targets are the pipeline's; with them, the update lands on an equivalent pose."""
+    """Without symmetries the targets are the plain ones; with them, the update lands on an equivalent pose."""
+    from posenet.pose_update import apply_update, compose_T
     from training.data.meshes import ObjectModels
-    from posenet.pose_update import apply_update
-    from training.stages import Symmetries, compose_T, symmetric_refiner_targets
+    from training.stages import Symmetries, refiner_targets
 
     cfg = cfg_for(tmp_path, dataset, "sym", "data.augment.enabled=false", "data.batch_size=16")
     batch = next(iter(build_loader(cfg.data, num_workers=0)))
     sym = Symmetries(ObjectModels(dataset / "models"))
     ids = batch["obj_id"].tolist()
-    dt, dR = symmetric_refiner_targets(sym, ids, batch["T_hyp"], batch["T_gt"], batch["radius"], math.radians(20))
-    torch.testing.assert_close(dt, batch["dt"], atol=1e-5, rtol=0)
+    dt0, dR0 = refiner_targets(batch["T_hyp"], batch["T_gt"], batch["radius"], math.radians(20))
+    dt, dR = refiner_targets(batch["T_hyp"], batch["T_gt"], batch["radius"], math.radians(20), sym, ids)
+    torch.testing.assert_close(dt, dt0, atol=1e-5, rtol=0)
+    torch.testing.assert_close(dt0, (batch["T_gt"][:, :3, 3] - batch["T_hyp"][:, :3, 3]) / batch["radius"][:, None])
     plain = np.array([len(sym.of(o)) == 1 for o in ids])
     assert plain.any() and (~plain).any(), "the tiny dataset should hold objects with and without symmetries"
-    torch.testing.assert_close(dR[plain], batch["dR"][plain], atol=1e-4, rtol=0)
-    assert (dR.norm(dim=-1) <= batch["dR"].norm(dim=-1) + 1e-4).all()  # never a longer rotation
+    torch.testing.assert_close(dR[plain], dR0[plain], atol=1e-4, rtol=0)
+    assert (dR.norm(dim=-1) <= dR0.norm(dim=-1) + 1e-4).all()  # never a longer rotation
     w = torch.atanh(dR.clamp(-1 + 1e-6, 1 - 1e-6))
     R, t = apply_update(batch["T_hyp"][:, :3, :3], batch["T_hyp"][:, :3, 3], dt, w, batch["radius"], math.radians(20))
     err = torch.rad2deg(sym.error(ids, compose_T(R, t)[:, :3, :3], batch["T_gt"][:, :3, :3]))

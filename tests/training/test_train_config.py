@@ -12,9 +12,14 @@ from omegaconf import OmegaConf
 
 from training.config import check_train_config
 from training.curves import ema, plot_learning_curve, read_metrics
+from posenet.depth import DepthFilterSpec
 from posenet.models import model_from_config, unwrap_model
-from training.stages import RankStage, RefineStage, build_stage, compose_T, recrop_observed, wide_data_config
-from training.train import make_optimizer, resolve_precision, resolve_threads, warmup_cosine
+from posenet.profiles import DEFAULT_PROFILE, PROFILES
+from training.recrop import recrop_observed, wide_data_config
+from training.stages import STAGES, RankStage, RefineStage, build_stage
+from training.trainer.distributed import resolve_threads
+from training.trainer.optim import make_optimizer, warmup_cosine
+from training.trainer.precision import resolve_precision
 from training.validate import spearman
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
@@ -131,10 +136,23 @@ def test_spearman_matches_scipy():
     assert spearman(torch.tensor([[1.0, 2, 3]]), torch.tensor([[3.0, 2, 1]])).item() == pytest.approx(-1.0)
 
 
-def test_compose_T():
-    R = torch.eye(3).expand(2, 3, 3)
-    T = compose_T(R, torch.tensor([[1.0, 2, 3], [4, 5, 6]]))
-    assert T.shape == (2, 4, 4) and T[1, 2, 3] == 6 and T[0, 3].tolist() == [0, 0, 0, 1]
+def test_stage_networks_are_the_stage_classes_not_a_config_key():
+    """Which networks a stage trains is its class's ``networks`` (export --all reads it); configs do not repeat it."""
+    assert {n: STAGES[n].networks for n in STAGES} == {"refine": ("refiner",), "rank": ("ranker",),
+                                                      "e2e": ("refiner", "ranker")}
+    for stage in options("stage"):
+        assert "networks" not in compose_train(f"stage={stage}", "data.root=/x").stage
+
+
+def test_data_config_states_the_fpsynth_profile():
+    """configs/data/default.yaml's crop ratios, xyz clip, depth filters and backend are the fpsynth profile's."""
+    data = compose_train("data.root=/x").data
+    p = PROFILES[data.profile]
+    assert data.profile == DEFAULT_PROFILE == p.name
+    assert (data.refine.crop_ratio, data.rank.crop_ratio, data.target.xyz_clip, data.render.backend) == \
+        (p.refine_crop_ratio, p.rank_crop_ratio, p.xyz_clip, p.render_backend)
+    assert DepthFilterSpec(**OmegaConf.to_container(data.depth)) == p.depth == DepthFilterSpec()
+    assert "rot_normalizer_deg" not in data.target  # the rotation bound is the refiner's argument alone
 
 
 def test_learning_curve_from_jsonl_and_csv(tmp_path):

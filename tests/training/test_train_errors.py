@@ -19,8 +19,9 @@ from tests.training.test_train import SHRINK, cfg_for
 from training.checkpoint import CheckpointError, read_checkpoint, save_checkpoint
 from training.config import DEFAULT_DATA_ROOT
 from dataset.integrity import check_dataset
-from training.export import ExportError, export, export_checkpoint
-from posenet.models import create_model, load_exported
+from posenet.export import ExportError, export, load_exported
+from posenet.models import create_model
+from training.export import export_checkpoint
 from training.train import train
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -168,7 +169,7 @@ def test_default_dataset_first_line_init_and_progress_lines(dataset, tmp_path, m
     (tmp_path / "out").mkdir()
     (tmp_path / "out" / "dataset").symlink_to(dataset, target_is_directory=True)
     first = cfg_for(tmp_path, dataset, "first")
-    from training.stages import build_networks
+    from training.networks import build_networks
 
     init = save_checkpoint(tmp_path / "init.pt", build_networks(first, ["refiner"])["refiner"], 7,
                            extra={"stage": "refine"})
@@ -268,7 +269,7 @@ def _export_cli():
 def test_export_of_an_e2e_run_names_the_ranker_and_all_exports_both(tmp_path, capsys):
     """An e2e run's layout (training.train): refiner in checkpoints/, ranker in checkpoints/ranker/, same step."""
     ck = tmp_path / "run" / "checkpoints"
-    extra = {**EXTRA, "stage": "e2e", "config": {"stage": {"name": "e2e", "networks": ["refiner", "ranker"]}}}
+    extra = {**EXTRA, "stage": "e2e", "config": {"stage": {"name": "e2e"}}}
     torch.manual_seed(0)
     for name, folder in (("refiner", ck), ("ranker", ck / "ranker")):
         net = create_model(name, width=0.125, input_size=32)

@@ -9,7 +9,6 @@ Refiner batch (``mode="refine"``; B examples, S = crop size, all tensors float32
                                 as above from the filtered, back-projected depth (0 where invalid)
     T_hyp        (B, 4, 4)      hypothesis T_cam_obj (camera frame, metres)
     T_gt         (B, 4, 4)      ground-truth T_cam_obj
-    dt, dR       (B, 3)         refiner targets, see training.data.targets (T_gt = update(T_hyp, dt, dR))
     rot_err      (B,)           rotation error of T_hyp to GT, radians, up to object symmetry
     K_crop       (B, 3, 3)      intrinsics of the S x S crop (pixel centres at integers)
     K            (B, 3, 3)      intrinsics of the full image
@@ -21,9 +20,11 @@ Refiner batch (``mode="refine"``; B examples, S = crop size, all tensors float32
 
 Ranker batch (``mode="rank"``; K hypotheses per example, grouped): the per-hypothesis fields
 gain a K axis after B: ``rendered``/``observed`` (B, K, 6, S, S), ``render_mask`` (B, K, 1, S, S),
-``T_hyp`` (B, K, 4, 4), ``dt``/``dR`` (B, K, 3), ``rot_err`` (B, K), ``K_crop`` (B, K, 3, 3),
+``T_hyp`` (B, K, 4, 4), ``rot_err`` (B, K), ``K_crop`` (B, K, 3, 3),
 ``box`` (B, K, 4), plus ``positive`` (B, K) bool (``rot_err`` below the positive angle, 10 deg).
 Per-example fields (``T_gt``, ``K``, ``radius``, ``visib_fract``, ``obj_id``, ``key``) keep shape (B, ...).
+Refiner targets are not batch fields: they depend on the refiner's rotation bound, and the training stage
+computes them from ``T_hyp``, ``T_gt`` and ``radius`` (``training.stages.refiner_targets``).
 :func:`flatten_hypotheses` turns a ranker batch into a (B*K)-item refiner-shaped batch for the encoder.
 
 ``rendered`` and ``render_mask`` are added by :class:`training.data.render.HypothesisRenderer`
@@ -36,7 +37,7 @@ from typing import Any, Sequence
 
 import torch
 
-PER_HYPOTHESIS = ("rendered", "render_mask", "observed", "T_hyp", "dt", "dR", "rot_err", "K_crop", "box", "positive")
+PER_HYPOTHESIS = ("rendered", "render_mask", "observed", "T_hyp", "rot_err", "K_crop", "box", "positive")
 """Batch fields with a hypothesis axis K in ranker batches."""
 
 
@@ -53,7 +54,7 @@ def collate(examples: Sequence[dict[str, Any]], mode: str = "refine",
 
     obs = torch.cat([stack("obs_rgb").float() / 255.0, stack("obs_xyz").float()], dim=2)  # (B, H, 6, S, S)
     batch: dict[str, Any] = {
-        "observed": obs, "T_hyp": stack("T_hyp"), "dt": stack("dt"), "dR": stack("dR"), "rot_err": stack("rot_err"),
+        "observed": obs, "T_hyp": stack("T_hyp"), "rot_err": stack("rot_err"),
         "K_crop": stack("K_crop"), "box": stack("box"), "T_gt": stack("T_gt"), "K": stack("K"),
         "radius": torch.tensor([e["radius"] for e in examples], dtype=torch.float32),
         "visib_fract": torch.tensor([e["visib_fract"] for e in examples], dtype=torch.float32),
@@ -63,7 +64,7 @@ def collate(examples: Sequence[dict[str, Any]], mode: str = "refine",
     if mode == "refine":
         if batch["T_hyp"].shape[1] != 1:
             raise ValueError(f"collate: refiner examples carry one hypothesis, got {batch['T_hyp'].shape[1]}")
-        for name in ("observed", "T_hyp", "dt", "dR", "rot_err", "K_crop", "box"):
+        for name in ("observed", "T_hyp", "rot_err", "K_crop", "box"):
             batch[name] = batch[name][:, 0]
     else:
         batch["positive"] = batch["rot_err"] < positive_angle

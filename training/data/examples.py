@@ -3,13 +3,17 @@
 Per view (all instances of the view at once, so the depth filters and kornia crops run batched):
 
 1. select instances (:class:`InstanceFilter`: visib_fract, visible pixel count, GT depth, obj ids);
-2. erode and bilateral-filter the observed depth (:class:`DepthFilterSpec`), back-project it to a
-   camera-frame xyz map;
+2. erode and bilateral-filter the observed depth (:class:`posenet.depth.DepthFilterSpec`), back-project
+   it to a camera-frame xyz map;
 3. draw the hypotheses of each instance (:class:`HypothesisSpec`: 1 for the refiner, K for the
    ranker) and their pose-conditioned windows (:mod:`posenet.crops`);
 4. crop RGB (bilinear) and xyz (nearest) into every window, augment (:mod:`training.data.augment`),
    normalise xyz by the hypothesis translation and the object radius;
-5. compute refiner targets (:mod:`training.data.targets`) and, for the ranker, rotation errors.
+5. measure each hypothesis' rotation error to the ground truth, up to symmetry.
+
+Refiner targets are not made here: they depend on the refiner's rotation bound, so the training stage
+computes them from ``T_hyp``, ``T_gt`` and ``radius`` with :func:`posenet.pose_update.targets` and the
+network it trains (``training.stages``).
 
 An example is a dict of CPU tensors (H = hypotheses per example, S = crop size)::
 
@@ -22,7 +26,6 @@ An example is a dict of CPU tensors (H = hypotheses per example, S = crop size):
     box          (H, 4)     float32  window (x0, y0, x1, y1) in full-image pixels
     obs_rgb      (H, 3, S, S) uint8  observed RGB crop (augmented)
     obs_xyz      (H, 3, S, S) float16 observed normalised xyz crop
-    dt, dR       (H, 3)     float32  refiner targets
     rot_err      (H,)       float32  rotation error to GT, radians, up to symmetry
     radius       float      metres;  visib_fract  float
 
@@ -32,7 +35,7 @@ float32.)
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Any, Callable, Literal
 
 import numpy as np
 import torch
@@ -41,11 +44,10 @@ from numpy.typing import ArrayLike
 from geometry.camera import project
 from geometry.rotations import symmetric_distance
 from training.data.augment import AugmentSpec, augment_crops
-from posenet.crops import XYZ_CLIP, crop_boxes, crop_K, depth_to_xyz_map, normalize_xyz, warp_crops
-from posenet.depth import bilateral_filter_depth, erode_depth
+from posenet.crops import XYZ_CLIP, crop_windows, depth_to_xyz_map, normalize_xyz, warp_crops
+from posenet.depth import DepthFilterSpec
 from training.data.meshes import ObjectModels
 from training.data.perturb import PerturbSpec, perturb_pose, rank_hypotheses
-from training.data.targets import ROT_NORMALIZER, pose_targets
 
 Mode = Literal["refine", "rank"]
 
@@ -90,39 +92,47 @@ class InstanceFilter:
     max_per_view: int | None = None
     min_in_image_fract: float = 0.0
 
-    def select(self, meta: dict[str, Any], rng: np.random.Generator) -> list[int]:
-        """Indices into ``meta["instances"]``, ascending (a random subset when ``max_per_view`` binds)."""
-        keep = [i for i, ins in enumerate(meta["instances"])
+    def select(self, meta: dict[str, Any], rng: np.random.Generator, image_size: tuple[int, int] | None = None,
+               points: Callable[[int], np.ndarray] | None = None) -> list[int]:
+        """Indices into ``meta["instances"]``, ascending: the label tests, a random subset when ``max_per_view``
+        binds, then the in-image test. ``image_size`` (width, height) px and ``points(obj_id) -> (P, 3)`` model
+        points (m, :func:`in_image_points`) are needed when ``min_in_image_fract > 0``."""
+        keep = self._by_labels(meta)
+        if self.max_per_view is not None and len(keep) > self.max_per_view:
+            keep = sorted(rng.choice(keep, size=self.max_per_view, replace=False).tolist())
+        return self._in_image(meta, keep, image_size, points)
+
+    def count(self, meta: dict[str, Any], image_size: tuple[int, int] | None = None,
+              points: Callable[[int], np.ndarray] | None = None) -> int:
+        """How many instances of a view pass every test, at most ``max_per_view`` (no randomness: for counting
+        examples, e.g. ``training.trainer.dataset_stats.estimate_steps_per_epoch``)."""
+        n = len(self._in_image(meta, self._by_labels(meta), image_size, points))
+        return min(n, self.max_per_view) if self.max_per_view is not None else n
+
+    def _by_labels(self, meta: dict[str, Any]) -> list[int]:
+        return [i for i, ins in enumerate(meta["instances"])
                 if ins["visib_fract"] >= self.min_visib_fract
                 and ins["px_count_visib"] >= self.min_px_count_visib
                 and ins["T_cam_obj"][2][3] >= self.min_depth
                 and (self.obj_ids is None or int(ins["obj_id"]) in self.obj_ids)]
-        if self.max_per_view is not None and len(keep) > self.max_per_view:
-            keep = sorted(rng.choice(keep, size=self.max_per_view, replace=False).tolist())
-        return keep
+
+    def _in_image(self, meta: dict[str, Any], keep: list[int], image_size: tuple[int, int] | None,
+                  points: Callable[[int], np.ndarray] | None) -> list[int]:
+        if not keep or self.min_in_image_fract <= 0:
+            return keep
+        if image_size is None or points is None:
+            raise ValueError("InstanceFilter: min_in_image_fract > 0 needs the image size and the model points")
+        K = np.asarray(meta["K"], dtype=np.float64)
+        ins = meta["instances"]
+        return [i for i in keep if in_image_fraction(points(int(ins[i]["obj_id"])), ins[i]["T_cam_obj"], K,
+                                                     *image_size) >= self.min_in_image_fract]
 
 
-@dataclass(frozen=True)
-class DepthFilterSpec:
-    """Observed-depth pre-processing (:mod:`posenet.depth`); radii in pixels, thresholds in metres."""
-
-    erode: bool = True
-    erode_radius: int = 2
-    erode_diff_thresh: float = 0.005
-    erode_ratio_thresh: float = 0.8
-    bilateral: bool = True
-    bilateral_radius: int = 2
-    bilateral_sigma_spatial: float = 2.0
-    bilateral_sigma_range: float = 0.01
-
-    def apply(self, depth: torch.Tensor) -> torch.Tensor:
-        """Filtered copy of planar depth (H, W) metres."""
-        if self.erode:
-            depth = erode_depth(depth, self.erode_radius, self.erode_diff_thresh, self.erode_ratio_thresh)
-        if self.bilateral:
-            depth = bilateral_filter_depth(depth, self.bilateral_radius, self.bilateral_sigma_spatial,
-                                           self.bilateral_sigma_range)
-        return depth
+def in_image_points(vertices: ArrayLike) -> np.ndarray:
+    """Up to :data:`IN_IMAGE_POINTS` of a model's vertices (P, 3), object frame, metres (an even subsample):
+    the points :attr:`InstanceFilter.min_in_image_fract` measures truncation with."""
+    v = np.asarray(vertices, dtype=np.float64)
+    return v[np.linspace(0, len(v) - 1, min(len(v), IN_IMAGE_POINTS)).astype(int)]
 
 
 @dataclass(frozen=True)
@@ -169,14 +179,12 @@ class ExampleMaker:
     """Turns decoded views (``dataset.shards.decode_sample`` dicts) into examples (module docstring)."""
 
     def __init__(self, models: ObjectModels, hypotheses: HypothesisSpec, instances: InstanceFilter | None = None,
-                 depth: DepthFilterSpec | None = None, augment: AugmentSpec | None = None,
-                 rot_normalizer: float = ROT_NORMALIZER, clip: float = XYZ_CLIP):
+                 depth: DepthFilterSpec | None = None, augment: AugmentSpec | None = None, clip: float = XYZ_CLIP):
         self.models = models
         self.hyp = hypotheses
         self.instances = instances or InstanceFilter()
         self.depth = depth or DepthFilterSpec()
         self.augment = augment or AugmentSpec(enabled=False)
-        self.rot_normalizer = rot_normalizer
         self.clip = clip
         if self.instances.min_depth <= self.hyp.perturb.trans_max[2]:
             raise ValueError(f"instance filter min_depth ({self.instances.min_depth} m) must exceed the z "
@@ -191,22 +199,16 @@ class ExampleMaker:
         return self._symmetries[obj_id]
 
     def _points(self, obj_id: int) -> np.ndarray:
-        """Up to :data:`IN_IMAGE_POINTS` model vertices (P, 3), object frame, metres (an even subsample)."""
+        """The model's :func:`in_image_points` (P, 3), cached per obj_id."""
         if obj_id not in self._point_cache:
-            v = np.asarray(self.models.load(obj_id).vertices, dtype=np.float64)
-            self._point_cache[obj_id] = v[np.linspace(0, len(v) - 1, min(len(v), IN_IMAGE_POINTS)).astype(int)]
+            self._point_cache[obj_id] = in_image_points(self.models.load(obj_id).vertices)
         return self._point_cache[obj_id]
 
     def __call__(self, view: dict[str, Any], rng: np.random.Generator) -> list[dict[str, Any]]:
         meta = view["meta"]
-        chosen = self.instances.select(meta, rng)
+        h, w = np.shape(view["depth"])[:2]
+        chosen = self.instances.select(meta, rng, (w, h), self._points)
         K = np.asarray(meta["K"], dtype=np.float64)
-        if chosen and self.instances.min_in_image_fract > 0:
-            h, w = np.shape(view["depth"])[:2]
-            chosen = [i for i in chosen
-                      if in_image_fraction(self._points(int(meta["instances"][i]["obj_id"])),
-                                           meta["instances"][i]["T_cam_obj"], K, w, h)
-                      >= self.instances.min_in_image_fract]
         if not chosen:
             return []
         S, H = self.hyp.crop_size, self.hyp.num_hypotheses
@@ -219,8 +221,7 @@ class ExampleMaker:
         diam = np.repeat([self.models.diameter(o) for o in obj_ids], H)
         radius = 0.5 * diam
         flat_T = T_hyp.reshape(-1, 4, 4)
-        boxes = crop_boxes(flat_T[:, :3, 3], K, diam, self.hyp.crop_ratio)
-        K_crop = crop_K(K, boxes, S)
+        boxes, K_crop = crop_windows(flat_T[:, :3, 3], K, diam, self.hyp.crop_ratio, S)
 
         depth = self.depth.apply(torch.tensor(view["depth"], dtype=torch.float32))
         xyz_full = depth_to_xyz_map(depth, K)
@@ -230,7 +231,6 @@ class ExampleMaker:
         rgb, xyz = augment_crops(rgb, xyz, K_crop, self.augment, rng)
         xyz = normalize_xyz(xyz, torch.as_tensor(flat_T[:, :3, 3], dtype=torch.float32),
                             torch.as_tensor(radius, dtype=torch.float32), clip=self.clip)
-        dt, dR = pose_targets(flat_T, np.repeat(T_gt, H, axis=0), radius, self.rot_normalizer)
 
         rgb8 = (rgb * 255.0).round_().clamp_(0, 255).to(torch.uint8).reshape(len(chosen), H, 3, S, S)
         xyz16 = xyz.to(torch.float16)
@@ -242,9 +242,8 @@ class ExampleMaker:
             return torch.as_tensor(a, dtype=torch.float32)
 
         Kt, boxes_t, Kc = f32(K), f32(boxes).reshape(-1, H, 4), f32(K_crop).reshape(-1, H, 3, 3)
-        dt_t, dR_t = f32(dt).reshape(-1, H, 3), f32(dR).reshape(-1, H, 3)
         return [{"key": f"{view['__key__']}/{idx}", "obj_id": obj_ids[n], "T_gt": f32(T_gt[n]), "K": Kt,
                  "T_hyp": f32(T_hyp[n]), "K_crop": Kc[n], "box": boxes_t[n], "obs_rgb": rgb8[n], "obs_xyz": xyz16[n],
-                 "dt": dt_t[n], "dR": dR_t[n], "rot_err": f32(rot_err[n]), "radius": float(radius[n * H]),
+                 "rot_err": f32(rot_err[n]), "radius": float(radius[n * H]),
                  "visib_fract": float(insts[n]["visib_fract"])}
                 for n, idx in enumerate(chosen)]

@@ -1,4 +1,5 @@
-"""A dataset's ``models/``: per-``obj_id`` sizes and symmetries, and meshes loaded once into a renderer.
+"""A dataset's ``models/``: per-``obj_id`` sizes, symmetries and meshes (registered into renderers by
+:class:`posenet.render.MeshSet`).
 
 ``models/models_info.json`` (BOP, millimetres) gives each object's diameter; the object radius
 used everywhere in training is ``diameter / 2`` in metres. ``models/obj_{obj_id:06d}.ply`` are
@@ -8,10 +9,9 @@ convention, v = 0 at the texture's bottom row) with the texture PNG named in the
 from __future__ import annotations
 
 import os
-from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Hashable, Iterable
+from typing import Any, Iterable
 
 import numpy as np
 from PIL import Image
@@ -91,41 +91,3 @@ class ObjectModels:
                 texture = np.asarray(im.convert("RGB"), dtype=np.uint8)
         return MeshData(v, f.astype(np.int64), uv if texture is not None else None, texture)
 
-
-class MeshCache:
-    """Registers each obj_id's mesh in a renderer on first use and keeps it (least recently used first out).
-
-    ``renderer`` is anything with ``add_mesh(key, vertices, faces, uv=, texture=)``,
-    ``has_mesh(key)`` and ``remove_mesh(key)`` (e.g. :class:`geometry.render.MeshRenderer`); the
-    key is the int obj_id. ``max_meshes=None`` keeps every mesh.
-    """
-
-    def __init__(self, models: ObjectModels, renderer: Any, max_meshes: int | None = None):
-        if max_meshes is not None and max_meshes < 1:
-            raise ValueError(f"MeshCache: max_meshes must be >= 1 or None, got {max_meshes}")
-        self.models = models
-        self.renderer = renderer
-        self.max_meshes = max_meshes
-        self._lru: OrderedDict[Hashable, None] = OrderedDict()
-        self.loads = 0  # meshes read from disk so far (for tests and benchmarks)
-
-    def ensure(self, obj_ids: Iterable[int]) -> list[int]:
-        """Register the meshes of ``obj_ids`` if needed; returns the renderer keys (ints), in order."""
-        keys = [int(i) for i in obj_ids]
-        wanted = list(dict.fromkeys(keys))
-        if self.max_meshes is not None and len(wanted) > self.max_meshes:
-            raise ValueError(f"MeshCache: one batch needs {len(wanted)} distinct meshes but max_meshes="
-                             f"{self.max_meshes}; raise data.render.max_meshes")
-        for key in wanted:
-            if key in self._lru:
-                self._lru.move_to_end(key)
-                continue
-            while self.max_meshes is not None and len(self._lru) >= self.max_meshes:
-                old = next(k for k in self._lru if k not in wanted)
-                del self._lru[old]
-                self.renderer.remove_mesh(old)
-            m = self.models.load(key)
-            self.renderer.add_mesh(key, m.vertices, m.faces, uv=m.uv, texture=m.texture)
-            self.loads += 1
-            self._lru[key] = None
-        return keys

@@ -3,7 +3,7 @@
 Paper settings (DESIGN "refiner training"): translation noise up to (0.02, 0.02, 0.05) m on the
 camera x, y, z axes, rotation up to 20 deg about a uniformly random axis. The rotation noise is
 applied on the left, ``R_hyp = exp(angle * axis) @ R_gt`` (camera-frame axis), the same form as the
-refiner's update (:mod:`training.data.targets`), so a perfect refiner step maps the hypothesis
+refiner's update (:mod:`posenet.pose_update`), so a perfect refiner step maps the hypothesis
 back onto the ground truth.
 
 Distributions (``trans_dist``, ``rot_dist``):

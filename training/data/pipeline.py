@@ -26,7 +26,8 @@ from omegaconf import DictConfig, OmegaConf
 from dataset.io import read_json
 from training.data.augment import AugmentSpec
 from training.data.batch import collate, to_device
-from training.data.examples import DepthFilterSpec, ExampleMaker, HypothesisSpec, InstanceFilter
+from posenet.depth import DepthFilterSpec
+from training.data.examples import ExampleMaker, HypothesisSpec, InstanceFilter
 from training.data.meshes import ObjectModels
 from training.data.perturb import PerturbSpec
 from training.data.render import HypothesisRenderer
@@ -51,6 +52,17 @@ def split_object_ids(root: str | Path, split: str) -> frozenset[int]:
     return ids
 
 
+def instance_filter(cfg: DictConfig, root: str | Path | None = None) -> InstanceFilter:
+    """The :class:`InstanceFilter` of a ``data`` config (``data.instances``; ``root`` overrides ``cfg.root``): the
+    one selection both the examples and the epoch estimate (``training.trainer.dataset_stats``) apply."""
+    ic = cfg.instances
+    root = Path(root or cfg.root)
+    return InstanceFilter(min_visib_fract=float(ic.min_visib_fract), min_px_count_visib=int(ic.min_px_count_visib),
+                          min_depth=float(ic.min_depth),
+                          obj_ids=split_object_ids(root, ic.object_split) if ic.object_split else None,
+                          max_per_view=ic.max_per_view, min_in_image_fract=float(ic.min_in_image_fract))
+
+
 def example_maker(cfg: DictConfig, root: str | Path | None = None, mode: str | None = None) -> ExampleMaker:
     """The :class:`ExampleMaker` of a ``data`` config (``root`` and ``mode`` override ``cfg``)."""
     root = Path(root or cfg.root)
@@ -62,14 +74,9 @@ def example_maker(cfg: DictConfig, root: str | Path | None = None, mode: str | N
                          crop_size=int(cfg.crop_size), num_hypotheses=int(m.num_hypotheses) if mode == "rank" else 1,
                          positive_angle=math.radians(float(cfg.rank.positive_deg)),
                          min_positive=int(cfg.rank.min_positive))
-    ic = cfg.instances
-    inst = InstanceFilter(min_visib_fract=float(ic.min_visib_fract), min_px_count_visib=int(ic.min_px_count_visib),
-                          min_depth=float(ic.min_depth),
-                          obj_ids=split_object_ids(root, ic.object_split) if ic.object_split else None,
-                          max_per_view=ic.max_per_view, min_in_image_fract=float(ic.get("min_in_image_fract", 0.0)))
     depth = DepthFilterSpec(**OmegaConf.to_container(cfg.depth, resolve=True))
-    return ExampleMaker(ObjectModels(root / "models"), hyp, inst, depth, AugmentSpec.from_config(cfg.augment),
-                        rot_normalizer=math.radians(float(cfg.target.rot_normalizer_deg)),
+    return ExampleMaker(ObjectModels(root / "models"), hyp, instance_filter(cfg, root), depth,
+                        AugmentSpec.from_config(cfg.augment),
                         clip=float(cfg.target.xyz_clip))
 
 

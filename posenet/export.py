@@ -1,0 +1,401 @@
+"""The exported-model folder: its ``config.json`` contract, writing it and reading it back.
+
+This module is the one owner of the format. Training writes folders through :func:`export`
+(``training.export`` adds only what needs a training checkpoint); inference and ``init.*`` read them
+with :func:`load_exported` and :meth:`NetInput.from_export_config`, with no training code::
+
+    DIR/model.safetensors   the state dict (float tensors, no pickle)
+    DIR/config.json         {"format": "fpsynth.model", "version": 1, "architecture": str, "arguments": {...},
+                             "weights": {"file": "model.safetensors", "sha256": str, "num_parameters": int,
+                                         "dtype": "float32"},
+                             "input": {"size": [S, S], "channels": C, "crop_ratio": float, "normalisers": {...},
+                                       "render_backend": str, "profile": str},
+                             "inputs"/"outputs": tensor shapes, "rotation_representation": str | null,
+                             "pose_update": {...} | null, "training_data": {"manifest_hash": str | null},
+                             "onnx": {...} | null, "package_version": str, "torch_version": str, "extra": {...}}
+    DIR/model.onnx          optional
+
+``input`` says how the network's crops were made, which is what inference must repeat:
+
+    crop_ratio        crop side / projected object diameter (paper: refiner 1.2, ranker 1.1)
+    normalisers       {"rgb": {"mean": [3], "std": [3]}, "xyz": {"zero_beyond": c, ...},
+                       "depth": {DepthFilterSpec fields}}; every part optional
+    render_backend    the render backend (``posenet.render.BACKENDS``) that drew the training crops
+    profile           the preprocessing profile (``posenet.profiles.PROFILES``) whose settings fill in what the
+                      folder does not record (hypothesis grid, iterations, depth filters when absent)
+
+``render_backend`` and ``profile`` were added within version 1: a folder without them (written before)
+means ``warp`` and ``fpsynth``, so every version-1 folder still loads unchanged.
+
+:func:`export` takes ``extra_config`` with what the network does not know itself: ``crop_ratio``,
+``normalisers`` and ``data_manifest_hash`` (required), ``render_backend`` and ``profile`` (optional,
+defaults as above), anything else is kept under ``"extra"``. Weights that are not finite (NaN or inf)
+are refused, naming the tensor. The ONNX file (optional) is written with the TorchScript exporter
+(opset 17) with dynamic leading axes (``B``, and ``K`` for the ranker, from the network's
+``describe()``), then run with onnxruntime on inputs of other sizes; export fails unless the largest
+absolute difference from PyTorch is below ``onnx_atol`` (1e-4).
+
+``load_exported(DIR)`` rebuilds the network from ``config.json`` alone and refuses weights that disagree
+(SHA-256, keys, shapes).
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import warnings
+from collections.abc import Mapping
+from dataclasses import dataclass
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import Tensor, nn
+
+from dataset.io import atomic_path
+from geometry.errors import UserError
+from posenet.crops import XYZ_CLIP
+from posenet.depth import DepthFilterSpec
+from posenet.models import ARCHITECTURES, clean_state_dict, model_spec, unwrap_model
+from posenet.profiles import DEFAULT_PROFILE, PROFILES
+from posenet.render import BACKENDS, DEFAULT_BACKEND
+
+EXPORT_FORMAT = "fpsynth.model"
+EXPORT_VERSION = 1
+CONFIG_FILE = "config.json"
+WEIGHTS_FILE = "model.safetensors"
+ONNX_FILE = "model.onnx"
+ONNX_OPSET = 17
+REQUIRED_EXTRA = ("crop_ratio", "normalisers", "data_manifest_hash")
+_ONNX_AXIS_NAMES = {"B": "batch", "K": "k"}
+
+
+class ExportedModelError(UserError, ValueError):
+    """An exported model folder that cannot be loaded; the message names the file and the problem."""
+
+
+class ExportError(UserError, RuntimeError):
+    """Export could not produce a faithful model folder (bad extra config, ONNX mismatch, non-finite weights)."""
+
+
+# ----------------------------------------------------------------------------- the input contract
+
+@dataclass(frozen=True)
+class NetInput:
+    """How a network's crops are made (``config.json``'s ``input``, module docstring).
+
+    Attributes:
+        size: crop side S, pixels.
+        crop_ratio: window side / projected object diameter (paper: refiner 1.2, ranker 1.1).
+        rgb_mean, rgb_std: per-channel RGB normalisation (identity: 0 and 1).
+        xyz_clip: normalised-xyz components with abs >= this zero their pixel.
+        depth: the depth filters of the training data; None: the profile's.
+        render_backend: the render backend that drew the training crops (``posenet.render.BACKENDS``).
+        profile: the preprocessing profile (``posenet.profiles.PROFILES``).
+    """
+
+    size: int
+    crop_ratio: float
+    rgb_mean: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    rgb_std: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    xyz_clip: float = XYZ_CLIP
+    depth: DepthFilterSpec | None = None
+    render_backend: str = DEFAULT_BACKEND
+    profile: str = DEFAULT_PROFILE
+
+    def __post_init__(self) -> None:
+        if self.size < 8 or self.crop_ratio <= 0 or self.xyz_clip <= 0 or min(self.rgb_std) <= 0:
+            raise ValueError(f"NetInput: need size >= 8, crop_ratio > 0, xyz_clip > 0, rgb_std > 0; got {self}")
+        if self.render_backend not in BACKENDS:
+            raise ValueError(f"NetInput: render_backend must be one of {sorted(BACKENDS)}, got {self.render_backend!r}")
+        if self.profile not in PROFILES:
+            raise ValueError(f"NetInput: profile must be one of {sorted(PROFILES)}, got {self.profile!r}")
+
+    @classmethod
+    def from_export_config(cls, cfg: Mapping[str, Any]) -> "NetInput":
+        """From a ``config.json`` dict (:func:`read_export_config`); absent parts mean the profile's."""
+        inp = cfg["input"]
+        profile = PROFILES[inp.get("profile", DEFAULT_PROFILE)]
+        norm = inp.get("normalisers") or {}
+        rgb = norm.get("rgb") or {}
+        xyz = norm.get("xyz") or {}
+        depth = norm.get("depth")
+        if isinstance(depth, Mapping):
+            try:
+                depth = DepthFilterSpec(**depth)
+            except TypeError as exc:
+                raise ExportedModelError(f"input.normalisers.depth {dict(depth)} is not a depth filter spec "
+                                         f"({exc})") from exc
+        return cls(size=int(inp["size"][0]), crop_ratio=float(inp["crop_ratio"]),
+                   rgb_mean=tuple(float(x) for x in rgb.get("mean", (0.0, 0.0, 0.0))),
+                   rgb_std=tuple(float(x) for x in rgb.get("std", (1.0, 1.0, 1.0))),
+                   xyz_clip=float(xyz.get("zero_beyond", profile.xyz_clip)),
+                   depth=depth if isinstance(depth, DepthFilterSpec) else None,
+                   render_backend=str(inp.get("render_backend", profile.render_backend)), profile=profile.name)
+
+    def normalise(self, crops: Tensor) -> Tensor:
+        """Apply the RGB normalisation to (..., 6, S, S) crops (a no-op for the identity)."""
+        if self.rgb_mean == (0.0, 0.0, 0.0) and self.rgb_std == (1.0, 1.0, 1.0):
+            return crops
+        mean = torch.tensor(self.rgb_mean, dtype=crops.dtype, device=crops.device).view(3, 1, 1)
+        std = torch.tensor(self.rgb_std, dtype=crops.dtype, device=crops.device).view(3, 1, 1)
+        return torch.cat([(crops[..., :3, :, :] - mean) / std, crops[..., 3:, :, :]], dim=-3)
+
+
+# ----------------------------------------------------------------------------- writing
+
+def export(
+    model: nn.Module,
+    out_dir: str | Path,
+    extra_config: Mapping[str, Any],
+    onnx: bool = False,
+    onnx_atol: float = 1e-4,
+) -> Path:
+    """Write ``out_dir/model.safetensors`` and ``out_dir/config.json`` (and ``model.onnx`` if asked); returns ``out_dir``.
+
+    ``model`` may be wrapped (DDP, torch.compile); it is exported in eval mode on the CPU and left
+    as it was. ``extra_config`` must hold the keys in ``REQUIRED_EXTRA`` (see the module docstring).
+    ``config.json`` is written last, so a folder with a config is complete.
+    """
+    from safetensors.torch import save_file
+
+    extra = dict(extra_config)
+    missing = [k for k in REQUIRED_EXTRA if k not in extra]
+    if missing:
+        raise ExportError(f"export: extra_config lacks {missing}; it needs {list(REQUIRED_EXTRA)} "
+                          "(from the data config / training checkpoint 'extra')")
+    crop_ratio = float(extra.pop("crop_ratio"))
+    if not crop_ratio > 0:
+        raise ExportError(f"export: crop_ratio must be > 0, got {crop_ratio}")
+    normalisers = extra.pop("normalisers")
+    if not isinstance(normalisers, Mapping):
+        raise ExportError(f"export: normalisers must be a dict, got {type(normalisers).__name__}")
+    manifest_hash = extra.pop("data_manifest_hash")
+    backend = str(extra.pop("render_backend", DEFAULT_BACKEND))
+    profile = str(extra.pop("profile", DEFAULT_PROFILE))
+    if backend not in BACKENDS:
+        raise ExportError(f"export: render_backend must be one of {sorted(BACKENDS)}, got {backend!r}")
+    if profile not in PROFILES:
+        raise ExportError(f"export: profile must be one of {sorted(PROFILES)}, got {profile!r}")
+
+    net = unwrap_model(model)
+    name, args = model_spec(net)
+    state = {k: v.detach().cpu().contiguous() for k, v in clean_state_dict(net.state_dict()).items()}
+    check_finite(state, f"export of the {name}")
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    w_path = out_dir / WEIGHTS_FILE
+    with atomic_path(w_path) as tmp:
+        save_file(state, str(tmp), metadata={"format": "pt", "architecture": name})
+
+    desc = net.describe()
+    config = {
+        "format": EXPORT_FORMAT,
+        "version": EXPORT_VERSION,
+        "architecture": name,
+        "arguments": args,
+        "weights": {"file": WEIGHTS_FILE, "sha256": file_sha256(w_path),
+                    "num_parameters": sum(p.numel() for p in net.parameters()), "dtype": "float32"},
+        "input": {"size": [net.input_size, net.input_size], "channels": net.in_channels,
+                  "crop_ratio": crop_ratio, "normalisers": _jsonable(normalisers, "normalisers"),
+                  "render_backend": backend, "profile": profile},
+        "inputs": desc["inputs"],
+        "outputs": desc["outputs"],
+        "rotation_representation": desc["rotation_representation"],
+        "pose_update": desc["pose_update"],
+        "training_data": {"manifest_hash": manifest_hash},
+        "onnx": None,
+        "package_version": _package_version(),
+        "torch_version": torch.__version__,
+        "extra": _jsonable(extra, "extra_config"),
+    }
+    if onnx:
+        config["onnx"] = export_onnx(net, out_dir / ONNX_FILE, atol=onnx_atol)
+    text = json.dumps(config, indent=2) + "\n"
+    with atomic_path(out_dir / CONFIG_FILE) as tmp:
+        tmp.write_text(text)
+    return out_dir
+
+
+def check_finite(state: Mapping[str, torch.Tensor], where: str) -> None:
+    """Raise ExportError naming the first floating-point tensor of ``state`` with NaN or inf values."""
+    for key, value in state.items():
+        if torch.is_tensor(value) and value.is_floating_point():
+            bad = ~torch.isfinite(value)
+            if bool(bad.any()):
+                raise ExportError(f"{where}: weight tensor {key!r} holds {int(bad.sum())} non-finite value(s) (NaN "
+                                  f"or inf) of {value.numel()}: training diverged or the file is corrupted",
+                                  hint="export an earlier checkpoint of the run (checkpoints/step_*.pt)")
+
+
+def export_onnx(model: nn.Module, path: str | Path, atol: float = 1e-4, opset: int = ONNX_OPSET) -> dict[str, Any]:
+    """Write ``model`` to ONNX at ``path`` and check it against PyTorch with onnxruntime.
+
+    The dynamic axes are the named dimensions of the network's ``describe()`` shapes (``B`` -> ``batch``,
+    ``K`` -> ``k``). Returns what ``config.json`` records: file, opset, input/output names, dynamic axes,
+    the measured max abs difference. Raises ExportError when the difference is ``>= atol``.
+    """
+    try:
+        import onnxruntime as ort
+    except ImportError as exc:
+        raise ImportError("ONNX export needs onnx and onnxruntime: pip install -e '.[export]'") from exc
+    net = unwrap_model(model)
+    desc = net.describe()
+    shapes = {**desc["inputs"], **desc["outputs"]}
+    dynamic = {n: {i: _ONNX_AXIS_NAMES.get(d, str(d).lower()) for i, d in enumerate(shapes[n]) if isinstance(d, str)}
+               for n in (*net.input_names, *net.output_names)}
+    more_k = {"k": 4} if any("K" in shape for shape in desc["inputs"].values()) else {}
+    was_training = net.training
+    net.eval()
+    try:
+        # The wrapper must be in eval mode too: the exporter restores the wrapper's own mode
+        # afterwards, and a training-mode wrapper would switch the whole network to training.
+        wrapped = _TupleOutputs(net).cpu().eval()
+        gen = torch.Generator().manual_seed(0)
+        trace_inputs = net.example_inputs(2, generator=gen)
+        path = Path(path)
+        with warnings.catch_warnings(), atomic_path(path) as tmp:
+            warnings.simplefilter("ignore")  # TorchScript-exporter deprecation and tracer warnings
+            torch.onnx.export(wrapped, trace_inputs, str(tmp), dynamo=False, opset_version=opset,
+                              input_names=list(net.input_names), output_names=list(net.output_names),
+                              dynamic_axes=dynamic)
+        # Check on inputs of another batch size (and K), so the dynamic axes are exercised too.
+        check_inputs = net.example_inputs(3, generator=gen, **more_k)
+        sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+        got = sess.run(list(net.output_names), {n: x.numpy() for n, x in zip(net.input_names, check_inputs)})
+        with torch.no_grad():
+            ref = wrapped(*check_inputs)
+        diff = max(float((torch.from_numpy(g) - r).abs().max()) for g, r in zip(got, ref))
+    finally:
+        net.train(was_training)
+    if not diff < atol:
+        raise ExportError(f"{path}: onnxruntime differs from PyTorch by {diff:.3g} (max abs), limit {atol:g}")
+    return {"file": path.name, "opset": opset, "inputs": list(net.input_names), "outputs": list(net.output_names),
+            "dynamic_axes": {k: {str(a): n for a, n in v.items()} for k, v in dynamic.items()},
+            "max_abs_diff": diff, "atol": atol}
+
+
+class _TupleOutputs(nn.Module):
+    """The network with its outputs as a tuple in ``output_names`` order (ONNX needs positional outputs)."""
+
+    def __init__(self, net: nn.Module) -> None:
+        super().__init__()
+        self.net = net
+
+    def forward(self, *inputs: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        out = self.net(*inputs)
+        return tuple(out[n] for n in self.net.output_names) if isinstance(out, dict) else (out,)
+
+
+# ----------------------------------------------------------------------------- reading
+
+def file_sha256(path: Path) -> str:
+    """Hex SHA-256 of a file's bytes."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def read_export_config(path: str | Path) -> dict[str, Any]:
+    """The validated ``config.json`` of an exported model folder (raises ExportedModelError)."""
+    cfg_path = Path(path) / CONFIG_FILE
+    if not cfg_path.is_file():
+        raise ExportedModelError(f"{cfg_path}: not found (an exported model folder needs {CONFIG_FILE} and {WEIGHTS_FILE})")
+    try:
+        cfg = json.loads(cfg_path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ExportedModelError(f"{cfg_path}: not valid JSON ({exc})") from exc
+    if not isinstance(cfg, dict) or cfg.get("format") != EXPORT_FORMAT:
+        got = cfg.get("format") if isinstance(cfg, dict) else type(cfg).__name__
+        raise ExportedModelError(f"{cfg_path}: 'format' must be {EXPORT_FORMAT!r}, got {got!r}")
+    if cfg.get("version") != EXPORT_VERSION:
+        raise ExportedModelError(f"{cfg_path}: format version {cfg.get('version')!r}, but this code reads version "
+                                 f"{EXPORT_VERSION}; re-export the checkpoint with this version")
+    if cfg.get("architecture") not in ARCHITECTURES:
+        raise ExportedModelError(f"{cfg_path}: 'architecture' {cfg.get('architecture')!r} is not one of {sorted(ARCHITECTURES)}")
+    if not isinstance(cfg.get("arguments"), dict):
+        raise ExportedModelError(f"{cfg_path}: 'arguments' must be an object of constructor arguments")
+    weights = cfg.get("weights")
+    if not isinstance(weights, dict) or not isinstance(weights.get("sha256"), str):
+        raise ExportedModelError(f"{cfg_path}: 'weights' must be an object with 'file' and 'sha256'")
+    inp = cfg.get("input")
+    if isinstance(inp, dict):
+        for key, known in (("render_backend", BACKENDS), ("profile", PROFILES)):
+            if key in inp and inp[key] not in known:
+                raise ExportedModelError(f"{cfg_path}: input.{key} {inp[key]!r} is not one of {sorted(known)} "
+                                         "(written by a newer version?)")
+    return cfg
+
+
+def load_exported(path: str | Path, map_location: str | torch.device = "cpu") -> nn.Module:
+    """Rebuild an exported network from ``path/config.json`` and load ``path/model.safetensors`` into it.
+
+    Returns the model in eval mode. Raises ExportedModelError naming the file when the config is
+    missing, malformed, of another format version or an unknown architecture; when its arguments do
+    not build the network; when the weights file is missing, corrupted (SHA-256 differs from the
+    config's, or unreadable), or its tensors do not match the network (missing or unexpected keys,
+    shape mismatches).
+    """
+    from safetensors import SafetensorError
+    from safetensors.torch import load_file
+
+    path = Path(path)
+    cfg = read_export_config(path)
+    cfg_path = path / CONFIG_FILE
+    try:
+        model = ARCHITECTURES[cfg["architecture"]](**cfg["arguments"])
+    except (TypeError, ValueError) as exc:
+        raise ExportedModelError(f"{cfg_path}: 'arguments' do not build a {cfg['architecture']}: {exc}") from exc
+
+    w_path = path / cfg["weights"].get("file", WEIGHTS_FILE)
+    if not w_path.is_file():
+        raise ExportedModelError(f"{w_path}: weights file not found")
+    digest = file_sha256(w_path)
+    if digest != cfg["weights"]["sha256"]:
+        raise ExportedModelError(f"{w_path}: corrupted or replaced: SHA-256 {digest[:16]}... differs from "
+                                 f"{cfg['weights']['sha256'][:16]}... recorded in {cfg_path}")
+    try:
+        state = load_file(str(w_path), device=str(map_location))
+    except (SafetensorError, OSError, RuntimeError) as exc:
+        raise ExportedModelError(f"{w_path}: not a readable safetensors file ({exc})") from exc
+    check_state_dict(model, state, f"{w_path} vs {cfg_path}")
+    model.load_state_dict(state, strict=True)
+    return model.to(map_location).eval()
+
+
+def check_state_dict(model: nn.Module, state: Mapping[str, torch.Tensor], where: str) -> None:
+    """Raise ExportedModelError unless ``state`` has exactly ``model``'s keys with the same shapes."""
+    expected = model.state_dict()
+    missing = sorted(set(expected) - set(state))
+    unexpected = sorted(set(state) - set(expected))
+    shapes = [f"{k}: weights {tuple(state[k].shape)}, config builds {tuple(v.shape)}"
+              for k, v in expected.items() if k in state and tuple(state[k].shape) != tuple(v.shape)]
+    problems = []
+    if missing:
+        problems.append(f"{len(missing)} missing key(s) {_few(missing)}")
+    if unexpected:
+        problems.append(f"{len(unexpected)} unexpected key(s) {_few(unexpected)}")
+    if shapes:
+        problems.append(f"{len(shapes)} shape mismatch(es) {_few(shapes)}")
+    if problems:
+        raise ExportedModelError(f"{where}: weights do not match the architecture in the config: " + "; ".join(problems))
+
+
+def _few(items: list[str], n: int = 3) -> str:
+    return "[" + ", ".join(items[:n]) + (", ..." if len(items) > n else "") + "]"
+
+
+def _jsonable(value: Any, where: str) -> Any:
+    try:
+        return json.loads(json.dumps(value))
+    except (TypeError, ValueError) as exc:
+        raise ExportError(f"export: {where} is not JSON-serialisable ({exc})") from exc
+
+
+def _package_version() -> str | None:
+    try:
+        return metadata.version("fpsynth")
+    except metadata.PackageNotFoundError:
+        return None
