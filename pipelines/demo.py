@@ -121,7 +121,7 @@ def _export_untrained(out: Path, data_root: Path) -> None:
 
     import torch
 
-    from training.export import export
+    from posenet.export import export
     from posenet.models import create_model
 
     torch.manual_seed(0)
