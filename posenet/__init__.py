@@ -1,5 +1,18 @@
-"""What training and inference share: the networks, their registry and export format, the pose update, crops and
-the depth filters.
+"""What training and inference share, so that neither reaches into the other:
+
+* ``posenet.models``: the networks (refiner, ranker) and their registry (architectures and variants);
+* ``posenet.export``: the exported-model folder, written and read (one owner of ``config.json``: crop ratio,
+  normalisers, depth filters, render backend, preprocessing profile), and :class:`posenet.export.NetInput`;
+* ``posenet.pose_update``: the one pose update and its inverse, the training targets (the rotation bound is
+  the refiner's own argument);
+* ``posenet.crops``: pose-conditioned windows and their intrinsics, image crops, normalised xyz maps;
+* ``posenet.depth``: the observed-depth filters and their settings (``DepthFilterSpec``);
+* ``posenet.render``: the render-backend protocol and registry (``warp``), the one place meshes are registered
+  into a renderer (``MeshSet``), and the network input made from a render;
+* ``posenet.profiles``: preprocessing profiles (``fpsynth``, the default of exports that name none).
+
+Subpackages are imported explicitly (``from posenet.export import load_exported``), so importing ``posenet``
+pulls in nothing heavy.
 
 Layer rule (tests/test_layers.py): ``posenet`` imports ``dataset`` and ``geometry`` only; ``training`` and
 ``inference`` both stand on it and never import each other.

@@ -61,13 +61,8 @@ class HypothesisRenderer:
 
     @property
     def backend(self) -> RenderBackend:
-        """The process-local render backend."""
+        """The process-local render backend (its ``torch_device`` is where the renders live)."""
         return self.meshes.backend
-
-    @property
-    def torch_device(self) -> torch.device:
-        """Torch device of the returned tensors."""
-        return self.backend.torch_device
 
     def render(self, obj_ids: Sequence[int], T_cam_obj: Any, K_crop: Any) -> dict[str, torch.Tensor]:
         """Raw renders of N hypotheses: ``rgb`` (N, 3, S, S) float32 [0, 1], ``xyz`` (N, 3, S, S) float32
