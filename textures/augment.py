@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import multiprocessing
+import queue
 import time
 import traceback
 from dataclasses import dataclass, field, replace
@@ -81,14 +82,7 @@ class AugmentSummary:
         return "\n".join(lines)
 
 
-# --- worker side (runs in the pool processes, or in this process when workers == 1) --------------------------------
-
-_WORKER_BACKEND: TextureBackend | None = None
-
-
-def _init_worker(name: str, section: dict, resolution: int) -> None:
-    global _WORKER_BACKEND
-    _WORKER_BACKEND = build_texture_backend(name, section, resolution)
+# --- worker side (runs in the worker processes, or in this process when workers == 1) ------------------------------
 
 
 def make_variant(task: dict[str, Any], backend: TextureBackend) -> dict[str, Any]:
@@ -113,17 +107,62 @@ def make_variant(task: dict[str, Any], backend: TextureBackend) -> dict[str, Any
     return make_variant_entry(original, task["key"], index=task["index"], files=files, fields=fields)
 
 
-def _run_task(task: dict[str, Any], backend: TextureBackend | None = None) -> tuple[str, dict | None, str | None]:
-    """(key, entry, None) or (key, None, error text); never raises, so one bad asset cannot stop the pool.
-
-    ``backend`` defaults to the one this pool worker built in ``_init_worker``.
-    """
+def _run_task(task: dict[str, Any], backend: TextureBackend) -> tuple[str, dict | None, str | None]:
+    """(key, entry, None) or (key, None, error text); never raises, so one bad asset cannot stop the run."""
     try:
-        backend = backend or _WORKER_BACKEND
-        assert backend is not None, "texture worker not initialised"
         return task["key"], make_variant(task, backend), None
     except Exception as exc:  # noqa: BLE001  (recorded and skipped by design)
         return task["key"], None, f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=3)}"
+
+
+def _run_share(tasks: list[dict[str, Any]], backend_spec: tuple[str, dict, int], results: Any) -> None:
+    """One worker process's share of the tasks: build the texture backend once from ``backend_spec`` (name,
+    config section, resolution; passed explicitly, no module state) and put each task's result on ``results``."""
+    try:
+        backend = build_texture_backend(*backend_spec)
+    except Exception as exc:  # noqa: BLE001  (every task of this share fails with the reason)
+        for task in tasks:
+            results.put((task["key"], None, f"texture backend {backend_spec[0]!r}: {type(exc).__name__}: {exc}"))
+        return
+    for task in tasks:
+        results.put(_run_task(task, backend))
+
+
+def _run_in_processes(tasks: list[dict[str, Any]], backend_spec: tuple[str, dict, int], workers: int,
+                      record: Any, bar: Any) -> None:
+    """Run ``tasks`` in ``workers`` spawned processes (each builds its own backend once, :func:`_run_share`),
+    calling ``record(key, entry, error)`` as results arrive; tasks of a process that died are recorded failed."""
+    ctx = multiprocessing.get_context("spawn")   # no fork after torch/threads were started here
+    results = ctx.Queue()
+    shares = [tasks[i::workers] for i in range(workers) if tasks[i::workers]]
+    procs = [ctx.Process(target=_run_share, args=(share, backend_spec, results)) for share in shares]
+    for proc in procs:
+        proc.start()
+    pending = {task["key"] for task in tasks}
+    try:
+        while pending:
+            try:
+                key, entry, error = results.get(timeout=0.5)
+            except queue.Empty:
+                if any(proc.is_alive() for proc in procs):
+                    continue
+                try:  # every process has exited: take what is still in the queue, then stop waiting
+                    key, entry, error = results.get(timeout=0.5)
+                except queue.Empty:
+                    break
+            pending.discard(key)
+            record(key, entry, error)
+            bar.update(1)
+        codes = sorted({proc.exitcode for proc in procs if proc.exitcode})
+        for key in sorted(pending):
+            record(key, None, f"worker crashed (exit code {', '.join(map(str, codes)) or 'unknown'})")
+            bar.update(1)
+    finally:
+        for proc in procs:
+            proc.join(timeout=5)
+            if proc.is_alive():
+                proc.terminate()
+                proc.join()
 
 
 # --- main process -------------------------------------------------------------------------------------------------
@@ -277,16 +316,7 @@ def augment_library(root: str | Path, cfg: DictConfig | dict | None = None, *, l
                 record(*_run_task(task, backend))
                 bar.update(1)
         else:
-            ctx = multiprocessing.get_context("spawn")   # no fork after torch/threads were started here
-            with cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker,
-                                        initargs=(tex_name, tc.get(tex_name) or {}, int(tc["resolution"]))) as pool:
-                futures = {pool.submit(_run_task, task): task["key"] for task in tasks}
-                for fut in cf.as_completed(futures):
-                    try:
-                        record(*fut.result())
-                    except Exception as exc:  # noqa: BLE001  (a crashed worker process)
-                        record(futures[fut], None, f"worker crashed: {type(exc).__name__}: {exc}")
-                    bar.update(1)
+            _run_in_processes(tasks, (tex_name, tc.get(tex_name) or {}, int(tc["resolution"])), workers, record, bar)
     _flush(root, new_entries, failures)
     summary.made = len(summary.new_keys)
     summary.failed = len(summary.failures)
