@@ -43,10 +43,12 @@ import trimesh
 from tqdm import tqdm
 
 from assets.library import Library, stable_split
-from assets.normalize import (MeshRejected, NormaliseOptions, convex_decomposition, decimate, load_mesh,
-                                      normalise_mesh)
+from assets.normalize import (MeshRejected, NormalizeOptions, convex_decomposition, decimate, load_asset_mesh,
+                              normalize_mesh)
 from assets.sources import SourceAsset, list_source
 from assets.procutil import die_with_parent, reset_signals_in_worker
+from dataset.io import make_temp_dir
+from dataset.models import scale_symmetries
 from geometry.errors import ConfigError
 
 DEFAULT_ASSET_TIMEOUT_S = 600.0
@@ -81,30 +83,13 @@ class BuildSummary:
         return out
 
 
-def scale_symmetries(sym: dict, scale: float, shift: np.ndarray) -> dict:
-    """Express BOP symmetries after ``x -> (x + shift) * scale`` (the normalisation of the mesh)."""
-    out = {"symmetries_continuous": [], "symmetries_discrete": []}
-    for s in sym.get("symmetries_continuous", []):
-        offset = (np.asarray(s.get("offset", [0, 0, 0]), float) + shift) * scale
-        out["symmetries_continuous"].append({"axis": [float(a) for a in s["axis"]], "offset": offset.tolist()})
-    for flat in sym.get("symmetries_discrete", []):
-        T = np.asarray(flat, float).reshape(4, 4)
-        # conjugate by the similarity S: x' = scale*(x+shift); S T S^-1 keeps R and maps t accordingly
-        R, t = T[:3, :3], T[:3, 3]
-        t_new = scale * (t + shift - R @ shift)
-        T2 = np.eye(4)
-        T2[:3, :3], T2[:3, 3] = R, t_new
-        out["symmetries_discrete"].append(T2.reshape(-1).tolist())
-    return out
-
-
 def _load_source_mesh(asset: SourceAsset) -> tuple[trimesh.Trimesh, dict]:
     if asset.procedural is not None:
         from assets.procedural import generate
 
         obj = generate(*asset.procedural)
         return obj.mesh, obj.symmetries
-    return load_mesh(asset.mesh_path), NO_SYMMETRIES
+    return load_asset_mesh(asset.mesh_path), NO_SYMMETRIES
 
 
 def has_texture_image(mesh: trimesh.Trimesh) -> bool:
@@ -154,15 +139,15 @@ def _export_obj(mesh: trimesh.Trimesh, directory: Path, stem: str) -> tuple[str,
     return f"{stem}.obj", None
 
 
-def process_asset(asset: SourceAsset, lib_root: str, opts: NormaliseOptions, key: str,
+def process_asset(asset: SourceAsset, lib_root: str, opts: NormalizeOptions, key: str,
                   val_fraction: float, split_seed: int) -> dict[str, Any]:
     """Normalise one asset and write ``assets/KEY/``; returns its library entry. Runs in a worker process."""
     t0 = time.perf_counter()
     mesh, symmetries = _load_source_mesh(asset)
     raw_center = mesh.bounds.mean(axis=0) if len(mesh.vertices) else np.zeros(3)
-    norm = normalise_mesh(mesh, replace(opts, fuse_parts=opts.fuse_parts or asset.fuse_parts))
+    norm = normalize_mesh(mesh, replace(opts, fuse_parts=opts.fuse_parts or asset.fuse_parts))
     final = Path(lib_root) / "assets" / key
-    tmp = Path(tempfile.mkdtemp(prefix=f".{key}.", dir=final.parent))
+    tmp = make_temp_dir(final.parent, prefix=f".{key}.")
     try:
         visual, texture = _export_obj(norm.visual, tmp, "visual")
         collision, _ = _export_obj(norm.collision, tmp, "collision")
@@ -207,7 +192,7 @@ def _safe_process(asset, lib_root, opts, key, val_fraction, split_seed):
 
 
 def build_library(source: str | list[SourceAsset], out: str | Path, limit: int | None = None,
-                  workers: int | None = None, opts: NormaliseOptions | None = None, val_fraction: float = 0.1,
+                  workers: int | None = None, opts: NormalizeOptions | None = None, val_fraction: float = 0.1,
                   split_seed: int = 0, retry_rejected: bool = False, progress: bool = True,
                   save_every: int = 10, asset_timeout_s: float | None = DEFAULT_ASSET_TIMEOUT_S,
                   recycle_after: int = DEFAULT_RECYCLE_AFTER, **source_kwargs) -> BuildSummary:
@@ -226,7 +211,7 @@ def build_library(source: str | list[SourceAsset], out: str | Path, limit: int |
     if asset_timeout_s is not None and not (isinstance(asset_timeout_s, (int, float)) and asset_timeout_s > 0):
         raise ConfigError(f"asset_timeout_s is {asset_timeout_s!r}; expected None (no limit) or seconds > 0")
     t0 = time.time()
-    opts = opts or NormaliseOptions()
+    opts = opts or NormalizeOptions()
     assets = list_source(source, **source_kwargs) if isinstance(source, str) else list(source)
     if limit is not None:
         assets = assets[:limit]
@@ -327,7 +312,7 @@ def _remove_temp_folders(assets_dir: Path, key: str | None = None) -> None:
 
 
 # ------------------------------------------------------------------------------------------ worker pool
-def _worker_main(conn, parent_pid: int, scratch: str, lib_root: str, opts: NormaliseOptions, val_fraction: float,
+def _worker_main(conn, parent_pid: int, scratch: str, lib_root: str, opts: NormalizeOptions, val_fraction: float,
                  split_seed: int) -> None:
     """A worker process: asset after asset from ``conn`` until it reads ``None`` or the pipe closes."""
     die_with_parent(parent_pid)
@@ -393,7 +378,7 @@ class _WorkerPool:
 
     def _start(self) -> _Worker:
         # hidden, in the library: what a killed build leaves there, the next build removes
-        scratch = Path(tempfile.mkdtemp(prefix=".worker.", dir=self._scratch_root))
+        scratch = make_temp_dir(self._scratch_root, prefix=".worker.")
         ours, theirs = self._ctx.Pipe()
         process = self._ctx.Process(target=_worker_main, args=(theirs, os.getpid(), str(scratch), *self._args),
                                     name="fpsynth-asset-worker", daemon=True)

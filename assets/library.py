@@ -92,9 +92,6 @@ class Library:
         rel = self.assets[key]["files"].get(role)
         return None if rel is None else self.root / rel
 
-    def asset_dir(self, key: str) -> Path:
-        return self.root / "assets" / key
-
     def keys(self, split: str | None = None, originals_only: bool = False) -> list[str]:
         """Sorted keys, optionally filtered by split and excluding texture variants."""
         out = []

@@ -1,16 +1,20 @@
-"""Mesh normalisation: clean, keep one connected part, centre, scale to unit diameter, decimate, decompose.
+"""Mesh normalization: clean, keep one connected part, centre, scale to unit diameter, decimate, decompose.
 
 Why: every later stage (physics, Blender, the training renderer, BOP models) assumes one solid part whose
 origin is its bounding-box centre and whose size is known exactly, so sizes can be set per dataset.
 """
 from __future__ import annotations
 
+import os
+import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import trimesh
-from scipy.spatial.distance import pdist
+
+from dataset.io import write_bytes
+from dataset.models import mesh_diameter
 
 
 class MeshRejected(ValueError):
@@ -22,8 +26,8 @@ class MeshRejected(ValueError):
 
 
 @dataclass
-class NormaliseOptions:
-    """Knobs of :func:`normalise_mesh`. ``face_budget`` bounds the decimated (collision/training) copy."""
+class NormalizeOptions:
+    """Knobs of :func:`normalize_mesh`. ``face_budget`` bounds the decimated (collision/training) copy."""
 
     face_budget: int = 20_000
     decomposition_faces: int = 3_000     # faces of the coarse copy that convex decomposition works on
@@ -37,7 +41,7 @@ class NormaliseOptions:
 
 
 @dataclass
-class NormalisedMesh:
+class NormalizedMesh:
     """Result of normalisation: the full mesh for Blender, a decimated copy, and facts about the shape."""
 
     visual: trimesh.Trimesh
@@ -50,8 +54,13 @@ class NormalisedMesh:
     notes: list[str] = field(default_factory=list)
 
 
-def load_mesh(path: str | Path) -> trimesh.Trimesh:
-    """Load any trimesh-readable mesh file as one Trimesh; raise MeshRejected with the reason."""
+def load_asset_mesh(path: str | Path) -> trimesh.Trimesh:
+    """A source or library asset's mesh file (any format trimesh reads, any unit) as one Trimesh, exactly as
+    stored (no merging, so UV seams survive); raise MeshRejected with the reason.
+
+    For models in metres that are to be rendered (the estimator's input, a dataset's BOP models), see
+    :func:`dataset.mesh.load_mesh`, which checks the scale and returns a :class:`dataset.mesh.MeshModel`.
+    """
     path = Path(path)
     if not path.exists():
         raise MeshRejected(f"file not found: {path}")
@@ -63,6 +72,8 @@ def load_mesh(path: str | Path) -> trimesh.Trimesh:
         raise MeshRejected(f"unreadable mesh {path.name}: {type(exc).__name__}: {exc}") from exc
     if not isinstance(loaded, trimesh.Trimesh):
         raise MeshRejected(f"{path.name} holds no triangle mesh (got {type(loaded).__name__})")
+    if len(loaded.faces) == 0:
+        raise MeshRejected(f"{path.name} holds no faces (not a triangle mesh)")
     return loaded
 
 
@@ -73,7 +84,7 @@ def geometry_only(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
     return g
 
 
-def _validate(mesh: trimesh.Trimesh, opts: NormaliseOptions) -> None:
+def _validate(mesh: trimesh.Trimesh, opts: NormalizeOptions) -> None:
     v = np.asarray(mesh.vertices)
     if len(mesh.faces) == 0 or len(v) == 0:
         raise MeshRejected("mesh has no faces")
@@ -154,17 +165,6 @@ def _largest_component(mesh: trimesh.Trimesh, notes: list[str]) -> trimesh.Trime
     return out
 
 
-def mesh_diameter(vertices: np.ndarray) -> float:
-    """Largest distance between two vertices (computed on the convex hull's vertices)."""
-    v = np.asarray(vertices, dtype=np.float64)
-    if len(v) > 64:
-        try:
-            v = trimesh.convex.convex_hull(v).vertices
-        except Exception:  # coplanar input has no 3-D hull
-            pass
-    return float(pdist(v).max()) if len(v) > 1 else 0.0
-
-
 def decimate(mesh: trimesh.Trimesh, face_budget: int, keep_uv: bool = True) -> trimesh.Trimesh:
     """Quadric edge-collapse to at most ``face_budget`` faces with pymeshlab (UVs kept when present and asked)."""
     if len(mesh.faces) <= face_budget:
@@ -200,12 +200,12 @@ def decimate(mesh: trimesh.Trimesh, face_budget: int, keep_uv: bool = True) -> t
     return trimesh.Trimesh(verts, faces, process=False)
 
 
-def normalise_mesh(mesh: trimesh.Trimesh, opts: NormaliseOptions | None = None) -> NormalisedMesh:
+def normalize_mesh(mesh: trimesh.Trimesh, opts: NormalizeOptions | None = None) -> NormalizedMesh:
     """Clean, keep the largest part, centre at the bounding-box centre and scale to unit diameter.
 
     Raises MeshRejected for unusable input (empty, NaN, zero area, absurdly large).
     """
-    opts = opts or NormaliseOptions()
+    opts = opts or NormalizeOptions()
     _validate(mesh, opts)
     notes: list[str] = []
     mesh = _clean(mesh)
@@ -232,7 +232,7 @@ def normalise_mesh(mesh: trimesh.Trimesh, opts: NormaliseOptions | None = None) 
         hull_volume = g.convex_hull.volume
         convex = bool(hull_volume > 0 and g.volume / hull_volume >= opts.convex_threshold)
     collision = decimate(mesh, opts.face_budget)
-    return NormalisedMesh(visual=mesh, collision=collision, scale_to_unit=scale, diameter=mesh_diameter(mesh.vertices),
+    return NormalizedMesh(visual=mesh, collision=collision, scale_to_unit=scale, diameter=mesh_diameter(mesh.vertices),
                           extents=[float(x) for x in mesh.extents], watertight=watertight, convex=convex, notes=notes)
 
 
@@ -242,10 +242,7 @@ def convex_decomposition(mesh_path: Path, out_path: Path, resolution: int = 50_0
 
     Returns the number of hulls. Used for physics collision of non-convex shapes.
     """
-    import os
-    import tempfile
-
-    import pybullet
+    import pybullet  # heavy, and its banner is silenced once per worker (assets.build)
 
     with tempfile.TemporaryDirectory() as tmp:
         raw = Path(tmp) / "vhacd.obj"
@@ -270,8 +267,6 @@ def convex_decomposition(mesh_path: Path, out_path: Path, resolution: int = 50_0
         if not geoms:
             raise MeshRejected("convex decomposition produced no hulls")
         text = _multi_object_obj(geoms)
-    from dataset.io import write_bytes
-
     write_bytes(out_path, text.encode())
     return len(geoms)
 

@@ -26,7 +26,7 @@ FIXED = ["writer.scenes_per_shard=1", "render.threads=1"]
 
 
 def run(assets: Path, preset: str, scenes: int, workers: int, overrides: list[str], scheduler: str) -> dict:
-    from datagen.distributed import import_ray, init_ray
+    from datagen.runs.distributed import import_ray, init_ray
 
     out = Path(tempfile.mkdtemp(prefix=f"bench_dist_{scheduler}{workers}_"))
     startup = 0.0

@@ -21,6 +21,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from datagen.generate import generate_dataset  # noqa: E402
+from dataset.layout import DatasetLayout  # noqa: E402
 
 STAGES = ("build", "physics", "render", "render_other", "labels", "write")
 
@@ -32,7 +33,7 @@ def run(assets: Path, preset: str, scenes: int, workers: int, overrides: list[st
         summary = generate_dataset(out, scenes, assets=assets, preset=preset, overrides=overrides, workers=workers,
                                    seed=123, split=None, progress=False)
         wall = time.time() - t0
-        results = [json.loads(p.read_text()) for p in sorted((out / ".work" / "results").glob("*.json"))]
+        results = [json.loads(p.read_text()) for p in sorted(DatasetLayout(out).results.glob("*.json"))]
         ok = [r for r in results if r.get("status") == "ok"]
         stages = {k: float(np.mean([r["timing"][k] for r in ok])) for k in STAGES} if ok else {}
         per_scene_wall = float(np.mean([r["wall_s"] for r in ok])) if ok else float("nan")

@@ -38,7 +38,7 @@ def build_catalogue(lib: Library, split: str | None, seed: int, sizes_per_asset:
         for asset_key in [key] + lib.variants_of(key):
             for i, size in enumerate(sizes):
                 out.append(CatalogueEntry(obj_id=len(out) + 1, asset_key=asset_key, original_key=key, size_index=i,
-                                          scale=float(size / largest), largest_extent=float(size),
+                                          diameter=float(size / largest), largest_extent=float(size),
                                           category=entry["category"], split=entry["split"]))
     return out
 
@@ -57,4 +57,5 @@ def catalogue_to_json(catalogue: list[CatalogueEntry]) -> list[dict]:
 
 
 def catalogue_from_json(items: list[dict]) -> list[CatalogueEntry]:
-    return [CatalogueEntry(**d) for d in items]
+    """Inverse of :func:`catalogue_to_json`; also reads catalogues written before ``scale`` became ``diameter``."""
+    return [CatalogueEntry(**{("diameter" if k == "scale" else k): v for k, v in d.items()}) for d in items]

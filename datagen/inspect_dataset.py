@@ -1,8 +1,9 @@
 """Look inside a generated dataset: a contact sheet of labelled samples and a per-dataset summary.
 
-Samples are read from the shards (what training reads). Per sample the sheet shows two tiles: the RGB image
-with the visible instance masks overlaid, each instance's 3D bounding box (models_info ``min_*``/``size_*``,
-mm -> m, in the object frame) and object axes (x red, y green, z blue, from the object origin, half the
+Samples are read from the shards (what training reads), the models' boxes through the dataset reader
+(``dataset.reader.BopDataset``, metres). Per sample the sheet shows two tiles: the RGB image
+with the visible instance masks overlaid, each instance's 3D bounding box (models_info ``min_*``/``size_*``
+read as metres, in the object frame) and object axes (x red, y green, z blue, from the object origin, half the
 largest box side long) projected with ``K`` at ``T_cam_obj``; and the planar depth as a colour map (black =
 no hit). A box that does not hug its object, or axes off its centre, is a label error one can see.
 
@@ -18,9 +19,10 @@ from typing import Any
 
 import numpy as np
 
-from datagen.tools import iter_shard_metas
-from dataset.models import read_models_info
-from dataset.shards import ShardIndex, decode_sample, read_shard, shard_files
+from dataset.layout import DatasetLayout
+from dataset.models import ModelInfo
+from dataset.reader import BopDataset
+from dataset.shards import ShardIndex, decode_sample, iter_shard_metas, read_shard, shard_files, shard_keys
 from geometry.errors import DataError
 
 VIS_BINS = np.linspace(0.0, 1.0, 11)
@@ -29,23 +31,13 @@ _EDGES = [(0, 1), (1, 3), (3, 2), (2, 0), (4, 5), (5, 7), (7, 6), (6, 4), (0, 4)
 
 def _shard_keys(root: Path) -> dict[str, list[str]]:
     """shard file name -> sample keys, from the index (or the shard files when there is none)."""
-    shards = root / "shards"
+    shards = DatasetLayout(root).shards
     if not shards.is_dir():
         raise FileNotFoundError(f"{shards} does not exist: is {root} a generated dataset?")
     index = ShardIndex.load(shards)
     if index.shards:
         return {name: e["keys"] for name, e in sorted(index.shards.items())}
-    from dataset.shards import shard_keys
-
     return {p.name: shard_keys(p) for p in shard_files(shards)}
-
-
-def box_corners(info: dict) -> np.ndarray:
-    """(8, 3) corners of a models_info entry's box in metres, object frame; bit k of the index = max on axis k."""
-    lo = np.array([info["min_x"], info["min_y"], info["min_z"]], dtype=np.float64) / 1000.0
-    size = np.array([info["size_x"], info["size_y"], info["size_z"]], dtype=np.float64) / 1000.0
-    bits = np.array([[(i >> k) & 1 for k in range(3)] for i in range(8)], dtype=np.float64)
-    return lo + bits * size
 
 
 def project_points(K: np.ndarray, T_cam_obj: np.ndarray, pts_obj: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -63,7 +55,7 @@ def dataset_summary(root: str | os.PathLike) -> dict[str, Any]:
     root = Path(root)
     per_image, vis, dist, obj_ids = [], [], [], set()
     for name in _shard_keys(root):
-        for _, meta in iter_shard_metas(root / "shards" / name):
+        for _, meta in iter_shard_metas(DatasetLayout(root).shard(name)):
             per_image.append(len(meta["instances"]))
             for ins in meta["instances"]:
                 vis.append(ins["visib_fract"])
@@ -71,7 +63,7 @@ def dataset_summary(root: str | os.PathLike) -> dict[str, Any]:
                 obj_ids.add(ins["obj_id"])
     per_image_a, vis_a, dist_a = np.asarray(per_image), np.asarray(vis), np.asarray(dist)
     if not len(per_image_a):
-        raise DataError(f"{root}/shards holds no samples")
+        raise DataError(f"{DatasetLayout(root).shards} holds no samples")
     return {
         "images": int(len(per_image_a)), "instances": int(per_image_a.sum()), "obj_ids_seen": len(obj_ids),
         "objects_per_image": {"mean": float(per_image_a.mean()), "min": int(per_image_a.min()),
@@ -110,7 +102,7 @@ def pick_samples(root: str | os.PathLike, n: int = 16, seed: int | None = None) 
     by_shard = _shard_keys(root)
     keys = [k for ks in by_shard.values() for k in ks]
     if not keys:
-        raise DataError(f"{root}/shards holds no samples")
+        raise DataError(f"{DatasetLayout(root).shards} holds no samples")
     n = min(n, len(keys))
     if seed is None:
         chosen = {keys[int(i)] for i in np.linspace(0, len(keys) - 1, n).round()}
@@ -120,7 +112,7 @@ def pick_samples(root: str | os.PathLike, n: int = 16, seed: int | None = None) 
     for name, ks in by_shard.items():
         if chosen.isdisjoint(ks):
             continue
-        out += [decode_sample(s) for s in read_shard(root / "shards" / name) if s["__key__"] in chosen]
+        out += [decode_sample(s) for s in read_shard(DatasetLayout(root).shard(name)) if s["__key__"] in chosen]
     return sorted(out, key=lambda s: s["__key__"])
 
 
@@ -142,7 +134,7 @@ def overlay_masks(rgb: np.ndarray, inst: np.ndarray, alpha: float = 0.45) -> np.
     return img
 
 
-def draw_labels(ax, sample: dict[str, Any], models_info: dict[int, dict], min_visible_px: int = 20) -> int:
+def draw_labels(ax, sample: dict[str, Any], models_info: dict[int, ModelInfo], min_visible_px: int = 20) -> int:
     """Project boxes and axes of the sample's instances onto ``ax`` (image coordinates); returns how many."""
     meta = sample["meta"]
     K = np.asarray(meta["K"])
@@ -153,12 +145,12 @@ def draw_labels(ax, sample: dict[str, Any], models_info: dict[int, dict], min_vi
         if info is None or ins["px_count_visib"] < min_visible_px:
             continue
         T = np.asarray(ins["T_cam_obj"])
-        uv, z = project_points(K, T, box_corners(info))
+        uv, z = project_points(K, T, info.box_corners())
         if (z <= 1e-3).any():
             continue
         for a, b in _EDGES:
             ax.plot(uv[[a, b], 0], uv[[a, b], 1], color=colours[i], lw=0.8)
-        half = 0.5 * max(info["size_x"], info["size_y"], info["size_z"]) / 1000.0
+        half = 0.5 * float(info.box_size.max())
         axes_uv, _ = project_points(K, T, np.vstack([np.zeros(3), np.eye(3) * half]))
         for k, c in enumerate("rgb"):
             ax.plot(axes_uv[[0, k + 1], 0], axes_uv[[0, k + 1], 1], color=c, lw=1.4)
@@ -180,7 +172,7 @@ def contact_sheet(root: str | os.PathLike, out: str | os.PathLike, n: int = 16, 
     root, out = Path(root), Path(out)
     if not root.is_dir():
         raise FileNotFoundError(f"dataset folder {root} does not exist")
-    models_info = read_models_info(root / "models")
+    models_info = BopDataset(root).model_infos()
     summary = dataset_summary(root)
     samples = pick_samples(root, n, seed)
     depths = np.concatenate([s["depth"].ravel() for s in samples])

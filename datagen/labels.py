@@ -2,18 +2,23 @@
 
 Visible masks come from Blender's object-index pass. Amodal masks (and so ``px_count_all``) come from the
 project's own renderer (:class:`geometry.render.MeshRenderer`) at the label pose: no second Blender render.
+The layers of a labelled view are those of ``dataset.layers.LAYERS``: the rendered ones that are stored pass
+through as Blender rendered them, the derived ones (``inst``, ``mask``, ``mask_visib``) are computed here.
 """
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import trimesh
 
 from assets.library import Library
+from dataset.layers import RENDERED
 from geometry.render import MeshRenderer
 from geometry.se3 import invert_T
+
+STORED_RENDERS = tuple(lay.name for lay in RENDERED if lay.bop_folder)
+"""The rendered layers a labelled view carries as they are (``rgb``, ``depth``)."""
 
 
 def mask_bbox(mask: np.ndarray) -> list[int]:
@@ -38,19 +43,21 @@ class SceneMeshes:
             self._unit[asset_key] = trimesh.load(path, force="mesh", process=False)
         return self._unit[asset_key]
 
-    def key(self, asset_key: str, scale: float) -> tuple[str, float]:
-        k = (asset_key, float(scale))
+    def key(self, asset_key: str, diameter: float) -> tuple[str, float]:
+        """The renderer key of the asset at ``diameter`` metres (the unit-diameter mesh scaled), registered."""
+        k = (asset_key, float(diameter))
         if not self.renderer.has_mesh(k):
             m = self.unit_mesh(asset_key)
-            self.renderer.add_mesh(k, np.asarray(m.vertices) * scale, np.asarray(m.faces))
+            self.renderer.add_mesh(k, np.asarray(m.vertices) * diameter, np.asarray(m.faces))
         return k
 
 
 def view_labels(view: dict[str, Any], objects: list[dict[str, Any]], meshes: SceneMeshes) -> dict[str, Any]:
-    """Labels of one view in the writer format (see ``datagen.writers``).
+    """Labels of one view in the writer format (the in-memory view of ``dataset.bop``).
 
-    ``view`` holds ``K, T_world_cam, width, height, rgb, depth, index`` (Blender pass index = object index + 1);
-    ``objects`` holds ``index, obj_id, asset_key, scale, T_world_obj`` of the objects in the scene; a view's
+    ``view`` holds ``K, T_world_cam, width, height`` and the rendered layers (``rgb, depth, index``; Blender pass
+    index = object index + 1);
+    ``objects`` holds ``index, obj_id, asset_key, diameter, T_world_obj`` of the objects in the scene; a view's
     ``object_poses`` ({index: T_world_obj}) overrides poses of objects that move in a sequence.
     Only instances with at least one visible pixel are labelled, in object order.
     """
@@ -64,7 +71,7 @@ def view_labels(view: dict[str, Any], objects: list[dict[str, Any]], meshes: Sce
     if visible:
         moved = view.get("object_poses") or {}
         poses = np.stack([T_cam_world @ np.asarray(moved.get(o["index"], o["T_world_obj"]), float) for o in visible])
-        keys = [meshes.key(o["asset_key"], o["scale"]) for o in visible]
+        keys = [meshes.key(o["asset_key"], o["diameter"]) for o in visible]
         amodal = meshes.renderer.render(keys, poses, K, W, H, outputs=("mask",))["mask"]
         valid_depth = view["depth"] > 0
         for k, (o, T, m_all) in enumerate(zip(visible, poses, amodal)):
@@ -78,9 +85,5 @@ def view_labels(view: dict[str, Any], objects: list[dict[str, Any]], meshes: Sce
                 "mask": m_all, "mask_visib": m_vis, "scene_index": int(o["index"]),
             })
     return {"view_id": int(view["view_id"]), "width": W, "height": H, "K": K,
-            "T_world_cam": np.asarray(view["T_world_cam"], float), "rgb": view["rgb"], "depth": view["depth"],
+            "T_world_cam": np.asarray(view["T_world_cam"], float), **{name: view[name] for name in STORED_RENDERS},
             "inst": inst, "instances": instances}
-
-
-def load_library(root: str | Path) -> Library:
-    return Library.open(root)

@@ -11,14 +11,15 @@ at z = 0, centred at the origin.
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from typing import Any, Literal
 
 import numpy as np
 
 from geometry.camera import look_at
 
-SPEC_VERSION = 1
+SPEC_VERSION = 2
+"""2: ``ObjectSpec.diameter`` (was ``scale``, which meant the diameter)."""
 LightKind = Literal["point", "area", "spot"]
 
 
@@ -29,13 +30,13 @@ def scene_rng(run_seed: int, scene_index: int, stream: int = 0) -> np.random.Gen
 
 @dataclass(frozen=True)
 class CatalogueEntry:
-    """One obj_id: an asset (or texture variant) at one size. ``scale`` multiplies the unit-diameter mesh."""
+    """One obj_id: an asset (or texture variant) at one size: the unit-diameter mesh scaled by ``diameter``."""
 
     obj_id: int
     asset_key: str
     original_key: str
     size_index: int
-    scale: float          # metres per normalised unit = the instance's diameter in metres
+    diameter: float       # metres (= metres per unit of the normalized, unit-diameter mesh)
     largest_extent: float  # metres
     category: str
     split: str
@@ -45,7 +46,7 @@ class CatalogueEntry:
 class ObjectSpec:
     obj_id: int
     asset_key: str
-    scale: float                       # metres per unit of the normalised mesh
+    diameter: float                    # metres (= metres per unit of the normalized, unit-diameter mesh)
     position: tuple[float, float, float]  # drop position, world
     quaternion: tuple[float, float, float, float]  # drop orientation (w, x, y, z)
     base_color: tuple[float, float, float]  # linear RGB, used when the asset has no texture
@@ -310,10 +311,10 @@ def sample_scene(cfg, run_seed: int, scene_index: int, catalogue: list[Catalogue
     oc, mc, pc = cfg.objects, cfg.materials, cfg.physics
     entries = choose_objects(rng, catalogue, _ui(rng, oc.count), variants or {}, float(oc.variant_ratio))
     platform_size = _u(rng, cfg.platform.size)
-    diameters = np.array([e.scale for e in entries])
+    diameters = np.array([e.diameter for e in entries])
     positions = _drop_positions(rng, diameters, platform_size, float(cfg.drop.area_fraction), float(cfg.drop.base_height))
     objects = tuple(
-        ObjectSpec(obj_id=e.obj_id, asset_key=e.asset_key, scale=e.scale, position=tuple(float(v) for v in p),
+        ObjectSpec(obj_id=e.obj_id, asset_key=e.asset_key, diameter=e.diameter, position=tuple(float(v) for v in p),
                    quaternion=random_quaternion(rng), base_color=_random_color(rng), roughness=_u(rng, mc.roughness),
                    metallic=float(rng.uniform() < float(mc.metallic_probability)), specular=_u(rng, mc.specular),
                    friction=_u(rng, pc.friction), restitution=_u(rng, pc.restitution), density=_u(rng, pc.density))
@@ -385,7 +386,3 @@ def resolve_camera(cam: CameraSpec, settled_positions: np.ndarray, kept: np.ndar
     eye[2] = max(eye[2], 0.02)
     return look_at(eye, target, up=(0.0, 0.0, 1.0), roll=cam.roll)
 
-
-def spec_summary(spec: SceneSpec) -> dict[str, Any]:
-    return {"scene_id": spec.scene_id, "objects": len(spec.objects), "lights": len(spec.lights),
-            "cameras": len(spec.cameras), "platform": spec.platform.size}

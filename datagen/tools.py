@@ -31,53 +31,36 @@ import hashlib
 import json
 import os
 import shutil
-import tarfile
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
-from datagen.generate import usd_available
+from datagen.runs.models import USD_MISSING, usd_available
 from dataset.io import read_json, write_json
+from dataset.layout import SCENE_GT, SCENE_USD, DatasetLayout, shard_name, shard_prefix
 from dataset.models import model_file_name, read_models_info, write_models_info
-from dataset.shards import (ShardIndex, parse_key, read_shard, recompute_index, sample_key, shard_files,
-                                    shard_name, write_shard)
+from dataset.shards import (ShardIndex, encode_meta, iter_shard_metas, parse_key, read_shard, recompute_index,
+                            sample_key, shard_files, write_shard)
 from geometry.errors import ConfigError, DataError
 
-SPLITS_FILE = "splits.json"
-MERGE_FILE = "merge.json"
 SPLITS = ("train", "val")
 
 
 # ---------------------------------------------------------------- reading a dataset folder
 
 def _objects(root: Path) -> dict:
-    data = read_json(root / "objects.json", "objects file")
+    path = DatasetLayout(root).objects
+    data = read_json(path, "objects file")
     if "objects" not in data or "catalogue" not in data:
-        raise DataError(f"{root}/objects.json must hold 'objects' and 'catalogue'")
+        raise DataError(f"{path} must hold 'objects' and 'catalogue'")
     return data
 
 
-def _scene_ids(root: Path) -> list[int]:
-    d = root / "scenes"
-    return sorted(int(p.name) for p in d.iterdir() if p.is_dir() and p.name.isdigit()) if d.is_dir() else []
-
-
 def _shard_names(root: Path) -> list[str]:
-    return [p.name for p in shard_files(root / "shards")] if (root / "shards").is_dir() else []
-
-
-def iter_shard_metas(path: str | os.PathLike) -> Iterator[tuple[str, dict]]:
-    """(key, meta dict) of every sample of a shard, reading only the ``meta.json`` members."""
-    with tarfile.open(path, "r") as tar:
-        for member in tar:
-            if member.isfile() and member.name.endswith(".meta.json"):
-                key = Path(member.name).name.split(".", 1)[0]
-                yield key, json.loads(tar.extractfile(member).read())
-
-
-def _shard_prefix(name: str) -> str:
-    return name.rsplit("-", 1)[0]
+    shards = DatasetLayout(root).shards
+    return [p.name for p in shard_files(shards)] if shards.is_dir() else []
 
 
 # ---------------------------------------------------------------- merge
@@ -144,9 +127,9 @@ def merge_datasets(out: str | os.PathLike, inputs: list[str | os.PathLike], link
     if out.exists() and any(out.iterdir()):
         raise ConfigError(f"merge output {out} exists and is not empty")
     for root in inputs:
-        if not (root / "objects.json").is_file():
-            raise FileNotFoundError(f"{root} is not a dataset folder (no objects.json)")
-    (out / "models").mkdir(parents=True, exist_ok=True)
+        if not DatasetLayout(root).objects.is_file():
+            raise FileNotFoundError(f"{root} is not a dataset folder (no {DatasetLayout(root).objects.name})")
+    DatasetLayout(out).models.mkdir(parents=True, exist_ok=True)
     summary = MergeSummary(inputs=len(inputs))
     obj_maps, records, info = _merge_objects(out, inputs)
     summary.obj_id_maps, summary.obj_ids = obj_maps, len(records)
@@ -166,11 +149,12 @@ def _merge_objects(out: Path, inputs: list[Path]) -> tuple[list[dict[int, int]],
     catalogue: dict[int, dict] = {}
     info: dict[int, dict] = {}
     maps = []
+    dst = DatasetLayout(out)
     for root in inputs:
         objects = _objects(root)
         cat = {int(e["obj_id"]): e for e in objects["catalogue"]}
-        models = root / "models"
-        root_info = read_models_info(models) if (models / "models_info.json").is_file() else {}
+        models = DatasetLayout(root).models
+        root_info = read_models_info(models) if DatasetLayout(root).models_info.is_file() else {}
         m: dict[int, int] = {}
         for old in sorted(int(k) for k in objects["objects"]):
             rec = objects["objects"][str(old)]
@@ -178,8 +162,8 @@ def _merge_objects(out: Path, inputs: list[Path]) -> tuple[list[dict[int, int]],
             new = by_key.setdefault(key, len(by_key) + 1)
             m[old] = new
             if new in records and records[new].get("split") != rec.get("split"):
-                raise DataError(f"{root}/objects.json: asset {rec['asset_key']} is in split {rec.get('split')!r} "
-                                 f"but an earlier input puts it in {records[new].get('split')!r}")
+                raise DataError(f"{DatasetLayout(root).objects}: asset {rec['asset_key']} is in split "
+                                f"{rec.get('split')!r} but an earlier input puts it in {records[new].get('split')!r}")
             records.setdefault(new, rec)
             if old in cat:
                 catalogue.setdefault(new, dict(cat[old], obj_id=new))
@@ -193,21 +177,22 @@ def _merge_objects(out: Path, inputs: list[Path]) -> tuple[list[dict[int, int]],
                                      f"different asset libraries?")
                 continue
             digests[new] = (digest, models / model_file_name(old))
-            _copy_model(models, old, out / "models", new)
+            _copy_model(models, old, dst.models, new)
             if old in root_info:
                 info[new] = root_info[old]
         maps.append(m)
-    write_models_info(out / "models", info)
-    _write_model_usds(out / "models", sorted(info))
-    write_json(out / "objects.json", {"catalogue": [catalogue[k] for k in sorted(catalogue)],
-                                      "objects": {str(k): records[k] for k in sorted(records)}}, indent=1)
+    write_models_info(dst.models, info)
+    _write_model_usds(dst.models, sorted(info))
+    write_json(dst.objects, {"catalogue": [catalogue[k] for k in sorted(catalogue)],
+                             "objects": {str(k): records[k] for k in sorted(records)}}, indent=1)
     return maps, records, info
 
 
 def _write_model_usds(models: Path, obj_ids: list[int]) -> None:
     if not usd_available():
+        warnings.warn(USD_MISSING, stacklevel=3)
         return
-    from datagen.writers.usd import write_model_usd
+    from datagen.writers.usd import write_model_usd  # usd-core: optional
 
     for obj_id in obj_ids:
         write_model_usd(models / model_file_name(obj_id))
@@ -218,33 +203,34 @@ def _merge_scenes(out: Path, inputs: list[Path], obj_maps: list[dict[int, int]],
     maps, next_id = [], 0
     copy = os.link if link else shutil.copy2
     for root, omap in zip(inputs, obj_maps):
-        ids = sorted(set(_scene_ids(root)) | _shard_scene_ids(root))
+        scene_ids = DatasetLayout(root).scene_ids()
+        ids = sorted(set(scene_ids) | _shard_scene_ids(root))
         m = {old: next_id + i for i, old in enumerate(ids)}
         next_id += len(ids)
         maps.append(m)
-        for old in _scene_ids(root):
-            src, dst = root / "scenes" / f"{old:06d}", out / "scenes" / f"{m[old]:06d}"
+        for old in scene_ids:
+            src, dst = DatasetLayout(root).scene(old), DatasetLayout(out).scene(m[old])
             shutil.copytree(src, dst, copy_function=copy)
-            gt_path = dst / "scene_gt.json"
+            gt_path = dst / SCENE_GT
             if gt_path.is_file():
-                gt = read_json(gt_path, "scene_gt.json")
+                gt = read_json(gt_path, SCENE_GT)
                 for entries in gt.values():
                     for e in entries:
                         e["obj_id"] = omap[int(e["obj_id"])]
                 write_json(gt_path, gt)  # atomic: replaces a hard link instead of writing into the input
-            usd = dst / "scene.usda"
+            usd = dst / SCENE_USD
             if usd.is_file() and usd_available():
-                from datagen.writers.usd import retarget_model_references
+                from datagen.writers.usd import retarget_model_references  # usd-core: optional
 
                 retarget_model_references(usd, omap, scene_id=m[old])
     return maps
 
 
 def _shard_scene_ids(root: Path) -> set[int]:
-    shards = root / "shards"
-    if not (shards / "index.json").is_file():
+    layout = DatasetLayout(root)
+    if not layout.shard_index.is_file():
         return set()
-    return ShardIndex.load(shards).scene_ids()
+    return ShardIndex.load(layout.shards).scene_ids()
 
 
 def _merge_shards(out: Path, inputs: list[Path], obj_maps: list[dict[int, int]],
@@ -252,17 +238,18 @@ def _merge_shards(out: Path, inputs: list[Path], obj_maps: list[dict[int, int]],
     """Rewrite every input shard into ``out/shards`` with new keys, scene ids and obj_ids."""
     index = ShardIndex()
     counters: dict[str, int] = {}
+    dst = DatasetLayout(out)
     for root, omap, smap in zip(inputs, obj_maps, scene_maps):
         for name in _shard_names(root):
-            prefix = _shard_prefix(name)
+            prefix = shard_prefix(name)
             new_name = shard_name(prefix, counters.get(prefix, 0))
             counters[prefix] = counters.get(prefix, 0) + 1
-            src = root / "shards" / name
+            src = DatasetLayout(root).shard(name)
             samples = (_renumber_sample(s, omap, smap, src) for s in read_shard(src))
             keys: list[str] = []
-            write_shard(out / "shards" / new_name, (keys.append(s["__key__"]) or s for s in samples))
+            write_shard(dst.shard(new_name), (keys.append(s["__key__"]) or s for s in samples))
             index.add(new_name, keys)
-    index.save(out / "shards")
+    index.save(dst.shards)
     return index
 
 
@@ -274,14 +261,13 @@ def _renumber_sample(sample: dict[str, Any], omap: dict[int, int], smap: dict[in
     meta["scene_id"] = smap[sid]
     for ins in meta["instances"]:
         ins["obj_id"] = omap[int(ins["obj_id"])]
-    return dict(sample, __key__=sample_key(smap[sid], vid),
-                **{"meta.json": json.dumps(meta, separators=(",", ":")).encode("utf-8")})
+    return dict(sample, __key__=sample_key(smap[sid], vid), **{"meta.json": encode_meta(meta)})
 
 
 def _write_merge_manifest(out: Path, inputs: list[Path], obj_maps: list[dict[int, int]],
                           scene_maps: list[dict[int, int]], index: ShardIndex, n_models: int) -> None:
-    manifests = [read_json(r / "dataset.json", "dataset manifest") if (r / "dataset.json").is_file() else {}
-                 for r in inputs]
+    manifests = [read_json(DatasetLayout(r).manifest, "dataset manifest") if DatasetLayout(r).manifest.is_file()
+                 else {} for r in inputs]
     splits = {m.get("split") for m in manifests}
     sources = [{"path": str(r.resolve()), **{k: m.get(k) for k in ("seed", "preset", "split", "format_version", "counts")}}
                for r, m in zip(inputs, manifests)]
@@ -290,9 +276,10 @@ def _write_merge_manifest(out: Path, inputs: list[Path], obj_maps: list[dict[int
                 "created": time.strftime("%Y-%m-%dT%H:%M:%S"),
                 "counts": {"scenes": sum(len(m) for m in scene_maps), "images": index.count, "failed_scenes": 0,
                            "obj_ids_used": n_models}}
-    write_json(out / "dataset.json", manifest)
-    write_json(out / "failures.json", {})
-    write_json(out / MERGE_FILE, {
+    dst = DatasetLayout(out)
+    write_json(dst.manifest, manifest)
+    write_json(dst.failures, {})
+    write_json(dst.merge_file, {
         "inputs": [str(r.resolve()) for r in inputs],
         "scenes": {f"{new:06d}": [k, old] for k, m in enumerate(scene_maps) for old, new in m.items()},
         "obj_ids": [{str(old): new for old, new in m.items()} for m in obj_maps]}, indent=None)
@@ -347,12 +334,12 @@ def split_by_object(root: str | os.PathLike, val_fraction: float | None = None, 
     if not names:
         raise FileNotFoundError(f"{root}/shards holds no shard to split")
     for name in names:
-        for key, meta in iter_shard_metas(root / "shards" / name):
+        for key, meta in iter_shard_metas(DatasetLayout(root).shard(name)):
             for i, ins in enumerate(meta["instances"]):
                 split = obj_split.get(int(ins["obj_id"]))
                 if split is None:
-                    raise DataError(f"{root}/shards/{name}: sample {key} has obj_id {ins['obj_id']}, which "
-                                     f"objects.json does not list")
+                    raise DataError(f"{DatasetLayout(root).shard(name)}: sample {key} has obj_id {ins['obj_id']}, "
+                                    f"which {DatasetLayout(root).objects.name} does not list")
                 samples[split].setdefault(key, []).append(i)
     result = {"version": 1, "by": "object", "source": "library" if val_fraction is None else "val_fraction",
               "val_fraction": val_fraction, "seed": seed,
@@ -361,27 +348,28 @@ def split_by_object(root: str | os.PathLike, val_fraction: float | None = None, 
               "samples": samples,
               "counts": {s: {"samples": len(samples[s]), "instances": sum(len(v) for v in samples[s].values())}
                          for s in SPLITS}}
-    write_json(root / SPLITS_FILE, result, indent=None)
+    write_json(DatasetLayout(root).splits_file, result, indent=None)
     if shards:
         _write_split_shards(root, names, samples)
     return result
 
 
 def _write_split_shards(root: Path, names: list[str], samples: dict[str, dict[str, list[int]]]) -> None:
+    layout = DatasetLayout(root)
     for split in SPLITS:
-        d = root / "splits" / split
+        d = layout.split_shards(split)
         if d.exists():
             shutil.rmtree(d)
         d.mkdir(parents=True)
         index, n = ShardIndex(), 0
         for name in names:
-            chosen = [s for s in read_shard(root / "shards" / name) if s["__key__"] in samples[split]]
+            chosen = [s for s in read_shard(layout.shard(name)) if s["__key__"] in samples[split]]
             if not chosen:
                 continue
             for s in chosen:
                 meta = json.loads(s["meta.json"])
                 meta["split"], meta["split_instances"] = split, samples[split][s["__key__"]]
-                s["meta.json"] = json.dumps(meta, separators=(",", ":")).encode("utf-8")
+                s["meta.json"] = encode_meta(meta)
             out_name = shard_name(split, n)
             write_shard(d / out_name, chosen)
             index.add(out_name, [s["__key__"] for s in chosen])
@@ -396,15 +384,15 @@ def reindex(root: str | os.PathLike) -> ShardIndex:
 
     Updates the manifest's image count. Returns the index of ``root/shards``.
     """
-    root = Path(root)
-    if not (root / "shards").is_dir():
-        raise FileNotFoundError(f"{root}/shards does not exist")
-    index = recompute_index(root / "shards")
-    index.save(root / "shards")
-    for d in sorted((root / "splits").glob("*")) if (root / "splits").is_dir() else []:
+    layout = DatasetLayout(root)
+    if not layout.shards.is_dir():
+        raise FileNotFoundError(f"{layout.shards} does not exist")
+    index = recompute_index(layout.shards)
+    index.save(layout.shards)
+    for d in sorted(layout.splits.glob("*")) if layout.splits.is_dir() else []:
         if d.is_dir():
             recompute_index(d).save(d)
-    manifest_path = root / "dataset.json"
+    manifest_path = layout.manifest
     if manifest_path.is_file():
         manifest = read_json(manifest_path, "dataset manifest")
         manifest.setdefault("counts", {})["images"] = index.count

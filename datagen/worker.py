@@ -1,11 +1,15 @@
 """One scene, start to finish, in its own process: Blender, labels, BOP folder.
 
     python -m datagen.worker --spec SPEC.json --library LIB --out DATASET/scenes/000017 --result RESULT.json
+                             [--threads N] [--parent-pid PID]
 
 Exit code 0 = written, 3 = the scene failed for a recorded reason (e.g. objects fell through the platform),
 anything else = a crash (the scheduler records stderr). The result JSON holds timings and counts.
 
-A worker never outlives its scheduler. With ``--parent-pid PID`` (what :mod:`datagen.generate` passes) it
+``--threads``: render threads (the scheduler shares the cores among its workers; scheduling, not content, so
+it overrides the spec's ``render.threads`` without changing the scene).
+
+A worker never outlives its scheduler. With ``--parent-pid PID`` (what :mod:`datagen.runs.processes` passes) it
 first arranges to be killed the moment that process dies, however it dies, SIGKILL included
 (:func:`assets.procutil.die_with_parent`: the kernel's parent-death signal on Linux, a polling thread
 elsewhere). The scheduler starts each worker in a session of its own, so the worker leads a process group;
@@ -28,12 +32,12 @@ EXIT_FAILED = 3
 REAPER_POLL_S = 0.2
 
 
-def run(spec_path: Path, lib_root: Path, out_dir: Path, result_path: Path) -> int:
+def run(spec_path: Path, lib_root: Path, out_dir: Path, result_path: Path, threads: int | None = None) -> int:
+    """Render the scene of ``spec_path`` into the BOP folder ``out_dir``; write the result JSON; the exit code."""
     from dataset.io import write_json
     from datagen.scene_spec import SceneSpec
 
     spec = SceneSpec.from_json(spec_path.read_text())
-    threads = os.environ.get("FPSYNTH_RENDER_THREADS")
     if threads:  # scheduling, not content: the scheduler shares the cores among its workers
         spec = replace(spec, render=replace(spec.render, threads=int(threads)))
     result = {"scene_id": spec.scene_id, "status": "failed"}
@@ -47,7 +51,6 @@ def run(spec_path: Path, lib_root: Path, out_dir: Path, result_path: Path) -> in
 
         lib = Library.open(lib_root)
         with tempfile.TemporaryDirectory(prefix=f"scene{spec.scene_id:06d}_") as work:
-            _maybe_inject_fault(spec.scene_id)
             try:
                 scene = run_scene(spec, lib, Path(work))
             except SceneFailed as exc:
@@ -66,7 +69,7 @@ def run(spec_path: Path, lib_root: Path, out_dir: Path, result_path: Path) -> in
                       escaped=scene["escaped"], n_objects=len(scene["objects"]),
                       obj_ids=sorted({o["obj_id"] for o in scene["objects"]}),
                       objects=[{"index": o["index"], "obj_id": o["obj_id"], "asset_key": o["asset_key"],
-                                "scale": o["scale"], "T_world_obj": o["T_world_obj"].tolist()}
+                                "diameter": o["diameter"], "T_world_obj": o["T_world_obj"].tolist()}
                                for o in scene["objects"]],
                       instances_per_view=[len(v["instances"]) for v in views])
         write_json(result_path, result)
@@ -76,13 +79,6 @@ def run(spec_path: Path, lib_root: Path, out_dir: Path, result_path: Path) -> in
         result["traceback"] = traceback.format_exc()
         write_json(result_path, result)
         return 1
-
-
-def _maybe_inject_fault(scene_id: int) -> None:
-    """Fault injection for tests: FPSYNTH_KILL_SCENES=3,7 makes the worker of those scenes die by SIGKILL."""
-    kill = os.environ.get("FPSYNTH_KILL_SCENES", "")
-    if str(scene_id) in {s.strip() for s in kill.split(",") if s.strip()}:
-        os.kill(os.getpid(), signal.SIGKILL)
 
 
 def stay_with_parent(parent_pid: int) -> None:
@@ -99,7 +95,7 @@ def _fork_group_reaper() -> None:
 
     Called before anything heavy is imported, so the fork is cheap and the process has a single thread. The
     reaper is in the group too and goes with it; it also holds what the worker inherited (the scene lock of
-    :mod:`datagen.generate`), so that is released only when the last process of the group is gone.
+    :mod:`datagen.runs.processes`), so that is released only when the last process of the group is gone.
     """
     worker = os.getpid()
     if os.fork() != 0:
@@ -120,12 +116,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--library", type=Path, required=True)
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--result", type=Path, required=True)
+    p.add_argument("--threads", type=int, default=None, help="render threads (default: the spec's render.threads)")
     p.add_argument("--parent-pid", type=int, default=None,
                    help="the scheduler's pid: die as soon as it does (and take this process group along)")
     a = p.parse_args(argv)
     if a.parent_pid is not None:
         stay_with_parent(a.parent_pid)
-    return run(a.spec, a.library, a.out, a.result)
+    return run(a.spec, a.library, a.out, a.result, a.threads)
 
 
 if __name__ == "__main__":

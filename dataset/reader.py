@@ -233,6 +233,10 @@ class BopDataset:
             raise DatasetError(f"obj_id {obj_id} is not in {self.models_dir}/{MODELS_INFO}")
         return model_info(self.models_info[int(obj_id)])
 
+    def model_infos(self) -> dict[int, ModelInfo]:
+        """Every object's ``models_info.json`` entry in metres, by obj_id."""
+        return {obj_id: model_info(e) for obj_id, e in self.models_info.items()}
+
     def diameter(self, obj_id: int) -> float:
         """``models_info`` diameter in metres."""
         return self.model_info(obj_id).diameter

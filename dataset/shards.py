@@ -38,7 +38,7 @@ from dataset.layout import SHARD_INDEX as INDEX_FILE
 from dataset.layout import shard_name
 from geometry.errors import DataError
 
-__all__ = ["INDEX_FILE", "ShardIndex", "decode_sample", "iter_shard_metas", "make_meta", "parse_key",
+__all__ = ["INDEX_FILE", "ShardIndex", "decode_sample", "encode_meta", "iter_shard_metas", "make_meta", "parse_key",
            "read_scene_samples", "read_shard", "recompute_index", "sample_key", "shard_files", "shard_keys",
            "shard_name", "view_to_sample", "write_shard"]
 
@@ -87,7 +87,8 @@ def _meta_instance(ins: dict, i: int, view_id: int) -> dict:
             "visib_fract": float(ins["visib_fract"])}
 
 
-def _meta_bytes(meta: dict) -> bytes:
+def encode_meta(meta: dict) -> bytes:
+    """The ``meta.json`` bytes of a sample (compact UTF-8 JSON)."""
     return json.dumps(meta, separators=(",", ":")).encode("utf-8")
 
 
@@ -107,7 +108,7 @@ def view_to_sample(scene_id: int, view: dict, depth_scale: float = 0.1, rgb_form
     for lay in SHARD_LAYERS:
         array = check_array(lay, view[lay.name], int(view["height"]), int(view["width"]), f"view {vid}")
         sample[shard_field(lay, enc)] = codec(lay).encode(array, enc, f"view {vid}")
-    sample["meta.json"] = _meta_bytes(meta)
+    sample["meta.json"] = encode_meta(meta)
     return sample
 
 
@@ -129,7 +130,7 @@ def read_scene_samples(scene_dir: str | os.PathLike, scene_id: int) -> list[dict
         width, height = image_size(sample[next(k for k in sample if k != "__key__")])
         meta = make_meta(scene_id, vid, width, height, K, depth_scale, T_world_cam,
                          parse_instances(scene_dir, gts, infos, vid))
-        sample["meta.json"] = _meta_bytes(meta)
+        sample["meta.json"] = encode_meta(meta)
         samples.append(sample)
     return samples
 

@@ -19,7 +19,9 @@ import argparse
 from pathlib import Path
 
 
+from datagen.runs.models import rewrite_models
 from datagen.tools import merge_datasets, reindex, split_by_object
+from dataset.layout import DatasetLayout
 from pipelines import cli
 
 
@@ -58,15 +60,13 @@ def main(argv: list[str] | None = None) -> int:
         for name, c in result["counts"].items():
             print(f"{name}: {len(result['assets'][name])} assets, {len(result['obj_ids'][name])} obj_ids, "
                   f"{c['instances']} instances in {c['samples']} samples")
-        print(f"wrote {a.dir / 'splits.json'}" + (f" and {a.dir / 'splits'}/" if a.shards else ""))
+        print(f"wrote {DatasetLayout(a.dir).splits_file}" + (f" and {DatasetLayout(a.dir).splits}/" if a.shards else ""))
     elif a.command == "models":
-        from datagen.generate import rewrite_models
-
         ids = rewrite_models(a.dir)
-        print(f"rewrote {len(ids)} models in {a.dir / 'models'}")
+        print(f"rewrote {len(ids)} models in {DatasetLayout(a.dir).models}")
     else:
         index = reindex(a.dir)
-        print(f"{len(index.shards)} shards, {index.count} samples: wrote {a.dir / 'shards' / 'index.json'}")
+        print(f"{len(index.shards)} shards, {index.count} samples: wrote {DatasetLayout(a.dir).shard_index}")
     return 0
 
 

@@ -26,7 +26,8 @@ import sys
 from pathlib import Path
 
 
-from datagen.generate import DEFAULT_DATASET, generate_dataset
+from datagen.generate import generate_dataset
+from dataset.layout import DEFAULT_DATASET
 from pipelines import cli
 
 

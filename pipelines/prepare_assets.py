@@ -11,7 +11,7 @@ import argparse
 from pathlib import Path
 
 
-from assets import NormaliseOptions, build_library
+from assets import NormalizeOptions, build_library
 from assets.build import DEFAULT_ASSET_TIMEOUT_S
 from pipelines import cli
 
@@ -41,7 +41,7 @@ def main(argv: list[str] | None = None) -> int:
         kwargs = {"download": args.download, "per_category": args.per_category,
                   "categories": args.categories.split(",") if args.categories else None}
     summary = build_library(args.source, args.assets, limit=args.limit, workers=args.workers,
-                            opts=NormaliseOptions(face_budget=args.face_budget), val_fraction=args.val_fraction,
+                            opts=NormalizeOptions(face_budget=args.face_budget), val_fraction=args.val_fraction,
                             retry_rejected=args.retry_rejected, asset_timeout_s=args.asset_timeout, **kwargs)
     print("\n".join(summary.lines()))
     print(f"library: {args.assets / 'library.json'}")

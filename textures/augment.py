@@ -87,14 +87,16 @@ class AugmentSummary:
 
 def make_variant(task: dict[str, Any], backend: TextureBackend) -> dict[str, Any]:
     """Build one variant's files and return its library entry. ``task`` is plain data (see ``_task``)."""
+    from assets.normalize import load_asset_mesh
     from textures.obj_io import write_textured_obj
-    from textures.uv import ensure_uv, load_mesh
+    from textures.uv import ensure_uv
+
     root = Path(task["root"])
     original = task["original_entry"]
     visual = original["files"].get("visual")
     if not visual:
         raise DataError(f"asset {original['key']}: field files.visual is empty")
-    mesh = ensure_uv(load_mesh(root / visual), min_uv_area=task["min_uv_area"])
+    mesh = ensure_uv(load_asset_mesh(root / visual), min_uv_area=task["min_uv_area"])
     tex = backend.synthesize(task["texture_prompt"], task["description"], task["seed"])
     out = root / "assets" / task["key"]
     paths = write_textured_obj(out / "visual.obj", mesh, tex.image, tex.roughness, tex.metallic)

@@ -16,7 +16,7 @@ from typing import Any, Sequence
 
 from dataset.io import read_json, write_json
 from textures.llm import LLMBackend
-from textures.llm_template import normalise_tag, template_description
+from textures.llm_template import normalize_tag, template_description
 
 
 @dataclass(frozen=True)
@@ -36,7 +36,7 @@ def fill_level1(template: str, tag: str) -> str:
     """The level-1 prompt for a category tag ("coffee_mug" -> "... a coffee mug ...")."""
     if "{tag}" not in template:
         raise ValueError(f"level-1 prompt template has no {{tag}} placeholder: {template!r}")
-    return template.replace("{tag}", normalise_tag(tag))
+    return template.replace("{tag}", normalize_tag(tag))
 
 
 def fill_level2(template: str, description: str) -> str:

@@ -14,14 +14,14 @@ from textures.appearance import colour_of
 from textures.llm import LLM_BACKENDS
 
 
-def normalise_tag(tag: str) -> str:
+def normalize_tag(tag: str) -> str:
     """"coffee_mug" -> "coffee mug"."""
     return " ".join(tag.replace("_", " ").replace("-", " ").split()).lower()
 
 
 def family_of(tag: str) -> str:
     """Name of the vocabulary family for a category tag ("generic" when nothing matches)."""
-    words = normalise_tag(tag).split()
+    words = normalize_tag(tag).split()
     stems = set(words) | {w[:-1] for w in words if w.endswith("s")} | {w[:-2] for w in words if w.endswith("es")}
     for name, fam in V.FAMILIES.items():
         if stems & set(fam["tags"]):
@@ -30,7 +30,7 @@ def family_of(tag: str) -> str:
 
 
 def _rng(tag: str, seed: int) -> np.random.Generator:
-    h = int.from_bytes(hashlib.sha256(normalise_tag(tag).encode()).digest()[:8], "big")
+    h = int.from_bytes(hashlib.sha256(normalize_tag(tag).encode()).digest()[:8], "big")
     return np.random.default_rng([int(seed) & 0xFFFFFFFFFFFFFFFF, h])
 
 
@@ -53,7 +53,7 @@ def _article(phrase: str) -> str:
 def template_description(tag: str, seed: int) -> str:
     """One natural-sounding appearance description of a ``tag`` object; same (tag, seed), same text."""
     rng = _rng(tag, seed)
-    name = normalise_tag(tag) or "object"
+    name = normalize_tag(tag) or "object"
     fam = V.FAMILIES[family_of(tag)]
     mats = list(fam["materials"])
     w = np.array([fam["materials"][m] for m in mats], dtype=float)

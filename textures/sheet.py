@@ -12,8 +12,9 @@ from typing import Sequence
 import numpy as np
 
 from assets.library import Library
+from assets.normalize import load_asset_mesh
 from textures.raster import render_mesh
-from textures.uv import load_mesh, mesh_uv
+from textures.uv import mesh_uv
 
 
 def _shorten(text: str, chars: int) -> str:
@@ -30,7 +31,7 @@ def render_asset(lib: Library, key: str, size: int = 256,
                  view_dir=(1.0, -1.3, 0.9)) -> tuple[np.ndarray, np.ndarray | None]:
     """(preview (size, size, 3) uint8, texture image or None) of asset ``key``'s visual mesh."""
     entry = lib.assets[key]
-    mesh = load_mesh(lib.path(key, "visual"))
+    mesh = load_asset_mesh(lib.path(key, "visual"))
     # trimesh invents a 2x2 grey image for UV meshes without a material: use an image only when the entry has one
     uv, tex = mesh_uv(mesh), (_texture_image(mesh) if entry["files"].get("texture") else None)
     pbr = entry.get("pbr") or {}

@@ -5,7 +5,6 @@ Units and frames are untouched: vertices stay in the normalised asset's object f
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 import trimesh
@@ -24,14 +23,6 @@ class UVMesh:
     uv: np.ndarray
     normals: np.ndarray
     uv_source: str
-
-
-def load_mesh(path: str | Path) -> trimesh.Trimesh:
-    """One triangle mesh from ``path`` exactly as stored (no merging, so UV seams survive)."""
-    mesh = trimesh.load(str(path), force="mesh", process=False)
-    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
-        raise ValueError(f"{path}: expected a triangle mesh with faces, got {type(mesh).__name__}")
-    return mesh
 
 
 def uv_area(uv: np.ndarray, faces: np.ndarray) -> float:

@@ -25,9 +25,10 @@ from typing import Any
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
+from dataset.layout import DEFAULT_DATASET
 from geometry.errors import ConfigError
 
-DEFAULT_DATA_ROOT = Path("out/dataset")
+DEFAULT_DATA_ROOT = DEFAULT_DATASET
 """``data.root``'s default (``configs/data/default.yaml``): ``pipelines/generate.py``'s default output folder."""
 GENERATE_HINT = ("generate one with: python pipelines/generate.py --scenes 1000 (writes out/dataset here; "
                  "--preset fast for a quick one), or pass data.root=DIR")

@@ -162,7 +162,8 @@ def _mesh_volume(obj) -> float:
 
 
 def build_object(index: int, spec: ObjectSpec, visual: Path, convex_parts: Path | None, margin: float) -> BuiltObject:
-    """Import one object at its scale and drop pose, with its material and rigid body."""
+    """Import one object at its size (``spec.diameter`` times the unit-diameter mesh) and drop pose, with its
+    material and rigid body."""
     parts = _import_obj(visual)
     if len(parts) > 1:  # several objects in one OBJ: join into one mesh
         with bpy.context.temp_override(active_object=parts[0], selected_editable_objects=parts):
@@ -173,7 +174,7 @@ def build_object(index: int, spec: ObjectSpec, visual: Path, convex_parts: Path 
     obj.rotation_mode = "QUATERNION"
     obj.rotation_quaternion = (1.0, 0.0, 0.0, 0.0)
     obj.scale = (1.0, 1.0, 1.0)
-    _scale_mesh(obj, spec.scale)
+    _scale_mesh(obj, spec.diameter)
     obj.pass_index = index + 1
     textured = _style_object(obj, spec)
     built = BuiltObject(index=index, spec=spec, obj=obj, textured=textured)
@@ -181,7 +182,7 @@ def build_object(index: int, spec: ObjectSpec, visual: Path, convex_parts: Path 
         hulls = _import_obj(convex_parts)
         total_volume = 0.0
         for h in hulls:
-            _scale_mesh(h, spec.scale)
+            _scale_mesh(h, spec.diameter)
             h.hide_render = True
             h.parent = obj
             total_volume += _mesh_volume(h)

@@ -50,7 +50,7 @@ def run_scene(spec: SceneSpec, lib: Library, work_dir: Path) -> dict[str, Any]:
 
     Returns ``{"objects": [...], "views": [...], "skipped": {...}, "escaped": [...], "physics": {...}, "timing": {...}}``
     where each view has ``view_id, K, T_world_cam, width, height, rgb, depth, index`` and each object
-    ``index, obj_id, asset_key, scale, T_world_obj`` (objects that left the platform are not included).
+    ``index, obj_id, asset_key, diameter, T_world_obj`` (objects that left the platform are not included).
     """
     timing: dict[str, float] = {}
     t0 = time.perf_counter()
@@ -126,7 +126,7 @@ def run_scene(spec: SceneSpec, lib: Library, work_dir: Path) -> dict[str, Any]:
                       "height": cam_spec.height, "object_poses": object_poses, **arrays})
     timing["render"] = render_s
     timing["render_other"] = time.perf_counter() - t0 - render_s
-    objects = [{"index": b.index, "obj_id": b.spec.obj_id, "asset_key": b.spec.asset_key, "scale": b.spec.scale,
+    objects = [{"index": b.index, "obj_id": b.spec.obj_id, "asset_key": b.spec.asset_key, "diameter": b.spec.diameter,
                 "T_world_obj": T} for b, T in kept]
     return {"objects": objects, "views": views, "skipped": skipped, "escaped": escaped, "timing": timing,
             "physics": {"seconds": phys.seconds_simulated, "settled": phys.settled,

@@ -11,6 +11,7 @@ import numpy as np
 
 from datagen.blender import require_bpy
 from datagen.scene_spec import PhysicsSpec
+from geometry.se3 import orthonormalize
 
 bpy = require_bpy()
 
@@ -36,17 +37,6 @@ def _rot_angle(Ra: np.ndarray, Rb: np.ndarray) -> np.ndarray:
     """Angle (rad) between batches of rotations."""
     tr = np.einsum("nij,nij->n", Ra, Rb)
     return np.arccos(np.clip((tr - 1.0) / 2.0, -1.0, 1.0))
-
-
-def _rigid_part(T: np.ndarray) -> np.ndarray:
-    """Drop any float32 scale noise: orthonormalise the rotation of each pose."""
-    out = T.copy()
-    U, _, Vt = np.linalg.svd(T[:, :3, :3])
-    R = U @ Vt
-    det = np.linalg.det(R)
-    U[det < 0, :, -1] *= -1
-    out[:, :3, :3] = U @ Vt
-    return out
 
 
 def simulate(objs, spec: PhysicsSpec) -> PhysicsResult:
@@ -76,7 +66,8 @@ def simulate(objs, spec: PhysicsSpec) -> PhysicsResult:
         if frame / fps >= spec.min_seconds and lin < spec.lin_vel_threshold and ang < spec.ang_vel_threshold:
             settled = True
             break
-    final = _rigid_part(prev)
+    final = prev.copy()
+    final[:, :3, :3] = orthonormalize(prev[:, :3, :3])  # drop float32 scale noise
     # freeze: the simulated transforms live in the cache; write them onto the objects and drop the world
     scene.rigidbody_world.enabled = False
     for o, T in zip(objs, final):

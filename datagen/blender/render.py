@@ -1,17 +1,23 @@
-"""Cycles set-up, cameras and the one multilayer EXR per view (RGB, planar depth, object index).
+"""Cycles set-up, cameras and the one multilayer EXR per view, holding every rendered layer of the layer table
+(``dataset.layers.RENDERED``: RGB, planar depth, object index).
 
 The pixel filter is a box of (almost) zero width so every pixel is sampled at its centre: the index and depth
 passes are then exactly what a ray through the pixel centre sees, which our own renderer reproduces for
-amodal masks. The combined pass is converted to sRGB with the exposure in numpy (``exr_to_arrays``).
+amodal masks. :func:`setup_cycles` turns on each layer's pass; :func:`exr_to_arrays` reads each layer's
+channels and applies its post-processing, registered in :data:`FROM_EXR` (the combined pass is converted to
+sRGB with the exposure in numpy; depth without a hit becomes 0; the index is rounded to integers). A layer
+without an entry there is its channels stacked as the table's dtype.
 """
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
 from datagen.blender import require_bpy
 from datagen.scene_spec import RenderSpec
+from dataset.layers import RENDERED
 from geometry.camera import intrinsics_to_blender, opencv_to_blender_world
 
 bpy = require_bpy()
@@ -52,8 +58,9 @@ def setup_cycles(spec: RenderSpec, width: int, height: int) -> None:
     r.use_persistent_data = True
     scene.view_settings.view_transform = "Standard"
     vl = bpy.context.view_layer
-    vl.use_pass_z = True
-    vl.use_pass_object_index = True
+    for layer in RENDERED:
+        if layer.blender_pass:  # the combined pass (RGB) is always on
+            setattr(vl, layer.blender_pass, True)
     s = r.image_settings
     s.media_type = "MULTI_LAYER_IMAGE"
     s.file_format = "OPEN_EXR_MULTILAYER"
@@ -92,9 +99,30 @@ def _srgb(linear: np.ndarray) -> np.ndarray:
     return np.where(a <= 0.0031308, 12.92 * a, 1.055 * np.power(a, 1 / 2.4) - 0.055)
 
 
+def _rgb_from_exr(channels: list[np.ndarray], exposure: float) -> np.ndarray:
+    rgb = np.stack(channels, axis=-1).astype(np.float32)
+    rgb = _srgb(rgb * np.float32(2.0 ** exposure))
+    return np.round(rgb * 255).astype(np.uint8)
+
+
+def _depth_from_exr(channels: list[np.ndarray], exposure: float) -> np.ndarray:
+    depth = channels[0].astype(np.float32)
+    depth[~np.isfinite(depth) | (depth > BACKGROUND_DEPTH)] = 0.0
+    return depth
+
+
+def _index_from_exr(channels: list[np.ndarray], exposure: float) -> np.ndarray:
+    return np.rint(channels[0]).astype(np.int32)
+
+
+FROM_EXR: dict[str, Callable[[list[np.ndarray], float], np.ndarray]] = {
+    "rgb": _rgb_from_exr, "depth": _depth_from_exr, "index": _index_from_exr}
+"""Post-processing of a rendered layer's EXR channels (list of (H, W) arrays) given the exposure."""
+
+
 def exr_to_arrays(exr_path: Path, exposure: float = 0.0) -> dict[str, np.ndarray]:
-    """Read Blender's multilayer EXR: ``rgb`` uint8 (sRGB, exposure applied), ``depth`` float32 m (0 = none),
-    ``index`` int32 object pass index (0 = background)."""
+    """Read Blender's multilayer EXR: one array per rendered layer of the table, e.g. ``rgb`` uint8 (sRGB,
+    exposure applied), ``depth`` float32 m (0 = none), ``index`` int32 object pass index (0 = background)."""
     import OpenEXR
 
     ch = {}
@@ -109,9 +137,13 @@ def exr_to_arrays(exr_path: Path, exposure: float = 0.0) -> dict[str, np.ndarray
             raise KeyError(f"{exr_path}: no channel ending in {suffix!r}; has {names}")
         return np.asarray(ch[match[0]].pixels)
 
-    rgb = np.stack([pick("Combined.R"), pick("Combined.G"), pick("Combined.B")], axis=-1).astype(np.float32)
-    rgb = _srgb(rgb * np.float32(2.0 ** exposure))
-    depth = pick("Depth.Z").astype(np.float32)
-    depth[~np.isfinite(depth) | (depth > BACKGROUND_DEPTH)] = 0.0
-    index = np.rint(pick("Object Index.X")).astype(np.int32)
-    return {"rgb": np.round(rgb * 255).astype(np.uint8), "depth": depth, "index": index}
+    out = {}
+    for layer in RENDERED:
+        channels = [pick(c) for c in layer.exr_channels]
+        convert = FROM_EXR.get(layer.name)
+        if convert is not None:
+            out[layer.name] = convert(channels, exposure)
+        else:
+            a = channels[0] if len(channels) == 1 else np.stack(channels, axis=-1)
+            out[layer.name] = a.astype(layer.dtype)
+    return out

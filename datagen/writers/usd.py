@@ -47,11 +47,10 @@ try:
 except ImportError as exc:  # this module is the USD backend: importing it means USD is wanted
     raise ImportError("USD export needs usd-core (the `pxr` module): pip install -e '.[datagen]'") from exc
 
+from dataset.bop import parse_camera
 from dataset.io import atomic_path, read_json
-from dataset.bop import SCENE_CAMERA, parse_camera
+from dataset.layout import SCENE_CAMERA, SCENE_USD, DatasetLayout
 from dataset.models import read_ply_model, vertex_normals
-
-SCENE_USD = "scene.usda"
 APERTURE_MM = 36.0
 CV_TO_USD_CAM = np.diag([1.0, -1.0, -1.0, 1.0])  # OpenCV camera axes (x right, y down, z forward) -> USD camera
 _CLIP = (0.01, 100.0)  # metres
@@ -159,7 +158,8 @@ def write_scene_usd(scene_dir: str | os.PathLike, spec: Mapping[str, Any], resul
 
     ``spec``: the scene spec as a dict (``SceneSpec`` asdict / ``.work/specs/{id}.json``): objects' materials,
     lights, dome, platform, cameras' image size. ``result``: the worker's result (``.work/results/{id}.json``)
-    whose ``objects`` give ``index``, ``obj_id``, ``asset_key``, ``scale`` and the final ``T_world_obj`` (4x4,
+    whose ``objects`` give ``index``, ``obj_id``, ``asset_key``, ``diameter`` (``scale`` in results of spec
+    version 1) and the final ``T_world_obj`` (4x4,
     metres) of every object left in the scene. Camera poses and K come from ``scene_dir/scene_camera.json``.
     ``models_dir`` is the dataset's ``models/`` folder; references to it are written relative to the scene
     folder, so a dataset can be moved as a whole.
@@ -191,7 +191,7 @@ def write_scene_usd(scene_dir: str | os.PathLike, spec: Mapping[str, Any], resul
         for name, value, vtype in (("obj_id", obj_id, Sdf.ValueTypeNames.Int),
                                    ("scene_index", idx, Sdf.ValueTypeNames.Int),
                                    ("asset_key", str(o["asset_key"]), Sdf.ValueTypeNames.String),
-                                   ("scale", float(o["scale"]), Sdf.ValueTypeNames.Double)):
+                                   ("scale", float(o.get("diameter", o.get("scale"))), Sdf.ValueTypeNames.Double)):
             prim.CreateAttribute(f"fpsynth:{name}", vtype, custom=True).Set(value)
         so = spec_objects[idx]
         mat = _preview_material(stage, f"/World/Looks/object_{idx:04d}", so["base_color"], so["roughness"],
@@ -202,7 +202,7 @@ def write_scene_usd(scene_dir: str | os.PathLike, spec: Mapping[str, Any], resul
         stage.SetStartTimeCode(0.0)
         stage.SetEndTimeCode(float(max(int(spec["sequence"]["frames"]) - 1, 0)))
     UsdGeom.Scope.Define(stage, "/World/Cameras")
-    cams = read_json(scene_dir / SCENE_CAMERA, "scene_camera.json")
+    cams = read_json(scene_dir / SCENE_CAMERA, SCENE_CAMERA)
     sizes = [(int(c["width"]), int(c["height"])) for c in spec["cameras"]]
     for key in sorted(cams, key=int):
         vid = int(key)
@@ -351,12 +351,12 @@ def _add_dome(stage, path: str, dome: Mapping[str, Any]) -> None:
 
 def write_scene_usd_from_run(out: str | os.PathLike, scene_id: int) -> Path:
     """``scene.usda`` of scene ``scene_id`` of the dataset at ``out`` from its ``.work`` spec and result."""
-    out = Path(out)
-    spec = read_json(out / ".work" / "specs" / f"{scene_id:06d}.json", "scene spec")
-    result = read_json(out / ".work" / "results" / f"{scene_id:06d}.json", "scene result")
+    layout = DatasetLayout(out)
+    spec = read_json(layout.spec(scene_id), "scene spec")
+    result = read_json(layout.result(scene_id), "scene result")
     if result.get("status") != "ok":
         raise ValueError(f"scene {scene_id} did not succeed (status {result.get('status')!r}); no USD written")
-    return write_scene_usd(out / "scenes" / f"{scene_id:06d}", spec, result, out / "models")
+    return write_scene_usd(layout.scene(scene_id), spec, result, layout.models)
 
 
 def retarget_model_references(usd_path: str | os.PathLike, obj_id_map: Mapping[int, int],

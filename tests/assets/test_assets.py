@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 import trimesh
 
-from assets import Library, MeshRejected, build_library, list_source, load_mesh, normalise_mesh, stable_split
-from assets.build import scale_symmetries
-from assets.normalize import geometry_only, mesh_diameter
+from assets import Library, MeshRejected, build_library, list_source, load_asset_mesh, normalize_mesh, stable_split
+from assets.normalize import geometry_only
+from dataset.models import mesh_diameter, scale_symmetries
 
 
 def _write(mesh: trimesh.Trimesh, path: Path) -> Path:
@@ -22,7 +22,7 @@ def _write(mesh: trimesh.Trimesh, path: Path) -> Path:
 def test_normalise_box_unit_diameter_centred_watertight():
     box = trimesh.creation.box(extents=(0.3, 0.2, 0.1))
     box.apply_translation((5.0, -2.0, 1.0))
-    n = normalise_mesh(box)
+    n = normalize_mesh(box)
     assert n.diameter == pytest.approx(1.0, abs=1e-9)
     np.testing.assert_allclose(n.visual.bounds.mean(axis=0), 0.0, atol=1e-9)
     # a box's diameter is its space diagonal
@@ -37,7 +37,7 @@ def test_two_components_keeps_the_larger_one():
     small = trimesh.creation.box(extents=(0.2, 0.2, 0.2))
     small.apply_translation((3.0, 0.0, 0.0))
     both = trimesh.util.concatenate([big, small])
-    n = normalise_mesh(both, )
+    n = normalize_mesh(both, )
     g = geometry_only(n.visual)
     assert len(g.split(only_watertight=False)) == 1
     # the kept part is the sphere: nearly isotropic extents, unit diameter
@@ -50,7 +50,7 @@ def test_overlapping_watertight_parts_are_united():
     a = trimesh.creation.box(extents=(1, 1, 1))
     b = trimesh.creation.box(extents=(1, 1, 1))
     b.apply_translation((0.5, 0, 0))
-    n = normalise_mesh(trimesh.util.concatenate([a, b]))
+    n = normalize_mesh(trimesh.util.concatenate([a, b]))
     assert n.watertight
     assert n.extents[0] / n.extents[1] == pytest.approx(1.5, rel=1e-6)
 
@@ -59,7 +59,7 @@ def test_open_surface_is_flagged_not_watertight_and_not_convex():
     cyl = trimesh.creation.cylinder(radius=0.5, height=1.0, sections=32)
     keep = np.abs(cyl.face_normals[:, 2]) < 0.5  # drop the caps: an open tube
     cyl.update_faces(keep)
-    n = normalise_mesh(cyl)
+    n = normalize_mesh(cyl)
     assert not n.watertight and not n.convex
 
 
@@ -68,7 +68,7 @@ def test_hollow_cup_is_not_convex():
     inner = trimesh.creation.cylinder(radius=0.4, height=1.0, sections=48)
     inner.apply_translation((0, 0, 0.15))
     cup = trimesh.boolean.difference([outer, inner], engine="manifold")
-    n = normalise_mesh(cup)
+    n = normalize_mesh(cup)
     assert n.watertight and not n.convex
 
 
@@ -83,7 +83,7 @@ def test_bad_meshes_are_rejected_with_reason(tmp_path, content, reason):
     path = tmp_path / "bad.obj"
     path.write_bytes(content)
     with pytest.raises(MeshRejected, match=reason):
-        normalise_mesh(load_mesh(path))
+        normalize_mesh(load_asset_mesh(path))
 
 
 def test_diameter_of_points():
@@ -126,7 +126,7 @@ def test_build_is_idempotent_and_records_rejections(mesh_folder, tmp_path):
     assert any(r["source_id"] == "misc/corrupt.obj" for r in rejected.values())
     for entry in lib:
         assert entry["diameter"] == pytest.approx(1.0, abs=1e-6)
-        visual = load_mesh(lib.path(entry["key"], "visual"))
+        visual = load_asset_mesh(lib.path(entry["key"], "visual"))
         np.testing.assert_allclose(visual.bounds.mean(axis=0), 0, atol=1e-6)
         assert lib.path(entry["key"], "collision").exists()
     stamp = (lib_dir / "library.json").read_text()

@@ -13,10 +13,12 @@ from pathlib import Path
 
 import pytest
 
-from datagen.generate import SceneJobs, generate_dataset
+from datagen.generate import generate_dataset
+from datagen.runs.jobs import SceneJobs
 from dataset.shards import read_shard
 
 from tests.conftest import TINY
+from tests.datagen import faults
 
 pytestmark = pytest.mark.blender
 SHARDS = ("all-000000.tar", "all-000001.tar")
@@ -26,7 +28,7 @@ LABEL_FILES = ("scene_gt.json", "scene_camera.json", "scene_gt_info.json")
 @pytest.fixture(scope="module")
 def ray_local():
     try:
-        from datagen.distributed import import_ray, init_ray
+        from datagen.runs.distributed import import_ray, init_ray
         ray = import_ray()
     except ImportError as exc:
         pytest.skip(str(exc))
@@ -40,13 +42,8 @@ def ray_local():
 def ray_run(ray_local, tiny_library, tmp_path_factory):
     """The Ray run: first with scene 1's worker SIGKILLed, then resumed. Returns what each step left."""
     out = tmp_path_factory.mktemp("ray") / "d"
-    mp = pytest.MonkeyPatch()
-    mp.setenv("FPSYNTH_KILL_SCENES", "1")
-    try:
-        first = generate_dataset(out, 3, assets=tiny_library, preset="fast", overrides=TINY, seed=5, split=None,
-                                 progress=False, ray="local")
-    finally:
-        mp.undo()
+    first = generate_dataset(out, 3, assets=tiny_library, preset="fast", overrides=TINY, seed=5, split=None,
+                             progress=False, ray="local", worker=faults.kill_scenes_worker(1))
     after_first = {"failures": json.loads((out / "failures.json").read_text()),
                    "index": json.loads((out / "shards" / "index.json").read_text())}
     second = generate_dataset(out, 3, assets=tiny_library, preset="fast", overrides=TINY, seed=5, split=None,
@@ -96,14 +93,12 @@ def _jobs(out: Path) -> SceneJobs:
 
 def test_a_crashed_task_is_retried(ray_local, dataset, tmp_path):
     """The task's own Ray worker dies on the first attempt; Ray runs it again and the shard is the same."""
-    from datagen.distributed import render_chunk
-
     out = tmp_path / "d"
     shutil.copytree(dataset, out)
     (out / "shards" / "all-000001.tar").unlink()
-    task = ray_local.remote(num_cpus=1, max_retries=1)(render_chunk)
-    env = {"FPSYNTH_KILL_CHUNK_ONCE": str(tmp_path / "markers")}
-    result = ray_local.get(task.remote(_jobs(out), 1, [], [2], env), timeout=120)
+    ray_local.cloudpickle.register_pickle_by_value(faults)  # Ray's workers need not find the tests package
+    task = ray_local.remote(num_cpus=1, max_retries=1)(faults.dying_once(tmp_path / "markers"))
+    result = ray_local.get(task.remote(_jobs(out), 1, [], [2]), timeout=120)
     assert (tmp_path / "markers" / "chunk_000001").exists()  # the first attempt did die
     name, entry = result["shard"]
     assert name == "all-000001.tar" and entry["keys"] == ["000002_000000", "000002_000001"]
@@ -111,13 +106,14 @@ def test_a_crashed_task_is_retried(ray_local, dataset, tmp_path):
 
 
 def test_a_task_that_keeps_crashing_reports_its_scenes(ray_local, dataset, tiny_library, tmp_path, monkeypatch):
-    import datagen.distributed as distributed
+    import datagen.runs.distributed as distributed
 
     out = tmp_path / "d"
     shutil.copytree(dataset, out)
     (out / ".work" / "results" / "000002.json").unlink()  # scene 2 is to do again
     monkeypatch.setattr(distributed, "MAX_RETRIES", 0)
-    monkeypatch.setenv("FPSYNTH_KILL_CHUNK_ONCE", str(tmp_path / "markers"))
+    ray_local.cloudpickle.register_pickle_by_value(faults)
+    monkeypatch.setattr(distributed, "render_chunk", faults.dying_once(tmp_path / "markers"))
     summary = generate_dataset(out, 3, assets=tiny_library, preset="fast", overrides=TINY, seed=5, split=None,
                                progress=False, ray="local")
     assert summary.done_before == 2 and summary.done_now == 0 and list(summary.failed) == [2]
@@ -128,7 +124,7 @@ def test_a_task_that_keeps_crashing_reports_its_scenes(ray_local, dataset, tiny_
 
 
 def test_missing_ray_names_the_extra(monkeypatch):
-    from datagen.distributed import import_ray
+    from datagen.runs.distributed import import_ray
 
     monkeypatch.setitem(sys.modules, "ray", None)
     with pytest.raises(ImportError, match=r"pip install -e '\.\[distributed\]'"):

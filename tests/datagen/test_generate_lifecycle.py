@@ -38,6 +38,12 @@ def _cli_args(out: Path, library: Path, scenes: int, *extra: str) -> list[str]:
             "--assets", str(library), "--preset", "fast", "--split", "all", "--seed", "5", *extra]
 
 
+def _failing_cli_args(kill_scene: int, out: Path, library: Path, scenes: int, *extra: str) -> list[str]:
+    """``pipelines/generate.py`` whose run's worker of scene ``kill_scene`` dies by SIGKILL (tests/datagen/faults.py)."""
+    cli = _cli_args(out, library, scenes, *extra)
+    return [sys.executable, "-m", "tests.datagen.faults", "generate", "--kill-scenes", str(kill_scene), "--", *cli[2:]]
+
+
 def _env(**extra: str) -> dict[str, str]:
     env = {k: v for k, v in os.environ.items() if not k.startswith("FPSYNTH_")}
     env["PYTHONPATH"] = str(ROOT)
@@ -275,7 +281,7 @@ def test_sigterm_stops_the_run_and_the_same_command_resumes_it(tiny_library, dat
     # a run with a failed scene exits 1 and says where the reasons are (scene 2's worker kills itself)
     failing = tmp_path / "failing"
     shutil.copytree(out, failing)
-    r = _run(_cli_args(failing, tiny_library, 3, *TINY), FPSYNTH_KILL_SCENES="2")
+    r = _run(_failing_cli_args(2, failing, tiny_library, 3, *TINY))
     assert r.returncode == 1, r.stderr
     assert f"1 of 3 requested scenes failed (reasons in {failing / 'failures.json'})" in r.stderr
     assert list(json.loads((failing / "failures.json").read_text())) == ["000002"]

@@ -10,16 +10,16 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from datagen.inspect_dataset import (box_corners, contact_sheet, dataset_summary, overlay_masks, pick_samples,
-                                     project_points)
-from dataset.models import read_models_info
+from datagen.inspect_dataset import contact_sheet, dataset_summary, overlay_masks, pick_samples, project_points
+from dataset.models import model_info, read_model_infos
 
 ROOT = Path(__file__).resolve().parents[2]
 
 
 def test_box_corners_and_projection_closed_form():
-    info = {"min_x": -10.0, "min_y": -20.0, "min_z": -30.0, "size_x": 20.0, "size_y": 40.0, "size_z": 60.0}
-    c = box_corners(info)
+    info = {"diameter": 74.8, "min_x": -10.0, "min_y": -20.0, "min_z": -30.0, "size_x": 20.0, "size_y": 40.0,
+            "size_z": 60.0}
+    c = model_info(info).box_corners()
     np.testing.assert_allclose(c.min(axis=0), [-0.01, -0.02, -0.03])
     np.testing.assert_allclose(c.max(axis=0), [0.01, 0.02, 0.03])
     assert len({tuple(p) for p in c}) == 8
@@ -56,12 +56,12 @@ def test_summary_counts_match_the_labels(dataset):
 @pytest.mark.blender
 def test_projected_boxes_enclose_the_objects(dataset):
     """The object lies inside its 3D box, so the projected box's 2D extent holds the amodal bbox."""
-    info = read_models_info(dataset / "models")
+    info = read_model_infos(dataset / "models")
     checked = 0
     for s in pick_samples(dataset, n=6):
         K = np.asarray(s["meta"]["K"])
         for ins in s["meta"]["instances"]:
-            uv, z = project_points(K, np.asarray(ins["T_cam_obj"]), box_corners(info[ins["obj_id"]]))
+            uv, z = project_points(K, np.asarray(ins["T_cam_obj"]), info[ins["obj_id"]].box_corners())
             assert (z > 0).all()
             x, y, w, h = ins["bbox_obj"]
             assert uv[:, 0].min() <= x + 1 and uv[:, 1].min() <= y + 1, (s["__key__"], ins["obj_id"])

@@ -24,6 +24,7 @@ from geometry.render import MeshRenderer
 from geometry.se3 import invert_T, transform_points
 
 from tests.conftest import TINY
+from tests.datagen import faults
 
 pytestmark = pytest.mark.blender
 
@@ -146,14 +147,12 @@ def test_same_seed_and_index_give_identical_labels(dataset, tiny_library, tmp_pa
     assert np.abs(rgb_a - rgb_b).mean() < 1.0
 
 
-def test_killed_worker_is_reported_and_resume_matches(dataset, tiny_library, tmp_path, monkeypatch):
+def test_killed_worker_is_reported_and_resume_matches(dataset, tiny_library, tmp_path):
     out = tmp_path / "faulty"
-    monkeypatch.setenv("FPSYNTH_KILL_SCENES", "1")
     s1 = generate_dataset(out, 3, assets=tiny_library, preset="fast", overrides=TINY, workers=2, seed=5,
-                          split=None, progress=False)
+                          split=None, progress=False, worker=faults.kill_scenes_worker(1))
     assert s1.done_now == 2 and list(s1.failed) == [1] and "signal 9" in s1.failed[1]
     assert json.loads((out / "failures.json").read_text()) == {"000001": s1.failed[1]}
-    monkeypatch.delenv("FPSYNTH_KILL_SCENES")
     s2 = generate_dataset(out, 3, assets=tiny_library, preset="fast", overrides=TINY, workers=2, seed=5,
                           split=None, progress=False)
     assert s2.done_before == 2 and s2.done_now == 1 and not s2.failed

@@ -50,7 +50,7 @@ def test_catalogue_sizes_and_split(tmp_path):
     assert [e.obj_id for e in cat] == list(range(1, len(cat) + 1))
     for e in cat:
         assert 0.05 <= e.largest_extent <= 0.30
-        assert e.scale == pytest.approx(e.largest_extent / 1.0)
+        assert e.diameter == pytest.approx(e.largest_extent / 1.0)
     # variants share their original's size pool
     by_orig = {}
     for e in cat:
@@ -77,7 +77,7 @@ def test_drop_positions_do_not_overlap(tmp_path):
     cat = build_catalogue(_library(tmp_path), None, 0, 3, (0.05, 0.30))
     spec = sample_scene(load_generate_config("paper"), 0, 5, cat)
     p = np.array([o.position for o in spec.objects])
-    d = np.array([o.scale for o in spec.objects])
+    d = np.array([o.diameter for o in spec.objects])
     dist = np.linalg.norm(p[:, None] - p[None], axis=-1)
     np.fill_diagonal(dist, np.inf)
     assert np.all(dist >= (d[:, None] + d[None]) / 2 - 1e-9)

@@ -160,7 +160,7 @@ def test_variant_models_carry_their_texture(tiny_library, tmp_path):
     """A dataset's BOP model of a texture variant has the variant's UVs and texture, although the decimated
     copy it shares with its original has no UVs, so hypothesis renders look like what Blender rendered."""
     from datagen.catalogue import build_catalogue
-    from datagen.generate import ModelWriter
+    from datagen.runs.models import ModelWriter
     from dataset.models import model_file_name, read_ply_model
 
     augment_library(tiny_library, _cfg(), progress=False)

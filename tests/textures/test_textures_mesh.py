@@ -8,7 +8,8 @@ import trimesh
 from assets.library import Library
 from textures import ensure_uv, write_textured_obj
 from textures.raster import render_mesh
-from textures.uv import load_mesh, uv_area
+from assets.normalize import load_asset_mesh as load_mesh
+from textures.uv import uv_area
 
 ROUGH, METAL = 0.35, 1.0
 

@@ -6,13 +6,13 @@
 
 How a run is split: shard ``n`` holds scenes ``[n*S, (n+1)*S)`` (``writer.scenes_per_shard``); one Ray task
 renders the unfinished scenes of one shard, one after another, each in a fresh ``python -m datagen.worker``
-process (:func:`datagen.generate.run_scene_job`, the local pool's code path), then writes that shard itself
-from the scene folders (:func:`datagen.generate.write_chunk_shard`) and returns the scenes' results and the
+process (:func:`datagen.runs.jobs.run_scene_job`, the local pool's code path), then writes that shard itself
+from the scene folders (:func:`datagen.runs.shards.write_chunk_shard`) and returns the scenes' results and the
 shard's index entry. The driver only writes models (once per obj_id), merges index entries into
 ``shards/index.json`` at the end and keeps the manifest, so no single process handles every image.
 
 What does not depend on where a scene ran: its spec is sampled inside the task from (seed, scene id, config,
-catalogue) (:class:`datagen.generate.SceneJobs`), and a shard's bytes depend only on its scenes.
+catalogue) (:class:`datagen.runs.jobs.SceneJobs`), and a shard's bytes depend only on its scenes.
 
 Stopping: Ctrl-C or SIGTERM in the driver cancels every pending task with ``force=True``, which kills the
 task's Ray worker; its scene worker dies with it (:mod:`datagen.worker` never outlives its parent), and so it
@@ -25,8 +25,9 @@ finished; if it still fails, its unfinished scenes are reported failed and the d
 
 Requirements: ``out`` and the asset library on a filesystem every node sees at the same path (tasks read
 and write there only: no node needs another node's temporary files), and this package installed on every
-node. Progress is reported per finished chunk. The
-driver's ``FPSYNTH_*`` environment variables are passed to the scene workers.
+node. Progress is reported per finished chunk. Everything a task needs travels in its arguments (the
+:class:`~datagen.runs.jobs.SceneJobs`, render threads and worker program included), not in environment
+variables.
 """
 from __future__ import annotations
 
@@ -34,14 +35,17 @@ import os
 import signal
 import threading
 import warnings
-from pathlib import Path
 from typing import Any
 
+from datagen.runs.jobs import SceneJobs, scene_done
+from datagen.runs.processes import WorkerSet
+from datagen.runs.shards import ShardScheduler, write_chunk_shard
+from datagen.runs.state import RunState
 from dataset.io import read_json, write_json
+from dataset.layout import DatasetLayout
 
 RAY_EXTRA = "pip install -e '.[distributed]'"
 MAX_RETRIES = 3
-_KILL_CHUNK_ONCE = "FPSYNTH_KILL_CHUNK_ONCE"  # tests: DIR; the task of each chunk dies once (marker in DIR)
 
 
 def import_ray():
@@ -78,24 +82,20 @@ def init_ray(address: str = "local", num_cpus: int | None = None) -> bool:
 
 
 # ------------------------------------------------------------------------------------------- the task
-def render_chunk(jobs, n: int, todo: list[int], done: list[int], fpsynth_env: dict[str, str]) -> dict[str, Any]:
+def render_chunk(jobs: SceneJobs, n: int, todo: list[int], done: list[int]) -> dict[str, Any]:
     """Body of one Ray task: render the ``todo`` scenes of shard ``n``, then write the shard.
 
     ``done``: the shard's scenes that had succeeded before (they are not rendered again). Returns
     ``{"n": n, "results": {scene_id: result}, "shard": (name, index entry)}``.
     """
-    from datagen.generate import WorkerSet, run_scene_job, scene_done, write_chunk_shard
-
-    _maybe_die_once(n, fpsynth_env)
     running = WorkerSet()
     results: dict[int, dict] = {}
     try:
         for sid in todo:
             if scene_done(jobs.out, sid):  # finished by an earlier attempt of this task
-                results[sid] = read_json(jobs.out / ".work" / "results" / f"{sid:06d}.json")
+                results[sid] = read_json(DatasetLayout(jobs.out).result(sid))
                 continue
-            results[sid] = run_scene_job(jobs.out, jobs.lib_root, jobs.spec_json(sid), sid, jobs.timeout,
-                                         jobs.threads, running, fpsynth_env)
+            results[sid] = jobs.run(sid, running)
     except BaseException:  # cancelled (KeyboardInterrupt) or crashed: leave no Blender behind
         running.stop_all()
         raise
@@ -104,23 +104,10 @@ def render_chunk(jobs, n: int, todo: list[int], done: list[int], fpsynth_env: di
     return {"n": n, "results": results, "shard": write_chunk_shard(jobs.out, jobs.split, n, scenes)}
 
 
-def _maybe_die_once(n: int, env: dict[str, str]) -> None:
-    """Fault injection for tests: with FPSYNTH_KILL_CHUNK_ONCE=DIR the task of each chunk kills its own Ray
-    worker process the first time it runs (so Ray retries it)."""
-    marker_dir = env.get(_KILL_CHUNK_ONCE)
-    if not marker_dir:
-        return
-    marker = Path(marker_dir) / f"chunk_{n:06d}"
-    if not marker.exists():
-        marker.parent.mkdir(parents=True, exist_ok=True)
-        marker.write_text("killed once\n")
-        os.kill(os.getpid(), signal.SIGKILL)
-
-
 # ------------------------------------------------------------------------------------------- the driver
-def run_on_ray(address: str, jobs, todo: list[int], state, shards) -> None:
-    """Run the ``todo`` scenes as chunk tasks on Ray, recording results in ``state`` (``RunState``) and index
-    entries in ``shards`` (``ShardScheduler``), which is saved at the end."""
+def run_on_ray(address: str, jobs: SceneJobs, todo: list[int], state: RunState, shards: ShardScheduler) -> None:
+    """Run the ``todo`` scenes as chunk tasks on Ray, recording results in ``state`` and index entries in
+    ``shards``, which is saved at the end."""
     ray = import_ray()
     started = init_ray(address)
     try:
@@ -129,9 +116,8 @@ def run_on_ray(address: str, jobs, todo: list[int], state, shards) -> None:
         for sid in todo:
             chunks.setdefault(sid // jobs.scenes_per_shard, []).append(sid)
         _warn_if_few_chunks(len(chunks), len(todo), ray.cluster_resources().get("CPU", 0), jobs.threads)
-        env = {k: v for k, v in os.environ.items() if k.startswith("FPSYNTH_")}
         jobs_ref = ray.put(jobs)
-        refs = {task.remote(jobs_ref, n, sids, sorted(set(shards.members[n]) & state.ok), env): n
+        refs = {task.remote(jobs_ref, n, sids, sorted(set(shards.members[n]) & state.ok)): n
                 for n, sids in sorted(chunks.items())}
         pending = list(refs)
         sigterm = _SigtermLatch()
@@ -191,13 +177,11 @@ class _SigtermLatch:
             signal.signal(signal.SIGTERM, self._previous)
 
 
-def _chunk_failed(jobs, n: int, sids: list[int], exc: Exception, state) -> None:
+def _chunk_failed(jobs: SceneJobs, n: int, sids: list[int], exc: Exception, state: RunState) -> None:
     """A chunk task failed for good: keep the scenes it finished, report the others failed."""
-    from datagen.generate import scene_done
-
     first_line = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
     for sid in sids:
-        path = jobs.out / ".work" / "results" / f"{sid:06d}.json"
+        path = DatasetLayout(jobs.out).result(sid)
         if scene_done(jobs.out, sid):
             state.add(sid, read_json(path))
             continue

@@ -1,0 +1,133 @@
+"""The dataset manifest (``dataset.json``), the object catalogue file (``objects.json``) and ``failures.json``.
+
+:func:`open_existing` reads what a dataset folder already holds and refuses (``ConfigError``) one made with
+another seed, split or config; :func:`create` writes both files of a new dataset; :func:`finish` records the
+failed scenes and the counts at the end of a run. Schemas: README "Dataset layout" and ``dataset.layout``.
+"""
+from __future__ import annotations
+
+import platform
+import time
+from pathlib import Path
+from typing import Any
+
+from omegaconf import DictConfig
+
+from assets.library import Library
+from datagen.catalogue import build_catalogue, catalogue_from_json, catalogue_to_json
+from datagen.config import config_to_dict, format_value
+from datagen.scene_spec import CatalogueEntry
+from dataset.io import read_json, write_json
+from dataset.layout import DatasetLayout
+from dataset.shards import ShardIndex
+from geometry.errors import ConfigError
+
+DATASET_VERSION = 1
+PACKAGES = ("fpsynth", "bpy", "numpy", "trimesh", "warp-lang", "webdataset", "OpenEXR")
+"""Packages whose versions the manifest records."""
+
+
+def package_versions() -> dict[str, str]:
+    """Python's and :data:`PACKAGES`' versions (those installed)."""
+    from importlib import metadata
+
+    out = {"python": platform.python_version()}
+    for name in PACKAGES:
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            pass
+    return out
+
+
+def read_catalogue(out: Path) -> list[CatalogueEntry]:
+    """The catalogue saved in ``objects.json`` of the dataset ``out``."""
+    return catalogue_from_json(read_json(DatasetLayout(out).objects, "objects file")["catalogue"])
+
+
+def open_existing(out: Path, cfg: DictConfig, lib: Library, seed: int,
+                  split: str | None) -> tuple[dict, list[CatalogueEntry]] | None:
+    """The manifest and catalogue of the dataset already in ``out``, or None when there is none yet.
+
+    Refuses (ConfigError) a dataset made with another seed, split or config: its scenes would not match the
+    new ones. Reads only, so a refused command leaves the folder as it was.
+    """
+    layout = DatasetLayout(out)
+    if not layout.manifest.exists():
+        return None
+    manifest = read_json(layout.manifest, "dataset manifest")
+    resolved = config_to_dict(cfg)
+    differences = [f"{name} ({format_value(want)} here, {format_value(have)} in the dataset)"
+                   for name, have, want in (("seed", manifest.get("seed"), seed),
+                                            ("split", manifest.get("split"), split))
+                   if have != want]
+    if manifest.get("config") != resolved:
+        keys = config_differences(manifest.get("config") or {}, resolved)
+        shown = "; ".join(keys[:3]) + ("; ..." if len(keys) > 3 else "")
+        differences.append(f"config ({shown})" if keys else "config")
+    if differences:
+        finished = layout.scenes.is_dir() and any(layout.scenes.iterdir())
+        hint = ("resume with the same --seed, --split, --preset and overrides, or write to another folder"
+                if finished else f"it holds no finished scene yet: delete {out} or write to another folder")
+        raise ConfigError(f"{out} already holds a dataset made with a different {', '.join(differences)}", hint=hint)
+    catalogue = read_catalogue(out)
+    missing = sorted({e.asset_key for e in catalogue} - set(lib.assets))
+    if missing:
+        raise ConfigError(f"{layout.objects} uses assets missing from library {lib.root}: {missing[:5]}",
+                          hint="resume with the --assets library the dataset was made from")
+    return manifest, catalogue
+
+
+def create(out: Path, cfg: DictConfig, lib: Library, seed: int, split: str | None,
+           preset: str) -> tuple[dict, list[CatalogueEntry]]:
+    """Write the catalogue (``objects.json``) and the manifest (``dataset.json``) of a new dataset."""
+    layout = DatasetLayout(out)
+    catalogue = build_catalogue(lib, split, seed, int(cfg.objects.sizes_per_asset), tuple(cfg.objects.size),
+                                cfg.objects.max_assets)
+    objects = {"catalogue": catalogue_to_json(catalogue),
+               "objects": {str(e.obj_id): object_record(lib, e) for e in catalogue}}
+    write_json(layout.objects, objects, indent=1)
+    manifest = {"format_version": DATASET_VERSION, "preset": preset, "seed": seed, "split": split,
+                "library": str(lib.root.resolve()), "config": config_to_dict(cfg), "versions": package_versions(),
+                "created": time.strftime("%Y-%m-%dT%H:%M:%S"), "counts": {}}
+    write_json(layout.manifest, manifest)
+    return manifest, catalogue
+
+
+def config_differences(have: dict, want: dict, prefix: str = "") -> list[str]:
+    """``key: new here, old in the dataset`` for every leaf that differs."""
+    out = []
+    for key in sorted(set(have) | set(want)):
+        a, b = have.get(key), want.get(key)
+        if isinstance(a, dict) and isinstance(b, dict):
+            out += config_differences(a, b, f"{prefix}{key}.")
+        elif a != b:
+            out.append(f"{prefix}{key}: {format_value(b)} here, {format_value(a)} in the dataset")
+    return out
+
+
+def object_record(lib: Library, e: CatalogueEntry) -> dict[str, Any]:
+    """The ``objects.json`` entry of one obj_id."""
+    a = lib.assets[e.asset_key]
+    rec = {"asset_key": e.asset_key, "original_key": e.original_key, "category": e.category, "split": e.split,
+           "size_index": e.size_index, "diameter_m": e.diameter, "largest_extent_m": e.largest_extent,
+           "source": a.get("source"), "source_id": a.get("source_id"), "variant": e.asset_key != e.original_key}
+    for k in ("prompt", "description", "llm_backend", "texture_backend", "seed"):
+        if k in a:
+            rec[f"texture_{k}" if k != "seed" else "texture_seed"] = a[k]
+    return rec
+
+
+def finish(out: Path, manifest: dict, ok: set[int], failed: dict[int, str]) -> None:
+    """Update ``failures.json`` (drop the scenes that succeeded, add ``failed``) and the manifest's counts."""
+    layout = DatasetLayout(out)
+    failures = read_json(layout.failures) if layout.failures.exists() else {}
+    for sid in ok:
+        failures.pop(f"{sid:06d}", None)
+    failures.update({f"{sid:06d}": reason for sid, reason in failed.items()})
+    write_json(layout.failures, dict(sorted(failures.items())))
+    index = ShardIndex.load(layout.shards)
+    manifest["counts"] = {"scenes": len(layout.scene_ids()), "images": index.count, "failed_scenes": len(failures),
+                          "obj_ids_used": len(read_json(layout.models_info)) if layout.models_info.exists() else 0}
+    manifest["updated"] = time.strftime("%Y-%m-%dT%H:%M:%S")
+    write_json(layout.manifest, manifest)
