@@ -32,7 +32,7 @@ def build_networks(cfg: DictConfig, names: Sequence[str],
         if name not in cfg.model:
             raise ConfigError(f"model config has no {name!r} section (configs/model/*.yaml needs refiner and ranker)")
         net = model_from_config(OmegaConf.to_container(cfg.model[name], resolve=True))
-        init = cfg.get("init") or {}
+        init = cfg.init
         if name == "ranker" and init.get("ranker_encoder") and not init.get("ranker"):
             line = copy_pair_encoder(net, init["ranker_encoder"])
             if report is not None:

@@ -52,7 +52,7 @@ class Validator:
     """
 
     def __init__(self, cfg: DictConfig, device: torch.device | str = "cpu", amp: Amp = no_amp):
-        if not cfg.get("val_root"):
+        if not cfg.val_root:
             raise ValueError("validation needs val_root=DIR (a dataset generated with --split val)")
         self.root = Path(cfg.val_root)
         self.device, self.amp = torch.device(device), amp
@@ -68,11 +68,11 @@ class Validator:
         overrides = {"batch_size": int(self.val.batch_size), "seed": int(self.val.seed), "errors": "raise",
                      "augment": {"enabled": False}, "shuffle": {"views": 0, "examples": 0},
                      "shards": {"resample": False, "epochs": 1},
-                     "instances": {"object_split": self.val.get("object_split")},
+                     "instances": {"object_split": self.val.object_split},
                      "loader": {"num_workers": 0, "persistent_workers": False}}
         data = OmegaConf.merge(data, overrides)
         for mode in ("refine", "rank"):  # val.perturb.MODE: validation hypotheses other than the training ones
-            if (self.val.get("perturb") or {}).get(mode) is not None:
+            if self.val.perturb[mode] is not None:
                 data[mode].perturb = OmegaConf.merge(data[mode].perturb, self.val.perturb[mode])
         # Refinement moves the pose, so its observed crops are read wider; ranker hypotheses stay where they are.
         self.data = {"refine": wide_data_config(data, float(self.val.context), self.size),

@@ -55,9 +55,10 @@ class PerturbSpec:
 
     @classmethod
     def from_config(cls, cfg) -> "PerturbSpec":
-        """From a config node with ``trans_max`` (m), ``rot_max_deg`` and optional ``trans_dist``/``rot_dist``."""
+        """From a config node with ``trans_max`` (m), ``rot_max_deg``, ``trans_dist`` and ``rot_dist``
+        (``data.refine.perturb``, ``data.rank.perturb`` of ``configs/data/default.yaml``)."""
         return cls(trans_max=tuple(cfg.trans_max), rot_max=float(np.deg2rad(cfg.rot_max_deg)),
-                   trans_dist=cfg.get("trans_dist", "uniform"), rot_dist=cfg.get("rot_dist", "uniform"))
+                   trans_dist=cfg.trans_dist, rot_dist=cfg.rot_dist)
 
 
 def sample_offsets(spec: PerturbSpec, rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:
