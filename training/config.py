@@ -27,6 +27,8 @@ from omegaconf.errors import OmegaConfBaseException
 
 from dataset.layout import DEFAULT_DATASET
 from geometry.errors import ConfigError
+from posenet.profiles import PROFILES
+from posenet.render import BACKENDS
 
 DEFAULT_DATA_ROOT = DEFAULT_DATASET
 """``data.root``'s default (``configs/data/default.yaml``): ``pipelines/generate.py``'s default output folder."""
@@ -119,6 +121,8 @@ RULES: dict[str, tuple[str, Callable[[Any], bool]]] = {
     "data.loader.num_workers": _int(0),
     "data.loader.prefetch_factor": _int(1),
     "data.render.where": _choice("auto", "worker", "main"),
+    "data.render.backend": _choice(*sorted(BACKENDS)),
+    "data.profile": _choice(*sorted(PROFILES)),
     "data.rank.num_hypotheses": _int(2),
     "val.batch_size": _int(1),
     "val.max_batches": _int(1),

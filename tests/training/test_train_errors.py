@@ -56,6 +56,7 @@ def fake_dataset(root: Path, samples: int = 3) -> Path:
     ("trainer.val_every=x", "trainer.val_every='x'"), ("data.batch_size=0", "data.batch_size=0"),
     ("trainer.optimizer.lr=fast", "trainer.optimizer.lr='fast'"), ("stage.epochs=-1", "stage.epochs=-1"),
     ("resume=yes", "resume='yes'"), ("trainer.device=gpu", "trainer.device='gpu'"),
+    ("data.render.backend=nvdiffrast", "data.render.backend='nvdiffrast'"), ("data.profile=fp", "data.profile='fp'"),
 ])
 def test_bad_config_values_are_one_line_errors_before_anything_runs(override, key, tmp_path):
     cfg = cfg_for(tmp_path, tmp_path / "no_dataset_needed", "run", override)
