@@ -83,6 +83,10 @@ class InstanceFilter:
             vertices) that project inside the image at the GT pose. ``visib_fract`` cannot see truncation
             at the image border (its ``px_count_all`` is counted inside the image as well), and an object
             mostly outside the image shows too little for its pose to be learned; 0 keeps everything.
+
+    A view of a split shard (``dataset_tools.py split --shards``: ``splits/{train,val}/``) names the instances
+    of its split in ``meta["split_instances"]``; only those are candidates (the others stay in the view as
+    labelled occluders), so training on ``splits/train`` never trains on a val object.
     """
 
     min_visib_fract: float = 0.1
@@ -110,8 +114,11 @@ class InstanceFilter:
         return min(n, self.max_per_view) if self.max_per_view is not None else n
 
     def _by_labels(self, meta: dict[str, Any]) -> list[int]:
+        split = meta.get("split_instances")
+        split = None if split is None else {int(i) for i in split}
         return [i for i, ins in enumerate(meta["instances"])
-                if ins["visib_fract"] >= self.min_visib_fract
+                if (split is None or i in split)
+                and ins["visib_fract"] >= self.min_visib_fract
                 and ins["px_count_visib"] >= self.min_px_count_visib
                 and ins["T_cam_obj"][2][3] >= self.min_depth
                 and (self.obj_ids is None or int(ins["obj_id"]) in self.obj_ids)]
