@@ -267,3 +267,19 @@ def test_symmetric_targets_point_at_the_closest_equivalent_pose(dataset, tmp_pat
     R, t = apply_update(batch["T_hyp"][:, :3, :3], batch["T_hyp"][:, :3, 3], dt, w, batch["radius"], math.radians(20))
     err = torch.rad2deg(sym.error(ids, compose_T(R, t)[:, :3, :3], batch["T_gt"][:, :3, :3]))
     assert err.max() < 0.05
+
+
+def test_training_leaves_the_callers_random_state_alone(dataset, tmp_path):
+    """No global seeding: python's and numpy's RNGs are never touched, torch's is forked for the run."""
+    import random
+
+    cfg = cfg_for(tmp_path, dataset, "rng", "trainer.max_steps=2", "model.refiner.args.dropout=0.2")
+    batch = next(iter(build_loader(cfg.data, num_workers=0)))
+    random.seed(123)
+    np.random.seed(123)
+    torch.manual_seed(123)
+    before = random.getstate(), np.random.get_state()[1].copy(), torch.get_rng_state().clone()
+    train(cfg, batches=lambda start: itertools.repeat(batch))
+    assert random.getstate() == before[0]
+    np.testing.assert_array_equal(np.random.get_state()[1], before[1])
+    assert torch.equal(torch.get_rng_state(), before[2])
