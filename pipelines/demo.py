@@ -14,6 +14,7 @@ import time
 from pathlib import Path
 
 
+from dataset.layout import DatasetLayout
 from pipelines import cli
 
 
@@ -125,7 +126,7 @@ def _export_untrained(out: Path, data_root: Path) -> None:
     from posenet.models import create_model
 
     torch.manual_seed(0)
-    manifest = hashlib.sha256((data_root / "dataset.json").read_bytes()).hexdigest()
+    manifest = hashlib.sha256(DatasetLayout(data_root).manifest.read_bytes()).hexdigest()
     for name, crop_ratio in (("refiner", 1.2), ("ranker", 1.1)):
         if not (out / name / "config.json").exists():
             export(create_model(f"{name}_small"), out / name, {"crop_ratio": crop_ratio, "normalisers": {},
@@ -170,7 +171,7 @@ def _report_sections(out: Path, lib, timings: dict[str, float]) -> list[str]:
              f"{len(lib.categories())} categories: `{out / 'library'}`; sheet `assets_sheet.png`, "
              f"texture variants `textures_sheet.png`"]
     for split in ("train", "val"):
-        m = json.loads((out / f"data_{split}" / "dataset.json").read_text())
+        m = json.loads(DatasetLayout(out / f"data_{split}").manifest.read_text())
         lines.append(f"- {split} dataset: {m['counts']} -> `{out / f'data_{split}'}`")
     lines += ["", "| stage | seconds |", "| --- | --- |"] + [f"| {k} | {v:.0f} |" for k, v in timings.items()]
     return lines

@@ -37,6 +37,8 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from torch import Tensor, nn
 
+from dataset.layout import MODELS
+from dataset.models import symmetry_rotations
 from geometry.errors import ConfigError
 from posenet.models import unwrap_model
 from posenet.pose_update import apply_update, bounded_rotation, compose_T, targets
@@ -68,7 +70,7 @@ class Symmetries:
         """(S, 3, 3) object-frame symmetry rotations of ``obj_id``, identity included."""
         obj_id = int(obj_id)
         if obj_id not in self._sym:
-            self._sym[obj_id] = self.models.symmetries(obj_id, self.continuous_steps)
+            self._sym[obj_id] = symmetry_rotations(self.models.entry(obj_id), self.continuous_steps)
         return self._sym[obj_id]
 
     def error(self, obj_ids: Sequence[int], R_est: Tensor, R_gt: Tensor) -> Tensor:
@@ -271,7 +273,7 @@ def build_stage(cfg: DictConfig, renderer: HypothesisRenderer | None = None) -> 
 
 def _symmetries(cfg: DictConfig) -> Symmetries:
     """The object symmetries of ``data.root/models``."""
-    return Symmetries(ObjectModels(Path(cfg.data.root) / "models"))
+    return Symmetries(ObjectModels(Path(cfg.data.root) / MODELS))
 
 
 def _with_mode(data: DictConfig, mode: str) -> DictConfig:

@@ -33,6 +33,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from torch import Tensor, nn
 
+from dataset.layout import MODELS
 from training.data.batch import flatten_hypotheses
 from training.data.meshes import ObjectModels
 from training.data.pipeline import build_loader, hypothesis_renderer
@@ -77,7 +78,7 @@ class Validator:
         # Refinement moves the pose, so its observed crops are read wider; ranker hypotheses stay where they are.
         self.data = {"refine": wide_data_config(data, float(self.val.context), self.size),
                      "rank": wide_data_config(data, 1.0, self.size)}
-        self.models = ObjectModels(self.root / "models")
+        self.models = ObjectModels(self.root / MODELS)
         self.symmetries = Symmetries(self.models)
         # The renderer draws the network's S x S windows with the training clip (not the wide loader's settings).
         self.pairs = PairBuilder(hypothesis_renderer(data, self.root, str(self.device)), self.size, self.clip)

@@ -8,7 +8,7 @@ pose update and its targets, and the render backends are :mod:`posenet`'s, share
 from training.data.augment import AugmentSpec, augment_crops
 from training.data.batch import collate, flatten_hypotheses, to_device
 from training.data.examples import ExampleMaker, HypothesisSpec, InstanceFilter
-from training.data.meshes import MeshData, ObjectModels
+from training.data.meshes import ObjectModels
 from training.data.perturb import PerturbSpec, perturb_pose, rank_hypotheses
 from training.data.pipeline import (ShardStream, TrainLoader, build_loader, example_maker, hypothesis_renderer,
                                     load_data_config)
@@ -16,7 +16,7 @@ from training.data.render import HypothesisRenderer
 from training.data.shards import Consumer, ShardTask, epoch_shards, list_shards, resampled_shards
 
 __all__ = [
-    "AugmentSpec", "Consumer", "ExampleMaker", "HypothesisRenderer", "HypothesisSpec", "InstanceFilter", "MeshData",
+    "AugmentSpec", "Consumer", "ExampleMaker", "HypothesisRenderer", "HypothesisSpec", "InstanceFilter",
     "ObjectModels", "PerturbSpec", "ShardStream", "ShardTask", "TrainLoader", "augment_crops", "build_loader", "collate",
     "epoch_shards", "example_maker", "flatten_hypotheses", "hypothesis_renderer", "list_shards", "load_data_config",
     "perturb_pose", "rank_hypotheses", "resampled_shards", "to_device",

@@ -24,6 +24,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from dataset.io import read_json
+from dataset.layout import DatasetLayout
 from training.data.augment import AugmentSpec
 from training.data.batch import collate, to_device
 from posenet.depth import DepthFilterSpec
@@ -45,10 +46,11 @@ def load_data_config(overrides: Sequence[str] = (), path: str | Path = CONFIG_PA
 
 def split_object_ids(root: str | Path, split: str) -> frozenset[int]:
     """obj ids whose ``objects.json`` entry has ``split == split``."""
-    objects = read_json(Path(root) / "objects.json", "objects file").get("objects", {})
+    path = DatasetLayout(root).objects
+    objects = read_json(path, "objects file").get("objects", {})
     ids = frozenset(int(k) for k, v in objects.items() if v.get("split") == split)
     if not ids:
-        raise ValueError(f"{root}/objects.json has no objects of split {split!r} (data.instances.object_split)")
+        raise ValueError(f"{path} has no objects of split {split!r} (data.instances.object_split)")
     return ids
 
 
@@ -75,7 +77,7 @@ def example_maker(cfg: DictConfig, root: str | Path | None = None, mode: str | N
                          positive_angle=math.radians(float(cfg.rank.positive_deg)),
                          min_positive=int(cfg.rank.min_positive))
     depth = DepthFilterSpec(**OmegaConf.to_container(cfg.depth, resolve=True))
-    return ExampleMaker(ObjectModels(root / "models"), hyp, instance_filter(cfg, root), depth,
+    return ExampleMaker(ObjectModels(DatasetLayout(root).models), hyp, instance_filter(cfg, root), depth,
                         AugmentSpec.from_config(cfg.augment),
                         clip=float(cfg.target.xyz_clip))
 
@@ -84,7 +86,7 @@ def hypothesis_renderer(cfg: DictConfig, root: str | Path | None = None,
                         device: str | None = None) -> HypothesisRenderer:
     """The :class:`HypothesisRenderer` of a ``data`` config on ``device`` (default ``cfg.device``)."""
     r = cfg.render
-    return HypothesisRenderer(Path(root or cfg.root) / "models", device=device or cfg.device, backend=r.backend,
+    return HypothesisRenderer(DatasetLayout(root or cfg.root).models, device=device or cfg.device, backend=r.backend,
                               size=int(cfg.crop_size), ambient=float(r.ambient), max_meshes=r.max_meshes,
                               clip=float(cfg.target.xyz_clip))
 
@@ -201,7 +203,7 @@ def build_loader(cfg: DictConfig, root: str | Path | None = None, mode: str | No
     if where == "worker" and device != "cpu":
         raise ValueError("data.render.where='worker' renders on the CPU; with a CUDA device use 'main' (or 'auto')")
     renderer = hypothesis_renderer(cfg, root, device)
-    stream = ShardStream(list_shards(root / "shards", cfg.shards.pattern), example_maker(cfg, root, mode), mode,
+    stream = ShardStream(list_shards(DatasetLayout(root).shards, cfg.shards.pattern), example_maker(cfg, root, mode), mode,
                          int(cfg.batch_size), int(cfg.seed), bool(cfg.shards.resample), cfg.shards.epochs,
                          int(cfg.shuffle.views), int(cfg.shuffle.examples),
                          renderer if where == "worker" else None, rank, world_size, cfg.errors,
