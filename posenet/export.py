@@ -40,6 +40,7 @@ absolute difference from PyTorch is below ``onnx_atol`` (1e-4).
 """
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import warnings
@@ -140,6 +141,24 @@ class NetInput:
         mean = torch.tensor(self.rgb_mean, dtype=crops.dtype, device=crops.device).view(3, 1, 1)
         std = torch.tensor(self.rgb_std, dtype=crops.dtype, device=crops.device).view(3, 1, 1)
         return torch.cat([(crops[..., :3, :, :] - mean) / std, crops[..., 3:, :, :]], dim=-3)
+
+
+def input_extra(crop_ratio: float, xyz_clip: float, depth: DepthFilterSpec, render_backend: str = DEFAULT_BACKEND,
+                profile: str = DEFAULT_PROFILE, rgb_mean: tuple[float, float, float] = (0.0, 0.0, 0.0),
+                rgb_std: tuple[float, float, float] = (1.0, 1.0, 1.0)) -> dict[str, Any]:
+    """The ``extra_config`` entries of :func:`export` that say how the crops were made, in the form
+    :meth:`NetInput.from_export_config` reads back: ``crop_ratio``, ``normalisers`` (rgb, xyz, depth),
+    ``render_backend`` and ``profile`` (add ``data_manifest_hash`` for a complete extra config)."""
+    return {
+        "crop_ratio": float(crop_ratio),
+        "normalisers": {
+            "rgb": {"range": [0.0, 1.0], "mean": [float(x) for x in rgb_mean], "std": [float(x) for x in rgb_std]},
+            "xyz": {"centre": "hypothesis_translation", "scale": "object_radius", "zero_beyond": float(xyz_clip)},
+            "depth": dataclasses.asdict(depth),
+        },
+        "render_backend": str(render_backend),
+        "profile": str(profile),
+    }
 
 
 # ----------------------------------------------------------------------------- writing

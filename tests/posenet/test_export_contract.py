@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from posenet.depth import DepthFilterSpec
-from posenet.export import ExportedModelError, ExportError, NetInput, export, read_export_config
+from posenet.export import ExportedModelError, ExportError, NetInput, export, input_extra, read_export_config
 from posenet.models import create_model
 
 DEPTH = {"erode": True, "erode_radius": 1, "erode_diff_thresh": 0.002, "erode_ratio_thresh": 0.7, "bilateral": False,
@@ -63,3 +63,11 @@ def test_bad_depth_settings_are_named(folder):
     cfg["input"]["normalisers"]["depth"] = {"erode": True, "radius_typo": 3}
     with pytest.raises(ExportedModelError, match="normalisers.depth"):
         NetInput.from_export_config(cfg)
+
+
+def test_input_extra_is_what_the_reader_reads(tmp_path):
+    depth = DepthFilterSpec(**DEPTH)
+    extra = {**input_extra(1.2, 1.5, depth, "warp", "fpsynth", rgb_mean=(0.1, 0.2, 0.3)), "data_manifest_hash": "h"}
+    out = export(create_model("refiner", width=0.0625, input_size=32), tmp_path / "r", extra)
+    inp = NetInput.from_export_config(read_export_config(out))
+    assert inp == NetInput(32, 1.2, (0.1, 0.2, 0.3), (1.0, 1.0, 1.0), 1.5, depth, "warp", "fpsynth")

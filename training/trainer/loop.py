@@ -32,6 +32,8 @@ from torch import nn
 
 from dataset.integrity import DatasetSummary, check_dataset
 from geometry.errors import ConfigError
+from posenet.depth import DepthFilterSpec
+from posenet.export import input_extra
 from training.config import GENERATE_HINT, check_train_config, resolve_data_root
 from training.data.pipeline import hypothesis_renderer
 from training.networks import build_networks
@@ -167,16 +169,9 @@ class Trainer:
         d = self.cfg.data
         crop_ratio = float(d.refine.crop_ratio if name == "refiner" else d.rank.crop_ratio)
         return {
-            "crop_ratio": crop_ratio,
-            "normalisers": {
-                "rgb": {"range": [0.0, 1.0], "mean": [0.0, 0.0, 0.0], "std": [1.0, 1.0, 1.0]},
-                "xyz": {"centre": "hypothesis_translation", "scale": "object_radius",
-                        "zero_beyond": float(d.target.xyz_clip)},
-                "depth": OmegaConf.to_container(d.depth, resolve=True),
-            },
+            **input_extra(crop_ratio, float(d.target.xyz_clip), DepthFilterSpec(**OmegaConf.to_container(d.depth)),
+                          str(d.render.backend), str(d.profile)),
             "data_manifest_hash": self.manifest,
-            "render_backend": str(d.render.backend),
-            "profile": str(d.profile),
             "stage": self.cfg.stage.name,
             "network": name,
             "data_root": str(d.root),
