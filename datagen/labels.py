@@ -13,12 +13,9 @@ import numpy as np
 import trimesh
 
 from assets.library import Library
-from dataset.layers import RENDERED
+from dataset.layers import rendered
 from geometry.render import MeshRenderer
 from geometry.se3 import invert_T
-
-STORED_RENDERS = tuple(lay.name for lay in RENDERED if lay.bop_folder)
-"""The rendered layers a labelled view carries as they are (``rgb``, ``depth``)."""
 
 
 def mask_bbox(mask: np.ndarray) -> list[int]:
@@ -85,5 +82,6 @@ def view_labels(view: dict[str, Any], objects: list[dict[str, Any]], meshes: Sce
                 "mask": m_all, "mask_visib": m_vis, "scene_index": int(o["index"]),
             })
     return {"view_id": int(view["view_id"]), "width": W, "height": H, "K": K,
-            "T_world_cam": np.asarray(view["T_world_cam"], float), **{name: view[name] for name in STORED_RENDERS},
+            "T_world_cam": np.asarray(view["T_world_cam"], float),
+            **{lay.name: view[lay.name] for lay in rendered() if lay.bop_folder},  # stored as rendered: rgb, depth
             "inst": inst, "instances": instances}

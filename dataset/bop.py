@@ -38,7 +38,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from dataset.io import make_temp_dir
-from dataset.layers import (BOP_INSTANCE_LAYERS, BOP_VIEW_LAYERS, Encoding, Layer, RgbFormat, check_array, codec,
+from dataset.layers import (Encoding, Layer, RgbFormat, bop_layers, check_array, codec,
                             decode_image, depth_to_uint16, encode_png, encode_rgb, file_name, layer,
                             uint16_to_depth)
 from dataset.layout import SCENE_CAMERA, SCENE_FILES, SCENE_GT, SCENE_GT_INFO
@@ -203,18 +203,19 @@ def _write_view_images(root: Path, view: dict, enc: Encoding) -> None:
     vid = int(view["view_id"])
     h, w = _view_size(view)
     where = f"view {vid}"
-    arrays = {lay.name: _checked(lay, _get(view, lay.name, where), h, w, where) for lay in BOP_VIEW_LAYERS}
+    view_layers, instance_layers = bop_layers(per_instance=False), bop_layers(per_instance=True)
+    arrays = {lay.name: _checked(lay, _get(view, lay.name, where), h, w, where) for lay in view_layers}
     instances = _get(view, "instances", where)
     ids = arrays.get("inst")
     if ids is not None and ids.size and int(ids.max()) > len(instances):
         raise BopFormatError(f"view {vid} inst holds id {int(ids.max())} but the view has {len(instances)} instances")
-    for lay in BOP_VIEW_LAYERS + BOP_INSTANCE_LAYERS:
+    for lay in view_layers + instance_layers:
         (root / lay.bop_folder).mkdir(exist_ok=True)
-    for lay in BOP_VIEW_LAYERS:
+    for lay in view_layers:
         (root / lay.bop_folder / file_name(lay, vid, enc)).write_bytes(codec(lay).encode(arrays[lay.name], enc, where))
     for i, ins in enumerate(instances):
         at = f"view {vid} instance {i}"
-        for lay in BOP_INSTANCE_LAYERS:
+        for lay in instance_layers:
             m = _checked(lay, _get(ins, lay.name, at), h, w, at)
             (root / lay.bop_folder / file_name(lay, vid, enc, i)).write_bytes(codec(lay).encode(m, enc, at))
 
@@ -315,12 +316,12 @@ def read_bop_scene(scene_dir: str | os.PathLike) -> list[dict]:
         enc = Encoding(depth_scale=depth_scale)
         arrays: dict[str, np.ndarray] = {}
         size = None
-        for lay in BOP_VIEW_LAYERS:  # the first (rgb) gives the image size
+        for lay in bop_layers(per_instance=False):  # the first (rgb) gives the image size
             arrays[lay.name] = _read_layer(scene_dir, lay, vid, enc, None, size)
             size = size or arrays[lay.name].shape[:2]
         instances = parse_instances(scene_dir, gts, infos, vid)
         for i, ins in enumerate(instances):
-            for lay in BOP_INSTANCE_LAYERS:
+            for lay in bop_layers(per_instance=True):
                 ins[lay.name] = _read_layer(scene_dir, lay, vid, enc, i, size)
         views.append({"view_id": vid, "width": size[1], "height": size[0], "K": K, "T_world_cam": T_world_cam,
                       **arrays, "instances": instances})

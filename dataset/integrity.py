@@ -22,12 +22,10 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
-from dataset.shards import INDEX_FILE, ShardIndex
+from dataset.layout import MANIFEST, MODELS, SHARDS
+from dataset.layout import SHARD_INDEX as INDEX_FILE
+from dataset.shards import ShardIndex
 from geometry.errors import DataError
-
-MANIFEST = "dataset.json"
-SHARDS = "shards"
-MODELS = "models"
 
 
 @dataclass(frozen=True)

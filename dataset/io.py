@@ -1,5 +1,9 @@
 """Atomic file writes: a crash or Ctrl-C never leaves a half-written file under its final name.
 
+The one implementation of atomic writes in the project (datasets, libraries, checkpoints and exports all
+write through :func:`atomic_path`); ``fsync=True`` also makes the new file and its name survive a power loss
+(for checkpoints: the data is flushed to disk before the rename, and the folder after it).
+
 Files and folders get the modes the user's umask gives (0644 / 0755 under umask 022), as ``open`` and
 ``mkdir`` would: ``tempfile`` creates 0600 files and 0700 folders, which teammates on shared storage cannot
 read, so every temporary name is given the umask's mode before it is renamed onto its final name.
@@ -12,6 +16,7 @@ import tempfile
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Iterator
+
 from geometry.errors import DataError
 
 
@@ -42,10 +47,12 @@ def make_temp_dir(parent: str | os.PathLike, prefix: str, suffix: str = "") -> P
 
 
 @contextmanager
-def atomic_path(path: str | os.PathLike, suffix: str | None = None) -> Iterator[Path]:
+def atomic_path(path: str | os.PathLike, suffix: str | None = None, fsync: bool = False) -> Iterator[Path]:
     """Yield a temporary path beside ``path``; rename it onto ``path`` only if the block succeeds.
 
     ``suffix`` defaults to the target's suffix so writers that pick a format by extension still work.
+    ``fsync``: flush the file's data to disk before the rename and the folder's entry after it (durable, at
+    the cost of a disk round trip; without it the write is atomic but may be lost in a power cut).
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -56,10 +63,23 @@ def atomic_path(path: str | os.PathLike, suffix: str | None = None) -> Iterator[
     try:
         yield tmp_path
         apply_umask(tmp_path)
+        if fsync:
+            _fsync(tmp_path)
         os.replace(tmp_path, path)
+        if fsync:
+            _fsync(path.parent)
     finally:
         if tmp_path.exists():
             tmp_path.unlink()
+
+
+def _fsync(path: Path) -> None:
+    """Flush a file's (or a folder's) data and metadata to disk."""
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
 
 
 def write_json(path: str | os.PathLike, data: Any, indent: int | None = 2) -> None:

@@ -19,10 +19,13 @@ Adding a layer, say surface normals, touches this table and the layer's consumer
     Layer("normal", "render", blender_pass="use_pass_normal", exr_channels=("Normal.X", "Normal.Y", "Normal.Z"),
           dtype="float32", channels=3, bop_folder="normal", shard_key="normal", codec="unit_vector")
 
-plus, when no codec fits, a codec here (e.g. ``unit_vector``: (n + 1) / 2 as a 16-bit RGB PNG), and the code
-that uses ``view["normal"]`` (a training stage). Blender then renders the pass, the labels carry it, the BOP
-writer and reader store it in ``normal/``, the shard writer, ``read_scene_samples`` and ``decode_sample``
-carry ``normal.png``, without a change there. (The Normal pass is in world coordinates; a consumer that wants
+plus, when no codec fits, a codec in :data:`CODECS` (e.g. ``unit_vector``: (n + 1) / 2 as an RGB PNG), and
+the code that uses ``view["normal"]`` (a training stage reading it from the decoded shard sample). Blender then
+renders the pass (:func:`rendered`), the EXR reader stacks its channels (no post-processing needed), the labels
+carry it, the BOP writer and reader store it in ``normal/``, and the shard writer, ``read_scene_samples`` and
+``decode_sample`` carry ``normal.png``, without a change in any of them (``tests/dataset/test_layers.py`` adds
+such a row and follows it through). The sample schema in ``dataset/shards.py``'s docstring and DESIGN.md's
+dataset contract would list the new field. (Blender's Normal pass is in world coordinates; a consumer that wants
 camera-frame normals rotates them with ``T_world_cam``.)
 """
 from __future__ import annotations
@@ -89,23 +92,31 @@ LAYERS: tuple[Layer, ...] = (
     Layer("mask", "labels", dtype="bool", per_instance=True, bop_folder="mask", codec="mask"),
     Layer("mask_visib", "labels", dtype="bool", per_instance=True, bop_folder="mask_visib", codec="mask"),
 )
-"""The layers, in the order they are written (and appear in a shard sample)."""
+"""The layers, in the order they are written (and appear in a shard sample). The selections below read it
+when called, so a row added here (or by a test) reaches every consumer."""
 
-BY_NAME = {layer.name: layer for layer in LAYERS}
-RENDERED = tuple(layer for layer in LAYERS if layer.source == "render")
-"""What Blender renders (one EXR per view holds them all)."""
-BOP_VIEW_LAYERS = tuple(layer for layer in LAYERS if layer.bop_folder and not layer.per_instance)
-BOP_INSTANCE_LAYERS = tuple(layer for layer in LAYERS if layer.bop_folder and layer.per_instance)
-SHARD_LAYERS = tuple(layer for layer in LAYERS if layer.shard_key)
-"""Per-view layers of a shard sample (besides ``meta.json``)."""
+
+def rendered() -> tuple[Layer, ...]:
+    """What Blender renders (one EXR per view holds them all)."""
+    return tuple(lay for lay in LAYERS if lay.source == "render")
+
+
+def bop_layers(per_instance: bool) -> tuple[Layer, ...]:
+    """The layers stored in a BOP scene folder: per view, or per instance."""
+    return tuple(lay for lay in LAYERS if lay.bop_folder and lay.per_instance == per_instance)
+
+
+def shard_layers() -> tuple[Layer, ...]:
+    """The per-view layers of a shard sample (besides ``meta.json``)."""
+    return tuple(lay for lay in LAYERS if lay.shard_key)
 
 
 def layer(name: str) -> Layer:
     """The row called ``name``."""
-    try:
-        return BY_NAME[name]
-    except KeyError:
-        raise KeyError(f"no render layer {name!r}; the layers are {sorted(BY_NAME)}") from None
+    for lay in LAYERS:
+        if lay.name == name:
+            return lay
+    raise KeyError(f"no render layer {name!r}; the layers are {[lay.name for lay in LAYERS]}")
 
 
 # ---------------------------------------------------------------- codecs

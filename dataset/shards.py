@@ -33,7 +33,7 @@ import numpy as np
 
 from dataset.bop import layer_file, parse_camera, parse_instances, read_scene_json, view_ids
 from dataset.io import atomic_path, read_json, write_json
-from dataset.layers import SHARD_LAYERS, Encoding, RgbFormat, check_array, codec, image_size, shard_field
+from dataset.layers import Encoding, RgbFormat, check_array, codec, image_size, shard_field, shard_layers
 from dataset.layout import SHARD_INDEX as INDEX_FILE
 from dataset.layout import shard_name
 from geometry.errors import DataError
@@ -105,7 +105,7 @@ def view_to_sample(scene_id: int, view: dict, depth_scale: float = 0.1, rgb_form
     meta = make_meta(scene_id, vid, view["width"], view["height"], view["K"], depth_scale,
                      view["T_world_cam"], view["instances"])
     sample: dict[str, Any] = {"__key__": sample_key(scene_id, vid)}
-    for lay in SHARD_LAYERS:
+    for lay in shard_layers():
         array = check_array(lay, view[lay.name], int(view["height"]), int(view["width"]), f"view {vid}")
         sample[shard_field(lay, enc)] = codec(lay).encode(array, enc, f"view {vid}")
     sample["meta.json"] = encode_meta(meta)
@@ -124,7 +124,7 @@ def read_scene_samples(scene_dir: str | os.PathLike, scene_id: int) -> list[dict
     for vid in view_ids(cams):
         K, T_world_cam, depth_scale = parse_camera(scene_dir, cams[str(vid)], vid)
         sample: dict[str, Any] = {"__key__": sample_key(scene_id, vid)}
-        for lay in SHARD_LAYERS:
+        for lay in shard_layers():
             path = layer_file(scene_dir, lay, vid)
             sample[f"{lay.shard_key}{path.suffix}"] = _read_file(path)
         width, height = image_size(sample[next(k for k in sample if k != "__key__")])
@@ -149,7 +149,7 @@ def decode_sample(sample: dict[str, Any]) -> dict[str, Any]:
     """
     key = sample.get("__key__", "?")
     fields = {}
-    for lay in SHARD_LAYERS:
+    for lay in shard_layers():
         names = [f"{lay.shard_key}.{ext}" for ext in codec(lay).exts]
         fields[lay.name] = next((n for n in names if n in sample), names[0])
     for f in (*fields.values(), "meta.json"):
@@ -161,7 +161,7 @@ def decode_sample(sample: dict[str, Any]) -> dict[str, Any]:
         raise DataError(f"sample {key!r} meta.json is not valid JSON: {exc}") from exc
     enc = Encoding(depth_scale=meta["depth_scale"])
     out: dict[str, Any] = {"__key__": key}
-    for lay in SHARD_LAYERS:
+    for lay in shard_layers():
         try:
             out[lay.name] = codec(lay).decode(sample[fields[lay.name]], enc, f"sample {key!r} {fields[lay.name]}")
         except ValueError as exc:

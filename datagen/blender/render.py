@@ -1,5 +1,5 @@
 """Cycles set-up, cameras and the one multilayer EXR per view, holding every rendered layer of the layer table
-(``dataset.layers.RENDERED``: RGB, planar depth, object index).
+(``dataset.layers.rendered()``: RGB, planar depth, object index).
 
 The pixel filter is a box of (almost) zero width so every pixel is sampled at its centre: the index and depth
 passes are then exactly what a ray through the pixel centre sees, which our own renderer reproduces for
@@ -17,7 +17,7 @@ import numpy as np
 
 from datagen.blender import require_bpy
 from datagen.scene_spec import RenderSpec
-from dataset.layers import RENDERED
+from dataset.layers import rendered
 from geometry.camera import intrinsics_to_blender, opencv_to_blender_world
 
 bpy = require_bpy()
@@ -58,7 +58,7 @@ def setup_cycles(spec: RenderSpec, width: int, height: int) -> None:
     r.use_persistent_data = True
     scene.view_settings.view_transform = "Standard"
     vl = bpy.context.view_layer
-    for layer in RENDERED:
+    for layer in rendered():
         if layer.blender_pass:  # the combined pass (RGB) is always on
             setattr(vl, layer.blender_pass, True)
     s = r.image_settings
@@ -138,7 +138,7 @@ def exr_to_arrays(exr_path: Path, exposure: float = 0.0) -> dict[str, np.ndarray
         return np.asarray(ch[match[0]].pixels)
 
     out = {}
-    for layer in RENDERED:
+    for layer in rendered():
         channels = [pick(c) for c in layer.exr_channels]
         convert = FROM_EXR.get(layer.name)
         if convert is not None:

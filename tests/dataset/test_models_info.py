@@ -1,0 +1,60 @@
+"""Object models read as metres (ModelInfo) and the one symmetry expansion (symmetry_rotations)."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dataset.models import model_info, models_info_entry, symmetry_rotations
+from geometry.metrics import symmetry_transforms
+from geometry.rotations import symmetric_distance
+from geometry.se3 import geodesic_distance, rotation_about_axis
+
+
+def _cube(half: float = 0.05) -> np.ndarray:
+    return np.array([[x, y, z] for x in (-half, half) for y in (-half, half) for z in (-half, half)])
+
+
+def test_model_info_reads_metres():
+    entry = models_info_entry(_cube() + [0.01, 0.0, 0.0])
+    info = model_info(entry)
+    assert info.diameter == pytest.approx(0.1 * np.sqrt(3)) and info.radius == pytest.approx(0.05 * np.sqrt(3))
+    np.testing.assert_allclose(info.box_min, [-0.04, -0.05, -0.05])
+    np.testing.assert_allclose(info.box_size, [0.1, 0.1, 0.1])
+    corners = info.box_corners()
+    np.testing.assert_allclose(corners.min(0), info.box_min)
+    np.testing.assert_allclose(corners.max(0), info.box_min + 0.1)
+
+
+@pytest.mark.parametrize("steps", [1, 36, 61, 72, 360])
+def test_continuous_symmetry_gives_exactly_the_steps_asked(steps):
+    """One density parameter: ``steps`` angles 360 k / steps about the axis, the identity first (a step of
+    pi / steps would give steps + 1 angles for some steps, e.g. 61, through BOP's ceil)."""
+    entry = {"diameter": 100.0, "symmetries_continuous": [{"axis": [0, 0, 1], "offset": [0, 0, 0]}]}
+    R = symmetry_rotations(entry, steps)
+    assert R.shape == (steps, 3, 3)
+    np.testing.assert_array_equal(R[0], np.eye(3))
+    want = rotation_about_axis(np.array([0.0, 0.0, 1.0]), 2 * np.pi * np.arange(steps) / steps)
+    np.testing.assert_allclose(R, want, atol=1e-12)
+
+
+def test_discrete_and_continuous_combine_and_match_bop():
+    flip = np.eye(4)
+    flip[:3, :3] = rotation_about_axis(np.array([1.0, 0, 0]), np.pi)
+    flip[:3, 3] = [0, 0, 10.0]  # mm: translations do not matter for rotations
+    entry = {"diameter": 80.0, "symmetries_continuous": [{"axis": [0, 0, 1], "offset": [0, 0, 5.0]}],
+             "symmetries_discrete": [flip.reshape(-1).tolist()]}
+    R = symmetry_rotations(entry, 12)
+    assert R.shape == (24, 3, 3)
+    np.testing.assert_allclose(R, symmetry_transforms(entry, max_sym_disc_step=np.pi / 11.5)[:, :3, :3])
+    # a rotated cylinder with a flip: every symmetric pose is at distance 0 from the ground truth
+    rng = np.random.default_rng(0)
+    R_gt = rotation_about_axis(rng.normal(size=3), 0.7)
+    for S in R:
+        assert symmetric_distance(R_gt, R_gt @ S, R) == pytest.approx(0.0, abs=1e-9)
+    assert geodesic_distance(R[0], np.eye(3)) == 0.0
+
+
+def test_no_symmetries_is_the_identity():
+    np.testing.assert_array_equal(symmetry_rotations({"diameter": 10.0}, 36), np.eye(3)[None])
+    with pytest.raises(ValueError, match="continuous_steps"):
+        symmetry_rotations({}, 0)
