@@ -141,7 +141,7 @@ def _export_obj(mesh: trimesh.Trimesh, directory: Path, stem: str) -> tuple[str,
 
 def process_asset(asset: SourceAsset, lib_root: str, opts: NormalizeOptions, key: str,
                   val_fraction: float, split_seed: int) -> dict[str, Any]:
-    """Normalise one asset and write ``assets/KEY/``; returns its library entry. Runs in a worker process."""
+    """Normalize one asset and write ``assets/KEY/``; returns its library entry. Runs in a worker process."""
     t0 = time.perf_counter()
     mesh, symmetries = _load_source_mesh(asset)
     raw_center = mesh.bounds.mean(axis=0) if len(mesh.vertices) else np.zeros(3)

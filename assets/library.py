@@ -12,28 +12,28 @@ Schema of ``library.json`` (version 1)::
           "source_id": str,        id inside the source (relative path, uid, procedural name)
           "license": str | None,
           "files": {               paths relative to LIB
-            "visual": str,         full-resolution normalised mesh (OBJ, with MTL and texture when textured)
+            "visual": str,         full-resolution normalized mesh (OBJ, with MTL and texture when textured)
             "texture": str | None, texture image used by "visual"
             "collision": str,      decimated copy (<= face budget), for physics and training renders (OBJ)
             "convex_parts": str | None,  convex decomposition (one OBJ, one object per part) for non-convex shapes
           },
-          "diameter": float,       of the normalised mesh: 1.0 (unit diameter); metres once a dataset scales it
+          "diameter": float,       of the normalized mesh: 1.0 (unit diameter); metres once a dataset scales it
           "scale_to_unit": float,  factor that took the source mesh to unit diameter (source units / 1)
-          "extents": [x, y, z],    axis-aligned bounding box size of the normalised mesh
+          "extents": [x, y, z],    axis-aligned bounding box size of the normalized mesh
           "watertight": bool,
           "convex": bool,          True when the shape is close to its convex hull (hull used for physics)
           "n_faces": int, "n_faces_collision": int,
           "split": "train" | "val",     stable: a seeded hash of the key
           "symmetries": {"symmetries_continuous": [{"axis": [..], "offset": [..]}],
                          "symmetries_discrete": [[16 floats], ...]}   BOP convention, object frame, metres
-                                                                       of the normalised (unit-diameter) mesh
+                                                                       of the normalized (unit-diameter) mesh
           "variant_of": str | None,     key of the original asset for texture variants
           ... texture-variant fields (prompt, description, llm_backend, texture_backend, seed) when present
         }
       }
     }
 
-The object frame of a normalised asset has its origin at the bounding-box centre.
+The object frame of a normalized asset has its origin at the bounding-box centre.
 """
 from __future__ import annotations
 

@@ -42,7 +42,7 @@ class NormalizeOptions:
 
 @dataclass
 class NormalizedMesh:
-    """Result of normalisation: the full mesh for Blender, a decimated copy, and facts about the shape."""
+    """Result of normalization: the full mesh for Blender, a decimated copy, and facts about the shape."""
 
     visual: trimesh.Trimesh
     collision: trimesh.Trimesh

@@ -6,10 +6,10 @@
 
 * revolved profiles (can, bottle, bowl, cup, plate, vase, wine glass, ball, donut, and the bodies of
   mug, jar, bucket, spray can): a polyline in the (r, z) half-plane swept about +z; the mesh keeps a
-  seam-split UV column, u = angle / 2pi and v = normalised arc length along the profile;
+  seam-split UV column, u = angle / 2pi and v = normalized arc length along the profile;
 * swept rings (box, tray, toothpaste tube, the boards of a book, block bodies): a stack of closed
   2D outlines (rounded rectangles, ellipses) with the same vertex count, u = arc-length fraction
-  around the outline, v = normalised arc length along the stack;
+  around the outline, v = normalized arc length along the stack;
 * boolean unions for parts that meet (mug handle, jar lid, toy-block studs, bucket bail and lugs,
   spray-can actuator and nozzle, book covers + spine + pages) with manifold3d, the engine behind
   ``trimesh.boolean.union(..., engine="manifold")``, called directly in float64 (trimesh's wrapper
@@ -106,7 +106,7 @@ def _grid_mesh(rings: np.ndarray, u_cols: np.ndarray | None = None
         closed stack (torus) repeats ring 0 as its last ring. Interior rings must not be poles.
     u_cols: (n + 1,) u coordinate of each column with u_cols[0] = 0 and u_cols[n] = 1; uniform when None.
     Returns vertices (V, 3), faces (F, 3) with outward winding (flipped when the enclosed volume came
-    out negative), uv (V, 2) with v = normalised mean distance travelled from ring to ring.
+    out negative), uv (V, 2) with v = normalized mean distance travelled from ring to ring.
     """
     m, n, _ = rings.shape
     is_pole = np.array([np.ptp(rings[i], axis=0).max() < _POLE_TOL for i in range(m)])
@@ -174,7 +174,7 @@ def _revolve_rings(profile: np.ndarray, n_seg: int, phase: float = 0.0) -> np.nd
 
 
 def _revolve(profile: np.ndarray, n_seg: int = _N_REVOLVE) -> trimesh.Trimesh:
-    """Textured mesh of a profile revolved about +z: u = angle / 2pi, v = normalised arc length."""
+    """Textured mesh of a profile revolved about +z: u = angle / 2pi, v = normalized arc length."""
     return _textured(*_grid_mesh(_revolve_rings(profile, n_seg)))
 
 

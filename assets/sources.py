@@ -1,7 +1,7 @@
 """Asset sources: small adapters that list meshes with a category tag, an id and a licence.
 
 Each adapter returns a list of :class:`SourceAsset` (plain, picklable data); the library builder loads and
-normalises them in worker processes. Select one with ``"builtin"``, ``"folder:DIR"``, ``"gso:DIR"`` or
+normalizes them in worker processes. Select one with ``"builtin"``, ``"folder:DIR"``, ``"gso:DIR"`` or
 ``"objaverse"`` (see :func:`list_source`).
 """
 from __future__ import annotations

@@ -28,6 +28,7 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 DEFAULT_DATASET = Path("out/dataset")
 """Where ``pipelines/generate.py`` writes without ``--dataset`` and ``pipelines/train.py`` reads without
@@ -76,54 +77,51 @@ def shard_prefix(name: str) -> str:
     return name.rsplit("-", 1)[0]
 
 
+class _Under:
+    """A fixed path of the layout, ``root / parts`` (a class attribute of :class:`DatasetLayout`)."""
+
+    def __init__(self, *parts: str):
+        self.parts = parts
+
+    def __get__(self, layout: "DatasetLayout | None", owner: type | None = None) -> Any:
+        return self if layout is None else layout.root.joinpath(*self.parts)
+
+
+_WORK_FILES = {"spec": ("specs", ".json"), "result": ("results", ".json"), "log": ("logs", ".log"),
+               "lock": ("locks", ".lock")}
+"""Per-scene files of ``.work/``: kind -> (folder, suffix)."""
+
+
 @dataclass(frozen=True)
 class DatasetLayout:
     """Every path of the dataset folder ``root`` (module docstring). Names only: nothing is created or read."""
 
     root: Path
 
+    manifest = _Under(MANIFEST)
+    objects = _Under(OBJECTS)
+    failures = _Under(FAILURES)
+    splits_file = _Under(SPLITS_FILE)
+    merge_file = _Under(MERGE_FILE)
+    models = _Under(MODELS)
+    models_info = _Under(MODELS, MODELS_INFO)
+    scenes = _Under(SCENES)
+    shards = _Under(SHARDS)
+    shard_index = _Under(SHARDS, SHARD_INDEX)
+    splits = _Under(SPLITS)
+    work = _Under(WORK)
+    results = _Under(WORK, "results")
+    shard_index_parts = _Under(WORK, "shard_index")
+
     def __init__(self, root: str | os.PathLike):
         object.__setattr__(self, "root", Path(root))
 
-    # ------------------------------------------------------------ top level
-    @property
-    def manifest(self) -> Path:
-        return self.root / MANIFEST
-
-    @property
-    def objects(self) -> Path:
-        return self.root / OBJECTS
-
-    @property
-    def failures(self) -> Path:
-        return self.root / FAILURES
-
-    @property
-    def splits_file(self) -> Path:
-        return self.root / SPLITS_FILE
-
-    @property
-    def merge_file(self) -> Path:
-        return self.root / MERGE_FILE
-
-    # ------------------------------------------------------------ models
-    @property
-    def models(self) -> Path:
-        return self.root / MODELS
-
-    @property
-    def models_info(self) -> Path:
-        return self.models / MODELS_INFO
-
     def model(self, obj_id: int) -> Path:
+        """``models/obj_{obj_id:06d}.ply``."""
         return self.models / model_file_name(obj_id)
 
-    # ------------------------------------------------------------ scenes
-    @property
-    def scenes(self) -> Path:
-        return self.root / SCENES
-
     def scene(self, scene_id: int) -> Path:
+        """``scenes/{scene_id:06d}/``."""
         return self.scenes / scene_dir_name(scene_id)
 
     def scene_ids(self) -> list[int]:
@@ -132,54 +130,36 @@ class DatasetLayout:
             return []
         return sorted(int(p.name) for p in self.scenes.iterdir() if p.is_dir() and p.name.isdigit())
 
-    # ------------------------------------------------------------ shards
-    @property
-    def shards(self) -> Path:
-        return self.root / SHARDS
-
-    @property
-    def shard_index(self) -> Path:
-        return self.shards / SHARD_INDEX
-
     def shard(self, name: str) -> Path:
+        """``shards/{name}``."""
         return self.shards / name
-
-    @property
-    def splits(self) -> Path:
-        return self.root / SPLITS
 
     def split_shards(self, split: str) -> Path:
         """``splits/{split}/``: the per-split shards of ``dataset_tools.py split --shards``."""
         return self.splits / split
 
-    # ------------------------------------------------------------ .work
-    @property
-    def work(self) -> Path:
-        return self.root / WORK
-
     def work_dirs(self) -> list[Path]:
         """The ``.work/`` sub-folders a generation run creates."""
         return [self.work / d for d in WORK_DIRS]
 
+    def work_file(self, kind: str, scene_id: int) -> Path:
+        """``.work/{specs,results,logs,locks}/{scene_id:06d}.{json,json,log,lock}`` for kind spec, result, log,
+        lock."""
+        folder, suffix = _WORK_FILES[kind]
+        return self.work / folder / f"{scene_dir_name(scene_id)}{suffix}"
+
     def spec(self, scene_id: int) -> Path:
-        return self.work / "specs" / f"{scene_dir_name(scene_id)}.json"
+        return self.work_file("spec", scene_id)
 
     def result(self, scene_id: int) -> Path:
-        return self.work / "results" / f"{scene_dir_name(scene_id)}.json"
-
-    @property
-    def results(self) -> Path:
-        return self.work / "results"
+        return self.work_file("result", scene_id)
 
     def log(self, scene_id: int) -> Path:
-        return self.work / "logs" / f"{scene_dir_name(scene_id)}.log"
+        return self.work_file("log", scene_id)
 
     def lock(self, scene_id: int) -> Path:
-        return self.work / "locks" / f"{scene_dir_name(scene_id)}.lock"
-
-    @property
-    def shard_index_parts(self) -> Path:
-        return self.work / "shard_index"
+        return self.work_file("lock", scene_id)
 
     def shard_index_part(self, shard: str) -> Path:
+        """``.work/shard_index/{shard}.json``."""
         return self.shard_index_parts / f"{shard}.json"

@@ -10,7 +10,7 @@ estimator (``inference.load_mesh``) all hold a :class:`MeshModel`; a render back
 (``posenet.render``). Every error is a :class:`geometry.errors.InputError` (``inference.InputError``) that names
 the file or argument: a mesh in millimetres fails the scale check with "is it in millimetres?".
 
-Source assets (any unit, any size, before normalisation) are loaded by ``assets.normalize.load_asset_mesh``.
+Source assets (any unit, any size, before normalization) are loaded by ``assets.normalize.load_asset_mesh``.
 """
 from __future__ import annotations
 
@@ -62,7 +62,7 @@ class MeshModel:
 
     @property
     def radius(self) -> float:
-        """Half the diameter, metres (the unit of normalised xyz maps and of the refiner's ``dt``)."""
+        """Half the diameter, metres (the unit of normalized xyz maps and of the refiner's ``dt``)."""
         return 0.5 * self.diameter
 
 

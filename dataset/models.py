@@ -11,7 +11,7 @@ In memory everything is metres; the mm conversion of models lives here only: :fu
 :func:`dataset.mesh.load_bop_model` give metres, :func:`model_info` reads a ``models_info.json`` entry as
 metres (:class:`ModelInfo`), :func:`models_info_entry` writes one in mm.
 
-One diameter (:func:`mesh_diameter`, the largest vertex distance) serves the asset normaliser's unit
+One diameter (:func:`mesh_diameter`, the largest vertex distance) serves the asset normalizer's unit
 diameter, ``models_info.json`` and :class:`dataset.mesh.MeshModel`; one function expands symmetries into
 rotations (:func:`symmetry_rotations`, one density parameter ``continuous_steps``) for training, evaluation
 and the estimator, on top of :func:`geometry.metrics.symmetry_transforms` (BOP's expansion).
@@ -335,7 +335,7 @@ class ModelInfo:
     """One ``models_info.json`` entry in metres.
 
     Attributes:
-        diameter: largest vertex distance, metres (``radius`` = half of it: the unit of normalised xyz maps
+        diameter: largest vertex distance, metres (``radius`` = half of it: the unit of normalized xyz maps
             and of the refiner's ``dt``).
         box_min, box_size: (3,) the axis-aligned bounding box in the object frame, metres.
         entry: the entry as stored (BOP, mm), with our extras (asset key, category, ...).
@@ -388,7 +388,7 @@ def symmetry_rotations(entry: Mapping[str, Any], continuous_steps: int) -> np.nd
 
 
 def scale_symmetries(sym: Mapping[str, Any], scale: float, shift: np.ndarray) -> dict:
-    """BOP symmetries (metres, object frame) expressed after ``x -> (x + shift) * scale`` (a normalisation of
+    """BOP symmetries (metres, object frame) expressed after ``x -> (x + shift) * scale`` (a normalization of
     the mesh, or the scaling of a unit-diameter asset to an object's size)."""
     out: dict[str, list] = {"symmetries_continuous": [], "symmetries_discrete": []}
     for s in sym.get("symmetries_continuous", []):

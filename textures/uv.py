@@ -1,6 +1,6 @@
 """UV coordinates for texturing: keep the asset's own UVs when usable, otherwise unwrap with xatlas.
 
-Units and frames are untouched: vertices stay in the normalised asset's object frame (unit diameter).
+Units and frames are untouched: vertices stay in the normalized asset's object frame (unit diameter).
 """
 from __future__ import annotations
 

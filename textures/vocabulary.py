@@ -70,7 +70,7 @@ MATERIALS: dict[str, dict[str, list[str]]] = {
 ACCENT_COLOURS = ["white", "black", "red", "navy blue", "yellow", "gold", "green", "orange", "cream",
                   "light blue", "burgundy", "teal", "charcoal", "pink", "silver"]
 
-# Category families: which tags belong (substring match on the normalised tag), material weights, and patterns.
+# Category families: which tags belong (substring match on the normalized tag), material weights, and patterns.
 FAMILIES: dict[str, dict] = {
     "kitchenware": {
         "tags": ["mug", "cup", "bowl", "plate", "pot", "pan", "kettle", "jar", "teapot", "spoon", "fork", "knife",

@@ -76,7 +76,7 @@ class ModelWriter:
 
     def _model_mesh(self, key: str, entry: dict) -> trimesh.Trimesh:
         """The mesh a model PLY is written from: the asset's decimated copy (``collision``, at most the
-        normalisation's face budget), unless the asset has a texture that only its visual mesh carries UVs
+        normalization's face budget), unless the asset has a texture that only its visual mesh carries UVs
         for. Texture variants share the original's untextured copy, so without this their models would
         render grey while Blender renders them textured, and the training renders of hypotheses would not
         look like the observed objects. Visual meshes above the face budget keep the untextured copy."""

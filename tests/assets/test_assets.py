@@ -1,4 +1,4 @@
-"""Asset normalisation and library building on meshes the tests make."""
+"""Asset normalization and library building on meshes the tests make."""
 from __future__ import annotations
 
 import json
@@ -19,7 +19,7 @@ def _write(mesh: trimesh.Trimesh, path: Path) -> Path:
     return path
 
 
-def test_normalise_box_unit_diameter_centred_watertight():
+def test_normalize_box_unit_diameter_centred_watertight():
     box = trimesh.creation.box(extents=(0.3, 0.2, 0.1))
     box.apply_translation((5.0, -2.0, 1.0))
     n = normalize_mesh(box)
@@ -153,7 +153,7 @@ def _turn_about_z_through(c) -> np.ndarray:
     return T
 
 
-def test_symmetry_offsets_follow_normalisation():
+def test_symmetry_offsets_follow_normalization():
     sym = {"symmetries_continuous": [{"axis": [0, 0, 1], "offset": [1.0, 0, 0]}],
            "symmetries_discrete": [_turn_about_z_through((1.0, 0.0, 0.0)).reshape(-1).tolist()]}
     out = scale_symmetries(sym, scale=0.5, shift=np.array([-1.0, 0.0, 0.0]))

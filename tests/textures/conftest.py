@@ -1,7 +1,7 @@
 """A tiny asset library for the texture tests: a box with UVs, a cylinder without UVs, a UV sphere.
 
 Meshes are centred at the origin and scaled to unit diameter (bounding-sphere diameter 1), as the library's
-normalised meshes are; the library.json follows the schema in assets/library.py.
+normalized meshes are; the library.json follows the schema in assets/library.py.
 """
 from __future__ import annotations
 
