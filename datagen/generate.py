@@ -44,7 +44,7 @@ from datagen.runs import manifest as manifests
 from datagen.runs.distributed import run_on_ray
 from datagen.runs.jobs import SceneJobs, backfill_usd, scene_done
 from datagen.runs.local import run_local
-from datagen.runs.models import USD_MISSING, ModelWriter, rewrite_models
+from datagen.runs.models import USD_MISSING, ModelWriter
 from datagen.runs.processes import WORKER
 from datagen.runs.shards import ShardScheduler
 from datagen.runs.state import GenerateSummary, RunState
@@ -53,7 +53,7 @@ from dataset.layout import DEFAULT_DATASET, SCENE_USD, DatasetLayout
 from geometry.errors import ConfigError
 
 __all__ = ["BUILTIN_DONE", "DEFAULT_DATASET", "GenerateSummary", "default_library_dir", "ensure_builtin_library",
-           "generate_dataset", "rewrite_models"]
+           "generate_dataset"]
 
 BUILTIN_DONE = ".builtin_complete.json"
 """Marker of a finished built-in library build (an interrupted first build has a partial library.json)."""

@@ -18,6 +18,7 @@ from typing import Any, Literal, Mapping
 import numpy as np
 from numpy.typing import ArrayLike
 
+from dataset.bop import m_to_mm
 from dataset.mesh import (MAX_DIAMETER_M, MIN_DIAMETER_M, MeshModel, check_diameter, check_mesh_read, load_mesh,
                           mesh_model, reading_mesh_file)
 from dataset.models import symmetry_rotations as expand_symmetries
@@ -317,7 +318,7 @@ def symmetry_rotations(symmetries: Any, diameter: float, continuous_steps: int =
         return None
     if isinstance(symmetries, Mapping):
         entry = dict(symmetries)
-        entry.setdefault("diameter", diameter * 1000.0)
+        entry.setdefault("diameter", float(m_to_mm(diameter)))
         if not (entry.get("symmetries_discrete") or entry.get("symmetries_continuous")):
             return None
         try:

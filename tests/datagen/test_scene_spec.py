@@ -94,3 +94,14 @@ def test_camera_looks_at_its_target(tmp_path):
         p_cam = T[:3, :3].T @ (target - T[:3, 3])
         assert p_cam[2] > 0 and np.hypot(p_cam[0], p_cam[1]) < 1e-6 * p_cam[2] + 1e-9
         assert 0.2 - 1e-9 <= np.linalg.norm(T[:3, 3] - target) <= 3.0 + 1e-9 or T[2, 3] == pytest.approx(0.02)
+
+
+def test_catalogues_written_before_the_diameter_rename_still_read():
+    """objects.json of a dataset made with spec version 1 says ``scale`` where it means the diameter."""
+    from datagen.catalogue import catalogue_from_json, catalogue_to_json
+    from datagen.scene_spec import CatalogueEntry
+
+    e = CatalogueEntry(obj_id=3, asset_key="a", original_key="a", size_index=0, diameter=0.12, largest_extent=0.1,
+                       category="mug", split="train")
+    old = {("scale" if k == "diameter" else k): v for k, v in catalogue_to_json([e])[0].items()}
+    assert catalogue_from_json([old]) == [e] == catalogue_from_json(catalogue_to_json([e]))
