@@ -23,6 +23,7 @@ from typing import Any, Iterator
 
 import numpy as np
 from numpy.typing import ArrayLike
+from PIL import Image
 
 from dataset.bop import DatasetError, mm_to_m
 from dataset.models import mesh_diameter, model_file_name, ply_model_arrays, read_ply
@@ -210,8 +211,6 @@ def load_bop_model(models_dir: str | os.PathLike, obj_id: int, check_scale: bool
     check_mesh_read(path, vert, faces)
     texture = None
     if tex_name and uv is not None:
-        from PIL import Image
-
         tex_path = path.parent / tex_name
         if not tex_path.is_file():
             raise DatasetError(f"{path} names texture {tex_name!r}, but {tex_path} does not exist")

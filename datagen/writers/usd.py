@@ -47,10 +47,12 @@ try:
 except ImportError as exc:  # this module is the USD backend: importing it means USD is wanted
     raise ImportError("USD export needs usd-core (the `pxr` module): pip install -e '.[datagen]'") from exc
 
+from datagen.scene_spec import SequenceSpec, object_motion
 from dataset.bop import parse_camera
 from dataset.io import atomic_path, read_json
 from dataset.layout import SCENE_CAMERA, SCENE_USD, DatasetLayout
 from dataset.models import read_ply_model, vertex_normals
+from geometry.camera import look_at
 APERTURE_MM = 36.0
 CV_TO_USD_CAM = np.diag([1.0, -1.0, -1.0, 1.0])  # OpenCV camera axes (x right, y down, z forward) -> USD camera
 _CLIP = (0.01, 100.0)  # metres
@@ -227,8 +229,6 @@ def _motion_samples(spec: Mapping[str, Any], index: int, T_settled: Any) -> list
     The motion of :func:`datagen.scene_spec.object_motion` about the object's own centre, as the Blender
     executor applies it: rotation about world axes, then the lift.
     """
-    from datagen.scene_spec import SequenceSpec, object_motion
-
     seq = spec.get("sequence")
     if not seq or int(seq.get("moving_object", -1)) != index:
         return []
@@ -302,8 +302,6 @@ def _add_camera(stage, path: str, K: np.ndarray, width: int, height: int, T_worl
 
 def _aim_at_origin(position) -> np.ndarray:
     """Transform of a USD light at ``position`` whose -z axis (its emission direction) points at the origin."""
-    from geometry.camera import look_at
-
     return look_at(np.asarray(position, float), np.zeros(3)) @ CV_TO_USD_CAM
 
 
