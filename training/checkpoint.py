@@ -21,8 +21,8 @@ weights do not match their checksum: the file is corrupted"); a torch zip does n
 a tensor by itself. Checkpoints written before the checksum existed still load, with a warning. A file that
 is not a torch zip archive at all (random bytes, text, empty) is refused with one line saying what it is.
 
-Files are written atomically (temporary file in the same folder, fsync, rename), so a crash never
-leaves a truncated checkpoint under its final name. ``latest_checkpoint`` finds the newest
+Files are written atomically and durably (``dataset.io.atomic_path(fsync=True)``: temporary file in the
+same folder, fsync, rename), so a crash never leaves a truncated checkpoint under its final name. ``latest_checkpoint`` finds the newest
 ``step_{step:08d}.pt`` in a folder for ``resume=true``. RNG states are the calling process's; under
 DDP each rank that should resume its own streams must save and load its own file.
 """
@@ -30,11 +30,9 @@ from __future__ import annotations
 
 import hashlib
 import logging
-import os
 import pickle
 import random
 import re
-import tempfile
 import zipfile
 from collections.abc import Mapping
 from pathlib import Path
@@ -45,7 +43,7 @@ import torch
 from torch import nn
 
 from posenet.models import ARCHITECTURES, clean_state_dict, model_spec, unwrap_model
-from dataset.io import apply_umask
+from dataset.io import atomic_path
 from geometry.errors import UserError
 
 log = logging.getLogger(__name__)
@@ -129,18 +127,8 @@ def save_checkpoint(
         "rng": rng_state(generators),
     }
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            torch.save(ckpt, f)
-            f.flush()
-            os.fsync(f.fileno())
-        apply_umask(tmp)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    with atomic_path(path, fsync=True) as tmp:
+        torch.save(ckpt, tmp)
     return path
 
 
