@@ -17,6 +17,7 @@ from pipelines import cli
 from textures import augment_library, contact_sheet, load_config
 
 
+@cli.command
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--assets", required=True, type=Path, help="asset library folder (with library.json)")
@@ -48,10 +49,5 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def entry_point() -> int:
-    """The ``fpsynth-augment-textures`` console script."""
-    return cli.run(main)
-
-
 if __name__ == "__main__":
-    raise SystemExit(entry_point())
+    raise SystemExit(main())

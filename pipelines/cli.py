@@ -1,8 +1,10 @@
 """What every entry point in ``pipelines/`` shares: one error path, signals, option types and old flag spellings.
 
+    @cli.command
     def main(argv=None) -> int: ...
+
     if __name__ == "__main__":
-        raise SystemExit(cli.run(main))
+        raise SystemExit(main())          # also the console script: ``pipelines.NAME:main``
 
 Exit status of every tool:
 
@@ -20,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import errno
+import functools
 import os
 import signal
 import sys
@@ -90,6 +93,17 @@ def run(main: Callable[[list[str]], int | None], argv: Sequence[str] | None = No
     finally:
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
+
+
+def command(main: Callable[[list[str]], int | None]) -> Callable[[Sequence[str] | None], int]:
+    """Decorator of an entry point's ``main(argv)``: calling it (from ``__main__``, a console script or a test)
+    runs it under :func:`run` and returns the exit status; ``main.unwrapped`` is the plain function."""
+    @functools.wraps(main)
+    def wrapper(argv: Sequence[str] | None = None) -> int:
+        return run(main, argv)
+
+    wrapper.unwrapped = main
+    return wrapper
 
 
 def _is_main_thread() -> bool:

@@ -30,6 +30,7 @@ def _dataset_arg(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("old_dir", type=Path, nargs="?", default=None, help=argparse.SUPPRESS)
 
 
+@cli.command
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="command", required=True)
@@ -70,10 +71,5 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def entry_point() -> int:
-    """The ``fpsynth-dataset-tools`` console script."""
-    return cli.run(main)
-
-
 if __name__ == "__main__":
-    raise SystemExit(entry_point())
+    raise SystemExit(main())

@@ -23,6 +23,7 @@ def _stage(name: str):
     return time.time()
 
 
+@cli.command
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", type=Path, default=Path("demo_out"))
@@ -177,10 +178,5 @@ def _report_sections(out: Path, lib, timings: dict[str, float]) -> list[str]:
     return lines
 
 
-def entry_point() -> int:
-    """The ``fpsynth-demo`` console script."""
-    return cli.run(main)
-
-
 if __name__ == "__main__":
-    raise SystemExit(entry_point())
+    raise SystemExit(main())

@@ -25,6 +25,7 @@ from inference.evaluate import evaluate
 from pipelines import cli
 
 
+@cli.command
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--dataset", required=True, type=Path, help="BOP-format dataset folder")
@@ -74,10 +75,5 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def entry_point() -> int:
-    """The ``fpsynth-evaluate`` console script."""
-    return cli.run(main)
-
-
 if __name__ == "__main__":
-    raise SystemExit(entry_point())
+    raise SystemExit(main())

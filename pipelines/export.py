@@ -20,6 +20,7 @@ from posenet.export import read_export_config
 from training.export import export_checkpoint, export_run, run_checkpoints
 
 
+@cli.command
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--checkpoint", required=True, type=Path, help="training checkpoint (.pt from training.checkpoint)")
@@ -44,10 +45,5 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def entry_point() -> int:
-    """The ``fpsynth-export`` console script."""
-    return cli.run(main)
-
-
 if __name__ == "__main__":
-    raise SystemExit(entry_point())
+    raise SystemExit(main())

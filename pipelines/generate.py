@@ -31,6 +31,7 @@ from dataset.layout import DEFAULT_DATASET
 from pipelines import cli
 
 
+@cli.command
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--scenes", type=cli.pos_int, required=True, help="number of scenes (>= 1)")
@@ -66,10 +67,5 @@ def main(argv: list[str] | None = None) -> int:
     return cli.EXIT_OK
 
 
-def entry_point() -> int:
-    """The ``fpsynth-generate`` console script."""
-    return cli.run(main)
-
-
 if __name__ == "__main__":
-    raise SystemExit(entry_point())
+    raise SystemExit(main())

@@ -31,6 +31,7 @@ def _assets(a: argparse.Namespace) -> int:
     return 0
 
 
+@cli.command
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="command", required=True)
@@ -54,10 +55,5 @@ def main(argv: list[str] | None = None) -> int:
     return a.run(a)
 
 
-def entry_point() -> int:
-    """The ``fpsynth-inspect`` console script."""
-    return cli.run(main)
-
-
 if __name__ == "__main__":
-    raise SystemExit(entry_point())
+    raise SystemExit(main())

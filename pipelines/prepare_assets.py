@@ -16,6 +16,7 @@ from assets.build import DEFAULT_ASSET_TIMEOUT_S
 from pipelines import cli
 
 
+@cli.command
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--source", default="builtin", help="builtin | folder:DIR | gso:DIR | objaverse[:CACHE_DIR]")
@@ -48,10 +49,5 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def entry_point() -> int:
-    """The ``fpsynth-prepare-assets`` console script."""
-    return cli.run(main)
-
-
 if __name__ == "__main__":
-    raise SystemExit(entry_point())
+    raise SystemExit(main())

@@ -59,11 +59,10 @@ def _worker(kill: set[int], argv: list[str]) -> int:
 
 def _generate(kill: set[int], argv: list[str]) -> int:
     import pipelines.generate as command
-    from pipelines import cli
 
     # the command as it is, its run given the failing worker program (test code patching a test process)
     command.generate_dataset = functools.partial(command.generate_dataset, worker=kill_scenes_worker(*sorted(kill)))
-    return cli.run(command.main, argv)
+    return command.main(argv)
 
 
 def main(argv: list[str] | None = None) -> int:

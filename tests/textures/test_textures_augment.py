@@ -1,7 +1,6 @@
 """The whole pipeline on a tiny library: entries, resume, recorded failures and fallbacks, contact sheet, CLI."""
 from __future__ import annotations
 
-import importlib.util
 import json
 from pathlib import Path
 
@@ -146,9 +145,8 @@ def test_contact_sheet(tiny_library, tmp_path):
 
 
 def test_cli_is_a_thin_wrapper(tiny_library, capsys):
-    spec = importlib.util.spec_from_file_location("augment_textures", REPO / "pipelines" / "augment_textures.py")
-    cli = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(cli)
+    from pipelines import augment_textures as cli
+
     rc = cli.main(["--assets", str(tiny_library), "--variants", "1", "--limit", "2", "--no-progress",
                    "texture.resolution=16"])
     assert rc == 0

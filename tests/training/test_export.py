@@ -1,7 +1,6 @@
 """Export folders (safetensors + config.json, ONNX) and training checkpoints: round trips and clear errors."""
 from __future__ import annotations
 
-import importlib.util
 import json
 import random
 import shutil
@@ -302,15 +301,9 @@ def test_bad_checkpoints_give_clear_errors(tmp_path):
 
 
 # ------------------------------------------------------------------ pipelines/export.py
-def _export_cli():
-    spec = importlib.util.spec_from_file_location("export_cli", ROOT / "pipelines" / "export.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
 def test_export_cli_from_checkpoint(tmp_path, capsys):
-    cli = _export_cli()
+    from pipelines import export as cli
+
     model = _train_a_little(_seeded("refiner_small"))
     ck = save_checkpoint(tmp_path / "step_00000042.pt", model, 42, extra=EXTRA)
     assert cli.main(["--checkpoint", str(ck), "--out", str(tmp_path / "out")]) == 0
@@ -323,5 +316,5 @@ def test_export_cli_from_checkpoint(tmp_path, capsys):
     assert cfg["extra"] == {"note": "kept under extra", "checkpoint_step": 42}
 
     ck2 = save_checkpoint(tmp_path / "no_extra.pt", model, 1)
-    assert cli.cli.run(cli.main, ["--checkpoint", str(ck2), "--out", str(tmp_path / "out2")]) == 2
+    assert cli.main(["--checkpoint", str(ck2), "--out", str(tmp_path / "out2")]) == 2
     assert "extra_config lacks ['crop_ratio', 'normalisers', 'data_manifest_hash']" in capsys.readouterr().err

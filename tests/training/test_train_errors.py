@@ -258,15 +258,6 @@ def test_export_refuses_non_finite_weights_naming_the_tensor(tmp_path):
     assert not (tmp_path / "out").exists()
 
 
-def _export_cli():
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location("export_cli", ROOT / "pipelines" / "export.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
 def test_export_of_an_e2e_run_names_the_ranker_and_all_exports_both(tmp_path, capsys):
     """An e2e run's layout (training.train): refiner in checkpoints/, ranker in checkpoints/ranker/, same step."""
     ck = tmp_path / "run" / "checkpoints"
@@ -276,7 +267,8 @@ def test_export_of_an_e2e_run_names_the_ranker_and_all_exports_both(tmp_path, ca
         net = create_model(name, width=0.125, input_size=32)
         for file in ("step_00000002.pt", "last.pt"):
             save_checkpoint(folder / file, net, 2, extra={**extra, "network": name})
-    cli = _export_cli()
+    from pipelines import export as cli
+
     assert cli.main(["--checkpoint", str(ck / "last.pt"), "--out", str(tmp_path / "one")]) == 0
     out = capsys.readouterr().out
     assert "exported refiner" in out and f"note: this run also trained a ranker: {ck / 'ranker' / 'last.pt'}" in out
