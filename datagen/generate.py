@@ -98,11 +98,12 @@ def generate_dataset(out: str | Path, n_scenes: int, assets: str | Path | None =
     hdr_files = _hdr_files(cfg)
     lib = _open_library(Path(assets) if assets else ensure_builtin_library(progress=progress))
     existing = manifests.open_existing(out, cfg, lib, seed, split)
+    catalogue = None if existing else manifests.new_catalogue(cfg, lib, seed, split)
     # everything above only reads: a refused command leaves no folder and no file behind
     out.mkdir(parents=True, exist_ok=True)
     for d in layout.work_dirs():
         d.mkdir(parents=True, exist_ok=True)
-    manifest, catalogue = existing or manifests.create(out, cfg, lib, seed, split, preset)
+    manifest, catalogue = existing or manifests.create(out, cfg, lib, seed, split, preset, catalogue)
     wanted = list(range(start, start + n_scenes))
     summary = GenerateSummary(requested=n_scenes, out=out)
     done = {s for s in wanted if scene_done(out, s)}

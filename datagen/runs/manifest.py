@@ -78,12 +78,17 @@ def open_existing(out: Path, cfg: DictConfig, lib: Library, seed: int,
     return manifest, catalogue
 
 
-def create(out: Path, cfg: DictConfig, lib: Library, seed: int, split: str | None,
-           preset: str) -> tuple[dict, list[CatalogueEntry]]:
-    """Write the catalogue (``objects.json``) and the manifest (``dataset.json``) of a new dataset."""
+def new_catalogue(cfg: DictConfig, lib: Library, seed: int, split: str | None) -> list[CatalogueEntry]:
+    """The obj_ids of a new dataset; only reads (a ``ConfigError`` when the split has no asset)."""
+    return build_catalogue(lib, split, seed, int(cfg.objects.sizes_per_asset), tuple(cfg.objects.size),
+                           cfg.objects.max_assets)
+
+
+def create(out: Path, cfg: DictConfig, lib: Library, seed: int, split: str | None, preset: str,
+           catalogue: list[CatalogueEntry]) -> tuple[dict, list[CatalogueEntry]]:
+    """Write the catalogue (``objects.json``, from :func:`new_catalogue`) and the manifest (``dataset.json``) of a
+    new dataset."""
     layout = DatasetLayout(out)
-    catalogue = build_catalogue(lib, split, seed, int(cfg.objects.sizes_per_asset), tuple(cfg.objects.size),
-                                cfg.objects.max_assets)
     objects = {"catalogue": catalogue_to_json(catalogue),
                "objects": {str(e.obj_id): object_record(lib, e) for e in catalogue}}
     write_json(layout.objects, objects, indent=1)

@@ -214,6 +214,21 @@ def test_generate_dataset_checks_its_options_before_writing(kwargs, words, tmp_p
     assert not (tmp_path / "out").exists()
 
 
+def test_a_split_without_assets_is_refused_before_writing(tmp_path):
+    """The catalogue is drawn before the folder exists: a library with no asset in the split leaves nothing."""
+    from assets import build_library
+    from assets.sources import SourceAsset
+    from datagen.generate import generate_dataset
+
+    lib = tmp_path / "lib"  # one asset, in train (val_fraction 0)
+    build_library([SourceAsset("builtin", "procedural/box/0000", "box", "MIT", procedural=("box", 0))], lib,
+                  workers=1, val_fraction=0.0, progress=False)
+    with pytest.raises(ConfigError, match="has no assets in split 'val'"):
+        generate_dataset(tmp_path / "out", 1, assets=lib, preset="fast", overrides=TINY, split="val",
+                         progress=False)
+    assert not (tmp_path / "out").exists()
+
+
 # ------------------------------------------------------------------------------ the command line (Blender)
 @pytest.mark.blender
 def test_bad_options_write_nothing_and_the_corrected_command_works(tiny_library, tmp_path):
