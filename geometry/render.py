@@ -55,6 +55,11 @@ pixel. Albedo: the texture (bilinear, UVs clamped to [0, 1], OBJ convention v up
 column = u * (W - 1), row = (1 - v) * (H - 1)), else interpolated vertex colours, else
 :data:`DEFAULT_GREY`. Texture values are used as stored (no sRGB decoding). Background is 0 in
 every output.
+
+Normals (output ``normal``, for shading models of their own, e.g. ``posenet.render.shading``): the smooth
+vertex normals (area-weighted means of the adjacent face normals, computed once per mesh) interpolated with
+the hit's barycentric coordinates and rotated into the camera frame; not re-normalised (so a value computed
+linearly from them, like ``-n_z``, is the interpolation of its vertex values) and not turned towards the camera.
 """
 
 from __future__ import annotations
@@ -66,8 +71,11 @@ import numpy as np
 import warp as wp
 from numpy.typing import ArrayLike
 
-OUTPUTS: tuple[str, ...] = ("depth", "mask", "xyz", "rgb")
+OUTPUTS: tuple[str, ...] = ("depth", "mask", "xyz", "rgb", "normal")
 """Names :meth:`MeshRenderer.render` can produce."""
+
+DEFAULT_OUTPUTS: tuple[str, ...] = ("depth", "mask", "xyz", "rgb")
+"""What :meth:`MeshRenderer.render` produces when ``outputs`` is not given."""
 
 DEFAULT_GREY: float = 0.8
 """Albedo (all three channels) of a mesh with neither texture nor vertex colours."""
@@ -90,6 +98,7 @@ class _MeshEntry:
     face_uv: wp.array(dtype=wp.vec2, ndim=2)  # (F, 3) per face corner
     face_rgb: wp.array(dtype=wp.vec3, ndim=2)  # (F, 3) per face corner, [0, 1]
     texture: wp.array(dtype=wp.vec3ub, ndim=2)  # (H, W) row 0 = top of the image (v = 1)
+    face_normal: wp.array(dtype=wp.vec3, ndim=2)  # (F, 3) smooth vertex normals per face corner, object frame
 
 
 @wp.struct
@@ -138,10 +147,12 @@ def _render_kernel(
     write_mask: int,
     write_xyz: int,
     write_rgb: int,
+    write_normal: int,
     depth: wp.array(dtype=wp.float32, ndim=3),
     mask: wp.array(dtype=wp.bool, ndim=3),
     xyz: wp.array(dtype=wp.vec3, ndim=3),
     rgb: wp.array(dtype=wp.vec3, ndim=3),
+    normal: wp.array(dtype=wp.vec3, ndim=3),
 ):
     i, y, x = wp.tid()
     item = items[i]
@@ -158,6 +169,8 @@ def _render_kernel(
             xyz[i, y, x] = wp.vec3(0.0)
         if write_rgb != 0:
             rgb[i, y, x] = wp.vec3(0.0)
+        if write_normal != 0:
+            normal[i, y, x] = wp.vec3(0.0)
         return
 
     d_cam = item.dir_cam * p
@@ -167,6 +180,11 @@ def _render_kernel(
         mask[i, y, x] = True
     if write_xyz != 0:
         xyz[i, y, x] = d_cam * q.t
+    if write_normal != 0:
+        fn = q.face
+        nw = 1.0 - q.u - q.v
+        ns = entry.face_normal[fn, 0] * q.u + entry.face_normal[fn, 1] * q.v + entry.face_normal[fn, 2] * nw
+        normal[i, y, x] = item.rot * ns
     if write_rgb != 0:
         n = item.rot * q.normal
         if wp.dot(n, d_cam) > 0.0:
@@ -198,6 +216,7 @@ class _MeshRecord:
     face_rgb: wp.array | None
     texture: wp.array | None
     shading: int
+    face_normal: wp.array
 
 
 class MeshRenderer:
@@ -294,7 +313,9 @@ class MeshRenderer:
 
         points = wp.array(v.astype(np.float32), dtype=wp.vec3, device=dev)
         indices = wp.array(f.astype(np.int32).reshape(-1), dtype=wp.int32, device=dev)
-        record = _MeshRecord(wp.Mesh(points=points, indices=indices), points, indices, face_uv, face_rgb, tex, shading)
+        face_normal = wp.array(_vertex_normals(v, f)[f].astype(np.float32), dtype=wp.vec3, device=dev)
+        record = _MeshRecord(wp.Mesh(points=points, indices=indices), points, indices, face_uv, face_rgb, tex, shading,
+                             face_normal)
         if key in self._records and dev.is_cuda:
             wp.synchronize_device(dev)  # a kernel in flight may still read the mesh being replaced
         self._records[key] = record
@@ -322,7 +343,7 @@ class MeshRenderer:
         K: ArrayLike,
         width: int,
         height: int,
-        outputs: Sequence[str] = OUTPUTS,
+        outputs: Sequence[str] = DEFAULT_OUTPUTS,
         ambient: float = 0.3,
         light_dir_cam: ArrayLike | None = None,
         as_torch: bool = False,
@@ -346,7 +367,8 @@ class MeshRenderer:
         Returns:
             dict with the requested keys: ``depth`` (N, H, W) float32 planar z in metres;
             ``mask`` (N, H, W) bool; ``xyz`` (N, H, W, 3) float32 camera-frame points;
-            ``rgb`` (N, H, W, 3) float32 in [0, 1]. All 0 / False where the ray missed.
+            ``rgb`` (N, H, W, 3) float32 in [0, 1]; ``normal`` (N, H, W, 3) float32 camera-frame smooth normals
+            (module docstring). All 0 / False where the ray missed.
         """
         out = self.render_wp(keys, T_cam_obj, K, width, height, outputs, ambient, light_dir_cam)
         if as_torch:
@@ -367,7 +389,7 @@ class MeshRenderer:
         K: ArrayLike,
         width: int,
         height: int,
-        outputs: Sequence[str] = OUTPUTS,
+        outputs: Sequence[str] = DEFAULT_OUTPUTS,
         ambient: float = 0.3,
         light_dir_cam: ArrayLike | None = None,
     ) -> dict[str, wp.array]:
@@ -391,6 +413,7 @@ class MeshRenderer:
             "mask": (wp.bool, (n, height, width)),
             "xyz": (wp.vec3, (n, height, width)),
             "rgb": (wp.vec3, (n, height, width)),
+            "normal": (wp.vec3, (n, height, width)),
         }
         result = {
             name: wp.empty(shape, dtype=dtype, device=dev) for name, (dtype, shape) in arrays.items() if name in wanted
@@ -427,6 +450,7 @@ class MeshRenderer:
                     e.texture = rec.texture
                 if rec.face_rgb is not None:
                     e.face_rgb = rec.face_rgb
+                e.face_normal = rec.face_normal
                 entries.append(e)
                 self._slots[key] = slot
             self._table = wp.array(entries, dtype=_MeshEntry, device=self._device)
@@ -492,6 +516,17 @@ def crop_window_K(K: ArrayLike, boxes: ArrayLike, out_w: int, out_h: int) -> np.
 
 
 # ---------------------------------------------------------------------- validation helpers
+
+
+def _vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(V, 3) unit vertex normals: area-weighted sums of the adjacent faces' normals (0 for unused vertices)."""
+    v = vertices[faces]  # (F, 3, 3)
+    face_n = np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0])  # length = 2 * area
+    out = np.zeros_like(vertices)
+    for corner in range(3):
+        np.add.at(out, faces[:, corner], face_n)
+    norm = np.linalg.norm(out, axis=1, keepdims=True)
+    return np.divide(out, norm, out=np.zeros_like(out), where=norm > 0)
 
 
 def _corner_values(

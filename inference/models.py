@@ -16,14 +16,17 @@ import torch
 from torch import Tensor, nn
 
 from posenet.export import ExportedModelError, NetInput, load_exported, read_export_config
+from posenet.models import architecture_role
 
 
-def load_network(path: str | Path, architecture: str, device: str | torch.device = "cpu") -> tuple[nn.Module, NetInput]:
-    """``(network in eval mode on device, its NetInput)`` from an exported folder; checks the architecture."""
+def load_network(path: str | Path, role: str, device: str | torch.device = "cpu") -> tuple[nn.Module, NetInput]:
+    """``(network in eval mode on device, its NetInput)`` from an exported folder; checks its role (``"refiner"`` or
+    ``"ranker"``, ``posenet.models.architecture_role``), whatever its architecture."""
     cfg = read_export_config(path)
-    if cfg["architecture"] != architecture:
-        raise ExportedModelError(f"{Path(path) / 'config.json'}: holds a {cfg['architecture']!r}, but a "
-                                 f"{architecture!r} is needed here (refiner and ranker folders swapped?)")
+    if architecture_role(cfg["architecture"]) != role:
+        raise ExportedModelError(f"{Path(path) / 'config.json'}: holds a {cfg['architecture']!r} (a "
+                                 f"{architecture_role(cfg['architecture'])}), but a {role} is needed here (refiner "
+                                 "and ranker folders swapped?)")
     net = load_exported(path, map_location=device)
     try:
         return net, NetInput.from_export_config(cfg)

@@ -7,6 +7,11 @@ with side ``s = rho * d * f / t_z`` pixels, ``f = (fx + fy) / 2``::
 
     box = (u - s/2, v - s/2, u + s/2, v + s/2)        continuous full-image coordinates
 
+:class:`WindowRule` chooses the variant: ours (``focal="mean"``, the box as computed) or the released
+FoundationPose code's (``focal="max"``: ``f = max(fx, fy)``, and ``integer_edges``: each edge rounded to the
+nearest integer, half to even, as ``torch.round``), which the ``foundationpose`` profile uses. Either way the box
+is then resampled in this project's pixel convention below (renders and crops aligned pixel for pixel).
+
 in the pixel-area convention of :mod:`geometry.camera` (pixel (u, v) covers
 [u - 0.5, u + 0.5]^2). It is resampled to ``size x size`` pixels: the crop's intrinsics are
 ``K_crop = crop_intrinsics(K, box, (size, size))``, and the image crop warps with
@@ -19,9 +24,14 @@ formula itself lives once, in :func:`geometry.camera.crop_intrinsics`.
 
 Normalised xyz (DESIGN "refiner input"): ``(xyz - t_hyp) / radius`` per pixel, with the whole
 pixel set to 0 where the point is invalid (depth 0 / no render hit) or any of its three
-components has ``abs >= clip`` (2 by default).
+components has ``abs >= clip`` (2 by default). :class:`XyzRule` holds the variant: the released code
+zeroes each component with ``abs >= clip`` on its own (``per_component``) and treats points nearer than
+``min_depth`` (camera z, metres: refiner 0.001, scorer 0.1) as invalid.
 """
 from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
 
 import kornia
 import numpy as np
@@ -34,8 +44,46 @@ XYZ_CLIP: float = 2.0
 """Normalised xyz components with abs >= this zero their pixel."""
 
 
-def crop_boxes(t_cam: ArrayLike, K: ArrayLike, diameter: ArrayLike, crop_ratio: float) -> np.ndarray:
-    """Square windows (N, 4) ``(x0, y0, x1, y1)`` for translations (N, 3) m, K (3, 3) or (N, 3, 3), diameters (N,) m."""
+@dataclass(frozen=True)
+class WindowRule:
+    """How the window's box is drawn (module docstring): the focal length that sizes it and integer edges."""
+
+    focal: Literal["mean", "max"] = "mean"
+    integer_edges: bool = False
+
+    def __post_init__(self) -> None:
+        if self.focal not in ("mean", "max"):
+            raise ValueError(f"WindowRule.focal must be 'mean' ((fx + fy) / 2) or 'max', got {self.focal!r}")
+
+
+@dataclass(frozen=True)
+class XyzRule:
+    """Which normalised xyz values are zeroed (:func:`normalize_xyz`).
+
+    Attributes:
+        clip: components with ``abs >= clip`` (object radii) are zeroed.
+        per_component: zero only those components (the released rule); False: the whole pixel (ours).
+        min_depth: points with camera-frame z below this (metres) are invalid, as are missing ones (z = 0).
+    """
+
+    clip: float = XYZ_CLIP
+    per_component: bool = False
+    min_depth: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not self.clip > 0 or self.min_depth < 0:
+            raise ValueError(f"XyzRule: need clip > 0 and min_depth >= 0 (m), got {self}")
+
+    def apply(self, xyz: torch.Tensor, t_hyp: torch.Tensor, radius: torch.Tensor,
+              valid: torch.Tensor | None = None) -> torch.Tensor:
+        """:func:`normalize_xyz` with this rule."""
+        return normalize_xyz(xyz, t_hyp, radius, valid, self.clip, self.per_component, self.min_depth)
+
+
+def crop_boxes(t_cam: ArrayLike, K: ArrayLike, diameter: ArrayLike, crop_ratio: float,
+               rule: WindowRule = WindowRule()) -> np.ndarray:
+    """Square windows (N, 4) ``(x0, y0, x1, y1)`` for translations (N, 3) m, K (3, 3) or (N, 3, 3), diameters (N,) m;
+    ``rule`` as :class:`WindowRule` (module docstring)."""
     t = np.asarray(t_cam, dtype=np.float64).reshape(-1, 3)
     Ks = np.broadcast_to(np.asarray(K, dtype=np.float64), (len(t), 3, 3))
     d = np.broadcast_to(np.asarray(diameter, dtype=np.float64), (len(t),))
@@ -46,20 +94,24 @@ def crop_boxes(t_cam: ArrayLike, K: ArrayLike, diameter: ArrayLike, crop_ratio: 
         raise ValueError(f"crop_boxes: diameters (m) and crop_ratio must be > 0, got min {d.min()} and {crop_ratio}")
     uv = np.einsum("nij,nj->ni", Ks, t)
     uv = uv[:, :2] / uv[:, 2:]
-    f = 0.5 * (Ks[:, 0, 0] + Ks[:, 1, 1])
+    f = 0.5 * (Ks[:, 0, 0] + Ks[:, 1, 1]) if rule.focal == "mean" else np.maximum(Ks[:, 0, 0], Ks[:, 1, 1])
     half = 0.5 * crop_ratio * d * f / t[:, 2]
-    return np.stack([uv[:, 0] - half, uv[:, 1] - half, uv[:, 0] + half, uv[:, 1] + half], axis=1)
+    boxes = np.stack([uv[:, 0] - half, uv[:, 1] - half, uv[:, 0] + half, uv[:, 1] + half], axis=1)
+    if rule.integer_edges:
+        boxes = np.round(boxes)
+        boxes[:, 2:] = np.maximum(boxes[:, 2:], boxes[:, :2] + 1.0)  # a window is at least one pixel wide
+    return boxes
 
 
 def crop_windows(t_cam: ArrayLike, K: ArrayLike, diameter: ArrayLike, crop_ratio: float,
-                 size: int) -> tuple[np.ndarray, np.ndarray]:
+                 size: int, rule: WindowRule = WindowRule()) -> tuple[np.ndarray, np.ndarray]:
     """Pose-conditioned windows and their intrinsics: ``(boxes (N, 4), K_crop (N, 3, 3))`` float64.
 
     ``t_cam`` (N, 3) hypothesis translations (m, ``t_z > 0``), ``K`` (3, 3) or (N, 3, 3) full-image
     intrinsics, ``diameter`` (N,) or a scalar (m), ``crop_ratio`` as :func:`crop_boxes`, ``size`` the crop
-    side in pixels; ``K_crop = crop_intrinsics(K, box, (size, size))``.
+    side in pixels, ``rule`` as :class:`WindowRule`; ``K_crop = crop_intrinsics(K, box, (size, size))``.
     """
-    boxes = crop_boxes(t_cam, K, diameter, crop_ratio)
+    boxes = crop_boxes(t_cam, K, diameter, crop_ratio, rule)
     Ks = np.broadcast_to(np.asarray(K, dtype=np.float64), (len(boxes), 3, 3))
     return boxes, crop_intrinsics(Ks, boxes, (int(size), int(size)))
 
@@ -107,14 +159,18 @@ def inverse_K(K: ArrayLike) -> np.ndarray:
 
 
 def normalize_xyz(xyz: torch.Tensor, t_hyp: torch.Tensor, radius: torch.Tensor, valid: torch.Tensor | None = None,
-                  clip: float = XYZ_CLIP) -> torch.Tensor:
-    """``(xyz - t_hyp) / radius`` (N, 3, S, S) for points (N, 3, S, S) m, t (N, 3) m, radius (N,) m.
+                  clip: float = XYZ_CLIP, per_component: bool = False, min_depth: float = 0.0) -> torch.Tensor:
+    """``(xyz - t_hyp) / radius`` (N, 3, S, S) for camera-frame points (N, 3, S, S) m, t (N, 3) m, radius (N,) m.
 
-    ``valid`` (N, 1, S, S) bool marks real points (default: camera-frame z > 0); invalid pixels
-    and pixels with any ``abs(component) >= clip`` are 0 in all three channels.
+    ``valid`` (N, 1, S, S) bool marks real points (default: camera-frame z > 0); points with z below
+    ``min_depth`` (m) are invalid too. Invalid pixels are 0 in all three channels; components with
+    ``abs >= clip`` zero their whole pixel, or only themselves with ``per_component`` (:class:`XyzRule`).
     """
     if valid is None:
         valid = xyz[:, 2:3] > 0
+    if min_depth > 0:
+        valid = valid & (xyz[:, 2:3] >= min_depth)
     out = (xyz - t_hyp[:, :, None, None]) / radius[:, None, None, None]
-    keep = valid & (out.abs() < clip).all(dim=1, keepdim=True)
+    inside = out.abs() < clip
+    keep = valid & (inside if per_component else inside.all(dim=1, keepdim=True))
     return torch.where(keep, out, torch.zeros_like(out))

@@ -9,23 +9,32 @@ with :func:`load_exported` and :meth:`NetInput.from_export_config`, with no trai
                              "weights": {"file": "model.safetensors", "sha256": str, "num_parameters": int,
                                          "dtype": "float32"},
                              "input": {"size": [S, S], "channels": C, "crop_ratio": float, "normalisers": {...},
-                                       "render_backend": str, "profile": str},
+                                       "render_backend": str, "profile": str, "window": {...}, "shading": {...}},
                              "inputs"/"outputs": tensor shapes, "rotation_representation": str | null,
                              "pose_update": {...} | null, "training_data": {"manifest_hash": str | null},
-                             "onnx": {...} | null, "package_version": str, "torch_version": str, "extra": {...}}
+                             "onnx": {...} | null, "package_version": str, "torch_version": str, "extra": {...},
+                             "licence": {...} (optional), "source": {...} (optional)}
     DIR/model.onnx          optional
 
 ``input`` says how the network's crops were made, which is what inference must repeat:
 
     crop_ratio        crop side / projected object diameter (paper: refiner 1.2, ranker 1.1)
-    normalisers       {"rgb": {"mean": [3], "std": [3]}, "xyz": {"zero_beyond": c, ...},
-                       "depth": {DepthFilterSpec fields}}; every part optional
+    normalisers       {"rgb": {"mean": [3], "std": [3]}, "xyz": {"zero_beyond": c, "zero": "pixel" | "component",
+                       "min_depth": m, ...}, "depth": {DepthFilterSpec fields}}; every part optional
     render_backend    the render backend (``posenet.render.BACKENDS``) that drew the training crops
     profile           the preprocessing profile (``posenet.profiles.PROFILES``) whose settings fill in what the
                       folder does not record (hypothesis grid, iterations, depth filters when absent)
+    window            {"focal": "mean" | "max", "integer_edges": bool} (``posenet.crops.WindowRule``)
+    shading           {"model", "ambient", "diffuse"} of the hypothesis renders (``posenet.render.shading``)
 
-``render_backend`` and ``profile`` were added within version 1: a folder without them (written before)
-means ``warp`` and ``fpsynth``, so every version-1 folder still loads unchanged.
+``render_backend``, ``profile``, ``window``, ``shading`` and the xyz ``zero`` / ``min_depth`` were added within
+version 1: a folder without them (written before) means ``warp``, ``fpsynth`` and the profile's rules, so every
+version-1 folder still loads unchanged.
+
+``licence`` (optional) states the terms the weights are under, for weights derived from someone else's
+(``posenet.released``: FoundationPose's released networks are non-commercial); a network trained from an
+exported folder that has one carries it on (``training``). ``source`` (optional) says where imported weights came
+from (project, run, file and its SHA-256, the run's config).
 
 :func:`export` takes ``extra_config`` with what the network does not know itself: ``crop_ratio``,
 ``normalisers`` and ``data_manifest_hash`` (required), ``render_backend`` and ``profile`` (optional,
@@ -55,11 +64,12 @@ from torch import Tensor, nn
 
 from dataset.io import atomic_path
 from geometry.errors import UserError
-from posenet.crops import XYZ_CLIP
+from posenet.crops import XYZ_CLIP, WindowRule, XyzRule
 from posenet.depth import DepthFilterSpec
 from posenet.models import ARCHITECTURES, clean_state_dict, model_spec, unwrap_model
 from posenet.profiles import DEFAULT_PROFILE, PROFILES
 from posenet.render import BACKENDS, DEFAULT_BACKEND
+from posenet.render.shading import Shading
 
 EXPORT_FORMAT = "fpsynth.model"
 EXPORT_VERSION = 1
@@ -93,6 +103,10 @@ class NetInput:
         depth: the depth filters of the training data; None: the profile's.
         render_backend: the render backend that drew the training crops (``posenet.render.BACKENDS``).
         profile: the preprocessing profile (``posenet.profiles.PROFILES``).
+        xyz_per_component, xyz_min_depth: the rest of the xyz rule (:attr:`xyz_rule`).
+        window: how the crop window is drawn (``posenet.crops.WindowRule``).
+        shading: the shading of the hypothesis renders as trained; None (not recorded): the profile's, at the
+            caller's ambient.
     """
 
     size: int
@@ -103,6 +117,15 @@ class NetInput:
     depth: DepthFilterSpec | None = None
     render_backend: str = DEFAULT_BACKEND
     profile: str = DEFAULT_PROFILE
+    xyz_per_component: bool = False
+    xyz_min_depth: float = 0.0
+    window: WindowRule = WindowRule()
+    shading: Shading | None = None
+
+    @property
+    def xyz_rule(self) -> XyzRule:
+        """The normalised-xyz rule of this network's crops (:class:`posenet.crops.XyzRule`)."""
+        return XyzRule(self.xyz_clip, self.xyz_per_component, self.xyz_min_depth)
 
     def __post_init__(self) -> None:
         if self.size < 8 or self.crop_ratio <= 0 or self.xyz_clip <= 0 or min(self.rgb_std) <= 0:
@@ -117,6 +140,8 @@ class NetInput:
         """From a ``config.json`` dict (:func:`read_export_config`); absent parts mean the profile's."""
         inp = cfg["input"]
         profile = PROFILES[inp.get("profile", DEFAULT_PROFILE)]
+        role = ARCHITECTURES[cfg["architecture"]].role
+        prule = profile.xyz_rule(role)
         norm = inp.get("normalisers") or {}
         rgb = norm.get("rgb") or {}
         xyz = norm.get("xyz") or {}
@@ -127,12 +152,23 @@ class NetInput:
             except TypeError as exc:
                 raise ExportedModelError(f"input.normalisers.depth {dict(depth)} is not a depth filter spec "
                                          f"({exc})") from exc
+        try:
+            window = WindowRule(**inp["window"]) if isinstance(inp.get("window"), Mapping) else profile.window
+            shading = Shading(**inp["shading"]) if isinstance(inp.get("shading"), Mapping) else None
+        except (TypeError, ValueError) as exc:
+            raise ExportedModelError(f"input.window / input.shading {inp.get('window')} / {inp.get('shading')} "
+                                     f"cannot be read ({exc})") from exc
+        zero = xyz.get("zero", "component" if prule.per_component else "pixel")
+        if zero not in ("pixel", "component"):
+            raise ExportedModelError(f"input.normalisers.xyz.zero must be 'pixel' or 'component', got {zero!r}")
         return cls(size=int(inp["size"][0]), crop_ratio=float(inp["crop_ratio"]),
                    rgb_mean=tuple(float(x) for x in rgb.get("mean", (0.0, 0.0, 0.0))),
                    rgb_std=tuple(float(x) for x in rgb.get("std", (1.0, 1.0, 1.0))),
                    xyz_clip=float(xyz.get("zero_beyond", profile.xyz_clip)),
                    depth=depth if isinstance(depth, DepthFilterSpec) else None,
-                   render_backend=str(inp.get("render_backend", profile.render_backend)), profile=profile.name)
+                   render_backend=str(inp.get("render_backend", profile.render_backend)), profile=profile.name,
+                   xyz_per_component=zero == "component", xyz_min_depth=float(xyz.get("min_depth", prule.min_depth)),
+                   window=window, shading=shading)
 
     def normalise(self, crops: Tensor) -> Tensor:
         """Apply the RGB normalisation to (..., 6, S, S) crops (a no-op for the identity)."""
@@ -145,20 +181,29 @@ class NetInput:
 
 def input_extra(crop_ratio: float, xyz_clip: float, depth: DepthFilterSpec, render_backend: str = DEFAULT_BACKEND,
                 profile: str = DEFAULT_PROFILE, rgb_mean: tuple[float, float, float] = (0.0, 0.0, 0.0),
-                rgb_std: tuple[float, float, float] = (1.0, 1.0, 1.0)) -> dict[str, Any]:
+                rgb_std: tuple[float, float, float] = (1.0, 1.0, 1.0), xyz_per_component: bool = False,
+                xyz_min_depth: float = 0.0, window: WindowRule | None = None,
+                shading: Shading | None = None) -> dict[str, Any]:
     """The ``extra_config`` entries of :func:`export` that say how the crops were made, in the form
     :meth:`NetInput.from_export_config` reads back: ``crop_ratio``, ``normalisers`` (rgb, xyz, depth),
-    ``render_backend`` and ``profile`` (add ``data_manifest_hash`` for a complete extra config)."""
-    return {
+    ``render_backend``, ``profile``, and ``window`` and ``shading`` when given (add ``data_manifest_hash`` for a
+    complete extra config)."""
+    out = {
         "crop_ratio": float(crop_ratio),
         "normalisers": {
             "rgb": {"range": [0.0, 1.0], "mean": [float(x) for x in rgb_mean], "std": [float(x) for x in rgb_std]},
-            "xyz": {"centre": "hypothesis_translation", "scale": "object_radius", "zero_beyond": float(xyz_clip)},
+            "xyz": {"centre": "hypothesis_translation", "scale": "object_radius", "zero_beyond": float(xyz_clip),
+                    "zero": "component" if xyz_per_component else "pixel", "min_depth": float(xyz_min_depth)},
             "depth": dataclasses.asdict(depth),
         },
         "render_backend": str(render_backend),
         "profile": str(profile),
     }
+    if window is not None:
+        out["window"] = dataclasses.asdict(window)
+    if shading is not None:
+        out["shading"] = dataclasses.asdict(shading)
+    return out
 
 
 # ----------------------------------------------------------------------------- writing
@@ -192,6 +237,8 @@ def export(
     manifest_hash = extra.pop("data_manifest_hash")
     backend = str(extra.pop("render_backend", DEFAULT_BACKEND))
     profile = str(extra.pop("profile", DEFAULT_PROFILE))
+    window, shading = extra.pop("window", None), extra.pop("shading", None)
+    licence, source = extra.pop("licence", None), extra.pop("source", None)
     if backend not in BACKENDS:
         raise ExportError(f"export: render_backend must be one of {sorted(BACKENDS)}, got {backend!r}")
     if profile not in PROFILES:
@@ -217,7 +264,9 @@ def export(
                     "num_parameters": sum(p.numel() for p in net.parameters()), "dtype": "float32"},
         "input": {"size": [net.input_size, net.input_size], "channels": net.in_channels,
                   "crop_ratio": crop_ratio, "normalisers": _jsonable(normalisers, "normalisers"),
-                  "render_backend": backend, "profile": profile},
+                  "render_backend": backend, "profile": profile,
+                  **({"window": _jsonable(window, "window")} if window is not None else {}),
+                  **({"shading": _jsonable(shading, "shading")} if shading is not None else {})},
         "inputs": desc["inputs"],
         "outputs": desc["outputs"],
         "rotation_representation": desc["rotation_representation"],
@@ -228,6 +277,10 @@ def export(
         "torch_version": torch.__version__,
         "extra": _jsonable(extra, "extra_config"),
     }
+    if licence is not None:
+        config["licence"] = _jsonable(licence, "licence")
+    if source is not None:
+        config["source"] = _jsonable(source, "source")
     if onnx:
         config["onnx"] = export_onnx(net, out_dir / ONNX_FILE, atol=onnx_atol)
     text = json.dumps(config, indent=2) + "\n"

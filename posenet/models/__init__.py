@@ -7,14 +7,19 @@ a *variant* is a name for a set of those arguments (``refiner_paper``, ``refiner
 
 The interfaces the rest of the project relies on (a new design registers here and keeps them):
 
-* every network: ``architecture``, ``args``, ``in_channels``, ``input_size``, ``input_names``,
-  ``output_names``, ``example_inputs(batch, ..., generator=)`` and ``describe()`` (shapes for
-  ``config.json``, with ``"B"``/``"K"`` for the dynamic axes);
+* every network: ``architecture``, ``role`` (``"refiner"`` or ``"ranker"``: the interface below), ``args``,
+  ``in_channels``, ``input_size``, ``input_names``, ``output_names``, ``example_inputs(batch, ..., generator=)``
+  and ``describe()`` (shapes for ``config.json``, with ``"B"``/``"K"`` for the dynamic axes);
 * a refiner: ``forward(rendered, observed) -> {"dt", "w"}`` and ``max_rotation`` (rad, from its
   ``max_rotation_deg`` argument), the bound of :func:`posenet.pose_update.apply_update`;
 * a ranker: ``forward_features(rendered, observed) -> (N, D)`` per (rendered, observed) pair and
   ``forward_head(features (B, K, D)) -> scores (B, K)``, with ``forward = forward_head . forward_features``,
   so inference can encode hypotheses in chunks and score all of them together.
+
+Architectures: ``refiner`` and ``ranker`` (this project's designs) and ``foundationpose_refiner`` and
+``foundationpose_ranker`` (the layouts of FoundationPose's released networks, :mod:`posenet.models.foundationpose`;
+variants ``refiner_foundationpose`` and ``ranker_foundationpose``). Code that needs "a refiner" asks for the
+role (:func:`architecture_role`), never for an architecture name.
 
 The exported-folder format (write and read) is :mod:`posenet.export`.
 """
@@ -26,19 +31,33 @@ from typing import Any
 import torch
 from torch import nn
 
+from posenet.models import foundationpose as _foundationpose
 from posenet.models import ranker as _ranker
 from posenet.models import refiner as _refiner
+from posenet.models.foundationpose import FoundationPoseRanker, FoundationPoseRefiner
 from posenet.models.ranker import Ranker
 from posenet.models.refiner import Refiner
 
-ARCHITECTURES: dict[str, type[nn.Module]] = {"refiner": Refiner, "ranker": Ranker}
+ARCHITECTURES: dict[str, type[nn.Module]] = {"refiner": Refiner, "ranker": Ranker, **_foundationpose.ARCHITECTURES}
 """Architecture name -> model class (``cls.architecture`` equals the name)."""
+
+ROLES = ("refiner", "ranker")
+"""What a network is for (``cls.role``): the interface it has (module docstring)."""
 
 VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
     **{name: ("refiner", args) for name, args in _refiner.VARIANTS.items()},
     **{name: ("ranker", args) for name, args in _ranker.VARIANTS.items()},
+    **_foundationpose.VARIANTS,
 }
 """Variant name -> (architecture, arguments)."""
+
+
+def architecture_role(name: str) -> str:
+    """The role (``"refiner"`` or ``"ranker"``) of an architecture or variant name; KeyError when unknown."""
+    arch = VARIANTS[name][0] if name in VARIANTS else name
+    if arch not in ARCHITECTURES:
+        raise KeyError(f"unknown model {name!r}; architectures: {sorted(ARCHITECTURES)}, variants: {list_models()}")
+    return ARCHITECTURES[arch].role
 
 
 def list_models() -> list[str]:
@@ -101,6 +120,7 @@ def clean_state_dict(state: Mapping[str, torch.Tensor]) -> dict[str, torch.Tenso
 
 
 __all__ = [
-    "ARCHITECTURES", "VARIANTS", "Ranker", "Refiner", "clean_state_dict", "create_model", "list_models",
-    "model_from_config", "model_spec", "unwrap_model",
+    "ARCHITECTURES", "FoundationPoseRanker", "FoundationPoseRefiner", "ROLES", "VARIANTS", "Ranker", "Refiner",
+    "architecture_role", "clean_state_dict", "create_model", "list_models", "model_from_config", "model_spec",
+    "unwrap_model",
 ]

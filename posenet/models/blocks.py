@@ -83,30 +83,38 @@ def to_tokens(feat: Tensor) -> Tensor:
 
 
 class SelfAttention(nn.Module):
-    """Multi-head self-attention over (B, N, D) tokens; every token attends to all N."""
+    """Multi-head self-attention over (B, N, D) tokens; every token attends to all N.
 
-    def __init__(self, dim: int, heads: int) -> None:
+    The same function as ``nn.MultiheadAttention(dim, heads, batch_first=True)`` called as ``(x, x, x)``:
+    ``qkv`` holds its ``in_proj_weight``/``in_proj_bias`` (q, k, v stacked in that order) and ``proj`` its
+    ``out_proj``. ``dropout`` acts on the attention weights in training mode, as that module's ``dropout``.
+    """
+
+    def __init__(self, dim: int, heads: int, dropout: float = 0.0) -> None:
         super().__init__()
         if dim % heads:
             raise ValueError(f"SelfAttention: dim {dim} is not divisible by heads {heads}")
         self.heads = heads
         self.qkv = nn.Linear(dim, 3 * dim)
         self.proj = nn.Linear(dim, dim)
+        self.attn_drop = nn.Dropout(dropout)
 
     def forward(self, x: Tensor) -> Tensor:
         B, N, D = x.shape
         q, k, v = self.qkv(x).reshape(B, N, 3, self.heads, D // self.heads).permute(2, 0, 3, 1, 4).unbind(0)
-        attn = torch.softmax((q @ k.transpose(-1, -2)) * (D // self.heads) ** -0.5, dim=-1)
+        attn = self.attn_drop(torch.softmax((q @ k.transpose(-1, -2)) * (D // self.heads) ** -0.5, dim=-1))
         return self.proj((attn @ v).transpose(1, 2).reshape(B, N, D))
 
 
 class TransformerLayer(nn.Module):
     """Transformer-encoder layer, post-norm as in ``nn.TransformerEncoderLayer``'s default:
-    ``x = LN(x + drop(attn(x)))``, ``x = LN(x + drop(W2 relu(W1 x)))``. (B, N, D) -> (B, N, D)."""
+    ``x = LN(x + drop(attn(x)))``, ``x = LN(x + drop(W2 relu(W1 x)))``. (B, N, D) -> (B, N, D).
 
-    def __init__(self, dim: int, heads: int, ff_dim: int, dropout: float = 0.0) -> None:
+    ``attn_dropout`` drops attention weights (``nn.TransformerEncoderLayer`` uses its ``dropout`` there too)."""
+
+    def __init__(self, dim: int, heads: int, ff_dim: int, dropout: float = 0.0, attn_dropout: float = 0.0) -> None:
         super().__init__()
-        self.attn = SelfAttention(dim, heads)
+        self.attn = SelfAttention(dim, heads, attn_dropout)
         self.norm1 = nn.LayerNorm(dim)
         self.ff = nn.Sequential(nn.Linear(dim, ff_dim), nn.ReLU(inplace=True), nn.Dropout(dropout), nn.Linear(ff_dim, dim))
         self.norm2 = nn.LayerNorm(dim)
@@ -122,9 +130,10 @@ class PooledHead(nn.Module):
     with ``out_dim``, a final linear layer to (B, out_dim)."""
 
     def __init__(self, dim: int, heads: int, ff_dim: int, layers: int, out_dim: int | None = None,
-                 dropout: float = 0.0) -> None:
+                 dropout: float = 0.0, attn_dropout: float = 0.0) -> None:
         super().__init__()
-        self.layers = nn.Sequential(*(TransformerLayer(dim, heads, ff_dim, dropout) for _ in range(layers)))
+        self.layers = nn.Sequential(*(TransformerLayer(dim, heads, ff_dim, dropout, attn_dropout)
+                                      for _ in range(layers)))
         self.out = nn.Linear(dim, out_dim) if out_dim is not None else nn.Identity()
 
     def forward(self, tokens: Tensor) -> Tensor:

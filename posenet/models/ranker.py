@@ -34,6 +34,7 @@ class Ranker(nn.Module):
     """
 
     architecture = "ranker"
+    role = "ranker"
     input_names = ("rendered", "observed")
     output_names = ("scores",)
 

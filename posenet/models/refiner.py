@@ -32,6 +32,7 @@ class Refiner(nn.Module):
     """
 
     architecture = "refiner"
+    role = "refiner"
     input_names = ("rendered", "observed")
     output_names = ("dt", "w")
 

@@ -10,7 +10,10 @@ mesh ``keys[i]`` at ``T_cam_obj[i]`` (metres, OpenCV camera) seen through ``K[i]
 * :meth:`~RenderBackend.render_crops`: ``size x size`` crop windows (``K`` = the crops' intrinsics,
   :func:`posenet.crops.crop_windows`), as torch tensors on :attr:`~RenderBackend.torch_device`:
   ``rgb`` (N, 3, S, S) float32 in [0, 1], ``xyz`` (N, 3, S, S) float32 camera-frame metres, ``mask``
-  (N, 1, S, S) bool; all 0 off the object. Shading: ambient fraction ``ambient`` plus a headlight.
+  (N, 1, S, S) bool; all 0 off the object. Shading: ambient fraction ``ambient`` plus a headlight (with
+  ``ambient = 1`` the plain albedo). With ``normals=True`` also ``normal`` (N, 3, S, S): camera-frame smooth
+  vertex normals interpolated over the triangle (not re-normalised), which shading models of their own need
+  (:mod:`posenet.render.shading`); a backend without them raises NotImplementedError.
 * :meth:`~RenderBackend.render`: full images as numpy arrays (``outputs`` of ``depth``, ``mask``, ``rgb``,
   ``xyz``, (N, H, W[, 3])), for VSD and overlays; the signature of :meth:`geometry.render.MeshRenderer.render`.
 * ``add_mesh(key, mesh)`` takes any mesh with ``vertices`` (V, 3) metres, ``faces`` (F, 3) and optional
@@ -34,6 +37,9 @@ from typing import Any, Callable, Hashable, Iterable, Protocol, Sequence, runtim
 import numpy as np
 import torch
 
+from posenet.crops import XyzRule
+from posenet.render.shading import Shading
+
 BACKENDS: dict[str, str] = {
     "warp": "posenet.render.warp:WarpBackend",
 }
@@ -56,7 +62,7 @@ class RenderBackend(Protocol):
     def remove_mesh(self, key: Hashable) -> None: ...
 
     def render_crops(self, keys: Sequence[Hashable], T_cam_obj: np.ndarray, K: np.ndarray, size: int,
-                     ambient: float) -> dict[str, torch.Tensor]: ...
+                     ambient: float, normals: bool = False) -> dict[str, torch.Tensor]: ...
 
     def render(self, keys: Sequence[Hashable], T_cam_obj: np.ndarray, K: np.ndarray, width: int, height: int,
                outputs: Sequence[str] = ..., ambient: float = ...) -> dict[str, np.ndarray]: ...
@@ -128,21 +134,25 @@ class MeshSet:
 
 
 def render_inputs(backend: RenderBackend, keys: Sequence[Hashable], T_cam_obj: Any, K_crop: Any, size: int,
-                  radius: Any, ambient: float, clip: float) -> tuple[torch.Tensor, torch.Tensor]:
+                  radius: Any, ambient: float, clip: float, shading: Shading | None = None,
+                  xyz: XyzRule | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """A network's rendered input (N, 6, S, S) float32 (RGB, normalised xyz) and its mask (N, 1, S, S) bool.
 
     ``T_cam_obj`` (N, 4, 4) metres, ``K_crop`` (N, 3, 3) and ``radius`` (N,) metres as arrays or tensors
     (any device); xyz is normalised on each hypothesis translation (:func:`posenet.crops.normalize_xyz`).
+    The RGB is shaded here: by ``shading`` (:class:`posenet.render.shading.Shading`, the profile's), or with None
+    the backend's headlight at ``ambient``; xyz follows ``xyz`` (:class:`posenet.crops.XyzRule`), or with None
+    whole-pixel zeroing at ``clip``.
     """
-    from posenet.crops import normalize_xyz
-
+    shading = shading or Shading("headlight", float(ambient))
+    rule = xyz or XyzRule(float(clip))
     T = as_float64(T_cam_obj).reshape(-1, 4, 4)
-    out = backend.render_crops(list(keys), T, as_float64(K_crop).reshape(-1, 3, 3), int(size), float(ambient))
+    out = backend.render_crops(list(keys), T, as_float64(K_crop).reshape(-1, 3, 3), int(size),
+                               shading.backend_ambient, **({"normals": True} if shading.needs_normals else {}))
     dev = out["xyz"].device
     t = torch.as_tensor(T[:, :3, 3], dtype=torch.float32, device=dev)
     r = torch.as_tensor(as_float64(radius).reshape(-1), dtype=torch.float32, device=dev)
-    xyz = normalize_xyz(out["xyz"], t, r, out["mask"], clip)
-    return torch.cat([out["rgb"], xyz], dim=1), out["mask"]
+    return torch.cat([shading.shade(out), rule.apply(out["xyz"], t, r, out["mask"])], dim=1), out["mask"]
 
 
 def as_float64(x: Any) -> np.ndarray:
@@ -152,4 +162,5 @@ def as_float64(x: Any) -> np.ndarray:
     return np.asarray(x, dtype=np.float64)
 
 
-__all__ = ["BACKENDS", "DEFAULT_BACKEND", "MeshSet", "RenderBackend", "as_float64", "make_backend", "render_inputs"]
+__all__ = ["BACKENDS", "DEFAULT_BACKEND", "MeshSet", "RenderBackend", "Shading", "as_float64", "make_backend",
+           "render_inputs"]

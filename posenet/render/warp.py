@@ -42,11 +42,11 @@ class WarpBackend:
         self.renderer.remove_mesh(key)
 
     def render_crops(self, keys: Sequence[Hashable], T_cam_obj: np.ndarray, K: np.ndarray, size: int,
-                     ambient: float) -> dict[str, torch.Tensor]:
-        out = self.renderer.render(keys, T_cam_obj, K, size, size, outputs=("rgb", "xyz", "mask"), ambient=ambient,
+                     ambient: float, normals: bool = False) -> dict[str, torch.Tensor]:
+        maps = ("rgb", "xyz") + (("normal",) if normals else ())
+        out = self.renderer.render(keys, T_cam_obj, K, size, size, outputs=maps + ("mask",), ambient=ambient,
                                    as_torch=True)
-        return {"rgb": out["rgb"].permute(0, 3, 1, 2).clone(), "xyz": out["xyz"].permute(0, 3, 1, 2).clone(),
-                "mask": out["mask"][:, None].clone()}
+        return {**{k: out[k].permute(0, 3, 1, 2).clone() for k in maps}, "mask": out["mask"][:, None].clone()}
 
     def render(self, keys: Sequence[Hashable], T_cam_obj: np.ndarray, K: np.ndarray, width: int, height: int,
                outputs: Sequence[str] = ("depth", "mask"), ambient: float = 0.3) -> dict[str, np.ndarray]:

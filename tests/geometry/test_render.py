@@ -230,6 +230,23 @@ def test_lambert_shading_closed_forms(renderer):
         assert np.all(img[~mask] == 0.0)
 
 
+def test_normal_output_is_the_interpolated_smooth_vertex_normal(renderer, sphere):
+    # A flat quad: every vertex normal is the face normal (object +z), here turned to the camera's -z.
+    quad = renderer.render(["quad"], pose(R_FLIP, [0, 0, 0.5])[None], K, W, H, outputs=("normal", "mask"))
+    mask = quad["mask"][0]
+    np.testing.assert_allclose(quad["normal"][0][mask], np.tile([0.0, 0.0, -1.0], (mask.sum(), 1)), atol=1e-6)
+    assert np.all(quad["normal"][0][~mask] == 0.0)
+    # A sphere: smooth normals follow the radial direction of the hit point (to the mesh's facet error), not the
+    # flat face normal, and rotate with the pose.
+    T = pose(Rotation.from_rotvec([0.3, -0.2, 0.5]).as_matrix(), [0.01, 0.0, 0.5])
+    out = renderer.render(["sphere"], T[None], K, W, H, outputs=("normal", "xyz", "mask"))
+    m = out["mask"][0]
+    radial = out["xyz"][0][m] - T[:3, 3]
+    radial /= np.linalg.norm(radial, axis=1, keepdims=True)
+    assert np.abs(out["normal"][0][m] - radial).max() < 1e-2  # flat face normals miss it by up to ~4e-2
+    assert set(renderer.render(["sphere"], T[None], K, W, H)) == {"depth", "mask", "xyz", "rgb"}  # not by default
+
+
 def test_mixed_batch_equals_single_renders(renderer, cube):
     colours = np.random.default_rng(1).random((len(cube.vertices), 3))
     renderer.add_mesh("cube_col", cube.vertices, cube.faces, vertex_colors=colours)

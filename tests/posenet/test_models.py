@@ -8,7 +8,8 @@ import pytest
 import torch
 from omegaconf import OmegaConf
 
-from posenet.models import ARCHITECTURES, VARIANTS, clean_state_dict, create_model, list_models, model_from_config
+from posenet.models import (ARCHITECTURES, ROLES, VARIANTS, architecture_role, clean_state_dict, create_model,
+                            list_models, model_from_config)
 from posenet.models.blocks import sincos_pos_embed
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -17,7 +18,7 @@ DEG = math.pi / 180.0
 
 def _inputs(model, batch: int, seed: int = 0, k: int = 3):
     gen = torch.Generator().manual_seed(seed)
-    if model.architecture == "ranker":
+    if model.role == "ranker":
         return model.example_inputs(batch, k=k, generator=gen)
     return model.example_inputs(batch, generator=gen)
 
@@ -58,7 +59,7 @@ def test_output_shapes_and_token_grid(built, name):
     B, K = (2, 3) if "small" in name else (1, 2)  # the paper variants are slow on 2 cores
     with torch.no_grad():
         out = model(*_inputs(model, B, k=K))
-    if arch == "refiner":
+    if architecture_role(arch) == "refiner":
         assert set(out) == {"dt", "w"} and out["dt"].shape == (B, 3) and out["w"].shape == (B, 3)
     else:
         assert out.shape == (B, K)
@@ -140,20 +141,24 @@ def test_wrong_input_shape_is_a_clear_error(built):
 
 
 def test_registry_create_and_config_groups_agree():
-    assert set(list_models()) == {"refiner_paper", "refiner_small", "ranker_paper", "ranker_small"}
+    assert set(list_models()) == {"refiner_paper", "refiner_small", "ranker_paper", "ranker_small",
+                                  "refiner_foundationpose", "ranker_foundationpose"}
+    assert {name: architecture_role(name) for name in ARCHITECTURES} == {
+        "refiner": "refiner", "ranker": "ranker", "foundationpose_refiner": "refiner",
+        "foundationpose_ranker": "ranker"}
     m = create_model("refiner_small", input_size=64)
     assert m.args == {**VARIANTS["refiner_small"][1], "input_size": 64}
     with pytest.raises(KeyError, match="unknown model 'refiner_huge'"):
         create_model("refiner_huge")
-    # configs/model/{paper,small}.yaml hold exactly the registered variants' arguments.
-    for group in ("paper", "small"):
+    # configs/model/{paper,small,foundationpose}.yaml hold exactly the registered variants' arguments.
+    for group in ("paper", "small", "foundationpose"):
         cfg = OmegaConf.to_container(OmegaConf.load(ROOT / "configs" / "model" / f"{group}.yaml"), resolve=True)
         assert cfg["name"] == group
-        for arch in ARCHITECTURES:
-            assert cfg[arch]["name"] == arch
-            assert cfg[arch]["args"] == VARIANTS[f"{arch}_{group}"][1], (group, arch)
+        for role in ROLES:
+            arch, args = VARIANTS[f"{role}_{group}"]
+            assert (cfg[role]["name"], cfg[role]["args"]) == (arch, args), (group, role)
             if group == "small":
-                assert model_from_config(cfg[arch]).args == VARIANTS[f"{arch}_small"][1]
+                assert model_from_config(cfg[role]).args == VARIANTS[f"{role}_small"][1]
 
 
 def test_clean_state_dict_strips_wrapper_prefixes():
