@@ -5,7 +5,12 @@ Steps (DESIGN.md "estimation"; timings reported under the names in brackets):
 Defaults come from the networks' preprocessing profile (``posenet.profiles``; the refiner's export
 names it, ``fpsynth`` when it names none): the rotation grid, the refinement iterations and, when the
 export does not record them, the depth filters. The renderer is the backend the networks were trained
-with (``input.render_backend`` of their exports).
+with (``input.render_backend`` of their exports). Each network's crops follow its export
+(``posenet.export.NetInput``): crop ratio, window rule, xyz rule and render shading.
+
+With a profile that re-centres meshes (``foundationpose``: the released code does), every mesh is rendered
+and refined re-centred at its bounding-box centre ``c``; poses go in and out in the caller's mesh frame
+(``T_centred = T @ [I, c]`` and back), so results, hypotheses and tracked poses are in that frame.
 
 1. [hypotheses] Depth erosion and bilateral filter (training's filters and settings). The
    translation is the detection centre back-projected at the median filtered depth inside the
@@ -43,7 +48,7 @@ from torch import nn
 from geometry.camera import backproject
 from geometry.rotations import cluster_rotations, viewpoint_rotations
 from inference.inputs import (BoxFormat, InputError, MeshModel, check_device, check_int, detection_mask, load_mesh,
-                              mask_box, symmetry_rotations)
+                              mask_box, mesh_model, symmetry_rotations)
 from inference.models import auto_batch_size, check_ranker, load_network, score_group
 from inference.observation import Observation, observe
 from inference.render import CropRenderer
@@ -52,6 +57,7 @@ from posenet.depth import DepthFilterSpec
 from posenet.export import NetInput
 from posenet.pose_update import apply_update
 from posenet.profiles import Profile, get_profile
+from posenet.render.shading import Shading
 
 
 @dataclass
@@ -94,7 +100,8 @@ class PoseEstimator:
             64 on the CPU.
         depth_filter: depth pre-processing; None: the refiner's training settings (its export), else the
             profile's.
-        ambient: ambient shading fraction of the hypothesis renders, in [0, 1] (training's default 0.3).
+        ambient: ambient fraction of headlight-shaded hypothesis renders, in [0, 1]; None: the networks' (as
+            trained: their export's, else the profile's, 0.3). Shading models of other profiles ignore it.
         symmetry_cluster_deg: symmetric duplicates closer than this are removed (degrees, in [0, 360)).
         check_scale: refuse meshes with a diameter outside [5 mm, 3 m] (likely not metres).
         box_format: how a 4-number detection is read: ``"xywh"`` (BOP / COCO ``[x, y, w, h]``, the
@@ -106,7 +113,8 @@ class PoseEstimator:
     def __init__(self, refiner: nn.Module, ranker: nn.Module, refiner_input: NetInput, ranker_input: NetInput,
                  device: str = "cpu", n_views: int | None = None, n_inplane: int | None = None,
                  iterations: int | None = None, batch_size: int | None = None,
-                 depth_filter: DepthFilterSpec | None = None, ambient: float = 0.3, symmetry_cluster_deg: float = 15.0,
+                 depth_filter: DepthFilterSpec | None = None, ambient: float | None = None,
+                 symmetry_cluster_deg: float = 15.0,
                  check_scale: bool = True, box_format: BoxFormat = "xywh", profile: str | Profile | None = None):
         try:
             self.profile = get_profile(refiner_input.profile if profile is None else profile)
@@ -121,7 +129,7 @@ class PoseEstimator:
         n_inplane = check_int(n_inplane, "PoseEstimator: n_inplane (in-plane rotations per viewpoint)", 1)
         if batch_size is not None:
             batch_size = check_int(batch_size, "PoseEstimator: batch_size (crop pairs per network call; None: automatic)", 1)
-        if not 0.0 <= float(ambient) <= 1.0:
+        if ambient is not None and not 0.0 <= float(ambient) <= 1.0:
             raise InputError(f"PoseEstimator: ambient is a shading fraction in [0, 1], got {ambient!r}")
         if not 0.0 <= float(symmetry_cluster_deg) < 360.0:
             raise InputError(f"PoseEstimator: symmetry_cluster_deg must be an angle in [0, 360) degrees, "
@@ -139,7 +147,10 @@ class PoseEstimator:
             raise TypeError(f"PoseEstimator: the refiner ({type(refiner).__name__}) needs max_rotation (rad, a number "
                             f"> 0), the rotation bound of its update (posenet.models.Refiner has it), got {bound!r}")
         check_ranker(ranker, "PoseEstimator")
-        self.renderer = CropRenderer(device, ambient, refiner_input.render_backend)
+        self.ambient = None if ambient is None else float(ambient)
+        # The crop renders are shaded per network (_shading); this ambient is the full renders' (overlays, VSD).
+        self.renderer = CropRenderer(device, 0.3 if self.ambient is None else self.ambient,
+                                     refiner_input.render_backend)
         self.device = self.renderer.torch_device
         self.refiner = refiner.to(self.device).eval()
         self.ranker = ranker.to(self.device).eval()
@@ -154,6 +165,7 @@ class PoseEstimator:
         self.symmetry_cluster = float(np.radians(symmetry_cluster_deg))
         self.check_scale, self.box_format = check_scale, box_format
         self._clustered: dict[bytes, np.ndarray] = {}
+        self._render_models: dict[str, tuple[MeshModel, np.ndarray]] = {}
 
     @classmethod
     def from_pretrained(cls, refiner_dir: str | Path, ranker_dir: str | Path, device: str = "cpu",
@@ -171,10 +183,28 @@ class PoseEstimator:
         return observe(rgb, depth, K, self.device, self.depth_filter)
 
     def mesh(self, mesh: Any) -> MeshModel:
-        """A :class:`MeshModel` from ``mesh`` (trimesh, path or MeshModel), scale-checked and registered for rendering."""
+        """A :class:`MeshModel` from ``mesh`` (trimesh, path or MeshModel), scale-checked and registered for rendering
+        (re-centred when the profile says so: the returned model keeps the caller's frame)."""
         model = load_mesh(mesh, self.check_scale)
-        self.renderer.add(model)
+        self.render_model(model)
         return model
+
+    def render_model(self, mesh: MeshModel) -> tuple[MeshModel, np.ndarray]:
+        """``(model the hypotheses are rendered with, offset c (3,) m)``, registered once per mesh.
+
+        With the profile's ``recenter_mesh``: the mesh with its vertices minus its bounding-box centre ``c``
+        (a pose ``T`` of the mesh is ``T @ [I, c]`` of that model); otherwise the mesh itself and ``c = 0``.
+        """
+        if mesh.key not in self._render_models:
+            if self.profile.recenter_mesh:
+                c = 0.5 * (mesh.vertices.min(axis=0) + mesh.vertices.max(axis=0))
+                model = mesh_model(mesh.vertices - c, mesh.faces, mesh.uv, mesh.texture, mesh.vertex_colors,
+                                   check_scale=False)
+            else:
+                c, model = np.zeros(3), mesh
+            self.renderer.add(model)
+            self._render_models[mesh.key] = (model, c)
+        return self._render_models[mesh.key]
 
     def register(self, rgb: ArrayLike, depth: ArrayLike, K: ArrayLike, mask_or_bbox: ArrayLike, mesh: Any,
                  symmetries: Any = None) -> EstimateResult:
@@ -220,13 +250,16 @@ class PoseEstimator:
 
     def hypotheses(self, obs: Observation, mask: np.ndarray, mesh: MeshModel,
                    symmetries: Any = None) -> tuple[np.ndarray, np.ndarray]:
-        """``(T (N, 4, 4), t_init (3,))``: the rotation grid (symmetric duplicates removed) at the initial translation."""
+        """``(T (N, 4, 4), t_init (3,))``: the rotation grid (symmetric duplicates removed) at the initial translation.
+
+        The object's (re-centred, with ``recenter_mesh``) origin is put at ``t_init``; ``T`` is in the mesh's frame.
+        """
         t = self.initial_translation(obs, mask)
         R = self._rotations(symmetry_rotations(symmetries, mesh.diameter))
         T = np.tile(np.eye(4), (len(R), 1, 1))
         T[:, :3, :3] = R
         T[:, :3, 3] = t
-        return T, t
+        return offset_poses(T, -self.render_model(mesh)[1]), t
 
     @torch.inference_mode()
     def refine(self, obs: Observation, meshes: Sequence[MeshModel], T: np.ndarray, iterations: int) -> np.ndarray:
@@ -236,12 +269,13 @@ class PoseEstimator:
         """
         iterations = check_int(iterations, "PoseEstimator.refine: iterations", 0)
         T = np.array(T, dtype=np.float64).reshape(-1, 4, 4)
-        keys, diam = self._per_item(meshes, len(T))
+        keys, diam, c = self._per_item(meshes, len(T))
+        T = offset_poses(T, c)
         for _ in range(iterations):
             for s in range(0, len(T), self.batch_size):
                 sl = slice(s, s + self.batch_size)
                 T[sl] = self._refine_step(obs, keys[sl], T[sl], diam[sl])
-        return T
+        return offset_poses(T, -c)
 
     @torch.inference_mode()
     def score_together(self, obs: Observation, mesh: MeshModel, T: np.ndarray) -> np.ndarray:
@@ -250,7 +284,8 @@ class PoseEstimator:
         Renders, crops and ``ranker.forward_features`` run in chunks of ``batch_size``; only the (N, D)
         features meet in ``ranker.forward_head`` (see :func:`inference.models.rank_all`).
         """
-        keys, diam = self._per_item([mesh], len(T))
+        keys, diam, c = self._per_item([mesh], len(T))
+        T = offset_poses(np.asarray(T, dtype=np.float64).reshape(-1, 4, 4), c)
         feats = []
         for s in range(0, len(T), self.batch_size):
             sl = slice(s, s + self.batch_size)
@@ -260,8 +295,8 @@ class PoseEstimator:
     @torch.inference_mode()
     def score_each(self, obs: Observation, meshes: Sequence[MeshModel], T: np.ndarray) -> np.ndarray:
         """Ranker scores (B,) of B poses scored independently (K = 1 each; e.g. B tracked objects)."""
-        T = np.asarray(T, dtype=np.float64).reshape(-1, 4, 4)
-        keys, diam = self._per_item(meshes, len(T))
+        keys, diam, c = self._per_item(meshes, len(np.asarray(T).reshape(-1, 4, 4)))
+        T = offset_poses(np.asarray(T, dtype=np.float64).reshape(-1, 4, 4), c)
         out = []
         for s in range(0, len(T), self.batch_size):
             sl = slice(s, s + self.batch_size)
@@ -285,21 +320,30 @@ class PoseEstimator:
 
     def _pairs(self, obs: Observation, keys: list[str], T: np.ndarray, diam: np.ndarray,
                net: NetInput) -> tuple[torch.Tensor, torch.Tensor]:
-        """(rendered, observed) network inputs (N, 6, S, S) for poses T in their windows."""
-        boxes, K_crop = crop_windows(T[:, :3, 3], obs.K, diam, net.crop_ratio, net.size)
+        """(rendered, observed) network inputs (N, 6, S, S) for poses T (of the render models) in their windows."""
+        boxes, K_crop = crop_windows(T[:, :3, 3], obs.K, diam, net.crop_ratio, net.size, net.window)
         radius = torch.as_tensor(0.5 * diam, dtype=torch.float32, device=self.device)
         t = torch.as_tensor(T[:, :3, 3], dtype=torch.float32, device=self.device)
-        rendered = self.renderer.render_inputs(keys, T, K_crop, net.size, radius, net.xyz_clip)
-        observed = obs.crops(boxes, net.size, t, radius, net.xyz_clip)
+        rendered = self.renderer.render_inputs(keys, T, K_crop, net.size, radius, xyz=net.xyz_rule,
+                                               shading=self._shading(net))
+        observed = obs.crops(boxes, net.size, t, radius, rule=net.xyz_rule)
         return net.normalise(rendered), net.normalise(observed)
 
-    def _per_item(self, meshes: Sequence[MeshModel], n: int) -> tuple[list[str], np.ndarray]:
+    def _shading(self, net: NetInput) -> Shading:
+        """The shading of a network's hypothesis renders: as trained (export, else profile), ``ambient`` if given."""
+        shading = net.shading or self.profile.shading
+        if shading.model == "headlight" and self.ambient is not None:
+            return Shading("headlight", self.ambient)
+        return shading
+
+    def _per_item(self, meshes: Sequence[MeshModel], n: int) -> tuple[list[str], np.ndarray, np.ndarray]:
+        """(render-model keys (n,), diameters (n,) m, offsets c (n, 3) m) for one mesh for all n poses or one each."""
         if len(meshes) not in (1, n):
             raise ValueError(f"give one mesh for all {n} poses or one per pose, got {len(meshes)}")
         ms = list(meshes) * n if len(meshes) == 1 else list(meshes)
-        for m in dict.fromkeys(ms):
-            self.renderer.add(m)
-        return [m.key for m in ms], np.array([m.diameter for m in ms], dtype=np.float64)
+        models = {m.key: self.render_model(m) for m in dict.fromkeys(ms)}
+        return ([models[m.key][0].key for m in ms], np.array([m.diameter for m in ms], dtype=np.float64),
+                np.array([models[m.key][1] for m in ms], dtype=np.float64).reshape(-1, 3))
 
     def _rotations(self, symmetries: np.ndarray | None) -> np.ndarray:
         if symmetries is None:
@@ -313,3 +357,11 @@ class PoseEstimator:
         if self.device.type == "cuda":
             torch.cuda.synchronize(self.device)
         return time.perf_counter()
+
+
+def offset_poses(T: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """``T @ [I, c]`` for poses (N, 4, 4) and offsets (N, 3) or (3,) m: the pose of the mesh moved by ``-c``
+    (re-centred at ``c``) from the pose ``T`` of the mesh; ``offset_poses(., -c)`` undoes it. A copy."""
+    out = np.array(T, dtype=np.float64)
+    out[:, :3, 3] += np.einsum("nij,nj->ni", out[:, :3, :3], np.broadcast_to(np.asarray(c, np.float64), (len(out), 3)))
+    return out

@@ -21,7 +21,7 @@ import torch
 from numpy.typing import ArrayLike
 
 from inference.inputs import InputError, check_frame
-from posenet.crops import XYZ_CLIP, depth_to_xyz_map, normalize_xyz, warp_crops
+from posenet.crops import XYZ_CLIP, XyzRule, depth_to_xyz_map, warp_crops
 from posenet.depth import DepthFilterSpec
 
 
@@ -74,16 +74,17 @@ class Observation:
             self._ensure_rect(math.floor(x0) - 1, math.floor(y0) - 1, math.ceil(x1) + 2, math.ceil(y1) + 2)
 
     def crops(self, boxes: np.ndarray, size: int, t_hyp: torch.Tensor, radius: torch.Tensor,
-              clip: float = XYZ_CLIP) -> torch.Tensor:
+              clip: float = XYZ_CLIP, rule: XyzRule | None = None) -> torch.Tensor:
         """Observed network input (N, 6, size, size): RGB [0, 1], normalised xyz.
 
         ``boxes`` (N, 4) windows (x0, y0, x1, y1), ``t_hyp`` (N, 3) metres and ``radius`` (N,) metres
-        as float32 tensors on the device.
+        as float32 tensors on the device; the xyz follows ``rule`` (:class:`posenet.crops.XyzRule`; None: whole-pixel
+        zeroing at ``clip``).
         """
         self.ensure(boxes)
         rgb = warp_crops(self.rgb, boxes, size, "bilinear")
         xyz = warp_crops(self._xyz, boxes, size, "nearest")
-        return torch.cat([rgb, normalize_xyz(xyz, t_hyp, radius, clip=clip)], dim=1)
+        return torch.cat([rgb, (rule or XyzRule(clip)).apply(xyz, t_hyp, radius)], dim=1)
 
     def median_depth(self, mask: np.ndarray) -> float:
         """Median filtered depth (metres) over the valid pixels of ``mask`` (H, W) bool.

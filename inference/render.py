@@ -14,8 +14,9 @@ import numpy as np
 import torch
 
 from inference.inputs import MeshModel
-from posenet.crops import XYZ_CLIP
+from posenet.crops import XYZ_CLIP, XyzRule
 from posenet.render import DEFAULT_BACKEND, MeshSet, RenderBackend, make_backend, render_inputs
+from posenet.render.shading import Shading
 
 
 class CropRenderer:
@@ -46,12 +47,15 @@ class CropRenderer:
         return self.meshes.add(mesh.key, mesh)
 
     def render_inputs(self, keys: Sequence[str], T: np.ndarray, K_crop: np.ndarray, size: int,
-                      radius: torch.Tensor, clip: float = XYZ_CLIP) -> torch.Tensor:
+                      radius: torch.Tensor, clip: float = XYZ_CLIP, xyz: XyzRule | None = None,
+                      shading: Shading | None = None) -> torch.Tensor:
         """Rendered network input (N, 6, size, size): RGB [0, 1] then normalised xyz, 0 off the object.
 
-        ``T`` (N, 4, 4) hypotheses ``T_cam_obj`` (metres), ``K_crop`` (N, 3, 3), ``radius`` (N,) metres.
+        ``T`` (N, 4, 4) hypotheses ``T_cam_obj`` (metres), ``K_crop`` (N, 3, 3), ``radius`` (N,) metres; ``xyz`` and
+        ``shading`` as :func:`posenet.render.render_inputs` (None: whole-pixel clip at ``clip``, the headlight at
+        this renderer's ``ambient``).
         """
-        return render_inputs(self.backend, keys, T, K_crop, size, radius, self.ambient, clip)[0]
+        return render_inputs(self.backend, keys, T, K_crop, size, radius, self.ambient, clip, shading, xyz)[0]
 
     def render_full(self, keys: Sequence[str], T: np.ndarray, K: np.ndarray, width: int, height: int,
                     outputs: Sequence[str] = ("depth", "mask")) -> dict[str, np.ndarray]:
