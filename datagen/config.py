@@ -27,6 +27,7 @@ from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 
+from datagen.tonemap import TONE_CURVES
 from geometry.errors import ConfigError
 
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs"
@@ -152,7 +153,7 @@ _BOUNDS: dict[str, _Bound] = {
     "materials.roughness": UNIT, "materials.metallic_probability": UNIT, "materials.specular": UNIT,
     "materials.platform_texture_scale": POSITIVE,
     "render.samples": AT_LEAST_1, "render.adaptive_threshold": NONNEG, "render.max_bounces": NONNEG,
-    "render.exposure": ANY, "render.threads": NONNEG,
+    "render.exposure": ANY, "render.threads": NONNEG, "render.exposure_key": _Bound(0, 1, lo_open=True),
     "writer.depth_scale": POSITIVE, "writer.scenes_per_shard": AT_LEAST_1, "writer.scene_timeout_s": POSITIVE,
     "sequence.frames": NONNEG, "sequence.arc_deg": NONNEG, "sequence.elevation_wobble_deg": NONNEG,
     "sequence.radius_wobble": _Bound(0, 1, hi_open=True), "sequence.lift": NONNEG, "sequence.spin_deg": ANY,
@@ -161,6 +162,7 @@ _BOUNDS: dict[str, _Bound] = {
 
 _CHOICES: dict[str, tuple[str, ...]] = {
     "render.rgb_format": ("jpg", "png"),
+    "render.tone_mapping": TONE_CURVES,
     "lights.types": ("point", "area", "spot"),
 }
 """Allowed words of string leaves (for a list such as ``lights.types``: of each element)."""

@@ -1,7 +1,19 @@
-"""Per-view labels from a rendered scene: poses, visible and amodal masks, boxes, pixel counts.
+"""Per-view labels from a rendered scene: poses, amodal and visible masks, boxes, pixel counts, by BOP's rules.
 
-Visible masks come from Blender's object-index pass. Amodal masks (and so ``px_count_all``) come from the
-project's own renderer (:class:`geometry.render.MeshRenderer`) at the label pose: no second Blender render.
+Which instances: every object of the scene whose silhouette covers at least one pixel of the image (the
+objects in the camera's frustum, BOP's convention), hidden ones included, in object order; an object the
+index pass sees is always among them. The statistics are those of the BOP toolkit's ``calc_gt_info.py``
+(``dataset.gt_info``): each object is rendered alone by the project's own renderer
+(:class:`geometry.render.MeshRenderer`, no second Blender render) on the part of the toolkit's 3x canvas
+that holds its silhouette, so ``px_count_all`` and ``bbox_obj`` count the part beyond the image border;
+the visible mask is bop19's depth test against Blender's depth (15 mm), ``visib_fract = px_count_visib /
+px_count_all``.
+
+``inst`` (the instance image) is Blender's object-index pass mapped to instance numbers: pixel = i + 1 where a
+ray through the pixel centre first hits ``instances[i]``, 0 where it hits no object. It is exclusive (one
+instance per pixel); ``mask_visib`` is BOP's visibility test and may also claim a few pixels of an object
+touching it within 15 mm in front.
+
 The layers of a labelled view are those of ``dataset.layers.LAYERS``: the rendered ones that are stored pass
 through as Blender rendered them, the derived ones (``inst``, ``mask``, ``mask_visib``) are computed here.
 """
@@ -13,17 +25,10 @@ import numpy as np
 import trimesh
 
 from assets.library import Library
+from dataset.gt_info import Window, distance_factor, gt_info, silhouette_window
 from dataset.layers import rendered
 from geometry.render import MeshRenderer
-from geometry.se3 import invert_T
-
-
-def mask_bbox(mask: np.ndarray) -> list[int]:
-    """BOP box [x, y, w, h] of a boolean mask; [-1, -1, -1, -1] when empty (the BOP convention)."""
-    ys, xs = np.nonzero(mask)
-    if len(xs) == 0:
-        return [-1, -1, -1, -1]
-    return [int(xs.min()), int(ys.min()), int(xs.max() - xs.min() + 1), int(ys.max() - ys.min() + 1)]
+from geometry.se3 import invert_T, transform_points
 
 
 class SceneMeshes:
@@ -33,12 +38,24 @@ class SceneMeshes:
         self.lib = lib
         self.renderer = renderer or MeshRenderer("cpu")
         self._unit: dict[str, trimesh.Trimesh] = {}
+        self._hull: dict[str, np.ndarray] = {}
 
     def unit_mesh(self, asset_key: str) -> trimesh.Trimesh:
         if asset_key not in self._unit:
             path = self.lib.path(asset_key, "visual")
             self._unit[asset_key] = trimesh.load(path, force="mesh", process=False)
         return self._unit[asset_key]
+
+    def hull(self, asset_key: str, diameter: float) -> np.ndarray:
+        """(P, 3) object-frame vertices of the convex hull of the asset at ``diameter`` metres: the points whose
+        projections bound the silhouette (``dataset.gt_info.silhouette_window``)."""
+        if asset_key not in self._hull:
+            m = self.unit_mesh(asset_key)
+            try:
+                self._hull[asset_key] = np.asarray(m.convex_hull.vertices, dtype=np.float64)
+            except Exception:  # a flat or degenerate mesh has no 3-D hull: its vertices bound it as well
+                self._hull[asset_key] = np.asarray(m.vertices, dtype=np.float64)
+        return self._hull[asset_key] * float(diameter)
 
     def key(self, asset_key: str, diameter: float) -> tuple[str, float]:
         """The renderer key of the asset at ``diameter`` metres (the unit-diameter mesh scaled), registered."""
@@ -50,38 +67,43 @@ class SceneMeshes:
 
 
 def view_labels(view: dict[str, Any], objects: list[dict[str, Any]], meshes: SceneMeshes) -> dict[str, Any]:
-    """Labels of one view in the writer format (the in-memory view of ``dataset.bop``).
+    """Labels of one view in the writer format (the in-memory view of ``dataset.bop``; module docstring).
 
     ``view`` holds ``K, T_world_cam, width, height`` and the rendered layers (``rgb, depth, index``; Blender pass
     index = object index + 1);
     ``objects`` holds ``index, obj_id, asset_key, diameter, T_world_obj`` of the objects in the scene; a view's
     ``object_poses`` ({index: T_world_obj}) overrides poses of objects that move in a sequence.
-    Only instances with at least one visible pixel are labelled, in object order.
+    An instance carries ``obj_id, T_cam_obj, scene_index``, the ``scene_gt_info`` fields and its masks.
     """
     K, W, H = np.asarray(view["K"], float), int(view["width"]), int(view["height"])
     T_cam_world = invert_T(np.asarray(view["T_world_cam"], float))
     index = view["index"]
-    counts = np.bincount(index.ravel(), minlength=max(o["index"] for o in objects) + 2)
-    visible = [o for o in objects if counts[o["index"] + 1] > 0]
-    instances = []
+    counts = np.bincount(index.ravel(), minlength=max((o["index"] for o in objects), default=0) + 2)
+    moved = view.get("object_poses") or {}
+    factor = distance_factor(K, W, H)
     inst = np.zeros((H, W), np.uint16)
-    if visible:
-        moved = view.get("object_poses") or {}
-        poses = np.stack([T_cam_world @ np.asarray(moved.get(o["index"], o["T_world_obj"]), float) for o in visible])
-        keys = [meshes.key(o["asset_key"], o["diameter"]) for o in visible]
-        amodal = meshes.renderer.render(keys, poses, K, W, H, outputs=("mask",))["mask"]
-        valid_depth = view["depth"] > 0
-        for k, (o, T, m_all) in enumerate(zip(visible, poses, amodal)):
-            m_vis = index == o["index"] + 1
-            inst[m_vis] = k + 1
-            px_all, px_vis = int(m_all.sum()), int(m_vis.sum())
-            instances.append({
-                "obj_id": int(o["obj_id"]), "T_cam_obj": T, "bbox_obj": mask_bbox(m_all), "bbox_visib": mask_bbox(m_vis),
-                "px_count_all": px_all, "px_count_valid": int((m_all & valid_depth).sum()), "px_count_visib": px_vis,
-                "visib_fract": float(min(1.0, px_vis / px_all)) if px_all > 0 else 0.0,
-                "mask": m_all, "mask_visib": m_vis, "scene_index": int(o["index"]),
-            })
+    instances = []
+    for o in objects:
+        T = T_cam_world @ np.asarray(moved.get(o["index"], o["T_world_obj"]), float)
+        seen = counts[o["index"] + 1] > 0
+        window = silhouette_window(transform_points(T, meshes.hull(o["asset_key"], o["diameter"])), K, W, H)
+        if window is None or not (seen or window.overlaps(W, H)):
+            continue  # outside the frustum
+        info = gt_info(_render_window(meshes, o, T, K, window), window, view["depth"], K, dist_factor=factor)
+        if not (seen or info.mask.any()):
+            continue  # its hull's box reaches into the image, the object does not
+        inst[index == o["index"] + 1] = len(instances) + 1
+        instances.append({"obj_id": int(o["obj_id"]), "T_cam_obj": T, **info.record(), "mask": info.mask,
+                          "mask_visib": info.mask_visib, "scene_index": int(o["index"])})
     return {"view_id": int(view["view_id"]), "width": W, "height": H, "K": K,
             "T_world_cam": np.asarray(view["T_world_cam"], float),
             **{lay.name: view[lay.name] for lay in rendered() if lay.bop_folder},  # stored as rendered: rgb, depth
             "inst": inst, "instances": instances}
+
+
+def _render_window(meshes: SceneMeshes, o: dict[str, Any], T_cam_obj: np.ndarray, K: np.ndarray,
+                   window: Window) -> np.ndarray:
+    """(h, w) planar depth (metres, 0 = miss) of object ``o`` alone at ``T_cam_obj`` over ``window``."""
+    key = meshes.key(o["asset_key"], o["diameter"])
+    return meshes.renderer.render([key], T_cam_obj[None], window.K(K), window.width, window.height,
+                                  outputs=("depth",))["depth"][0]

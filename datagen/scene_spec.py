@@ -126,10 +126,13 @@ class RenderSpec:
     adaptive_threshold: float
     denoise: bool
     max_bounces: int
-    exposure: float
+    exposure: float                    # stops (this scene's draw of render.exposure)
     threads: int
     rgb_format: str
     depth_scale: float
+    tone_mapping: str = "standard"     # datagen.tonemap: standard | filmic (specs written before it: standard)
+    auto_exposure: bool = False
+    exposure_key: float = 0.18         # linear log-average luminance the auto exposure aims at
 
 
 @dataclass(frozen=True)
@@ -290,11 +293,24 @@ def _sample_dome(rng: np.random.Generator, cfg, hdr_files: list[str]) -> DomeSpe
                     dust_density=_u(rng, cfg.dust_density))
 
 
+def _intrinsics(fx_at_640: float, width: int, height: int) -> tuple[tuple[float, float, float], ...]:
+    """K of a camera whose focal length is ``fx_at_640`` pixels at image width 640 (scaled with the width),
+    principal point at the image centre (W/2 - 0.5, H/2 - 0.5: Blender without lens shift)."""
+    f = float(fx_at_640) * width / 640.0
+    return ((f, 0.0, width / 2.0 - 0.5), (0.0, f, height / 2.0 - 0.5), (0.0, 0.0, 1.0))
+
+
+def shared_intrinsics(cfg) -> np.ndarray | None:
+    """The (3, 3) K every view of a dataset made with the generation config ``cfg`` has, or None when the
+    focal length is drawn per camera (``cameras.fx`` a range with min < max, the paper's setting)."""
+    lo, hi = (float(v) for v in cfg.cameras.fx)
+    return np.asarray(_intrinsics(lo, int(cfg.image.width), int(cfg.image.height))) if lo == hi else None
+
+
 def _sample_cameras(rng: np.random.Generator, cfg, n_objects: int, width: int, height: int) -> tuple[CameraSpec, ...]:
     cams = []
     for _ in range(int(cfg.count)):
-        f = _u(rng, cfg.fx) * width / 640.0
-        K = ((f, 0.0, width / 2.0 - 0.5), (0.0, f, height / 2.0 - 0.5), (0.0, 0.0, 1.0))
+        K = _intrinsics(_u(rng, cfg.fx), width, height)
         cams.append(CameraSpec(
             target_object=int(rng.integers(n_objects)),
             target_jitter=tuple(float(v) for v in rng.uniform(-1, 1, size=3) * float(cfg.target_jitter)),
@@ -332,7 +348,9 @@ def sample_scene(cfg, run_seed: int, scene_index: int, catalogue: list[Catalogue
     rc = cfg.render
     render = RenderSpec(samples=int(rc.samples), adaptive_threshold=float(rc.adaptive_threshold), denoise=bool(rc.denoise),
                         max_bounces=int(rc.max_bounces), exposure=_u(rng, rc.exposure), threads=int(rc.threads),
-                        rgb_format=str(rc.rgb_format), depth_scale=float(cfg.writer.depth_scale))
+                        rgb_format=str(rc.rgb_format), depth_scale=float(cfg.writer.depth_scale),
+                        tone_mapping=str(rc.tone_mapping), auto_exposure=bool(rc.auto_exposure),
+                        exposure_key=float(rc.exposure_key))
     lights = _sample_lights(rng, cfg.lights)
     dome = _sample_dome(rng, cfg.dome, hdr_files or [])
     cameras = _sample_cameras(rng, cfg.cameras, len(objects), int(cfg.image.width), int(cfg.image.height))

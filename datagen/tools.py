@@ -3,8 +3,9 @@
 Merge (:func:`merge_datasets`): scenes are renumbered 0.. in input order (scene ids ascending within an
 input); models are merged by content: an obj_id is one (asset key, size), so the same asset at the same size
 in several inputs gets one obj_id (the inputs must then hold the same model bytes, else the merge stops),
-numbered in order of first appearance (the first input's ids stay as they were). ``scene_gt.json``, shard
-``meta.json`` and ``scene.usda`` follow the new obj_ids; shards are rewritten one for one (image bytes copied,
+numbered in order of first appearance (the first input's ids stay as they were). ``scene_gt.json``,
+``scene_gt_coco.json``, shard ``meta.json`` and ``scene.usda`` follow the new obj_ids; ``camera.json`` is kept
+when every input has the same one; shards are rewritten one for one (image bytes copied,
 keys and meta renumbered) as ``{split}-{n:06d}.tar`` numbered per split prefix across inputs. ``merge.json``
 records where every scene and obj_id came from; the manifest holds ``seed: null`` so the generator never
 resumes into a merged folder.
@@ -39,7 +40,7 @@ from typing import Any
 
 from datagen.runs.models import USD_MISSING, usd_available
 from dataset.io import read_json, write_json
-from dataset.layout import SCENE_GT, SCENE_USD, DatasetLayout, shard_name, shard_prefix
+from dataset.layout import SCENE_GT, SCENE_GT_COCO, SCENE_USD, DatasetLayout, shard_name, shard_prefix
 from dataset.models import model_file_name, read_models_info, write_models_info
 from dataset.shards import (ShardIndex, encode_meta, iter_shard_metas, parse_key, read_shard, recompute_index,
                             sample_key, shard_files, write_shard)
@@ -218,6 +219,14 @@ def _merge_scenes(out: Path, inputs: list[Path], obj_maps: list[dict[int, int]],
                     for e in entries:
                         e["obj_id"] = omap[int(e["obj_id"])]
                 write_json(gt_path, gt)  # atomic: replaces a hard link instead of writing into the input
+            coco_path = dst / SCENE_GT_COCO
+            if coco_path.is_file():
+                coco = read_json(coco_path, SCENE_GT_COCO)
+                for a in coco["annotations"]:
+                    a["category_id"] = omap[int(a["category_id"])]
+                coco["categories"] = sorted(({**c, "id": omap[int(c["id"])], "name": str(omap[int(c["id"])])}
+                                             for c in coco["categories"]), key=lambda c: c["id"])
+                write_json(coco_path, coco, indent=None)
             usd = dst / SCENE_USD
             if usd.is_file() and usd_available():
                 from datagen.writers.usd import retarget_model_references  # usd-core: optional
@@ -279,6 +288,10 @@ def _write_merge_manifest(out: Path, inputs: list[Path], obj_maps: list[dict[int
     dst = DatasetLayout(out)
     write_json(dst.manifest, manifest)
     write_json(dst.failures, {})
+    cameras = [read_json(DatasetLayout(r).camera, "camera file") if DatasetLayout(r).camera.is_file() else None
+               for r in inputs]
+    if cameras[0] is not None and all(c == cameras[0] for c in cameras):  # BOP's camera.json: only when shared
+        write_json(dst.camera, cameras[0])
     write_json(dst.merge_file, {
         "inputs": [str(r.resolve()) for r in inputs],
         "scenes": {f"{new:06d}": [k, old] for k, m in enumerate(scene_maps) for old, new in m.items()},

@@ -12,6 +12,11 @@ A scene folder (BOP layout plus our ``inst/``)::
       scene_camera.json   {"view": {cam_K: 9, depth_scale, cam_R_w2c: 9 (row-major), cam_t_w2c: 3 (mm)}}
       scene_gt.json       {"view": [{obj_id, cam_R_m2c: 9 (row-major), cam_t_m2c: 3 (mm)}, ...]}
       scene_gt_info.json  {"view": [{bbox_obj, bbox_visib, px_count_all, px_count_valid, px_count_visib, visib_fract}]}
+      scene_gt_coco.json  COCO annotations of the visible instances, BOP'23 layout (``dataset.coco``)
+
+``scene_gt.json`` lists every object in the camera's frustum, hidden ones too (``visib_fract`` 0), and the
+statistics follow the BOP toolkit's ``calc_gt_info.py`` (``dataset.gt_info``); this module writes what it is
+given and checks it (``px_count_visib <= px_count_all``, ``visib_fract`` in [0, 1]).
 
 The in-memory view (one dict per rendered view, metres, OpenCV camera)::
 
@@ -37,16 +42,17 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from dataset.coco import scene_coco
 from dataset.io import make_temp_dir
 from dataset.layers import (Encoding, Layer, RgbFormat, bop_layers, check_array, codec,
                             decode_image, depth_to_uint16, encode_png, encode_rgb, file_name, layer,
                             uint16_to_depth)
-from dataset.layout import SCENE_CAMERA, SCENE_FILES, SCENE_GT, SCENE_GT_INFO
+from dataset.layout import SCENE_CAMERA, SCENE_FILES, SCENE_GT, SCENE_GT_COCO, SCENE_GT_INFO
 from geometry.errors import DataError, UserError
 from geometry.se3 import invert_T, rigid_problem
 
 __all__ = ["BopFormatError", "DatasetError", "RgbFormat", "SCENE_CAMERA", "SCENE_GT", "SCENE_GT_INFO",
-           "camera_record", "decode_image", "depth_to_uint16", "encode_png", "encode_rgb", "gt_records", "layer_file",
+           "camera_json", "camera_record", "decode_image", "depth_to_uint16", "encode_png", "encode_rgb", "gt_records", "layer_file",
            "m_to_mm", "mm_to_m", "parse_camera", "parse_instances", "pose_from_mm", "read_bop_scene", "read_image",
            "read_scene_json", "uint16_to_depth", "view_ids", "write_bop_scene"]
 
@@ -135,6 +141,15 @@ def camera_record(view: dict, depth_scale: float) -> dict:
             "cam_R_w2c": _floats(T_w2c[:3, :3]), "cam_t_w2c": _floats(m_to_mm(T_w2c[:3, 3]))}
 
 
+def camera_json(K: Any, width: int, height: int, depth_scale: float) -> dict:
+    """BOP's root ``camera.json`` (``inout.load_cam_params``): the intrinsics every image of a dataset shares."""
+    K = np.asarray(K, dtype=np.float64).reshape(3, 3)
+    if K[0, 1] != 0:
+        raise BopFormatError(f"camera.json has no skew term, K has skew {K[0, 1]}")
+    return {"cx": float(K[0, 2]), "cy": float(K[1, 2]), "depth_scale": float(depth_scale), "fx": float(K[0, 0]),
+            "fy": float(K[1, 1]), "height": int(height), "width": int(width)}
+
+
 def gt_records(view: dict) -> tuple[list[dict], list[dict]]:
     """The view's ``scene_gt.json`` and ``scene_gt_info.json`` lists, one entry per instance."""
     vid = view.get("view_id", "?")
@@ -150,7 +165,17 @@ def gt_records(view: dict) -> tuple[list[dict], list[dict]]:
                      "px_count_valid": int(_get(ins, "px_count_valid", where)),
                      "px_count_visib": int(_get(ins, "px_count_visib", where)),
                      "visib_fract": float(_get(ins, "visib_fract", where))})
+        _check_counts(info[-1], where)
     return gt, info
+
+
+def _check_counts(info: dict, where: str) -> None:
+    """BOP's invariants: ``0 <= px_count_visib <= px_count_all`` and ``visib_fract`` in [0, 1]."""
+    if not 0 <= info["px_count_visib"] <= info["px_count_all"]:
+        raise BopFormatError(f"{where} px_count_visib {info['px_count_visib']} must lie in [0, px_count_all = "
+                             f"{info['px_count_all']}] (BOP counts the whole silhouette in px_count_all)")
+    if not 0.0 <= info["visib_fract"] <= 1.0:
+        raise BopFormatError(f"{where} visib_fract {info['visib_fract']} must lie in [0, 1]")
 
 
 def _get(d: dict, key: str, where: str) -> Any:
@@ -172,7 +197,7 @@ def write_bop_scene(scene_dir: str | os.PathLike, views: Sequence[dict], depth_s
     the pixel count), non-finite depth becomes 0. ``rgb_format`` "jpg" (``jpg_quality``) or "png" (lossless).
     Returns ``scene_dir``.
     """
-    scene_dir = Path(scene_dir)
+    scene_dir, views = Path(scene_dir), list(views)
     if rgb_format not in ("jpg", "png"):
         raise ValueError(f"rgb_format must be 'jpg' or 'png', got {rgb_format!r}")
     enc = Encoding(depth_scale=depth_scale, rgb_format=rgb_format, jpg_quality=jpg_quality)
@@ -189,6 +214,10 @@ def write_bop_scene(scene_dir: str | os.PathLike, views: Sequence[dict], depth_s
             cams[str(vid)] = camera_record(view, depth_scale)
             gts[str(vid)], infos[str(vid)] = gt_records(view)
             _write_view_images(tmp, view, enc)
+        rgb = layer("rgb")
+        coco = scene_coco(views, [f"{rgb.bop_folder}/{file_name(rgb, int(v['view_id']), enc)}" for v in views],
+                          scene_dir.name)
+        (tmp / SCENE_GT_COCO).write_text(json.dumps(coco, separators=(",", ":")) + "\n")
         for name, data in zip(SCENE_FILES, (cams, gts, infos)):
             (tmp / name).write_text(json.dumps(data, indent=2) + "\n")
         _replace_dir(tmp, scene_dir)

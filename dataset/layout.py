@@ -6,10 +6,12 @@
       failures.json                  scene id -> reason of the scenes that failed
       splits.json                    train/val split by object (``dataset_tools.py split``)
       merge.json                     where a merged dataset's scenes and obj_ids came from (``dataset_tools.py merge``)
+      camera.json                    BOP camera: the intrinsics every view shares; absent when views differ
       models/models_info.json        BOP models info (mm)
       models/obj_{obj_id:06d}.ply    BOP models (mm); textures and ``.usda`` twins beside them
       scenes/{scene_id:06d}/         BOP scene folders: scene_camera.json, scene_gt.json, scene_gt_info.json,
-                                     scene.usda, and one sub-folder per stored layer (``dataset.layers``)
+                                     scene_gt_coco.json, scene.usda, and one sub-folder per stored layer
+                                     (``dataset.layers``)
       shards/{split}-{n:06d}.tar     webdataset shards (``dataset.shards``)
       shards/index.json              shard -> sample count, keys, scenes, size
       splits/{train,val}/            per-split shards and their index (``dataset_tools.py split --shards``)
@@ -39,6 +41,7 @@ OBJECTS = "objects.json"
 FAILURES = "failures.json"
 SPLITS_FILE = "splits.json"
 MERGE_FILE = "merge.json"
+CAMERA = "camera.json"
 SCENES = "scenes"
 MODELS = "models"
 MODELS_INFO = "models_info.json"
@@ -52,6 +55,7 @@ WORK_DIRS = ("specs", "results", "logs", "shard_index", "locks")
 SCENE_CAMERA = "scene_camera.json"
 SCENE_GT = "scene_gt.json"
 SCENE_GT_INFO = "scene_gt_info.json"
+SCENE_GT_COCO = "scene_gt_coco.json"
 SCENE_USD = "scene.usda"
 SCENE_FILES = (SCENE_CAMERA, SCENE_GT, SCENE_GT_INFO)
 """The BOP label files of a scene folder; ``scene_gt_info.json`` is written last (a scene is done when it exists)."""
@@ -103,6 +107,7 @@ class DatasetLayout:
     failures = _Under(FAILURES)
     splits_file = _Under(SPLITS_FILE)
     merge_file = _Under(MERGE_FILE)
+    camera = _Under(CAMERA)
     models = _Under(MODELS)
     models_info = _Under(MODELS, MODELS_INFO)
     scenes = _Under(SCENES)

@@ -4,12 +4,17 @@ A sample (the schema, see DESIGN "Dataset contract")::
 
     "__key__":   "{scene_id:06d}_{view_id:06d}"
     "rgb.jpg" | "rgb.png":  encoded uint8 RGB
-    "depth.png": uint16 PNG, metres = value * depth_scale / 1000 (0 = no hit)
-    "inst.png":  uint16 PNG, 0 = background, i + 1 = meta["instances"][i]
+    "depth.png": uint16 PNG, metres = value * depth_scale / 1000 (0 = no hit): the BOP file's bytes. Decode it
+                 to 16 bits (``numpy.asarray(PIL.Image.open(...))``); webdataset's stock image decoders
+                 (``.decode("rgb8")`` ...) convert it to 8 bits (docs/dataset_format.md shows the handler)
+    "inst.png":  uint16 PNG, 0 = background, i + 1 = meta["instances"][i] (Blender's object index pass: the
+                 instance a ray through the pixel centre hits first)
     (one field per layer of ``dataset.layers.LAYERS`` with a shard key, encoded by the layer's codec)
     "meta.json": UTF-8 JSON {scene_id, view_id, width, height, K (3x3 nested), depth_scale, T_world_cam (4x4),
                  instances: [{obj_id, T_cam_obj (4x4, metres), bbox_obj, bbox_visib, px_count_all,
-                 px_count_visib, visib_fract}]}
+                 px_count_visib, visib_fract}]}: the scene's ``scene_gt.json`` / ``scene_gt_info.json`` entries
+                 of the view, in their order (every object in the frustum, hidden ones with visib_fract 0;
+                 the statistics by BOP's rules, ``dataset.gt_info``)
 
 Shards are written with :mod:`tarfile` (fixed mtime, owner and mode) rather than ``webdataset.TarWriter`` so the
 same samples always give the same bytes: a resumed run reproduces an uninterrupted one exactly.
@@ -155,6 +160,10 @@ def decode_sample(sample: dict[str, Any]) -> dict[str, Any]:
     for f in (*fields.values(), "meta.json"):
         if f not in sample:
             raise DataError(f"sample {key!r} lacks field {f!r} (has {sorted(sample)})")
+        if not isinstance(sample[f], (bytes, bytearray)):
+            raise DataError(f"sample {key!r} field {f!r} was already decoded (got {type(sample[f]).__name__}): "
+                            "pass the samples' bytes (webdataset.WebDataset without .decode(), or with the depth "
+                            "handler of docs/dataset_format.md); stock image decoders cut 16-bit depth to 8 bits")
     try:
         meta = json.loads(sample["meta.json"])
     except json.JSONDecodeError as exc:

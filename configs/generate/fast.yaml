@@ -1,19 +1,19 @@
-# Demos and tests: few objects, small images, few samples. Only what differs from paper.yaml.
+# Demos and tests: small images, a small pile of objects, few samples. Only what differs from paper.yaml.
 preset: fast
 image: {width: 256, height: 192}
 objects:
-  count: [8, 12]
-  size: [0.06, 0.20]
+  count: [18, 24]        # a pile, so objects occlude each other (benchmarks/exposure.py: occlusion, size, clipping)
+  size: [0.05, 0.16]
   sizes_per_asset: 2
 platform:
-  size: [0.6, 0.8]
+  size: [0.5, 0.6]
   wall_height: 0.6
 drop:
   area_fraction: 0.5
 physics:
   max_seconds: 6.0
 cameras:
-  radius: [0.45, 0.9]
+  radius: [0.35, 0.6]    # objects about 60 px across at 256x192 (median, benchmarks/exposure.py)
   elevation_deg: [30.0, 80.0]
   roll_deg: [-30.0, 30.0]
 render:

@@ -61,7 +61,11 @@ render:
   adaptive_threshold: 0.05
   denoise: true
   max_bounces: 4
-  exposure: [-0.7, 0.7]      # stops, applied when converting linear RGB to sRGB
+  exposure: [-0.5, 0.5]      # stops, random per scene, on top of the auto exposure (datagen/tonemap.py)
+  tone_mapping: filmic       # filmic: film-like highlight roll-off (white at 5.3 stops over middle grey);
+                             # standard: clip linear RGB at 1 (Blender's Standard view; blows out under lamps)
+  auto_exposure: true        # scale each view so its log-average luminance is exposure_key, as a camera would
+  exposure_key: 0.18         # linear, (0, 1]: 0.18 = middle grey
   threads: 0                 # 0 = all cores of the worker
   rgb_format: jpg
 writer:

@@ -13,6 +13,7 @@ from datagen.blender.build import build_dome, build_light, build_object, build_p
 from datagen.blender.physics import SceneFailed, check_containment, simulate
 from datagen.blender.render import add_camera, exr_to_arrays, render_view, setup_cycles
 from datagen.scene_spec import SceneSpec, object_motion, resolve_camera
+from datagen.tonemap import ToneMap
 
 bpy = require_bpy()
 from mathutils import Matrix  # noqa: E402
@@ -103,6 +104,7 @@ def run_scene(spec: SceneSpec, lib: Library, work_dir: Path) -> dict[str, Any]:
         kept_mask[b.index] = True
     width, height = spec.cameras[0].width, spec.cameras[0].height
     setup_cycles(spec.render, width, height)
+    tone = ToneMap(spec.render.tone_mapping, spec.render.exposure, spec.render.auto_exposure, spec.render.exposure_key)
     views = []
     render_s = 0.0
     moving = _moving_object(spec, kept)
@@ -121,7 +123,7 @@ def run_scene(spec: SceneSpec, lib: Library, work_dir: Path) -> dict[str, Any]:
         tr = time.perf_counter()
         render_view(cam, exr)
         render_s += time.perf_counter() - tr
-        arrays = exr_to_arrays(exr, spec.render.exposure)
+        arrays = exr_to_arrays(exr, tone)
         views.append({"view_id": v, "K": K, "T_world_cam": T_world_cam, "width": cam_spec.width,
                       "height": cam_spec.height, "object_poses": object_poses, **arrays})
     timing["render"] = render_s

@@ -4,9 +4,10 @@
 The pixel filter is a box of (almost) zero width so every pixel is sampled at its centre: the index and depth
 passes are then exactly what a ray through the pixel centre sees, which our own renderer reproduces for
 amodal masks. :func:`setup_cycles` turns on each layer's pass; :func:`exr_to_arrays` reads each layer's
-channels and applies its post-processing, registered in :data:`FROM_EXR` (the combined pass is converted to
-sRGB with the exposure in numpy; depth without a hit becomes 0; the index is rounded to integers). A layer
-without an entry there is its channels stacked as the table's dtype.
+channels and applies its post-processing, registered in :data:`FROM_EXR` (the combined pass, linear, becomes
+sRGB uint8 through the scene's tone map, ``datagen.tonemap``: exposure, optional auto exposure, clip or filmic
+shoulder; depth without a hit becomes 0; the index is rounded to integers). A layer without an entry there is
+its channels stacked as the table's dtype.
 """
 from __future__ import annotations
 
@@ -17,6 +18,7 @@ import numpy as np
 
 from datagen.blender import require_bpy
 from datagen.scene_spec import RenderSpec
+from datagen.tonemap import ToneMap
 from dataset.layers import rendered
 from geometry.camera import intrinsics_to_blender, opencv_to_blender_world
 
@@ -94,35 +96,30 @@ def render_view(cam, exr_path: Path) -> None:
         raise RuntimeError(f"Cycles wrote no image to {exr_path}")
 
 
-def _srgb(linear: np.ndarray) -> np.ndarray:
-    a = np.clip(linear, 0.0, 1.0)
-    return np.where(a <= 0.0031308, 12.92 * a, 1.055 * np.power(a, 1 / 2.4) - 0.055)
+def _rgb_from_exr(channels: list[np.ndarray], tone: ToneMap) -> np.ndarray:
+    return tone(np.stack(channels, axis=-1))
 
 
-def _rgb_from_exr(channels: list[np.ndarray], exposure: float) -> np.ndarray:
-    rgb = np.stack(channels, axis=-1).astype(np.float32)
-    rgb = _srgb(rgb * np.float32(2.0 ** exposure))
-    return np.round(rgb * 255).astype(np.uint8)
-
-
-def _depth_from_exr(channels: list[np.ndarray], exposure: float) -> np.ndarray:
+def _depth_from_exr(channels: list[np.ndarray], tone: ToneMap) -> np.ndarray:
     depth = channels[0].astype(np.float32)
     depth[~np.isfinite(depth) | (depth > BACKGROUND_DEPTH)] = 0.0
     return depth
 
 
-def _index_from_exr(channels: list[np.ndarray], exposure: float) -> np.ndarray:
+def _index_from_exr(channels: list[np.ndarray], tone: ToneMap) -> np.ndarray:
     return np.rint(channels[0]).astype(np.int32)
 
 
-FROM_EXR: dict[str, Callable[[list[np.ndarray], float], np.ndarray]] = {
+FROM_EXR: dict[str, Callable[[list[np.ndarray], ToneMap], np.ndarray]] = {
     "rgb": _rgb_from_exr, "depth": _depth_from_exr, "index": _index_from_exr}
-"""Post-processing of a rendered layer's EXR channels (list of (H, W) arrays) given the exposure."""
+"""Post-processing of a rendered layer's EXR channels (list of (H, W) arrays) given the tone map."""
 
 
-def exr_to_arrays(exr_path: Path, exposure: float = 0.0) -> dict[str, np.ndarray]:
-    """Read Blender's multilayer EXR: one array per rendered layer of the table, e.g. ``rgb`` uint8 (sRGB,
-    exposure applied), ``depth`` float32 m (0 = none), ``index`` int32 object pass index (0 = background)."""
+def exr_to_arrays(exr_path: Path, tone: ToneMap | None = None) -> dict[str, np.ndarray]:
+    """Read Blender's multilayer EXR: one array per rendered layer of the table, e.g. ``rgb`` uint8 (sRGB through
+    ``tone``, default: clip at 1, no exposure), ``depth`` float32 m (0 = none), ``index`` int32 object pass index
+    (0 = background)."""
+    tone = tone or ToneMap()
     import OpenEXR
 
     ch = {}
@@ -142,7 +139,7 @@ def exr_to_arrays(exr_path: Path, exposure: float = 0.0) -> dict[str, np.ndarray
         channels = [pick(c) for c in layer.exr_channels]
         convert = FROM_EXR.get(layer.name)
         if convert is not None:
-            out[layer.name] = convert(channels, exposure)
+            out[layer.name] = convert(channels, tone)
         else:
             a = channels[0] if len(channels) == 1 else np.stack(channels, axis=-1)
             out[layer.name] = a.astype(layer.dtype)

@@ -1,8 +1,10 @@
 """The dataset manifest (``dataset.json``), the object catalogue file (``objects.json``) and ``failures.json``.
 
 :func:`open_existing` reads what a dataset folder already holds and refuses (``ConfigError``) one made with
-another seed, split or config; :func:`create` writes both files of a new dataset; :func:`finish` records the
-failed scenes and the counts at the end of a run. Schemas: README "Dataset layout" and ``dataset.layout``.
+another seed, split or config; :func:`create` writes both files of a new dataset (and BOP's root ``camera.json``
+when every view will share one K: ``cameras.fx`` fixed; with the paper's focal-length range each camera has its
+own, so there is none and ``scene_camera.json`` holds each view's); :func:`finish` records the failed scenes and
+the counts at the end of a run. Schemas: README "Dataset layout" and ``dataset.layout``.
 """
 from __future__ import annotations
 
@@ -16,7 +18,8 @@ from omegaconf import DictConfig
 from assets.library import Library
 from datagen.catalogue import build_catalogue, catalogue_from_json, catalogue_to_json
 from datagen.config import config_to_dict, format_value
-from datagen.scene_spec import CatalogueEntry
+from datagen.scene_spec import CatalogueEntry, shared_intrinsics
+from dataset.bop import camera_json
 from dataset.io import read_json, write_json
 from dataset.layout import DatasetLayout
 from dataset.shards import ShardIndex
@@ -96,6 +99,10 @@ def create(out: Path, cfg: DictConfig, lib: Library, seed: int, split: str | Non
                 "library": str(lib.root.resolve()), "config": config_to_dict(cfg), "versions": package_versions(),
                 "created": time.strftime("%Y-%m-%dT%H:%M:%S"), "counts": {}}
     write_json(layout.manifest, manifest)
+    K = shared_intrinsics(cfg)
+    if K is not None:  # BOP's root camera.json only where it is true of every view
+        write_json(layout.camera, camera_json(K, int(cfg.image.width), int(cfg.image.height),
+                                              float(cfg.writer.depth_scale)))
     return manifest, catalogue
 
 

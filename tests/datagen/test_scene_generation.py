@@ -18,7 +18,8 @@ from assets import Library
 from datagen.generate import generate_dataset
 from dataset import read_bop_scene
 from dataset.models import read_ply_model
-from dataset.shards import read_shard
+from dataset.gt_info import mask_bbox
+from dataset.shards import read_scene_samples, read_shard
 from geometry.camera import depth_to_xyz
 from geometry.render import MeshRenderer
 from geometry.se3 import invert_T, transform_points
@@ -96,15 +97,58 @@ def test_depth_lands_on_the_mesh_surface(dataset):
 
 
 def test_labels_are_consistent(dataset):
+    """BOP's invariants on every instance: visible within amodal within the whole silhouette, visib_fract the
+    ratio, boxes by calc_2d_bbox's rule on the masks; inst.png agrees with the visibility test; shard meta carries
+    the very numbers of scene_gt_info.json."""
+    checked = 0
     for sid in range(3):
-        for view in read_bop_scene(dataset / "scenes" / f"{sid:06d}"):
+        scene = dataset / "scenes" / f"{sid:06d}"
+        for view in read_bop_scene(scene):
             for k, ins in enumerate(view["instances"]):
-                assert np.array_equal(view["inst"] == k + 1, ins["mask_visib"])
-                assert ins["px_count_visib"] == ins["mask_visib"].sum() > 0
-                assert ins["px_count_all"] >= ins["px_count_visib"] * 0.97
-                assert 0 < ins["visib_fract"] <= 1
+                assert not (ins["mask_visib"] & ~ins["mask"]).any()
+                assert ins["px_count_visib"] == ins["mask_visib"].sum() <= ins["mask"].sum() <= ins["px_count_all"]
+                assert ins["visib_fract"] == pytest.approx(ins["px_count_visib"] / ins["px_count_all"])
+                hidden = ins["px_count_visib"] == 0
+                assert ins["bbox_visib"] == ([-1] * 4 if hidden else mask_bbox(ins["mask_visib"]))
+                if not hidden and ins["mask"].sum() == ins["px_count_all"]:  # not truncated: the box is the mask's
+                    assert ins["bbox_obj"] == mask_bbox(ins["mask"])
+                seen = view["inst"] == k + 1
+                if seen.sum() >= 30:
+                    assert (seen & ins["mask_visib"]).sum() / (seen | ins["mask_visib"]).sum() >= 0.9
+                    checked += 1
                 R = ins["T_cam_obj"][:3, :3]
                 np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-6)
+        info = json.loads((scene / "scene_gt_info.json").read_text())
+        for s in read_scene_samples(scene, sid):
+            meta = json.loads(s["meta.json"])
+            for m, i in zip(meta["instances"], info[str(meta["view_id"])], strict=True):
+                assert {k: m[k] for k in ("bbox_obj", "bbox_visib", "px_count_all", "px_count_visib",
+                                          "visib_fract")} == {k: i[k] for k in m if k in i}
+    assert checked >= 5
+
+
+def test_scene_gt_lists_every_object_in_the_frustum(dataset):
+    """Every settled object whose silhouette reaches into the image is in scene_gt.json (hidden ones too), in
+    object order; the others are not."""
+    meshes = _models(dataset)
+    renderer = MeshRenderer("cpu")
+    for obj_id, m in meshes.items():
+        renderer.add_mesh(obj_id, m.vertices, m.faces)
+    for sid in range(3):
+        objects = _results(dataset, sid)["objects"]
+        for view in read_bop_scene(dataset / "scenes" / f"{sid:06d}"):
+            T_cam_world = invert_T(view["T_world_cam"])
+            poses = np.stack([T_cam_world @ np.asarray(o["T_world_obj"]) for o in objects])
+            masks = renderer.render([o["obj_id"] for o in objects], poses, view["K"], view["width"], view["height"],
+                                    outputs=("mask",))["mask"]
+            key = {(o["obj_id"], round(float(T[2, 3]), 6)): k for k, (o, T) in enumerate(zip(objects, poses))}
+            listed = [key[(i["obj_id"], round(float(i["T_cam_obj"][2, 3]), 6))] for i in view["instances"]]
+            assert listed == sorted(listed)  # object order
+            pixels = masks.sum(axis=(1, 2))
+            # the BOP models here are decimated, the labels rendered the full meshes: slivers of a few pixels
+            # at the border may differ
+            assert {k for k in range(len(objects)) if pixels[k] >= 5} <= set(listed)
+            assert all(pixels[k] > 0 or view["instances"][n]["mask"].sum() < 5 for n, k in enumerate(listed))
 
 
 def test_physics_settled_contained_without_interpenetration(dataset):

@@ -108,8 +108,7 @@ def test_the_labels_carry_a_new_rendered_layer(with_normals):
     rendered_view = {"view_id": 0, "K": np.eye(3), "T_world_cam": np.eye(4), "width": W, "height": H,
                      "rgb": np.zeros((H, W, 3), np.uint8), "depth": np.zeros((H, W), np.float32),
                      "index": np.zeros((H, W), np.int32), "normal": rng.normal(size=(H, W, 3)).astype(np.float32)}
-    objects = [{"index": 0, "obj_id": 1, "asset_key": "k", "diameter": 0.1, "T_world_obj": np.eye(4)}]
-    labelled = view_labels(rendered_view, objects, meshes=None)
+    labelled = view_labels(rendered_view, [], meshes=None)
     assert labelled["normal"] is rendered_view["normal"] and labelled["instances"] == []
     assert "index" not in labelled  # an input of the labels only (no BOP folder)
 

@@ -10,12 +10,12 @@ def test_every_path_of_the_contract(tmp_path):
     d = DatasetLayout(tmp_path)
     rel = {k: getattr(d, k).relative_to(tmp_path).as_posix() for k in
            ("manifest", "objects", "failures", "splits_file", "merge_file", "models", "models_info", "scenes",
-            "shards", "shard_index", "splits", "work", "results", "shard_index_parts")}
+            "shards", "shard_index", "splits", "work", "results", "shard_index_parts", "camera")}
     assert rel == {"manifest": "dataset.json", "objects": "objects.json", "failures": "failures.json",
                    "splits_file": "splits.json", "merge_file": "merge.json", "models": "models",
                    "models_info": "models/models_info.json", "scenes": "scenes", "shards": "shards",
                    "shard_index": "shards/index.json", "splits": "splits", "work": ".work",
-                   "results": ".work/results", "shard_index_parts": ".work/shard_index"}
+                   "results": ".work/results", "shard_index_parts": ".work/shard_index", "camera": "camera.json"}
     assert d.scene(17) == tmp_path / "scenes" / "000017" and d.model(3) == tmp_path / "models" / "obj_000003.ply"
     assert d.shard("all-000001.tar") == tmp_path / "shards" / "all-000001.tar"
     assert d.split_shards("val") == tmp_path / "splits" / "val"

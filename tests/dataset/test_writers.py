@@ -44,7 +44,7 @@ def _view(rng: np.random.Generator, view_id: int, n_inst: int = 3) -> dict:
         ys, xs = np.nonzero(masks[i])
         instances.append({
             "obj_id": int(rng.integers(1, 50)), "T_cam_obj": _pose(rng, (-0.5, 1.5)),
-            "bbox_obj": [int(xs.min()), int(ys.min()), int(np.ptp(xs) + 1), int(np.ptp(ys) + 1)],
+            "bbox_obj": [int(xs.min()), int(ys.min()), int(np.ptp(xs)), int(np.ptp(ys))],
             "bbox_visib": [1, 2, 3, 4], "px_count_all": int(masks[i].sum()),
             "px_count_valid": int((masks[i] & (depth > 0)).sum()), "px_count_visib": int(vis.sum()),
             "visib_fract": float(vis.sum() / masks[i].sum()), "mask": masks[i], "mask_visib": vis,
@@ -94,7 +94,7 @@ def test_bop_round_trip_png(tmp_path, views):
 def test_bop_jpg_and_file_layout(tmp_path, views):
     scene = write_bop_scene(tmp_path / "s", views, depth_scale=SCALE, rgb_format="jpg", jpg_quality=95)
     names = {str(p.relative_to(scene)) for p in scene.rglob("*") if p.is_file()}
-    expected = {"scene_camera.json", "scene_gt.json", "scene_gt_info.json"}
+    expected = {"scene_camera.json", "scene_gt.json", "scene_gt_info.json", "scene_gt_coco.json"}
     for v in (0, 1):
         expected |= {f"rgb/{v:06d}.jpg", f"depth/{v:06d}.png", f"inst/{v:06d}.png"}
         expected |= {f"{d}/{v:06d}_{i:06d}.png" for d in ("mask", "mask_visib") for i in range(3)}
@@ -129,6 +129,46 @@ def test_bop_json_layout(tmp_path, views):
     assert set(info["1"][0]) == {"bbox_obj", "bbox_visib", "px_count_all", "px_count_valid", "px_count_visib",
                                  "visib_fract"}
     assert info["1"][0]["bbox_visib"] == [1, 2, 3, 4]
+
+
+def _decode_rle(rle: dict) -> np.ndarray:
+    """A minimal decoder of COCO's uncompressed RLE (column-major runs, zeros first), independent of ours."""
+    flat = np.zeros(rle["size"][0] * rle["size"][1], bool)
+    pos = 0
+    for k, n in enumerate(rle["counts"]):
+        flat[pos:pos + n] = k % 2 == 1
+        pos += n
+    return flat.reshape(rle["size"], order="F")
+
+
+def test_scene_gt_coco_round_trips(tmp_path, views):
+    """BOP'23 COCO annotations: one per visible instance, RLE of the visible (and amodal) mask, the amodal box,
+    category = obj_id; decoded with pycocotools when installed, else with a minimal decoder."""
+    views[1]["instances"][1]["mask_visib"] = np.zeros((H, W), bool)  # a hidden instance gets no annotation
+    views[1]["instances"][1].update(px_count_visib=0, visib_fract=0.0)
+    scene = write_bop_scene(tmp_path / "000004", views, depth_scale=SCALE)
+    coco = json.loads((scene / "scene_gt_coco.json").read_text())
+    assert [im["id"] for im in coco["images"]] == [0, 1]
+    assert coco["images"][0]["file_name"] == "rgb/000000.jpg" and (scene / coco["images"][0]["file_name"]).is_file()
+    assert {c["id"] for c in coco["categories"]} == {i["obj_id"] for v in views for i in v["instances"]}
+    anns = coco["annotations"]
+    assert [a["id"] for a in anns] == list(range(1, 6)) and [a["inst"] for a in anns] == [0, 1, 2, 0, 2]
+    try:
+        from pycocotools import mask as mask_utils
+    except ImportError:
+        mask_utils = None
+    for a in anns:
+        ins = views[a["image_id"]]["instances"][a["inst"]]
+        assert a["category_id"] == ins["obj_id"] and a["area"] == ins["mask_visib"].sum()
+        assert a["ignore"] == (ins["visib_fract"] < 0.1)
+        for key, want in (("segmentation", ins["mask_visib"]), ("segmentation_amodal", ins["mask"])):
+            if mask_utils is not None:
+                got = mask_utils.decode(mask_utils.frPyObjects(a[key], H, W)).astype(bool)
+            else:
+                got = _decode_rle(a[key])
+            np.testing.assert_array_equal(got, want)
+        ys, xs = np.nonzero(ins["mask"])
+        assert a["bbox"] == [xs.min(), ys.min(), xs.max() - xs.min() + 1, ys.max() - ys.min() + 1]  # COCO's extent
 
 
 def test_depth_quantisation_and_clipping(tmp_path, views):
