@@ -25,6 +25,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from dataset.io import read_json
 from dataset.layout import DatasetLayout
+from geometry.errors import ConfigError
 from training.data.augment import AugmentSpec
 from training.data.batch import collate, to_device
 from posenet.depth import DepthFilterSpec
@@ -50,7 +51,7 @@ def split_object_ids(root: str | Path, split: str) -> frozenset[int]:
     objects = read_json(path, "objects file").get("objects", {})
     ids = frozenset(int(k) for k, v in objects.items() if v.get("split") == split)
     if not ids:
-        raise ValueError(f"{path} has no objects of split {split!r} (data.instances.object_split)")
+        raise ConfigError(f"data.instances.object_split={split!r}: {path} has no objects of that split")
     return ids
 
 
@@ -70,7 +71,7 @@ def example_maker(cfg: DictConfig, root: str | Path | None = None, mode: str | N
     root = Path(root or cfg.root)
     mode = mode or cfg.mode
     if mode not in ("refine", "rank"):
-        raise ValueError(f"data.mode must be 'refine' or 'rank', got {mode!r}")
+        raise ConfigError(f"data.mode must be 'refine' or 'rank', got {mode!r}")
     m = cfg[mode]
     hyp = HypothesisSpec(mode=mode, perturb=PerturbSpec.from_config(m.perturb), crop_ratio=float(m.crop_ratio),
                          crop_size=int(cfg.crop_size), num_hypotheses=int(m.num_hypotheses) if mode == "rank" else 1,
