@@ -120,7 +120,8 @@ def main() -> None:
               f"{r['occluded_25']:.0%} | {r['scene_s']:.1f} |")
     for preset in a.presets.split(","):
         before, after = (r for p_, _, _, r in rows if p_ == preset)
-        print(f"{preset}: clipped median after / before = {after['clipped_median'] / max(before['clipped_median'], 1e-9):.2f}, "
+        ratio = after["clipped_median"] / max(before["clipped_median"], 1e-9)
+        print(f"{preset}: clipped median after / before = {ratio:.2f}, "
               f"object px across after / before = {after['across_median'] / before['across_median']:.2f}, "
               f"time per scene after / before = {after['scene_s'] / before['scene_s']:.2f}")
 

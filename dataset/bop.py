@@ -51,10 +51,10 @@ from dataset.layout import SCENE_CAMERA, SCENE_FILES, SCENE_GT, SCENE_GT_COCO, S
 from geometry.errors import DataError, UserError
 from geometry.se3 import invert_T, rigid_problem
 
-__all__ = ["BopFormatError", "DatasetError", "RgbFormat", "SCENE_CAMERA", "SCENE_GT", "SCENE_GT_INFO",
-           "camera_json", "camera_record", "decode_image", "depth_to_uint16", "encode_png", "encode_rgb", "gt_records", "layer_file",
-           "m_to_mm", "mm_to_m", "parse_camera", "parse_instances", "pose_from_mm", "read_bop_scene", "read_image",
-           "read_scene_json", "uint16_to_depth", "view_ids", "write_bop_scene"]
+__all__ = ["BopFormatError", "DatasetError", "RgbFormat", "SCENE_CAMERA", "SCENE_GT", "SCENE_GT_INFO", "camera_json",
+           "camera_record", "decode_image", "depth_to_uint16", "encode_png", "encode_rgb", "gt_records",
+           "layer_file", "m_to_mm", "mm_to_m", "parse_camera", "parse_instances", "pose_from_mm", "read_bop_scene",
+           "read_image", "read_scene_json", "uint16_to_depth", "view_ids", "write_bop_scene"]
 
 ROT_TOL = 1e-5
 

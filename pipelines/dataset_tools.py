@@ -4,6 +4,7 @@
     python pipelines/dataset_tools.py split --dataset DIR [--val-fraction F] [--seed S] [--shards]
     python pipelines/dataset_tools.py reindex --dataset DIR
     python pipelines/dataset_tools.py models --dataset DIR
+    python pipelines/dataset_tools.py export-megapose DIR --out OUT      (or --dataset DIR)
 
 merge is the one tool that takes datasets as positional arguments (an output and several inputs); the others
 take --dataset DIR (the positional DIR of earlier releases still works, with a warning).
@@ -11,7 +12,9 @@ take --dataset DIR (the positional DIR of earlier releases still works, with a w
 merge renumbers scenes and merges models by (asset, size); split writes DIR/splits.json (per split: sample
 key -> instance indices) and with --shards DIR/splits/{train,val}/*.tar; without --val-fraction it uses the
 library's split recorded in objects.json. models rewrites DIR/models from the dataset's library (datasets made
-before texture variants' models carried their textures). See datagen/tools.py for the formats.
+before texture variants' models carried their textures). export-megapose writes the views of DIR/shards as
+MegaPose / happypose webdataset shards in OUT (resumable; layout in dataset/megapose.py and
+docs/dataset_format.md). See datagen/tools.py for the formats.
 """
 from __future__ import annotations
 
@@ -22,6 +25,8 @@ from pathlib import Path
 from datagen.runs.models import rewrite_models
 from datagen.tools import merge_datasets, reindex, split_by_object
 from dataset.layout import DatasetLayout
+from dataset.megapose import export_megapose
+from geometry.errors import UserError
 from pipelines import cli
 
 
@@ -48,8 +53,22 @@ def main(argv: list[str] | None = None) -> int:
     _dataset_arg(r)
     mo = sub.add_parser("models", help="rewrite DIR/models (PLY, textures, models_info.json) from the library")
     _dataset_arg(mo)
+    e = sub.add_parser("export-megapose", help="write the views as MegaPose / happypose webdataset shards")
+    e.add_argument("dir", type=Path, nargs="?", default=None, help="dataset folder (or --dataset DIR)")
+    e.add_argument("--dataset", type=Path, default=None, help=argparse.SUPPRESS)
+    e.add_argument("--out", type=Path, required=True, help="output folder of the MegaPose shards")
     cli.add_debug_flag(p)
     a = p.parse_args(argv)
+    if a.command == "export-megapose":
+        if a.dir is not None and a.dataset is not None and a.dir != a.dataset:
+            raise UserError(f"the dataset is given twice with different values: {a.dir} and {a.dataset}")
+        a.dataset = a.dataset or a.dir
+        cli.require(a, "dataset", "the dataset folder to export")
+        from tqdm import tqdm
+
+        summary = export_megapose(a.dataset, a.out, progress=lambda names: tqdm(names, unit="shard"))
+        print("\n".join(summary.lines()))
+        return 0
     if a.command != "merge":
         cli.resolve_renamed(a, positional={"old_dir": "dataset"})
         cli.require(a, "dataset", "the dataset folder")
