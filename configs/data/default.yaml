@@ -31,8 +31,8 @@ instances:             # which labelled instances become examples (one example p
   max_per_view: null       # at most this many instances per view (random); null = all
   object_split: null       # train | val: only objects whose objects.json split matches; null = all
   min_in_image_fract: 0.8  # share of the object's model points inside the image at the GT pose >= this. Our
-                           # addition: visib_fract cannot see truncation at the image border, and 12-28% of the
-                           # fast preset's instances have under half of the object in the image; 0 = keep all
+                           # addition, on truncation alone: visib_fract (BOP's) already counts the part beyond
+                           # the border as not visible, this asks for most of the object in view; 0 = keep all
 
 depth:                 # observed-depth pre-processing before cropping (posenet.depth)
   erode: true

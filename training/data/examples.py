@@ -80,9 +80,10 @@ class InstanceFilter:
         obj_ids: allowed obj ids (e.g. the objects of one split); None: all.
         max_per_view: at most this many instances per view, chosen at random; None: all.
         min_in_image_fract: smallest share of the object's model points (up to :data:`IN_IMAGE_POINTS`
-            vertices) that project inside the image at the GT pose. ``visib_fract`` cannot see truncation
-            at the image border (its ``px_count_all`` is counted inside the image as well), and an object
-            mostly outside the image shows too little for its pose to be learned; 0 keeps everything.
+            vertices) that project inside the image at the GT pose: a test of truncation alone, stricter than
+            ``visib_fract`` (BOP's, whose ``px_count_all`` counts the silhouette beyond the image border too, so
+            it already falls with truncation and occlusion together); an object mostly outside the image shows
+            too little for its pose to be learned; 0 keeps everything.
 
     A view of a split shard (``dataset_tools.py split --shards``: ``splits/{train,val}/``) names the instances
     of its split in ``meta["split_instances"]``; only those are candidates (the others stay in the view as
