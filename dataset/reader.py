@@ -158,7 +158,9 @@ class BopDataset:
 
     def targets(self, obj_ids: Iterable[int] | None = None, min_visib_fract: float = 0.1) -> list[Target]:
         """Instances to evaluate: ``test_targets_bop19.json`` entries when the dataset has that file,
-        else every instance with ``visib_fract >= min_visib_fract``; restricted to ``obj_ids``."""
+        else every instance with ``visib_fract >= min_visib_fract`` (BOP's, which counts truncation at the
+        border as not visible) and at least one visible pixel (``scene_gt.json`` also lists hidden objects);
+        restricted to ``obj_ids``."""
         keep = None if obj_ids is None else {int(i) for i in obj_ids}
         listed = None
         tt = self.root / TEST_TARGETS
@@ -175,7 +177,8 @@ class BopDataset:
                     if listed is not None:
                         if (sid, im, oid) not in listed:
                             continue
-                    elif infos is not None and float(infos[str(im)][i]["visib_fract"]) < min_visib_fract:
+                    elif infos is not None and (float(infos[str(im)][i]["visib_fract"]) < min_visib_fract
+                                                or int(infos[str(im)][i].get("px_count_visib", 1)) <= 0):
                         continue
                     out.append(Target(sid, im, i, oid))
         return out

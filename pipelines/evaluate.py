@@ -50,7 +50,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--loss-threshold", type=float, default=None,
                    help="tracking: ranker score below which an object is lost and re-registered from its GT mask")
     p.add_argument("--batch-size", type=cli.pos_int, default=None, help="crop pairs per network call (default: from memory)")
-    p.add_argument("--min-visib", type=cli.fraction, default=0.1, help="smallest visible fraction of a target")
+    p.add_argument("--min-visib", type=cli.fraction, default=0.1,
+                   help="smallest visible fraction of a target (BOP's visib_fract: the part of an object beyond "
+                        "the image border counts as not visible)")
     p.add_argument("--overlays", type=cli.nonneg_int, default=10, help="overlay images to write")
     cli.add_debug_flag(p)
     a = p.parse_args(argv)

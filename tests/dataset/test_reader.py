@@ -65,6 +65,18 @@ def test_image_and_targets(root):
         views[0]["instances"][0]["obj_id"]))
 
 
+def test_hidden_instances_are_never_targets(root):
+    """scene_gt.json lists hidden objects too (visib_fract 0): no detection can find them."""
+    root, views = root
+    path = root / "scenes" / "000003" / "scene_gt_info.json"
+    info = json.loads(path.read_text())
+    info["1"][2].update(px_count_visib=0, visib_fract=0.0, bbox_obj=[-1] * 4, bbox_visib=[-1] * 4)
+    path.write_text(json.dumps(info))
+    targets = BopDataset(root).targets(min_visib_fract=0.0)
+    assert len(targets) == sum(len(v["instances"]) for v in views) - 1
+    assert (3, 1, 2) not in {(t.scene_id, t.im_id, t.inst) for t in targets}
+
+
 def test_a_new_reader_reads_the_files_again(root):
     """No path-keyed global cache: a file rewritten on disk is what the next reader sees."""
     root, views = root
