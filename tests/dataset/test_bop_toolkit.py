@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy.spatial import ConvexHull
 
 from dataset.reader import BopDataset
 from geometry.render import MeshRenderer
@@ -37,13 +38,21 @@ def toolkit():
 
 
 def test_toolkit_readers_give_our_poses_intrinsics_and_diameters(toolkit, dataset):
-    inout, _, _ = toolkit
+    assert compare_readers(dataset, toolkit) == 6
+
+
+def compare_readers(dataset: Path, toolkit) -> int:
+    """Read ``dataset`` with the toolkit's ``inout`` and with ours; assert they agree (poses, intrinsics, model
+    vertices, diameters, also recomputed by ``misc.calc_pts_diameter2``); the number of views."""
+    inout, misc, _ = toolkit
     ds = BopDataset(dataset)
     info = inout.load_json(dataset / "models" / "models_info.json", keys_to_int=True)
     for obj_id, entry in info.items():
         assert entry["diameter"] == pytest.approx(ds.diameter(obj_id) * 1000.0, rel=1e-12)
         model = inout.load_ply(str(dataset / "models" / f"obj_{obj_id:06d}.ply"))
         np.testing.assert_allclose(model["pts"], ds.model(obj_id).vertices * 1000.0, rtol=1e-6, atol=1e-4)
+        hull = model["pts"][ConvexHull(model["pts"]).vertices]  # the farthest pair is among these
+        assert misc.calc_pts_diameter2(hull) == pytest.approx(entry["diameter"], rel=1e-6)  # BOP's diameter
     views = 0
     for labels in ds.view_labels():
         scene = ds.scene_dir(labels.scene_id)
@@ -56,10 +65,22 @@ def test_toolkit_readers_give_our_poses_intrinsics_and_diameters(toolkit, datase
             np.testing.assert_allclose(gt["cam_R_m2c"], ins.T_cam_obj[:3, :3], atol=1e-12)
             np.testing.assert_allclose(gt["cam_t_m2c"].ravel(), ins.T_cam_obj[:3, 3] * 1000.0, rtol=1e-12)
         views += 1
-    assert views == 6
+    return views
 
 
 def test_scene_gt_info_is_what_calc_gt_info_computes(toolkit, dataset):
+    diffs = recompute_gt_info(dataset, toolkit)
+    n = len(diffs["bbox"])
+    print(f"{n} instances; max relative difference: " + ", ".join(
+        f"{k} {max(v):.4f}" for k, v in diffs.items() if k != "bbox") + f"; bbox_obj max {max(diffs['bbox'])} px")
+    assert n > 10
+    assert np.median(diffs["px_count_all"]) <= 0.01 and np.median(diffs["visib_fract"]) <= 0.01
+    assert max(diffs["visib_fract"]) <= 0.05 and max(diffs["bbox"]) <= 2
+
+
+def recompute_gt_info(dataset: Path, toolkit) -> dict[str, list]:
+    """``calc_gt_info.py`` on every view of ``dataset``; per instance the differences to its scene_gt_info.json
+    (relative for pixel counts, absolute for visib_fract, pixels for bbox_obj)."""
     inout, misc, visibility = toolkit
     renderer = MeshRenderer("cpu")
     diffs = {"px_count_all": [], "px_count_visib": [], "px_count_valid": [], "visib_fract": [], "bbox": []}
@@ -103,9 +124,4 @@ def test_scene_gt_info_is_what_calc_gt_info_computes(toolkit, dataset):
                     diffs[name].append(abs(int(theirs) - ours[name]) / max(int(theirs), 1))
                 diffs["visib_fract"].append(abs(visib_fract - ours["visib_fract"]))
                 diffs["bbox"].append(int(np.abs(np.subtract(bbox, ours["bbox_obj"])).max()))
-    n = len(diffs["bbox"])
-    print(f"{n} instances; max relative difference: " + ", ".join(
-        f"{k} {max(v):.4f}" for k, v in diffs.items() if k != "bbox") + f"; bbox_obj max {max(diffs['bbox'])} px")
-    assert n > 10
-    assert np.median(diffs["px_count_all"]) <= 0.01 and np.median(diffs["visib_fract"]) <= 0.01
-    assert max(diffs["visib_fract"]) <= 0.05 and max(diffs["bbox"]) <= 2
+    return diffs
