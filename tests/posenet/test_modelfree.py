@@ -1,0 +1,237 @@
+"""The model-free setup on small synthetic references (no Blender): a coloured procedural mug rendered by our own
+renderer from 16 cameras around and above it, reconstructed with a small field, scored against the true mesh.
+
+The full-size check of the issue's thresholds on Blender references is ``tests/datagen/test_references.py``
+(marked slow).
+"""
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+
+from dataset.bop import write_bop_scene
+from dataset.models import mesh_diameter
+from geometry.camera import look_at
+from geometry.render import MeshRenderer
+from geometry.se3 import geodesic_distance, invert_T, rotation_about_axis
+from posenet.modelfree import (FieldSettings, ReferenceError, References, chamfer, color_error, read_references,
+                               reconstruct, select_views, surface_distances)
+
+SIZE = 0.12
+W, H, F = 96, 72, 110.0
+SMALL = FieldSettings(steps=250, rays=512, colour_rays=128, hull_points=2048, resolutions=(8, 16, 32, 64))
+"""A field small enough for the default test run (a few hundred steps on 2 cores)."""
+
+
+def _mug() -> trimesh.Trimesh:
+    """A mug: a cylinder with a thick handle, 12 cm tall-ish, coloured by height and angle (asymmetric)."""
+    body = trimesh.creation.cylinder(radius=0.04, height=0.09, sections=48)
+    handle = trimesh.creation.box((0.03, 0.014, 0.05))
+    handle.apply_translation((0.05, 0.0, 0.0))
+    m = trimesh.util.concatenate([body, handle])
+    m = trimesh.Trimesh(m.vertices, m.faces).subdivide().subdivide()
+    return m
+
+
+def _colours(v: np.ndarray) -> np.ndarray:
+    a = np.arctan2(v[:, 1], v[:, 0])
+    c = np.stack([0.5 + 0.4 * np.cos(a), 0.35 + 0.3 * (v[:, 2] / 0.09 + 0.5), 0.3 + 0.2 * np.sin(2 * a)], -1)
+    return (np.clip(c, 0, 1) * 255).round().astype(np.uint8)
+
+
+def synthetic_references(n: int = 16, seed: int = 0) -> tuple[References, trimesh.Trimesh]:
+    """``n`` views of the mug on a spiral above it (elevations 15..70 deg) and the true mesh (reference frame =
+    the mug's frame)."""
+    m = _mug()
+    col = _colours(m.vertices)
+    r = MeshRenderer("cpu")
+    r.add_mesh("mug", m.vertices, m.faces, vertex_colors=col)
+    K = np.array([[F, 0, W / 2 - 0.5], [0, F, H / 2 - 0.5], [0, 0, 1.0]])
+    dist = F * mesh_diameter(m.vertices) / (0.6 * min(W, H))
+    rng = np.random.default_rng(seed)
+    phase = rng.uniform(0, 2 * np.pi)
+    T = []
+    for i in range(n):
+        el = np.deg2rad(15 + 55 * (i + 0.5) / n)
+        az = phase + i * np.pi * (3 - np.sqrt(5))
+        eye = dist * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+        T.append(invert_T(look_at(eye, np.zeros(3), up=(0, 0, 1.0))))
+    T = np.stack(T)
+    out = r.render(["mug"] * n, T, K, W, H, outputs=("depth", "mask", "rgb"), ambient=0.7)
+    rgb = (out["rgb"] * 255).round().astype(np.uint8)
+    return References(rgb, out["depth"], out["mask"], np.repeat(K[None], n, 0), T, tuple(range(n)), "synthetic"), m
+
+
+def write_references(folder: Path, refs: References) -> Path:
+    """``refs`` as a reference folder (BOP scene layout, the object instance 0), through the dataset's writer."""
+    views = []
+    for i in range(len(refs)):
+        m = refs.mask[i]
+        views.append({"view_id": int(refs.view_ids[i]), "width": W, "height": H, "K": refs.K[i],
+                      "T_world_cam": invert_T(refs.T_cam_ref[i]), "rgb": refs.rgb[i], "depth": refs.depth[i],
+                      "inst": m.astype(np.uint16),
+                      "instances": [{"obj_id": 1, "T_cam_obj": refs.T_cam_ref[i], "bbox_obj": [0, 0, 1, 1],
+                                     "bbox_visib": [0, 0, 1, 1], "px_count_all": int(m.sum()),
+                                     "px_count_valid": int(m.sum()), "px_count_visib": int(m.sum()),
+                                     "visib_fract": 1.0, "mask": m, "mask_visib": m}]})
+    return write_bop_scene(folder, views, depth_scale=0.1, rgb_format="png")
+
+
+@pytest.fixture(scope="module")
+def refs_and_truth():
+    return synthetic_references()
+
+
+@pytest.fixture(scope="module")
+def reconstruction(refs_and_truth):
+    refs, _ = refs_and_truth
+    n = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        return reconstruct(refs, SMALL, voxel=0.003)
+    finally:
+        torch.set_num_threads(n)
+
+
+# ------------------------------------------------------------------------------------------------ geometry
+
+def test_reconstruction_matches_the_true_mesh(refs_and_truth, reconstruction):
+    """Chamfer under 4 % of the diameter and the diameter within 6 % at this small size (the issue's 2 % / 3 % at
+    full size: the slow Blender test)."""
+    _, truth = refs_and_truth
+    rec = reconstruction
+    d_true = mesh_diameter(truth.vertices)
+    d_rec = mesh_diameter(rec.vertices)
+    cd = chamfer(rec.vertices, rec.faces, truth.vertices, truth.faces, n=5000)
+    assert cd < 0.04 * d_true, (cd, d_true)
+    assert abs(d_rec - d_true) < 0.06 * d_true, (d_rec, d_true)
+    to_truth, _ = surface_distances(rec.vertices, rec.faces, truth.vertices, truth.faces, n=5000)
+    assert np.median(to_truth) < 0.02 * d_true  # the reconstruction lies on the true surface
+    assert rec.faces.shape[1] == 3 and rec.vertices.shape[1] == 3
+
+
+def test_handle_is_reconstructed(reconstruction):
+    """The handle (x in [0.035, 0.065] m) is part of the mesh: the reconstruction is not a blob."""
+    v = reconstruction.vertices
+    assert v[:, 0].max() > 0.055 and v[:, 0].min() < -0.035
+
+
+def test_colours_match_the_references(refs_and_truth, reconstruction):
+    refs, _ = refs_and_truth
+    rec = reconstruction
+    err = color_error(refs, rec.vertices, rec.faces, rec.colors)
+    assert err < 0.1, err
+    assert rec.seen.mean() > 0.6  # most vertices coloured from the views, not guessed
+
+
+def test_reconstruction_is_repeatable(refs_and_truth, reconstruction):
+    """Same references and seed: the same loss history (the field's randomness is seeded)."""
+    refs, _ = refs_and_truth
+    short = FieldSettings(**{**SMALL.to_json(), "steps": 3, "resolutions": tuple(SMALL.resolutions)})
+    from posenet.modelfree import fit_field, fused_points, normaliser
+
+    norm = normaliser(fused_points(refs))
+    _, h1 = fit_field(refs, norm, short)
+    _, h2 = fit_field(refs, norm, short)
+    assert h1[-1]["total"] == h2[-1]["total"]
+
+
+# ------------------------------------------------------------------------------------------------ views
+
+def test_farthest_rotation_selection_spreads_the_views():
+    refs, _ = synthetic_references(n=40)
+    sel = select_views(refs, 16)
+    assert len(sel) == 16 and sel.view_ids[0] == 0
+    R = sel.T_cam_ref[:, :3, :3]
+    first = refs.T_cam_ref[:16, :3, :3]
+
+    def min_gap(Rs):
+        d = geodesic_distance(Rs[:, None], Rs[None])
+        return (d + 10 * np.eye(len(Rs))).min()
+
+    assert min_gap(R) > min_gap(first)
+    assert select_views(sel, 16) is sel  # no more than asked: nothing to choose
+
+
+# ------------------------------------------------------------------------------------------------ folders
+
+@pytest.fixture(scope="module")
+def ref_folder(tmp_path_factory, refs_and_truth):
+    refs, _ = refs_and_truth
+    return write_references(tmp_path_factory.mktemp("refs") / "r", refs.subset(range(6)))
+
+
+def _copy(folder: Path, tmp_path: Path) -> Path:
+    dst = tmp_path / "refs"
+    shutil.copytree(folder, dst)
+    return dst
+
+
+def test_reference_folder_reads_back(ref_folder, refs_and_truth):
+    refs, _ = refs_and_truth
+    got = read_references(ref_folder)
+    assert got.view_ids == tuple(range(6))
+    np.testing.assert_allclose(got.T_cam_ref, refs.T_cam_ref[:6], atol=1e-6)
+    np.testing.assert_array_equal(got.mask, refs.mask[:6])
+    assert np.abs(got.depth - refs.depth[:6]).max() < 1e-4  # uint16 at 0.1 mm
+    by_obj = read_references(ref_folder, obj_id=1)  # the object's frame from scene_gt.json: the same here
+    np.testing.assert_allclose(by_obj.T_cam_ref, got.T_cam_ref, atol=1e-6)
+
+
+def test_missing_depth_is_named(ref_folder, tmp_path):
+    d = _copy(ref_folder, tmp_path)
+    (d / "depth" / "000002.png").unlink()
+    with pytest.raises(ReferenceError, match=r"view 2 has no depth image .*000002\.png"):
+        read_references(d)
+
+
+def test_empty_mask_is_named(ref_folder, tmp_path):
+    from PIL import Image
+
+    d = _copy(ref_folder, tmp_path)
+    for folder in ("mask", "mask_visib"):
+        Image.fromarray(np.zeros((H, W), np.uint8)).save(d / folder / "000003_000000.png")
+    with pytest.raises(ReferenceError, match="view 3: the mask is empty"):
+        read_references(d)
+
+
+def test_too_few_views(ref_folder, tmp_path):
+    d = _copy(ref_folder, tmp_path)
+    cams = json.loads((d / "scene_camera.json").read_text())
+    (d / "scene_camera.json").write_text(json.dumps({k: cams[k] for k in ("0", "1", "2")}))
+    with pytest.raises(ReferenceError, match="3 reference view.*at least 4"):
+        read_references(d)
+
+
+def test_pose_that_disagrees_with_the_depth(ref_folder, tmp_path):
+    d = _copy(ref_folder, tmp_path)
+    cams = json.loads((d / "scene_camera.json").read_text())
+    R = np.asarray(cams["4"]["cam_R_w2c"]).reshape(3, 3)
+    t = np.asarray(cams["4"]["cam_t_w2c"])
+    turn = rotation_about_axis(np.array([0.0, 1.0, 0.0]), np.radians(25))  # view 4 looks 25 deg to one side
+    cams["4"]["cam_R_w2c"] = (turn @ R).ravel().tolist()
+    cams["4"]["cam_t_w2c"] = (turn @ t).tolist()
+    (d / "scene_camera.json").write_text(json.dumps(cams))
+    with pytest.raises(ReferenceError, match=r"poses do not agree with the depth: view 4 \("):
+        read_references(d)
+
+
+def test_poses_in_metres_instead_of_millimetres(ref_folder, tmp_path):
+    d = _copy(ref_folder, tmp_path)
+    cams = json.loads((d / "scene_camera.json").read_text())
+    for c in cams.values():
+        c["cam_t_w2c"] = [x / 1000.0 for x in c["cam_t_w2c"]]
+    (d / "scene_camera.json").write_text(json.dumps(cams))
+    with pytest.raises(ReferenceError, match="every view disagrees: are cam_t_w2c in millimetres"):
+        read_references(d)
+
+
+def test_not_a_reference_folder(tmp_path):
+    with pytest.raises(ReferenceError, match="scene_camera.json not found"):
+        read_references(tmp_path)
