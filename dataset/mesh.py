@@ -137,12 +137,15 @@ def check_mesh_read(path: str | os.PathLike, vertices: ArrayLike, faces: ArrayLi
 
 def load_mesh(mesh: Any, check_scale: bool = True) -> MeshModel:
     """A :class:`MeshModel` from a ``trimesh.Trimesh`` (metres), a mesh file path (any format trimesh reads),
-    or a :class:`MeshModel` (returned as it is). Textures and vertex colours are kept.
+    a :class:`MeshModel` (returned as it is), or any object with a ``to_mesh_model()`` method returning one (a
+    reconstructed ``inference.ModelFreeObject``). Textures and vertex colours are kept.
 
     A file holds no unit: a BOP ``.ply`` in millimetres fails the scale check with a message saying
     so (read BOP models with :func:`load_bop_model`, which converts). A file that
     cannot be parsed, or holds no triangles, raises :class:`InputError` naming it.
     """
+    if callable(getattr(mesh, "to_mesh_model", None)):
+        mesh = mesh.to_mesh_model()
     if isinstance(mesh, MeshModel):
         if check_scale:
             check_diameter(mesh.diameter)

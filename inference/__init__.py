@@ -1,8 +1,10 @@
 """Inference from exported checkpoints: pose estimation (register), tracking, and evaluation.
 
-    from inference import PoseEstimator, PoseTracker
+    from inference import ModelFreeObject, PoseEstimator, PoseTracker
     est = PoseEstimator.from_pretrained("export/refiner", "export/ranker", device="cuda")
     result = est.register(rgb, depth, K, mask, mesh)          # result.pose: 4x4 T_cam_obj, metres
+    obj = ModelFreeObject.build("refs/")                      # model-free: a mesh from posed RGB-D reference views
+    result = est.register(rgb, depth, K, mask, obj)           # (accepted wherever a mesh is)
     tracker = PoseTracker(est)
     tracker.add("mug", mesh, pose=result.pose)
     poses = tracker.track(rgb_next, depth_next, K)            # {"mug": 4x4}
@@ -25,6 +27,7 @@ from inference.estimator import EstimateResult, PoseEstimator
 from inference.evaluate import evaluate, pose_errors, summarise
 from inference.inputs import (MAX_DIAMETER_M, MIN_DIAMETER_M, InputError, MeshModel, detection_mask, load_mesh,
                               mesh_model, symmetry_rotations)
+from inference.modelfree import ModelFreeObject
 from inference.models import load_network, rank_all
 from inference.observation import Observation, observe
 from inference.render import CropRenderer
@@ -33,7 +36,8 @@ from posenet.export import NetInput
 
 __all__ = [
     "BopDataset", "CropRenderer", "DatasetError", "EstimateResult", "InputError", "MAX_DIAMETER_M", "MIN_DIAMETER_M",
-    "MeshModel", "NetInput", "Observation", "PoseEstimator", "PoseTracker", "Target", "TrackState", "detection_mask",
+    "MeshModel", "ModelFreeObject", "NetInput", "Observation", "PoseEstimator", "PoseTracker", "Target", "TrackState",
+    "detection_mask",
     "evaluate", "load_mesh", "load_network", "mesh_model", "observe", "pose_errors", "rank_all", "read_bop_csv",
     "read_detections", "summarise", "symmetry_rotations", "write_bop_csv",
 ]

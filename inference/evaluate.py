@@ -44,7 +44,7 @@ import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Iterable, Sequence
+from typing import Any, Callable, Iterable, Mapping, Sequence
 
 import numpy as np
 import torch
@@ -57,7 +57,7 @@ from geometry.rotations import symmetric_distance
 from dataset.reader import BopDataset, Target
 from dataset.results import box_iou, detection_to_mask_or_box, read_detections, write_bop_csv
 from inference.estimator import PoseEstimator
-from inference.inputs import InputError, MeshModel
+from inference.inputs import InputError, MeshModel, load_mesh
 from inference.overlay import ESTIMATE_COLOR, GT_COLOR, draw_contours
 from inference.tracker import PoseTracker
 
@@ -69,7 +69,8 @@ Log = Callable[[str], None]
 
 @dataclass
 class _Object:
-    """Per-object evaluation data: model, metric points (m), their k-d tree, symmetries (S, 4, 4) m, diameter (m)."""
+    """Per-object evaluation data: model, metric points (m), their k-d tree, symmetries (S, 4, 4) m, diameter (m),
+    and the mesh the estimator is given (the model itself unless ``evaluate(models=...)`` names another)."""
 
     model: MeshModel
     pts: np.ndarray
@@ -77,13 +78,15 @@ class _Object:
     symmetries: np.ndarray
     diameter: float
     info: dict
+    estimate_model: MeshModel
 
 
 class _Objects:
-    """Lazily built :class:`_Object` per obj_id."""
+    """Lazily built :class:`_Object` per obj_id; ``models``: meshes to estimate with, by obj_id."""
 
-    def __init__(self, ds: BopDataset, max_points: int):
+    def __init__(self, ds: BopDataset, max_points: int, models: Mapping[int, Any] | None = None):
         self.ds, self.max_points, self._cache = ds, max_points, {}
+        self.models = {int(k): load_mesh(m) for k, m in (models or {}).items()}
 
     def __getitem__(self, obj_id: int) -> _Object:
         if obj_id not in self._cache:
@@ -92,7 +95,8 @@ class _Objects:
             if len(v) > self.max_points:
                 v = v[np.linspace(0, len(v) - 1, self.max_points).astype(np.int64)]
             info = self.ds.models_info[obj_id]
-            self._cache[obj_id] = _Object(model, v, cKDTree(v), symmetry_transforms(info), self.ds.diameter(obj_id), info)
+            self._cache[obj_id] = _Object(model, v, cKDTree(v), symmetry_transforms(info), self.ds.diameter(obj_id), info,
+                                          self.models.get(int(obj_id), model))
         return self._cache[obj_id]
 
 
@@ -180,6 +184,7 @@ def evaluate(
     max_overlays: int = 10,
     log: Log | None = None,
     progress: bool = False,
+    models: Mapping[int, Any] | None = None,
 ) -> dict[str, Any]:
     """Evaluate estimation (or tracking) on ``dataset`` and write the outputs to ``out``; returns ``metrics.json``'s dict.
 
@@ -188,7 +193,9 @@ def evaluate(
     frames per sequence. ``device``: ``"auto"`` (CUDA when available, else CPU), ``"cpu"``, ``"cuda"`` or
     ``"cuda:N"``. ``n_views``, ``n_inplane``, ``iterations``, ``track_iterations``: None takes the networks'
     preprocessing profile's (``posenet.profiles``; ``fpsynth``: 42, 12, 5, 1). Other arguments: see the module
-    docstring and :class:`PoseEstimator`.
+    docstring and :class:`PoseEstimator`. ``models``: meshes the estimator is given instead of the dataset's, by
+    obj_id (anything ``load_mesh`` takes: a reconstructed ``ModelFreeObject``, a mesh file in metres); the errors
+    are still measured with the dataset's models, so a reconstruction is scored against the ground truth.
     """
     ds = BopDataset(dataset, scenes_dir)
     out = Path(out)
@@ -208,8 +215,9 @@ def evaluate(
                 "n_views": estimator.n_views, "n_inplane": estimator.n_inplane, "iterations": estimator.iterations,
                 "hypotheses": len(estimator.rotations), "device": str(estimator.device),
                 "refiner": None if refiner is None else str(refiner), "ranker": None if ranker is None else str(ranker),
-                "min_visib_fract": min_visib_fract, "max_points": max_points}
-    objects = _Objects(ds, max_points)
+                "min_visib_fract": min_visib_fract, "max_points": max_points,
+                "estimate_models": sorted(int(k) for k in (models or {}))}
+    objects = _Objects(ds, max_points, models)
     on = f"on {estimator.device}" + (f" ({why})" if why else "")
     if track:
         settings.update(track_iterations=track_iterations, loss_threshold=loss_threshold, max_frames=max_frames)
@@ -319,7 +327,7 @@ def _estimate(ds: BopDataset, est: PoseEstimator, objects: _Objects, out: Path, 
                 else:
                     obj = objects[t.obj_id]
                     try:
-                        res = est.register_observation(obs, det, obj.model, obj.info)
+                        res = est.register_observation(obs, det, obj.estimate_model, obj.info)
                         T_est, score = res.pose, res.score
                         times.append(res.timings["total"])
                     except InputError as exc:
@@ -394,7 +402,7 @@ def _track_sequences(ds: BopDataset, est: PoseEstimator, objects: _Objects, out:
         tracker = PoseTracker(est, iterations, loss_threshold, gt_detector if loss_threshold is not None else None)
         for i in start:
             obj = objects[first["instances"][i]["obj_id"]]
-            tracker.add(i, obj.model, pose=first["instances"][i]["T_cam_obj"], symmetries=obj.info)
+            tracker.add(i, obj.estimate_model, pose=first["instances"][i]["T_cam_obj"], symmetries=obj.info)
         overlay_every = max(1, (len(frames) - 1) // max(1, max_overlays)) if max_overlays else 0
         for n, im in enumerate(frames[1:], start=1):
             img = ds.image(sid, im)

@@ -1,7 +1,7 @@
 """Evaluate pose estimation (or tracking) with exported models on a BOP-format dataset.
 
     python pipelines/evaluate.py --dataset DIR --refiner DIR --ranker DIR --out DIR [--split val]
-                                 [--detections gt|FILE] [--track] [--max-targets N]
+                                 [--detections gt|FILE] [--track] [--max-targets N] [--model OBJ_ID=PATH ...]
 
 DIR is one of ours (``scenes/``, ``models/``, ``objects.json``) or a real BOP dataset (``test/``
 with ``models/models_info.json``). Writes to --out: the estimates as a BOP results CSV, metrics.json
@@ -23,6 +23,20 @@ from pathlib import Path
 
 from inference.evaluate import evaluate
 from pipelines import cli
+
+
+def _model_option(text: str) -> tuple[int, Path]:
+    obj, sep, path = text.partition("=")
+    if not sep or not obj.strip().isdigit() or not path:
+        raise argparse.ArgumentTypeError(f"expected OBJ_ID=PATH (e.g. 1=recon/), got {text!r}")
+    return int(obj), Path(path)
+
+
+def _models(items: list[tuple[int, Path]]) -> dict:
+    """obj_id -> mesh: a reconstruction folder is read as a ModelFreeObject, anything else as a mesh file."""
+    from inference.modelfree import ModelFreeObject
+
+    return {obj: ModelFreeObject.load(path) if path.is_dir() else path for obj, path in items}
 
 
 @cli.command
@@ -54,6 +68,10 @@ def main(argv: list[str] | None = None) -> int:
                    help="smallest visible fraction of a target (BOP's visib_fract: the part of an object beyond "
                         "the image border counts as not visible)")
     p.add_argument("--overlays", type=cli.nonneg_int, default=10, help="overlay images to write")
+    p.add_argument("--model", action="append", default=[], metavar="OBJ_ID=PATH", type=_model_option,
+                   help="estimate obj_id with this mesh instead of the dataset's model (a pipelines/reconstruct.py "
+                        "folder or a mesh file in metres); errors are still measured on the dataset's model; "
+                        "repeatable")
     cli.add_debug_flag(p)
     a = p.parse_args(argv)
     s = evaluate(a.dataset, a.refiner, a.ranker, a.out, split=a.split, detections=a.detections, track=a.track,
@@ -61,7 +79,7 @@ def main(argv: list[str] | None = None) -> int:
                  n_inplane=a.n_inplane, iterations=a.iterations, track_iterations=a.track_iterations,
                  loss_threshold=a.loss_threshold, batch_size=a.batch_size, scenes_dir=a.scenes_dir,
                  min_visib_fract=a.min_visib, max_overlays=a.overlays, log=lambda m: print(m, flush=True),
-                 progress=sys.stderr.isatty())
+                 progress=sys.stderr.isatty(), models=_models(a.model))
     m = s["metrics"]
     print(f"\n{s['mode']} on {s['dataset']}: {s['n_estimated']}/{s['n_targets']} estimated")
     if not m.get("n"):
