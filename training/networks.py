@@ -1,8 +1,10 @@
 """Network construction for training: the networks of ``cfg.model``, started from ``init.*`` when given.
 
-``init.NAME`` is a training checkpoint (``.pt``) or an exported folder of the same architecture and
-arguments; ``init.ranker_encoder`` starts the ranker's pair encoder from a refiner. The data config's crop
-size must equal the networks' input size (:func:`check_compatible`). The refiner's rotation bound is its
+``init.NAME`` is a training checkpoint (``.pt``) or an exported folder (for instance FoundationPose's released
+weights, imported by ``pipelines/import_foundationpose.py``); an exported folder defines its network, which the
+trainer has written into ``model.NAME`` before this runs (``training.profile.adopt_init_exports``), so their
+architecture and arguments agree. ``init.ranker_encoder`` starts the ranker's pair encoder from a refiner. The
+data config's crop size must equal the networks' input size (:func:`check_compatible`). The refiner's rotation bound is its
 own argument (``model.refiner.args.max_rotation_deg``); nothing in the data config repeats it.
 """
 from __future__ import annotations
@@ -15,7 +17,7 @@ from torch import nn
 
 from geometry.errors import ConfigError
 from posenet.export import ExportedModelError, load_exported, read_export_config
-from posenet.models import model_from_config, model_spec, unwrap_model
+from posenet.models import architecture_role, model_from_config, model_spec, unwrap_model
 from training.checkpoint import CheckpointError, load_checkpoint, model_from_checkpoint, read_checkpoint
 
 
@@ -93,7 +95,7 @@ def copy_pair_encoder(ranker: nn.Module, src: str | Path) -> str:
             refiner, step = model_from_checkpoint(ckpt), ckpt["step"]
     except Exception as exc:  # noqa: BLE001 - reported with the config key that named the file
         raise ConfigError(f"init.ranker_encoder={src}: {exc}") from exc
-    if model_spec(refiner)[0] != "refiner":
+    if architecture_role(model_spec(refiner)[0]) != "refiner":
         raise ConfigError(f"init.ranker_encoder={src}: holds a {model_spec(refiner)[0]}, expected a refiner")
     theirs = {k: v for k, v in refiner.state_dict().items() if k.startswith("encoder.") or k == "pos_embed"}
     mine = unwrap_model(ranker).state_dict()

@@ -19,7 +19,7 @@ from omegaconf import DictConfig, OmegaConf
 from torch import Tensor
 
 from geometry.errors import ConfigError
-from posenet.crops import XYZ_CLIP, crop_windows, inverse_K, normalize_xyz
+from posenet.crops import XYZ_CLIP, WindowRule, XyzRule, crop_windows, inverse_K
 from training.data.render import HypothesisRenderer
 
 UNCLIPPED_XYZ = 1.0e4
@@ -29,7 +29,7 @@ MIN_WINDOW_DEPTH = 0.01
 
 
 def recrop_observed(observed: Tensor, K_src: Tensor, t_src: Tensor, K_dst: Tensor, t_dst: Tensor, radius: Tensor,
-                    size: int, clip: float = XYZ_CLIP) -> Tensor:
+                    size: int, clip: float = XYZ_CLIP, rule: XyzRule | None = None) -> Tensor:
     """Observed network input (N, 6, size, size) of new windows, cut out of wider observed crops.
 
     Args:
@@ -40,6 +40,7 @@ def recrop_observed(observed: Tensor, K_src: Tensor, t_src: Tensor, K_dst: Tenso
         radius: (N,) object radii, m.
         size: side of the new windows, px.
         clip: normalised xyz components with abs >= clip zero their pixel (after re-centring).
+        rule: the whole xyz rule instead (:class:`posenet.crops.XyzRule`: per-component zeroing, near limit).
     """
     dev = observed.device
     K_src64, K_dst64 = K_src.detach().double().cpu().numpy(), K_dst.detach().double().cpu().numpy()
@@ -51,7 +52,7 @@ def recrop_observed(observed: Tensor, K_src: Tensor, t_src: Tensor, K_dst: Tenso
     rgb_w = warp(rgb, M, (size, size), mode="bilinear", padding_mode="zeros", align_corners=True)
     geo = warp(torch.cat([xyz_cam, valid.float()], 1), M, (size, size), mode="nearest", padding_mode="zeros",
                align_corners=True)
-    xyz_w = normalize_xyz(geo[:, :3], t_dst.float(), radius.float(), geo[:, 3:] > 0.5, clip)
+    xyz_w = (rule or XyzRule(float(clip))).apply(geo[:, :3], t_dst.float(), radius.float(), geo[:, 3:] > 0.5)
     return torch.cat([rgb_w, xyz_w], dim=1)
 
 
@@ -62,34 +63,43 @@ class PairBuilder:
         renderer: renders hypotheses into windows (its device is where the outputs live).
         size: network input side S, px.
         clip: normalised-xyz clip of the network inputs (data.target.xyz_clip of the training data, 2).
+        xyz: the xyz rule of each network role (``{"refiner": XyzRule, "ranker": XyzRule}``, the profile's); None:
+            whole-pixel zeroing at ``clip`` for both.
+        window: how window boxes are drawn (the profile's :class:`posenet.crops.WindowRule`).
     """
 
-    def __init__(self, renderer: HypothesisRenderer, size: int, clip: float = XYZ_CLIP):
+    def __init__(self, renderer: HypothesisRenderer, size: int, clip: float = XYZ_CLIP,
+                 xyz: Mapping[str, XyzRule] | None = None, window: WindowRule = WindowRule()):
         self.renderer, self.size, self.clip = renderer, int(size), float(clip)
+        self.xyz = dict(xyz or {role: XyzRule(self.clip) for role in ("refiner", "ranker")})
+        self.window = window
 
-    def __call__(self, src: Mapping[str, Any], T: Tensor, crop_ratio: float) -> dict[str, Tensor]:
-        """Inputs for poses T (N, 4, 4) from a flat wide batch ``src`` (N items with observed, K_crop, T_hyp, K,
-        radius, obj_id).
+    def __call__(self, src: Mapping[str, Any], T: Tensor, crop_ratio: float,
+                 role: str = "refiner") -> dict[str, Tensor]:
+        """Inputs of the ``role`` network (``"refiner"`` or ``"ranker"``) for poses T (N, 4, 4) from a flat wide
+        batch ``src`` (N items with observed, K_crop, T_hyp, K, radius, obj_id).
 
         Returns ``rendered``, ``observed`` (N, 6, S, S), ``render_mask`` (N, 1, S, S) bool, ``K_crop`` (N, 3, 3).
         """
         T = T.detach().float()
         radius = src["radius"].float()
-        K_new = _window_intrinsics(T[:, :3, 3], src["K"], radius, crop_ratio, self.size)
+        rule = self.xyz[role]
+        K_new = _window_intrinsics(T[:, :3, 3], src["K"], radius, crop_ratio, self.size, self.window)
         observed = recrop_observed(src["observed"], src["K_crop"], src["T_hyp"][:, :3, 3].float(), K_new,
-                                   T[:, :3, 3], radius, self.size, self.clip)
-        rendered, mask = self.renderer.render_inputs(src["obj_id"].tolist(), T, K_new, radius)
+                                   T[:, :3, 3], radius, self.size, rule=rule)
+        rendered, mask = self.renderer.render_inputs(src["obj_id"].tolist(), T, K_new, radius, xyz=rule)
         dev = observed.device
         return {"rendered": rendered.to(dev), "observed": observed, "render_mask": mask.to(dev), "K_crop": K_new}
 
 
-def _window_intrinsics(t: Tensor, K: Tensor, radius: Tensor, crop_ratio: float, size: int) -> Tensor:
+def _window_intrinsics(t: Tensor, K: Tensor, radius: Tensor, crop_ratio: float, size: int,
+                       window: WindowRule = WindowRule()) -> Tensor:
     """(N, 3, 3) float32 intrinsics of the ``size``-px windows (:func:`posenet.crops.crop_windows`) of translations
     t (N, 3) m (t_z at least :data:`MIN_WINDOW_DEPTH`), full-image K (N, 3, 3), radii (N,) m."""
     t_np = t.detach().double().cpu().numpy().copy()
     t_np[:, 2] = t_np[:, 2].clip(min=MIN_WINDOW_DEPTH)
     _, K_crop = crop_windows(t_np, K.detach().double().cpu().numpy(), 2.0 * radius.detach().double().cpu().numpy(),
-                             crop_ratio, size)
+                             crop_ratio, size, window)
     return torch.as_tensor(K_crop, dtype=torch.float32, device=t.device)
 
 

@@ -46,6 +46,7 @@ from training.data.batch import flatten_hypotheses
 from training.data.meshes import ObjectModels
 from training.data.render import HypothesisRenderer
 from training.losses import ranking_loss, refiner_loss
+from training.profile import input_rules
 from training.recrop import PairBuilder, wide_data_config
 
 Amp = Callable[[], ContextManager]
@@ -230,7 +231,7 @@ class E2EStage:
         d, loss = cfg.data, cfg.stage.loss
         symmetries = _symmetries(cfg)
         refine = RefineStage(loss.weight_trans, loss.weight_rot, symmetries if loss.symmetry_aware else None)
-        return cls(PairBuilder(renderer, int(d.crop_size), float(d.target.xyz_clip)), symmetries, refine,
+        return cls(pair_builder(d, renderer), symmetries, refine,
                    RankStage.from_config(cfg), float(d.refine.crop_ratio), float(d.rank.crop_ratio),
                    float(cfg.stage.context), loss.weight_refiner, loss.weight_ranker)
 
@@ -241,13 +242,13 @@ class E2EStage:
         B, K = batch["T_hyp"].shape[:2]
         flat = flatten_hypotheses(dict(batch))
         T_hyp = flat["T_hyp"].float()
-        ref_in = self.pairs(flat, T_hyp, self.refine_crop_ratio)
+        ref_in = self.pairs(flat, T_hyp, self.refine_crop_ratio, "refiner")
         ref, out = self.refine.forward(nets["refiner"], {**flat, **ref_in}, amp)
         with torch.no_grad():
             R1, t1 = apply_update(T_hyp[:, :3, :3], T_hyp[:, :3, 3], out["dt"], out["w"],
                                   flat["radius"].float(), unwrap_model(nets["refiner"]).max_rotation)
         T1 = compose_T(R1, t1)
-        rank_in = self.pairs(flat, T1, self.rank_crop_ratio)
+        rank_in = self.pairs(flat, T1, self.rank_crop_ratio, "ranker")
         rot_err = self.symmetries.error(flat["obj_id"].tolist(), R1, flat["T_gt"][:, :3, :3]).reshape(B, K)
         S = self.size
         rk = self.rank.loss(nets, {"rendered": rank_in["rendered"].reshape(B, K, 6, S, S),
@@ -269,6 +270,13 @@ def build_stage(cfg: DictConfig, renderer: HypothesisRenderer | None = None) -> 
     if name not in STAGES:
         raise ConfigError(f"stage.name must be one of {sorted(STAGES)}, got {name!r} (configs/stage/*.yaml)")
     return STAGES[name].from_config(cfg, renderer)
+
+
+def pair_builder(data: DictConfig, renderer: HypothesisRenderer) -> PairBuilder:
+    """The :class:`PairBuilder` of a data config: its crop size and xyz clip, the profile's rules of both roles."""
+    rules = {role: input_rules(data, role) for role in ("refiner", "ranker")}
+    return PairBuilder(renderer, int(data.crop_size), float(data.target.xyz_clip),
+                       {role: r.xyz for role, r in rules.items()}, rules["refiner"].window)
 
 
 def _symmetries(cfg: DictConfig) -> Symmetries:

@@ -39,8 +39,8 @@ from training.data.meshes import ObjectModels
 from training.data.pipeline import build_loader, hypothesis_renderer
 from posenet.models import unwrap_model
 from posenet.pose_update import apply_update, compose_T
-from training.recrop import PairBuilder, wide_data_config
-from training.stages import Amp, Symmetries, no_amp
+from training.recrop import wide_data_config
+from training.stages import Amp, Symmetries, no_amp, pair_builder
 
 
 class Validator:
@@ -81,7 +81,7 @@ class Validator:
         self.models = ObjectModels(self.root / MODELS)
         self.symmetries = Symmetries(self.models)
         # The renderer draws the network's S x S windows with the training clip (not the wide loader's settings).
-        self.pairs = PairBuilder(hypothesis_renderer(data, self.root, str(self.device)), self.size, self.clip)
+        self.pairs = pair_builder(data, hypothesis_renderer(data, self.root, str(self.device)))
         self._batches: dict[str, list[dict[str, Any]]] = {}
         self._points: dict[int, np.ndarray] = {}
 
@@ -191,7 +191,7 @@ class Validator:
         for bi, b in enumerate(self.batches("rank")):
             B, K = b["T_hyp"].shape[:2]
             src = self._float(flatten_hypotheses(b))
-            inp = self.pairs(src, src["T_hyp"].float(), self.rank_ratio)
+            inp = self.pairs(src, src["T_hyp"].float(), self.rank_ratio, "ranker")
             S = self.size
             with self.amp():
                 scores = net(inp["rendered"].reshape(B, K, 6, S, S), inp["observed"].reshape(B, K, 6, S, S))

@@ -42,7 +42,7 @@ def test_every_group_option_composes_and_builds(tmp_path):
         assert cfg.data.crop_size == cfg.model.refiner.args.input_size  # crops follow the network's input
         for name in ("refiner", "ranker"):
             net = model_from_config(OmegaConf.to_container(cfg.model[name], resolve=True))
-            assert unwrap_model(net).architecture == name and net.input_size == cfg.data.crop_size
+            assert unwrap_model(net).role == name and net.input_size == cfg.data.crop_size
     for trainer in options("trainer"):
         cfg = compose_train(f"trainer={trainer}", "model=small", "data.root=/nowhere")
         opt = make_optimizer([torch.nn.Parameter(torch.zeros(3))], cfg.trainer.optimizer)

@@ -44,7 +44,7 @@ from numpy.typing import ArrayLike
 from geometry.camera import project
 from geometry.rotations import symmetric_distance
 from training.data.augment import AugmentSpec, augment_crops
-from posenet.crops import XYZ_CLIP, crop_windows, depth_to_xyz_map, normalize_xyz, warp_crops
+from posenet.crops import XYZ_CLIP, WindowRule, XyzRule, crop_windows, depth_to_xyz_map, warp_crops
 from posenet.depth import DepthFilterSpec
 from training.data.meshes import ObjectModels
 from training.data.perturb import PerturbSpec, perturb_pose, rank_hypotheses
@@ -155,6 +155,7 @@ class HypothesisSpec:
         num_hypotheses: K for the ranker (5 in the paper); must be 1 for the refiner.
         positive_angle: radians; ranker hypotheses closer than this to GT count as positives.
         min_positive: the ranker gets at least this many positives per example (0: no guarantee).
+        window: how the windows' boxes are drawn (the preprocessing profile's, ``posenet.crops.WindowRule``).
     """
 
     mode: Mode = "refine"
@@ -164,6 +165,7 @@ class HypothesisSpec:
     num_hypotheses: int = 1
     positive_angle: float = float(np.deg2rad(10.0))
     min_positive: int = 1
+    window: WindowRule = WindowRule()
 
     def __post_init__(self) -> None:
         if self.mode not in ("refine", "rank"):
@@ -184,16 +186,22 @@ class HypothesisSpec:
 
 
 class ExampleMaker:
-    """Turns decoded views (``dataset.shards.decode_sample`` dicts) into examples (module docstring)."""
+    """Turns decoded views (``dataset.shards.decode_sample`` dicts) into examples (module docstring).
+
+    ``xyz`` is the normalised-xyz rule (the profile's, :class:`posenet.crops.XyzRule`); None: whole-pixel zeroing at
+    ``clip``.
+    """
 
     def __init__(self, models: ObjectModels, hypotheses: HypothesisSpec, instances: InstanceFilter | None = None,
-                 depth: DepthFilterSpec | None = None, augment: AugmentSpec | None = None, clip: float = XYZ_CLIP):
+                 depth: DepthFilterSpec | None = None, augment: AugmentSpec | None = None, clip: float = XYZ_CLIP,
+                 xyz: XyzRule | None = None):
         self.models = models
         self.hyp = hypotheses
         self.instances = instances or InstanceFilter()
         self.depth = depth or DepthFilterSpec()
         self.augment = augment or AugmentSpec(enabled=False)
-        self.clip = clip
+        self.xyz = xyz or XyzRule(float(clip))
+        self.clip = self.xyz.clip
         if self.instances.min_depth <= self.hyp.perturb.trans_max[2]:
             raise ValueError(f"instance filter min_depth ({self.instances.min_depth} m) must exceed the z "
                              f"perturbation ({self.hyp.perturb.trans_max[2]} m) so hypotheses stay in front of "
@@ -229,7 +237,7 @@ class ExampleMaker:
         diam = np.repeat([self.models.diameter(o) for o in obj_ids], H)
         radius = 0.5 * diam
         flat_T = T_hyp.reshape(-1, 4, 4)
-        boxes, K_crop = crop_windows(flat_T[:, :3, 3], K, diam, self.hyp.crop_ratio, S)
+        boxes, K_crop = crop_windows(flat_T[:, :3, 3], K, diam, self.hyp.crop_ratio, S, self.hyp.window)
 
         depth = self.depth.apply(torch.tensor(view["depth"], dtype=torch.float32))
         xyz_full = depth_to_xyz_map(depth, K)
@@ -237,13 +245,14 @@ class ExampleMaker:
         rgb = warp_crops(rgb_full, boxes, S, "bilinear")
         xyz = warp_crops(xyz_full, boxes, S, "nearest")
         rgb, xyz = augment_crops(rgb, xyz, K_crop, self.augment, rng)
-        xyz = normalize_xyz(xyz, torch.as_tensor(flat_T[:, :3, 3], dtype=torch.float32),
-                            torch.as_tensor(radius, dtype=torch.float32), clip=self.clip)
+        xyz = self.xyz.apply(xyz, torch.as_tensor(flat_T[:, :3, 3], dtype=torch.float32),
+                             torch.as_tensor(radius, dtype=torch.float32))
 
         rgb8 = (rgb * 255.0).round_().clamp_(0, 255).to(torch.uint8).reshape(len(chosen), H, 3, S, S)
         xyz16 = xyz.to(torch.float16)
-        # Values just below the clip can round up to it in float16: zero those pixels too, as normalize_xyz does.
-        xyz16 = xyz16.masked_fill((xyz16.abs() >= self.clip).any(dim=1, keepdim=True), 0.0)
+        # Values just below the clip can round up to it in float16: zero those too, as normalize_xyz does.
+        beyond = xyz16.abs() >= self.clip
+        xyz16 = xyz16.masked_fill(beyond if self.xyz.per_component else beyond.any(dim=1, keepdim=True), 0.0)
         xyz16 = xyz16.reshape(len(chosen), H, 3, S, S)
 
         def f32(a: np.ndarray) -> torch.Tensor:

@@ -33,6 +33,7 @@ from training.data.examples import ExampleMaker, HypothesisSpec, InstanceFilter
 from training.data.meshes import ObjectModels
 from training.data.perturb import PerturbSpec
 from training.data.render import HypothesisRenderer
+from training.profile import MODE_ROLE, input_rules
 from training.data.shards import (ErrorPolicy, batched, current_consumer, decode, epoch_shards, expand, list_shards,
                                   read_tasks, resampled_shards, shuffle)
 
@@ -73,23 +74,25 @@ def example_maker(cfg: DictConfig, root: str | Path | None = None, mode: str | N
     if mode not in ("refine", "rank"):
         raise ConfigError(f"data.mode must be 'refine' or 'rank', got {mode!r}")
     m = cfg[mode]
+    rules = input_rules(cfg, MODE_ROLE[mode])
     hyp = HypothesisSpec(mode=mode, perturb=PerturbSpec.from_config(m.perturb), crop_ratio=float(m.crop_ratio),
                          crop_size=int(cfg.crop_size), num_hypotheses=int(m.num_hypotheses) if mode == "rank" else 1,
                          positive_angle=math.radians(float(cfg.rank.positive_deg)),
-                         min_positive=int(cfg.rank.min_positive))
+                         min_positive=int(cfg.rank.min_positive), window=rules.window)
     depth = DepthFilterSpec(**OmegaConf.to_container(cfg.depth, resolve=True))
     return ExampleMaker(ObjectModels(DatasetLayout(root).models), hyp, instance_filter(cfg, root), depth,
-                        AugmentSpec.from_config(cfg.augment),
-                        clip=float(cfg.target.xyz_clip))
+                        AugmentSpec.from_config(cfg.augment), xyz=rules.xyz)
 
 
 def hypothesis_renderer(cfg: DictConfig, root: str | Path | None = None,
                         device: str | None = None) -> HypothesisRenderer:
-    """The :class:`HypothesisRenderer` of a ``data`` config on ``device`` (default ``cfg.device``)."""
+    """The :class:`HypothesisRenderer` of a ``data`` config on ``device`` (default ``cfg.device``): the profile's
+    shading, and the xyz rule of the network ``data.mode`` feeds."""
     r = cfg.render
+    rules = input_rules(cfg, MODE_ROLE.get(str(cfg.mode), "refiner"))
     return HypothesisRenderer(DatasetLayout(root or cfg.root).models, device=device or cfg.device, backend=r.backend,
                               size=int(cfg.crop_size), ambient=float(r.ambient), max_meshes=r.max_meshes,
-                              clip=float(cfg.target.xyz_clip))
+                              clip=float(cfg.target.xyz_clip), shading=rules.shading, xyz=rules.xyz)
 
 
 class ShardStream(torch.utils.data.IterableDataset):

@@ -18,8 +18,9 @@ from typing import Any, Sequence
 import numpy as np
 import torch
 
-from posenet.crops import XYZ_CLIP
+from posenet.crops import XYZ_CLIP, XyzRule
 from posenet.render import BACKENDS, MeshSet, RenderBackend, as_float64, make_backend, render_inputs
+from posenet.render.shading import Shading
 from training.data.meshes import ObjectModels
 
 
@@ -34,16 +35,23 @@ class HypothesisRenderer:
         ambient: ambient fraction of the headlight shading, [0, 1].
         max_meshes: most meshes kept registered at once (least recently used are dropped); None: all.
         clip: normalised-xyz limit (:func:`posenet.crops.normalize_xyz`).
+        shading: how renders are shaded (the profile's, :class:`posenet.render.shading.Shading`); None: the headlight
+            at ``ambient``.
+        xyz: the normalised-xyz rule of the rendered inputs (the profile's for the loader's network,
+            :class:`posenet.crops.XyzRule`); None: whole-pixel zeroing at ``clip``.
     """
 
     def __init__(self, models_dir: str | os.PathLike, device: str = "cpu", backend: str = "warp", size: int = 160,
-                 ambient: float = 0.3, max_meshes: int | None = None, clip: float = XYZ_CLIP):
+                 ambient: float = 0.3, max_meshes: int | None = None, clip: float = XYZ_CLIP,
+                 shading: Shading | None = None, xyz: XyzRule | None = None):
         if backend not in BACKENDS:
             raise ValueError(f"HypothesisRenderer: data.render.backend must be one of {sorted(BACKENDS)}, "
                              f"got {backend!r}")
         self.models = ObjectModels(models_dir)
         self.device, self.backend_name, self.size = str(device), backend, int(size)
         self.ambient, self.max_meshes, self.clip = float(ambient), max_meshes, float(clip)
+        self.shading = shading or Shading("headlight", self.ambient)
+        self.xyz = xyz or XyzRule(self.clip)
         self._meshes: MeshSet | None = None
 
     def __getstate__(self) -> dict:
@@ -73,11 +81,13 @@ class HypothesisRenderer:
         keys = self.meshes.ensure(int(i) for i in obj_ids)
         return self.backend.render_crops(keys, as_float64(T_cam_obj), as_float64(K_crop), self.size, self.ambient)
 
-    def render_inputs(self, obj_ids: Sequence[int], T_hyp: Any, K_crop: Any,
-                      radius: Any) -> tuple[torch.Tensor, torch.Tensor]:
-        """The refiner's rendered input (N, 6, S, S) float32 (RGB, normalised xyz) and its mask (N, 1, S, S)."""
+    def render_inputs(self, obj_ids: Sequence[int], T_hyp: Any, K_crop: Any, radius: Any,
+                      xyz: XyzRule | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """A network's rendered input (N, 6, S, S) float32 (RGB, normalised xyz) and its mask (N, 1, S, S); ``xyz``
+        overrides this renderer's xyz rule (another network's)."""
         keys = self.meshes.ensure(int(i) for i in obj_ids)
-        return render_inputs(self.backend, keys, T_hyp, K_crop, self.size, radius, self.ambient, self.clip)
+        return render_inputs(self.backend, keys, T_hyp, K_crop, self.size, radius, self.ambient, self.clip,
+                             self.shading, xyz or self.xyz)
 
     def __call__(self, batch: dict[str, Any]) -> dict[str, Any]:
         """Add ``rendered`` and ``render_mask`` to a collated batch (see :mod:`training.data.batch`).

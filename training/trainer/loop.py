@@ -37,7 +37,8 @@ from posenet.export import input_extra
 from training.config import GENERATE_HINT, check_train_config, resolve_data_root
 from training.data.pipeline import hypothesis_renderer
 from training.networks import build_networks
-from training.stages import build_stage
+from training.profile import adopt_init_exports, apply_profile, inherited_extra, input_rules
+from training.stages import STAGES, build_stage
 from training.trainer.checkpoints import RunCheckpoints
 from training.trainer.dataset_stats import data_manifest_hash, estimate_steps_per_epoch
 from training.trainer.distributed import (DistContext, mean_over_ranks, resolve_threads, setup_distributed,
@@ -85,6 +86,11 @@ class Trainer:
                               hint=GENERATE_HINT)
         self.cfg, self.ctx, self.tcfg = cfg, ctx, cfg.trainer
         self.batch_source = batches
+        # init.* exported folders define their networks and the preprocessing profile (training.profile).
+        report = log.info if ctx.is_main else None
+        stage_networks = STAGES[cfg.stage.name].networks if cfg.stage.name in STAGES else ()
+        self.init_sources = adopt_init_exports(cfg, stage_networks, report)
+        apply_profile(cfg.data, report)
         self.out = Path(cfg.out)
         self.device = ctx.device
         self.precision = resolve_precision(self.tcfg.precision, self.device)
@@ -165,12 +171,16 @@ class Trainer:
 
     def extra(self, name: str) -> dict[str, Any]:
         """Checkpoint ``extra`` of network ``name``: what export needs (crop ratio, normalisers, manifest hash,
-        render backend, profile: ``posenet.export``), the stage and the resolved config."""
+        render backend, profile, window and shading: ``posenet.export``), the licence and source carried on from an
+        ``init.*`` folder (``training.profile.inherited_extra``), the stage and the resolved config."""
         d = self.cfg.data
         crop_ratio = float(d.refine.crop_ratio if name == "refiner" else d.rank.crop_ratio)
+        rules = input_rules(d, name)
         return {
-            **input_extra(crop_ratio, float(d.target.xyz_clip), DepthFilterSpec(**OmegaConf.to_container(d.depth)),
-                          str(d.render.backend), str(d.profile)),
+            **input_extra(crop_ratio, rules.xyz.clip, DepthFilterSpec(**OmegaConf.to_container(d.depth)),
+                          str(d.render.backend), str(d.profile), xyz_per_component=rules.xyz.per_component,
+                          xyz_min_depth=rules.xyz.min_depth, window=rules.window, shading=rules.shading),
+            **inherited_extra(self.init_sources.get(name)),
             "data_manifest_hash": self.manifest,
             "stage": self.cfg.stage.name,
             "network": name,
