@@ -12,7 +12,9 @@ seed: 0                # every random choice derives from (seed, rank, worker)
 errors: raise          # raise | warn | skip: what a corrupt shard, sample or view does
 crop_size: 160         # side of the square crops fed to the networks
 profile: fpsynth       # preprocessing profile recorded in exports (posenet.profiles); crop ratios, xyz clip and
-                       # depth filters below are its values (a test keeps them equal)
+                       # depth filters below are its values (a test keeps them equal). foundationpose: the released
+                       # FoundationPose inputs, whose settings then replace those keys (training.profile); init.*
+                       # exported folders set it (pipelines/import_foundationpose.py)
 
 shards:
   pattern: "*.tar"     # glob under ROOT/shards, e.g. "train-*.tar"
@@ -45,6 +47,9 @@ depth:                 # observed-depth pre-processing before cropping (posenet.
   bilateral_radius: 2
   bilateral_sigma_spatial: 2.0  # pixels
   bilateral_sigma_range: 0.01   # metres
+  min_depth: 0.0                # depth below this (m) is invalid for both filters (foundationpose: 0.001)
+  bilateral_mean_gate: null     # m: only neighbours this close to the window's mean depth count (foundationpose: 0.01)
+  bilateral_fill: false         # fill invalid centres with the neighbours' weighted mean (foundationpose: true)
 
 refine:
   crop_ratio: 1.2      # window side = crop_ratio * diameter * f / t_z (pixels)
