@@ -2,9 +2,11 @@
 
 * :func:`adopt_init_exports`: an ``init.NAME`` that is an exported folder (say ``DIR/refiner`` from
   ``pipelines/import_foundationpose.py``) defines the network: its architecture and arguments replace
-  ``model.NAME``, and its preprocessing profile becomes ``data.profile`` (the folders of one run must agree), so
+  ``model.NAME``, and its preprocessing profile becomes ``data.profile`` (the sources of one run must agree), so
   ``train.py stage=refine init.refiner=DIR/refiner`` fine-tunes the imported network on the inputs it was trained
-  on. Each replacement is reported (one log line). ``init.ranker_encoder`` folders set the profile too.
+  on. Each replacement is reported (one log line). A training checkpoint (``.pt``) sets the profile too, but not
+  the network (its architecture must match ``model=``, ``training.networks.load_init``); so do
+  ``init.ranker_encoder`` sources.
 * :func:`apply_profile`: with a profile other than ``fpsynth`` (whose values ``configs/data/default.yaml`` states),
   the profile's settings replace the data config's crop ratios, xyz clip, depth filters and render backend
   (reported); with ``fpsynth`` the data config is used as it is (so its keys can still be tuned).
@@ -26,6 +28,7 @@ from omegaconf import DictConfig, OmegaConf, open_dict
 from geometry.errors import ConfigError
 from posenet.crops import WindowRule, XyzRule
 from posenet.export import ExportedModelError, read_export_config
+from training.checkpoint import CheckpointError, read_checkpoint
 from posenet.models import architecture_role
 from posenet.profiles import DEFAULT_PROFILE, get_profile
 from posenet.render.shading import Shading
@@ -72,7 +75,8 @@ def apply_profile(data: DictConfig, report: Report = None) -> None:
 
 def adopt_init_exports(cfg: DictConfig, names: Sequence[str], report: Report = None) -> dict[str, dict[str, Any]]:
     """Take networks and profile from the exported folders among ``init.NAME`` (``names``: the stage's networks)
-    and ``init.ranker_encoder``; returns ``{network name: config.json}`` of the folders its weights come from."""
+    and ``init.ranker_encoder``, the profile from training checkpoints; returns ``{network name: config.json-like
+    dict}`` (``architecture``, ``weights.sha256``, ``licence``, ``source``) of the sources its weights come from."""
     found: dict[str, dict[str, Any]] = {}
     profiles: dict[str, str] = {}
     keys = [n for n in names if cfg.init.get(n)]
@@ -80,14 +84,24 @@ def adopt_init_exports(cfg: DictConfig, names: Sequence[str], report: Report = N
         keys.append("ranker_encoder")
     for key in keys:
         src = Path(str(cfg.init[key]))
+        name = "ranker" if key == "ranker_encoder" else key
+        if src.is_file():  # a training checkpoint: its profile and licence; its network must match model.NAME
+            try:
+                ckpt = read_checkpoint(src)
+            except CheckpointError as exc:
+                raise ConfigError(f"init.{key}={src}: {exc}") from exc
+            extra = ckpt["extra"] if isinstance(ckpt["extra"], Mapping) else {}
+            found[name] = {"architecture": ckpt["model_name"], "weights": {"sha256": ckpt.get("model_sha256")},
+                           "licence": extra.get("licence"), "source": extra.get("source")}
+            profiles[f"init.{key}"] = str(extra.get("profile", DEFAULT_PROFILE))
+            continue
         if not src.is_dir():
-            continue  # a training checkpoint: the config must match it (training.networks.load_init)
+            continue  # missing: training.networks.load_init names it
         try:
             exp = read_export_config(src)
         except ExportedModelError as exc:
             raise ConfigError(f"init.{key}={src}: {exc}") from exc
         role = architecture_role(exp["architecture"])
-        name = "ranker" if key == "ranker_encoder" else key
         if key != "ranker_encoder":
             if role != key:
                 raise ConfigError(f"init.{key}={src}: holds a {exp['architecture']} (a {role}), not a {key}; "
@@ -113,7 +127,7 @@ def inherited_extra(source: Mapping[str, Any] | None) -> dict[str, Any]:
     folder's own source as ``derived_from``); {} for weights of no folder or one without a licence."""
     if not source or not source.get("licence"):
         return {}
-    origin = {k: v for k, v in (source.get("source") or {}).items() if k != "config"}
+    origin = {k: v for k, v in (source.get("source") or {}).items() if k != "config"}  # (the imported folder keeps it)
     return {"licence": source["licence"],
             "source": {"fine_tuned_from": {"architecture": source.get("architecture"),
                                            "weights_sha256": (source.get("weights") or {}).get("sha256"),

@@ -2,6 +2,8 @@
 profile of the run, the data pipeline follows the profile, and exports carry the licence forward."""
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 import torch
 from hydra import compose, initialize_config_dir
@@ -73,19 +75,27 @@ def test_finetune_refine_rank_e2e_from_imported_weights(imported, dataset, tmp_p
     rank = train(_cfg(tmp_path, dataset, "rank", "stage=rank", f"init.ranker={imported['ranker']}", *steps))
     e2e = train(_cfg(tmp_path, dataset, "e2e", "stage=e2e", f"init.refiner={imported['refiner']}",
                      f"init.ranker={imported['ranker']}", *steps))
-    assert ref["step"] == rank["step"] == e2e["step"] == 2
+    # e2e from the two stages' checkpoints: model= must name the layout, the profile and licence come along.
+    tiny = [f"model.{n}.args.{k}={v}" for n in ("refiner", "ranker") for k, v in (("width", 0.25), ("input_size", 64))]
+    chained = train(_cfg(tmp_path, dataset, "chained", "stage=e2e", "model=foundationpose", *tiny,
+                         f"init.refiner={ref['checkpoint']}", f"init.ranker={rank['checkpoint']}", *steps))
+    assert read_checkpoint(chained["checkpoint"])["extra"]["profile"] == "foundationpose"
+    assert ref["step"] == rank["step"] == e2e["step"] == chained["step"] == 2
     ck = read_checkpoint(ref["checkpoint"])
     assert ck["model_name"] == "foundationpose_refiner" and ck["extra"]["profile"] == "foundationpose"
     start = load_exported(imported["refiner"]).state_dict()
     assert any(not torch.equal(start[k], v) for k, v in ck["model"].items())  # it trained
-    for run, names in ((ref, ["refiner"]), (rank, ["ranker"]), (e2e, ["refiner", "ranker"])):
-        out = export_run(run["checkpoint"], tmp_path / "exports" / run["stage"])
+    for run, names in ((ref, ["refiner"]), (rank, ["ranker"]), (e2e, ["refiner", "ranker"]),
+                       (chained, ["refiner", "ranker"])):
+        out = export_run(run["checkpoint"], tmp_path / "exports" / Path(run["out"]).name)
         assert sorted(out) == sorted(names)
         for name, folder in out.items():
             cfg = read_export_config(folder)
             assert cfg["licence"] == read_export_config(imported[name])["licence"]  # carried forward
-            assert cfg["source"]["fine_tuned_from"]["derived_from"]["run"] in ("2023-10-28-18-33-37",
-                                                                             "2024-01-11-20-02-45")
+            origin = cfg["source"]["fine_tuned_from"]["derived_from"]
+            while "fine_tuned_from" in origin:  # e2e from checkpoints: fine-tuned from fine-tuned weights
+                origin = origin["fine_tuned_from"]["derived_from"]
+            assert origin["run"] in ("2023-10-28-18-33-37", "2024-01-11-20-02-45")
             inp = NetInput.from_export_config(cfg)
             assert inp.profile == "foundationpose" and inp.xyz_rule == FP.xyz_rule(name)
             assert inp.window == FP.window and inp.shading == FP.shading and inp.depth == FP.depth
