@@ -26,7 +26,7 @@ import trimesh
 
 from assets.library import Library
 from dataset.gt_info import Window, distance_factor, gt_info, silhouette_window
-from dataset.layers import rendered
+from dataset.layers import depth_to_uint16, rendered, uint16_to_depth
 from geometry.render import MeshRenderer
 from geometry.se3 import invert_T, transform_points
 
@@ -66,13 +66,16 @@ class SceneMeshes:
         return k
 
 
-def view_labels(view: dict[str, Any], objects: list[dict[str, Any]], meshes: SceneMeshes) -> dict[str, Any]:
+def view_labels(view: dict[str, Any], objects: list[dict[str, Any]], meshes: SceneMeshes,
+                depth_scale: float | None = None) -> dict[str, Any]:
     """Labels of one view in the writer format (the in-memory view of ``dataset.bop``; module docstring).
 
     ``view`` holds ``K, T_world_cam, width, height`` and the rendered layers (``rgb, depth, index``; Blender pass
     index = object index + 1);
     ``objects`` holds ``index, obj_id, asset_key, diameter, T_world_obj`` of the objects in the scene; a view's
     ``object_poses`` ({index: T_world_obj}) overrides poses of objects that move in a sequence.
+    ``depth_scale`` (mm per unit, the writer's): the visibility test reads the depth as the BOP file will store
+    it (quantised), so the toolkit recomputing it from the files gets the same counts; None: as rendered.
     An instance carries ``obj_id, T_cam_obj, scene_index``, the ``scene_gt_info`` fields and its masks.
     """
     K, W, H = np.asarray(view["K"], float), int(view["width"]), int(view["height"])
@@ -81,6 +84,9 @@ def view_labels(view: dict[str, Any], objects: list[dict[str, Any]], meshes: Sce
     counts = np.bincount(index.ravel(), minlength=max((o["index"] for o in objects), default=0) + 2)
     moved = view.get("object_poses") or {}
     factor = distance_factor(K, W, H)
+    depth = view["depth"]
+    if depth_scale is not None:
+        depth = uint16_to_depth(depth_to_uint16(depth, depth_scale)[0], depth_scale)
     inst = np.zeros((H, W), np.uint16)
     instances = []
     for o in objects:
@@ -89,7 +95,7 @@ def view_labels(view: dict[str, Any], objects: list[dict[str, Any]], meshes: Sce
         window = silhouette_window(transform_points(T, meshes.hull(o["asset_key"], o["diameter"])), K, W, H)
         if window is None or not (seen or window.overlaps(W, H)):
             continue  # outside the frustum
-        info = gt_info(_render_window(meshes, o, T, K, window), window, view["depth"], K, dist_factor=factor)
+        info = gt_info(_render_window(meshes, o, T, K, window), window, depth, K, dist_factor=factor)
         if not (seen or info.mask.any()):
             continue  # its hull's box reaches into the image, the object does not
         inst[index == o["index"] + 1] = len(instances) + 1

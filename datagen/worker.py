@@ -59,7 +59,7 @@ def run(spec_path: Path, lib_root: Path, out_dir: Path, result_path: Path, threa
                 return EXIT_FAILED
         t0 = time.perf_counter()
         meshes = SceneMeshes(lib)
-        views = [view_labels(v, scene["objects"], meshes) for v in scene["views"]]
+        views = [view_labels(v, scene["objects"], meshes, spec.render.depth_scale) for v in scene["views"]]
         t_labels = time.perf_counter() - t0
         t0 = time.perf_counter()
         write_bop_scene(out_dir, views, depth_scale=spec.render.depth_scale, rgb_format=spec.render.rgb_format)

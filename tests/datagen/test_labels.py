@@ -131,3 +131,19 @@ def test_an_object_across_the_camera_plane_uses_the_whole_canvas(meshes):
     (ins,) = labels["instances"]
     assert ins["px_count_all"] >= ins["px_count_visib"] > 0
     assert ins["bbox_obj"][1] + ins["bbox_obj"][3] >= H  # reaches below the image, counted on the canvas
+
+
+def test_visibility_reads_the_depth_as_stored(meshes):
+    """With the writer's depth_scale the test sees the quantised depth the BOP file holds (what the toolkit reads)."""
+    from dataset.layers import depth_to_uint16, uint16_to_depth
+
+    T = np.eye(4)
+    T[:3, :3] = trimesh.transformations.rotation_matrix(1.2, (0, 1, 0))[:3, :3]  # steep: depth varies across it
+    T[:3, 3] = (0.0, 0.0, 1.0)
+    view = _rendered_view(meshes, [_plate(0, T)])
+    scale = 40.0  # mm per unit: steps of 4 cm, coarser than the 15 mm tolerance
+    stored = dict(view, depth=uint16_to_depth(depth_to_uint16(view["depth"], scale)[0], scale))
+    a = view_labels(view, [_plate(0, T)], meshes, depth_scale=scale)["instances"][0]
+    b = view_labels(stored, [_plate(0, T)], meshes)["instances"][0]
+    c = view_labels(view, [_plate(0, T)], meshes)["instances"][0]
+    assert a["px_count_visib"] == b["px_count_visib"] < c["px_count_visib"]
