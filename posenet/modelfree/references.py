@@ -295,9 +295,10 @@ def pose_agreement(refs: References, max_points: int = 1500, tolerance: float | 
             d = refs.depth[j][v, u]
             ok = masks[j][v, u] & ~((d > 0) & (zz < d - tolerance))
             frac[i, j] = ok.mean()
-    with np.errstate(all="ignore"):
-        med = np.nanmedian(frac, axis=1)
-    return np.where(np.isfinite(med), med, 0.0)
+    seen = np.isfinite(frac).any(axis=1)  # a view whose points no other view sees agrees with nothing
+    med = np.zeros(len(refs))
+    med[seen] = np.nanmedian(frac[seen], axis=1)
+    return med
 
 
 # ---------------------------------------------------------------------------------------------- selection

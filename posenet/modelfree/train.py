@@ -60,12 +60,12 @@ class FieldSettings:
     """
 
     steps: int = 1500
-    rays: int = 1024
+    rays: int = 512
     object_fraction: float = 0.75
     free_samples: int = 8
     band_samples: int = 8
-    colour_rays: int = 256
-    hull_points: int = 4096
+    colour_rays: int = 128
+    hull_points: int = 2048
     truncation: float = 0.01
     alpha: float = 1000.0
     lr_grid: float = 1e-2

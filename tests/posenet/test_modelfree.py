@@ -13,79 +13,21 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-import trimesh
 
-from dataset.bop import write_bop_scene
 from dataset.models import mesh_diameter
-from geometry.camera import look_at
-from geometry.render import MeshRenderer
-from geometry.se3 import geodesic_distance, invert_T, rotation_about_axis
-from posenet.modelfree import (FieldSettings, ReferenceError, References, chamfer, color_error, read_references,
-                               reconstruct, select_views, surface_distances)
+from geometry.se3 import geodesic_distance, rotation_about_axis
+from posenet.modelfree import (FieldSettings, ReferenceError, chamfer, color_error, read_references, reconstruct,
+                               select_views, surface_distances)
 
-SIZE = 0.12
-W, H, F = 96, 72, 110.0
+from tests.posenet.modelfree_views import H, W, mug, synthetic_references, write_references
+
 SMALL = FieldSettings(steps=250, rays=512, colour_rays=128, hull_points=2048, resolutions=(8, 16, 32, 64))
 """A field small enough for the default test run (a few hundred steps on 2 cores)."""
 
 
-def _mug() -> trimesh.Trimesh:
-    """A mug: a cylinder with a thick handle, 12 cm tall-ish, coloured by height and angle (asymmetric)."""
-    body = trimesh.creation.cylinder(radius=0.04, height=0.09, sections=48)
-    handle = trimesh.creation.box((0.03, 0.014, 0.05))
-    handle.apply_translation((0.05, 0.0, 0.0))
-    m = trimesh.util.concatenate([body, handle])
-    m = trimesh.Trimesh(m.vertices, m.faces).subdivide().subdivide()
-    return m
-
-
-def _colours(v: np.ndarray) -> np.ndarray:
-    a = np.arctan2(v[:, 1], v[:, 0])
-    c = np.stack([0.5 + 0.4 * np.cos(a), 0.35 + 0.3 * (v[:, 2] / 0.09 + 0.5), 0.3 + 0.2 * np.sin(2 * a)], -1)
-    return (np.clip(c, 0, 1) * 255).round().astype(np.uint8)
-
-
-def synthetic_references(n: int = 16, seed: int = 0) -> tuple[References, trimesh.Trimesh]:
-    """``n`` views of the mug on a spiral above it (elevations 15..70 deg) and the true mesh (reference frame =
-    the mug's frame)."""
-    m = _mug()
-    col = _colours(m.vertices)
-    r = MeshRenderer("cpu")
-    r.add_mesh("mug", m.vertices, m.faces, vertex_colors=col)
-    K = np.array([[F, 0, W / 2 - 0.5], [0, F, H / 2 - 0.5], [0, 0, 1.0]])
-    dist = F * mesh_diameter(m.vertices) / (0.6 * min(W, H))
-    rng = np.random.default_rng(seed)
-    phase = rng.uniform(0, 2 * np.pi)
-    T = []
-    for i in range(n):
-        el = np.deg2rad(15 + 55 * (i + 0.5) / n)
-        az = phase + i * np.pi * (3 - np.sqrt(5))
-        eye = dist * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
-        T.append(invert_T(look_at(eye, np.zeros(3), up=(0, 0, 1.0))))
-    T = np.stack(T)
-    out = r.render(["mug"] * n, T, K, W, H, outputs=("depth", "mask", "rgb"), ambient=0.7)
-    rgb = (out["rgb"] * 255).round().astype(np.uint8)
-    return References(rgb, out["depth"], out["mask"], np.repeat(K[None], n, 0), T, tuple(range(n)), "synthetic"), m
-
-
-def write_references(folder: Path, refs: References) -> Path:
-    """``refs`` as a reference folder (BOP scene layout, the object instance 0), through the dataset's writer."""
-    views = []
-    for i in range(len(refs)):
-        m = refs.mask[i]
-        views.append({"view_id": int(refs.view_ids[i]), "width": W, "height": H, "K": refs.K[i],
-                      "T_world_cam": invert_T(refs.T_cam_ref[i]), "rgb": refs.rgb[i], "depth": refs.depth[i],
-                      "inst": m.astype(np.uint16),
-                      "instances": [{"obj_id": 1, "T_cam_obj": refs.T_cam_ref[i], "bbox_obj": [0, 0, 1, 1],
-                                     "bbox_visib": [0, 0, 1, 1], "px_count_all": int(m.sum()),
-                                     "px_count_valid": int(m.sum()), "px_count_visib": int(m.sum()),
-                                     "visib_fract": 1.0, "mask": m, "mask_visib": m}]})
-    return write_bop_scene(folder, views, depth_scale=0.1, rgb_format="png")
-
-
 @pytest.fixture(scope="module")
 def refs_and_truth():
-    return synthetic_references()
+    return synthetic_references(mug())
 
 
 @pytest.fixture(scope="module")
@@ -145,7 +87,7 @@ def test_reconstruction_is_repeatable(refs_and_truth, reconstruction):
 # ------------------------------------------------------------------------------------------------ views
 
 def test_farthest_rotation_selection_spreads_the_views():
-    refs, _ = synthetic_references(n=40)
+    refs, _ = synthetic_references(mug(), n=40)
     sel = select_views(refs, 16)
     assert len(sel) == 16 and sel.view_ids[0] == 0
     R = sel.T_cam_ref[:, :3, :3]
