@@ -128,7 +128,8 @@ def test_export_requires_the_extra_config(tmp_path):
     assert not (tmp_path / "x" / "config.json").exists()
 
 
-@pytest.mark.parametrize("name", [pytest.param(n, marks=[pytest.mark.slow] if "paper" in n else []) for n in list_models()])
+@pytest.mark.parametrize("name", [pytest.param(n, marks=[pytest.mark.slow] if n.endswith(("_paper", "_foundationpose"))
+                                               else []) for n in list_models()])  # paper-size networks: slow
 def test_onnx_matches_pytorch(name, tmp_path):
     import onnxruntime as ort
 
@@ -138,7 +139,7 @@ def test_onnx_matches_pytorch(name, tmp_path):
     assert cfg["onnx"]["max_abs_diff"] < 1e-4
     # Independent check with a batch size (and K) not used by the exporter.
     x = model.example_inputs(4, generator=torch.Generator().manual_seed(3),
-                             **({"k": 5} if model.architecture == "ranker" else {}))
+                             **({"k": 5} if model.role == "ranker" else {}))
     sess = ort.InferenceSession(str(out / "model.onnx"), providers=["CPUExecutionProvider"])
     got = sess.run(None, {n: t.numpy() for n, t in zip(model.input_names, x)})
     ref = _outputs(model, x)
