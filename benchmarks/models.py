@@ -23,7 +23,7 @@ from posenet.models import create_model, list_models
 
 
 def _batch(model, batch: int, k: int, device: str):
-    if model.architecture == "ranker":
+    if model.role == "ranker":
         if batch % k:
             raise SystemExit(f"--batch {batch} must be a multiple of --k {k} for rankers")
         return model.example_inputs(batch // k, k=k), batch

@@ -110,7 +110,7 @@ def train_step_rate(name: str, batch: int, k: int, device: str, steps: int,
         return None
     torch.manual_seed(0)
     model = create_model(name).to(device).train()
-    inputs = model.example_inputs(batch // k, k=k) if model.architecture == "ranker" else model.example_inputs(batch)
+    inputs = model.example_inputs(batch // k, k=k) if model.role == "ranker" else model.example_inputs(batch)
     inputs = [x.to(device) for x in inputs]
     opt = torch.optim.Adam(model.parameters(), 1e-4)
 
