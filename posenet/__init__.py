@@ -9,7 +9,10 @@
 * ``posenet.depth``: the observed-depth filters and their settings (``DepthFilterSpec``);
 * ``posenet.render``: the render-backend protocol and registry (``warp``), the one place meshes are registered
   into a renderer (``MeshSet``), and the network input made from a render;
-* ``posenet.profiles``: preprocessing profiles (``fpsynth``, the default of exports that name none).
+* ``posenet.profiles``: preprocessing profiles (``fpsynth``, the default of exports that name none, and
+  ``foundationpose``, the released FoundationPose code's);
+* ``posenet.released``: FoundationPose's released runs (``model_best.pth`` + ``config.yml``), read and checked, the
+  key mapping to the ``foundationpose_*`` architectures both ways, and their import as exported folders.
 
 Subpackages are imported explicitly (``from posenet.export import load_exported``), so importing ``posenet``
 pulls in nothing heavy.
