@@ -104,6 +104,14 @@ def test_merge_remaps_bop_labels_and_usd(merged, other):
         assert [e["cam_t_m2c"] for e in gt_src[v]] == [e["cam_t_m2c"] for e in gt_dst[v]]
     assert (src / "scene_camera.json").read_text() == (dst / "scene_camera.json").read_text()
     assert json.loads((src / "scene_gt.json").read_text()) == gt_src  # the input was not written through the link
+    coco_src = json.loads((src / "scene_gt_coco.json").read_text())
+    coco_dst = json.loads((dst / "scene_gt_coco.json").read_text())
+    assert [omap[a["category_id"]] for a in coco_src["annotations"]] == [a["category_id"] for a in
+                                                                         coco_dst["annotations"]]
+    for a in coco_dst["annotations"]:
+        assert a["category_id"] == gt_dst[str(a["image_id"])][a["inst"]]["obj_id"]
+    assert {c["id"] for c in coco_dst["categories"]} == {a["category_id"] for a in coco_dst["annotations"]} | {
+        e["obj_id"] for v in gt_dst.values() for e in v}
     from pxr import Usd
 
     def ids(path):
