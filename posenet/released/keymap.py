@@ -1,9 +1,9 @@
 """The key layout of FoundationPose's released checkpoints and the mapping to ours, both ways.
 
 A released state dict (``RefineNet`` / ``ScoreNetMultiPair`` of NVlabs/FoundationPose, facts read from its public
-code) and the state dict of :class:`posenet.models.FoundationPoseRefiner` / :class:`~posenet.models.FoundationPoseRanker`
-hold the same function under other names. :func:`to_ours` and :func:`to_released` convert with four transforms,
-each a function here with a test of its own:
+code) and the state dict of :class:`posenet.models.FoundationPoseRefiner` /
+:class:`~posenet.models.FoundationPoseRanker` hold the same function under other names. :func:`to_ours` and
+:func:`to_released` convert with four transforms, each a function here with a test of its own:
 
 * **bias folding** (:func:`fold_conv_bias`): the released convolutions carry a bias and are followed by a
   BatchNorm; ours have none. ``BN(conv(x) + b)`` with running mean ``m`` equals ``BN(conv(x))`` with running mean
@@ -42,7 +42,7 @@ RELEASED_ROLE_KEYS = {
     "refiner": ("encodeA.0.net.0.weight", "trans_head.0.self_attn.in_proj_weight", "rot_head.1.weight"),
     "ranker": ("encoderA.0.net.0.weight", "att.in_proj_weight", "att_cross.in_proj_weight", "linear.weight"),
 }
-"""Keys that only the released refiner (``RefineNet``) / scorer (``ScoreNetMultiPair``) have: how a file is told apart."""
+"""Keys only the released refiner (``RefineNet``) / scorer (``ScoreNetMultiPair``) has: how a file is told apart."""
 RELEASED_CLASS = {"refiner": "RefineNet", "ranker": "ScoreNetMultiPair"}
 
 

@@ -5,7 +5,8 @@ NVlabs/FoundationPose ships each trained network as a run folder (refiner ``2023
 
     RUN/model_best.pth   torch.save of {"model": state_dict} (or a bare state dict)
     RUN/config.yml       the training config (OmegaConf YAML): c_in, use_BN, input_resize, crop_ratio,
-                         normalize_xyz, trans_rep, rot_rep, rot_normalizer (rad), trans_normalizer, use_normal, zfar, ...
+                         normalize_xyz, trans_rep, rot_rep, rot_normalizer (rad), trans_normalizer, use_normal,
+                         zfar, ...
 
 :func:`read_run` reads one, tells refiner from scorer by its keys (:data:`posenet.released.keymap.RELEASED_ROLE_KEYS`),
 and checks the config against what the released predictors do with it (``learning/training/predict_*.py``):

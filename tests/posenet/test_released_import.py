@@ -161,7 +161,8 @@ def test_rotation_sign_turns_the_released_transposed_step_into_ours():
 
 @pytest.fixture
 def runs(tmp_path):
-    return {"refiner": write_run(_tiny("refiner"), tmp_path / "ref"), "ranker": write_run(_tiny("ranker"), tmp_path / "sc")}
+    return {"refiner": write_run(_tiny("refiner"), tmp_path / "ref"),
+            "ranker": write_run(_tiny("ranker"), tmp_path / "sc")}
 
 
 def _cli(args, capsys) -> tuple[int, str]:
