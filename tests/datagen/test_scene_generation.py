@@ -55,7 +55,7 @@ def test_dataset_layout(dataset):
 
 
 def test_visible_masks_match_our_renderer(dataset):
-    """The mesh rendered by our renderer at T_cam_obj with K matches Blender's instance mask."""
+    """The BOP model rendered by our renderer at T_cam_obj with K matches the instance's masks."""
     meshes = _models(dataset)
     renderer = MeshRenderer("cpu")
     for obj_id, m in meshes.items():
@@ -68,8 +68,11 @@ def test_visible_masks_match_our_renderer(dataset):
                     continue
                 mask = renderer.render([ins["obj_id"]], ins["T_cam_obj"][None], view["K"], view["width"],
                                        view["height"], outputs=("mask",))["mask"][0]
-                iou = (mask & ins["mask_visib"]).sum() / (mask | ins["mask_visib"]).sum()
-                assert iou >= 0.95, (sid, view["view_id"], ins["obj_id"], iou)
+                # an instance up to 10 % occluded: its visible pixels lie on the silhouette, and the silhouette is
+                # its amodal mask (an IoU of mask_visib with the silhouette could not exceed visib_fract)
+                on = (mask & ins["mask_visib"]).sum() / ins["mask_visib"].sum()
+                iou = (mask & ins["mask"]).sum() / (mask | ins["mask"]).sum()
+                assert on >= 0.95 and iou >= 0.95, (sid, view["view_id"], ins["obj_id"], on, iou)
                 checked += 1
     assert checked >= 5
 
