@@ -43,8 +43,8 @@ import trimesh
 from tqdm import tqdm
 
 from assets.library import Library, stable_split
-from assets.normalize import (MeshRejected, NormalizeOptions, convex_decomposition, decimate, load_asset_mesh,
-                              normalize_mesh)
+from assets.decompose import decompose, default_cache_dir
+from assets.normalize import MeshRejected, NormalizeOptions, decimate, load_asset_mesh, normalize_mesh
 from assets.sources import SourceAsset, list_source
 from assets.procutil import die_with_parent, reset_signals_in_worker
 from dataset.io import make_temp_dir
@@ -140,8 +140,10 @@ def _export_obj(mesh: trimesh.Trimesh, directory: Path, stem: str) -> tuple[str,
 
 
 def process_asset(asset: SourceAsset, lib_root: str, opts: NormalizeOptions, key: str,
-                  val_fraction: float, split_seed: int) -> dict[str, Any]:
-    """Normalize one asset and write ``assets/KEY/``; returns its library entry. Runs in a worker process."""
+                  val_fraction: float, split_seed: int, hull_cache: str | None = None) -> dict[str, Any]:
+    """Normalize one asset and write ``assets/KEY/``; returns its library entry. Runs in a worker process.
+
+    ``hull_cache``: the folder of cached convex decompositions (:mod:`assets.decompose`; None = no cache)."""
     t0 = time.perf_counter()
     mesh, symmetries = _load_source_mesh(asset)
     raw_center = mesh.bounds.mean(axis=0) if len(mesh.vertices) else np.zeros(3)
@@ -152,13 +154,13 @@ def process_asset(asset: SourceAsset, lib_root: str, opts: NormalizeOptions, key
         visual, texture = _export_obj(norm.visual, tmp, "visual")
         collision, _ = _export_obj(norm.collision, tmp, "collision")
         convex_parts = None
-        n_hulls = 1
+        decomposition = {"method": "convex_hull", "fallback": None, "hulls": 1, "vertices": None, "seconds": 0.0,
+                         "cached": False}  # a convex shape collides as its own hull
         if not norm.convex:
             # V-HACD's time grows with the input; a coarse copy is plenty for hulls
             coarse = decimate(norm.collision, opts.decomposition_faces, keep_uv=False)
-            coarse.export(tmp / "coarse_for_hulls.obj")
-            n_hulls = convex_decomposition(tmp / "coarse_for_hulls.obj", tmp / "convex_parts.obj")
-            (tmp / "coarse_for_hulls.obj").unlink()
+            decomposition = decompose(coarse, tmp / "convex_parts.obj", opts.hull_budget,
+                                      Path(hull_cache) if hull_cache else None)
             convex_parts = "convex_parts.obj"
         if final.exists():
             shutil.rmtree(final)
@@ -173,7 +175,9 @@ def process_asset(asset: SourceAsset, lib_root: str, opts: NormalizeOptions, key
         "files": {"visual": rel + visual, "texture": rel + texture if texture else None,
                   "collision": rel + collision, "convex_parts": rel + convex_parts if convex_parts else None},
         "diameter": norm.diameter, "scale_to_unit": norm.scale_to_unit, "extents": norm.extents,
-        "watertight": norm.watertight, "convex": norm.convex, "n_convex_parts": n_hulls,
+        "bounding_radius": float(np.linalg.norm(np.asarray(norm.visual.vertices), axis=1).max()),
+        "watertight": norm.watertight, "convex": norm.convex, "n_convex_parts": decomposition["hulls"],
+        "decomposition": decomposition,
         "n_faces": int(len(norm.visual.faces)), "n_faces_collision": int(len(norm.collision.faces)),
         "split": stable_split(key, val_fraction, split_seed),
         "symmetries": scale_symmetries(symmetries, norm.scale_to_unit, -raw_center),
@@ -181,10 +185,10 @@ def process_asset(asset: SourceAsset, lib_root: str, opts: NormalizeOptions, key
     }
 
 
-def _safe_process(asset, lib_root, opts, key, val_fraction, split_seed):
+def _safe_process(asset, lib_root, opts, key, val_fraction, split_seed, hull_cache=None):
     """Worker entry point: never raises, returns (key, entry | None, reason | None)."""
     try:
-        return key, process_asset(asset, lib_root, opts, key, val_fraction, split_seed), None
+        return key, process_asset(asset, lib_root, opts, key, val_fraction, split_seed, hull_cache), None
     except MeshRejected as exc:
         return key, None, exc.reason
     except Exception as exc:  # a bad file must never stop the run
@@ -195,7 +199,8 @@ def build_library(source: str | list[SourceAsset], out: str | Path, limit: int |
                   workers: int | None = None, opts: NormalizeOptions | None = None, val_fraction: float = 0.1,
                   split_seed: int = 0, retry_rejected: bool = False, progress: bool = True,
                   save_every: int = 10, asset_timeout_s: float | None = DEFAULT_ASSET_TIMEOUT_S,
-                  recycle_after: int = DEFAULT_RECYCLE_AFTER, **source_kwargs) -> BuildSummary:
+                  recycle_after: int = DEFAULT_RECYCLE_AFTER, hull_cache: str | Path | None = "default",
+                  **source_kwargs) -> BuildSummary:
     """Add the assets of ``source`` (a spec such as ``builtin`` or ``folder:DIR``, or a list) to the library at ``out``.
 
     ``limit``: take only the first N assets of the source (``None``: all). ``workers``: worker processes
@@ -203,6 +208,8 @@ def build_library(source: str | list[SourceAsset], out: str | Path, limit: int |
     ``asset_timeout_s``: seconds one asset may take before its worker is killed and the asset rejected
     (``None``: no limit). ``recycle_after``: assets per worker process before it is replaced. ``progress``: a
     tqdm bar and a first line that says what is built where and about how long it takes (stderr).
+    ``hull_cache``: the folder where convex decompositions are cached by content (:mod:`assets.decompose`),
+    ``"default"`` for :func:`assets.decompose.default_cache_dir`, None for no cache.
     """
     _check_int("limit", limit, minimum=0, allow_none=True, expected="None (all assets) or an integer >= 0")
     _check_int("workers", workers, minimum=1, allow_none=True, expected="None (one per core) or an integer >= 1")
@@ -212,6 +219,7 @@ def build_library(source: str | list[SourceAsset], out: str | Path, limit: int |
         raise ConfigError(f"asset_timeout_s is {asset_timeout_s!r}; expected None (no limit) or seconds > 0")
     t0 = time.time()
     opts = opts or NormalizeOptions()
+    cache = default_cache_dir() if hull_cache == "default" else hull_cache
     assets = list_source(source, **source_kwargs) if isinstance(source, str) else list(source)
     if limit is not None:
         assets = assets[:limit]
@@ -245,7 +253,7 @@ def build_library(source: str | list[SourceAsset], out: str | Path, limit: int |
             print(_announcement(source, lib.root, len(todo), workers, asset_timeout_s), file=sys.stderr, flush=True)
         try:
             _run_pool(todo, lib, opts, val_fraction, split_seed, workers, progress, save_every, rejected, summary,
-                      asset_timeout_s, recycle_after)
+                      asset_timeout_s, recycle_after, None if hull_cache is None else str(cache))
         finally:  # interrupted too: keep what finished
             lib.save()
             lib.save_rejected(rejected)
@@ -313,7 +321,7 @@ def _remove_temp_folders(assets_dir: Path, key: str | None = None) -> None:
 
 # ------------------------------------------------------------------------------------------ worker pool
 def _worker_main(conn, parent_pid: int, scratch: str, lib_root: str, opts: NormalizeOptions, val_fraction: float,
-                 split_seed: int) -> None:
+                 split_seed: int, hull_cache: str | None = None) -> None:
     """A worker process: asset after asset from ``conn`` until it reads ``None`` or the pipe closes."""
     die_with_parent(parent_pid)
     reset_signals_in_worker()
@@ -326,7 +334,7 @@ def _worker_main(conn, parent_pid: int, scratch: str, lib_root: str, opts: Norma
         if task is None:
             return
         key, asset = task
-        conn.send(_safe_process(asset, lib_root, opts, key, val_fraction, split_seed))
+        conn.send(_safe_process(asset, lib_root, opts, key, val_fraction, split_seed, hull_cache))
 
 
 @dataclass(eq=False)
@@ -449,7 +457,8 @@ def _exit_description(exitcode: int | None) -> str:
 
 
 def _run_pool(todo, lib, opts, val_fraction, split_seed, workers, progress, save_every, rejected, summary,
-              timeout_s: float | None = DEFAULT_ASSET_TIMEOUT_S, recycle_after: int = DEFAULT_RECYCLE_AFTER):
+              timeout_s: float | None = DEFAULT_ASSET_TIMEOUT_S, recycle_after: int = DEFAULT_RECYCLE_AFTER,
+              hull_cache: str | None = None):
     """Process ``todo`` (``[(key, asset)]``) over ``workers`` processes, recording into ``lib``, ``rejected`` and
     ``summary``; see the module docstring for crashes, time limits and recycling."""
     by_key = dict(todo)
@@ -457,7 +466,8 @@ def _run_pool(todo, lib, opts, val_fraction, split_seed, workers, progress, save
     retry: deque[str] = deque()  # crashed once: run again alone, in case the crash came from memory pressure
     crashes: dict[str, int] = {}
     assets_dir = lib.root / "assets"
-    pool = _WorkerPool(workers, recycle_after, assets_dir, (str(lib.root), opts, val_fraction, split_seed))
+    pool = _WorkerPool(workers, recycle_after, assets_dir, (str(lib.root), opts, val_fraction, split_seed,
+                                                            hull_cache))
     bar = tqdm(total=len(queue), desc="assets", unit="asset", disable=not progress, dynamic_ncols=True)
     since_save = 0
 

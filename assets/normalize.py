@@ -5,15 +5,13 @@ origin is its bounding-box centre and whose size is known exactly, so sizes can 
 """
 from __future__ import annotations
 
-import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import trimesh
 
-from dataset.io import write_bytes
+from assets.decompose import HullBudget
 from dataset.models import mesh_diameter
 
 
@@ -38,6 +36,7 @@ class NormalizeOptions:
     fuse_min_area_fraction: float = 0.97  # fuse only when the largest part has less than this share of the area
     fuse_alpha: float = 0.015           # alpha-wrap ball size, as a fraction of the diameter
     convex_threshold: float = 0.95      # volume / hull volume above which the hull is a faithful collider
+    hull_budget: HullBudget = field(default_factory=HullBudget)  # convex decomposition of the others
 
 
 @dataclass
@@ -234,50 +233,3 @@ def normalize_mesh(mesh: trimesh.Trimesh, opts: NormalizeOptions | None = None) 
     collision = decimate(mesh, opts.face_budget)
     return NormalizedMesh(visual=mesh, collision=collision, scale_to_unit=scale, diameter=mesh_diameter(mesh.vertices),
                           extents=[float(x) for x in mesh.extents], watertight=watertight, convex=convex, notes=notes)
-
-
-def convex_decomposition(mesh_path: Path, out_path: Path, resolution: int = 50_000, max_hulls: int = 32,
-                         depth: int = 8, concavity: float = 0.01) -> int:
-    """V-HACD (shipped inside pybullet) convex decomposition of an OBJ into one OBJ with one object per hull.
-
-    Returns the number of hulls. Used for physics collision of non-convex shapes.
-    """
-    import pybullet  # heavy, and its banner is silenced once per worker (assets.build)
-
-    with tempfile.TemporaryDirectory() as tmp:
-        raw = Path(tmp) / "vhacd.obj"
-        log = Path(tmp) / "vhacd.log"
-        # V-HACD prints to stdout from C; silence it so progress bars stay readable
-        stdout_fd = os.dup(1)
-        devnull = os.open(os.devnull, os.O_WRONLY)
-        try:
-            os.dup2(devnull, 1)
-            pybullet.vhacd(str(mesh_path), str(raw), str(log), resolution=resolution, maxNumVerticesPerCH=64,
-                           concavity=concavity, depth=depth)
-        finally:
-            os.dup2(stdout_fd, 1)
-            os.close(devnull)
-            os.close(stdout_fd)
-        if not raw.exists():
-            raise MeshRejected("convex decomposition produced no output")
-        parts = trimesh.load(raw, force="scene", process=False, split_object=True, group_material=False)
-        geoms = list(parts.geometry.values()) if isinstance(parts, trimesh.Scene) else [parts]
-        geoms = [trimesh.Trimesh(p.vertices, p.faces).convex_hull for p in geoms if len(p.faces) >= 4]
-        geoms = sorted(geoms, key=lambda p: -p.volume)[:max_hulls]
-        if not geoms:
-            raise MeshRejected("convex decomposition produced no hulls")
-        text = _multi_object_obj(geoms)
-    write_bytes(out_path, text.encode())
-    return len(geoms)
-
-
-def _multi_object_obj(parts: list[trimesh.Trimesh]) -> str:
-    """One OBJ text with an ``o hull_NNN`` object per part (Blender imports each as its own object)."""
-    lines = ["# convex decomposition (V-HACD), one object per hull"]
-    offset = 1
-    for i, p in enumerate(parts):
-        lines.append(f"o hull_{i:03d}")
-        lines.extend(f"v {x:.9g} {y:.9g} {z:.9g}" for x, y, z in p.vertices)
-        lines.extend(f"f {a + offset} {b + offset} {c + offset}" for a, b, c in p.faces)
-        offset += len(p.vertices)
-    return "\n".join(lines) + "\n"

@@ -38,9 +38,9 @@ def _patch(monkeypatch, fault):
     """Run ``fault(asset, key)`` in the worker before the real ``process_asset``; the entry notes the worker pid."""
     real = build_mod.process_asset
 
-    def patched(asset, lib_root, opts, key, val_fraction, split_seed):
+    def patched(asset, lib_root, opts, key, val_fraction, split_seed, *rest):
         fault(asset, key, lib_root)
-        entry = real(asset, lib_root, opts, key, val_fraction, split_seed)
+        entry = real(asset, lib_root, opts, key, val_fraction, split_seed, *rest)
         entry["notes"] = entry["notes"] + [f"pid {os.getpid()}"]
         return entry
 
@@ -182,12 +182,12 @@ from pathlib import Path
 from assets import build as build_mod
 
 real = build_mod.process_asset
-def process_asset(asset, lib_root, opts, key, val_fraction, split_seed):
+def process_asset(asset, lib_root, opts, key, val_fraction, split_seed, *rest):
     if asset.source_id >= "box/b002.obj":  # the first two finish, the others hang half-built
         Path(tempfile.mkdtemp(prefix=f".{{key}}.", dir=Path(lib_root) / "assets"))
         Path({pids!r}, str(os.getpid())).touch()
         time.sleep(600)
-    return real(asset, lib_root, opts, key, val_fraction, split_seed)
+    return real(asset, lib_root, opts, key, val_fraction, split_seed, *rest)
 build_mod.process_asset = process_asset
 
 def on_sigterm(signum, frame):  # what pipelines/cli.py does

@@ -1,0 +1,265 @@
+"""Convex decomposition for physics: bounded in hulls, vertices and time, cached by content.
+
+A non-convex asset collides as a compound of convex hulls. Bullet's cost grows with the hulls of a scene (about
+linearly in their number, and with their vertices), so every asset gets a budget: :class:`HullBudget`'s
+``max_hulls`` hulls of at most ``max_vertices`` vertices each. The scene's total is then at most objects x
+``max_hulls``, and simple shapes use fewer: hulls are merged while a merge adds little volume.
+
+The steps (:func:`decompose`):
+
+1. V-HACD (the 2.x version shipped inside pybullet) on the decimated copy (``NormalizeOptions
+   .decomposition_faces``) at a bounded voxel resolution and clipping depth, in a child process with a time
+   limit (V-HACD cannot be interrupted otherwise);
+2. when it runs past the limit or fails: the same at a coarser resolution and depth (``fallback: coarse``);
+   when that fails too: the mesh's convex hull (``fallback: convex_hull``);
+3. hulls merged, smallest added volume first, down to ``max_hulls`` and while a merge adds less than
+   ``merge_volume`` (a fraction of the unit-diameter mesh's bounding box); each hull reduced to
+   ``max_vertices`` vertices (farthest points, so its shape is kept).
+
+The result is cached under ``cache_dir`` by the SHA-256 of the input mesh and every parameter, so a second
+library with the same meshes (or a rebuilt one) takes no decomposition time. What was done is returned as a
+plain record, stored in the library entry's ``decomposition``: method, fallback and why, hulls, vertices,
+seconds, cached.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import trimesh
+
+from dataset.io import write_bytes
+
+DECOMPOSITION_VERSION = 1
+"""Part of every cache key: bump when the steps above change what they produce."""
+
+
+@dataclass(frozen=True)
+class HullBudget:
+    """What a decomposition may cost and how long it may take. Lengths are of the unit-diameter mesh."""
+
+    max_hulls: int = 16              # hulls per asset (the scene's total is at most objects x this)
+    max_vertices: int = 32           # vertices per hull (Bullet's cost grows with them)
+    merge_volume: float = 0.0005     # merge hulls while the merged hull adds less than this x bbox volume
+    resolution: int = 20_000         # V-HACD voxels
+    depth: int = 5                   # V-HACD clipping depth (at most 2^depth parts before merging)
+    concavity: float = 0.0025        # V-HACD's target concavity
+    plane_downsampling: int = 4      # V-HACD's clipping-plane search granularity (larger: coarser, faster)
+    timeout_s: float = 30.0          # per V-HACD attempt, wall clock
+    coarse_resolution: int = 5_000   # the fallback attempt
+    coarse_depth: int = 3
+
+
+def default_cache_dir() -> Path:
+    """``$XDG_CACHE_HOME/fpsynth/hulls`` (``~/.cache/fpsynth/hulls``)."""
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "fpsynth" / "hulls"
+
+
+def cache_key(mesh: trimesh.Trimesh, budget: HullBudget) -> str:
+    """SHA-256 (hex) of the mesh's vertices and faces and of every setting that changes the result."""
+    h = hashlib.sha256()
+    h.update(f"fpsynth-hulls-v{DECOMPOSITION_VERSION}:".encode())
+    h.update(json.dumps(asdict(budget), sort_keys=True).encode())
+    h.update(np.ascontiguousarray(mesh.vertices, dtype="<f8").tobytes())
+    h.update(np.ascontiguousarray(mesh.faces, dtype="<i8").tobytes())
+    return h.hexdigest()
+
+
+def decompose(mesh: trimesh.Trimesh, out_path: Path, budget: HullBudget | None = None,
+              cache_dir: Path | None = None) -> dict[str, Any]:
+    """Write the convex parts of ``mesh`` (unit diameter) to ``out_path`` (:func:`write_convex_parts`) and return
+    the record (module docstring). ``cache_dir``: None = no cache."""
+    budget = budget or HullBudget()
+    t0 = time.perf_counter()
+    key = cache_key(mesh, budget)
+    cached = _cache_paths(cache_dir, key) if cache_dir is not None else None
+    if cached is not None and cached[0].exists() and cached[1].exists():
+        try:
+            record = json.loads(cached[1].read_text())
+            write_bytes(out_path, cached[0].read_bytes())
+            return dict(record, cached=True, seconds=round(time.perf_counter() - t0, 3))
+        except (OSError, ValueError):
+            pass  # a damaged cache entry: decompose again and overwrite it
+    hulls, method, fallback = _hulls_with_fallback(mesh, budget)
+    hulls = merge_hulls(hulls, budget.max_hulls, budget.merge_volume * float(np.prod(mesh.extents)))
+    hulls = [reduce_vertices(h, budget.max_vertices) for h in hulls]
+    text = convex_parts_text(hulls)
+    write_bytes(out_path, text.encode())
+    record = {"method": method, "fallback": fallback, "hulls": len(hulls),
+              "vertices": int(sum(len(h.vertices) for h in hulls)),
+              "max_hulls": budget.max_hulls, "max_vertices": budget.max_vertices}
+    if cached is not None:
+        try:
+            cached[0].parent.mkdir(parents=True, exist_ok=True)
+            write_bytes(cached[0], text.encode())
+            write_bytes(cached[1], json.dumps(record).encode())
+        except OSError:  # a read-only or full cache costs the next build time, never this one
+            pass
+    return dict(record, cached=False, seconds=round(time.perf_counter() - t0, 3))
+
+
+def _cache_paths(cache_dir: Path, key: str) -> tuple[Path, Path]:
+    folder = Path(cache_dir) / key[:2]
+    return folder / f"{key}.obj", folder / f"{key}.json"
+
+
+def _hulls_with_fallback(mesh: trimesh.Trimesh, budget: HullBudget
+                         ) -> tuple[list[trimesh.Trimesh], str, dict[str, str] | None]:
+    """V-HACD, then a coarse V-HACD, then the convex hull: (hulls, method, fallback record or None)."""
+    attempts = (("vhacd", budget.resolution, budget.depth), ("vhacd-coarse", budget.coarse_resolution,
+                                                             budget.coarse_depth))
+    reasons = []
+    for method, resolution, depth in attempts:
+        try:
+            hulls = run_vhacd(mesh, resolution, depth, budget.concavity, budget.max_vertices, budget.timeout_s,
+                              budget.plane_downsampling)
+        except DecompositionFailed as exc:
+            reasons.append(f"{method}: {exc}")
+            continue
+        fallback = {"to": method, "because": "; ".join(reasons)} if reasons else None
+        return hulls, method, fallback
+    return [mesh.convex_hull], "convex_hull", {"to": "convex_hull", "because": "; ".join(reasons)}
+
+
+class DecompositionFailed(RuntimeError):
+    """V-HACD ran past its time limit, crashed or produced no hull."""
+
+
+def run_vhacd(mesh: trimesh.Trimesh, resolution: int, depth: int, concavity: float, max_vertices: int,
+              timeout_s: float, plane_downsampling: int = 4) -> list[trimesh.Trimesh]:
+    """V-HACD's hulls of ``mesh`` (each a closed convex Trimesh), computed in a child process that is killed
+    after ``timeout_s`` seconds (wall clock). Raises DecompositionFailed."""
+    # V-HACD 2.2 puts at least 64 voxels across the shortest side of the bounding box, so a plate 10x wider
+    # than thick got 26 M voxels and minutes of work: it runs on the mesh stretched to a cube instead (an
+    # axis-aligned scaling maps convex hulls to convex hulls, so mapping its hulls back is exact)
+    centre = mesh.bounds.mean(axis=0)
+    stretch = 1.0 / np.maximum(mesh.extents, 1e-9)
+    cube = trimesh.Trimesh((np.asarray(mesh.vertices) - centre) * stretch, mesh.faces, process=False)
+    with tempfile.TemporaryDirectory(prefix="vhacd_") as tmp:
+        src, raw = Path(tmp) / "in.obj", Path(tmp) / "out.obj"
+        cube.export(src)
+        # a fresh interpreter, not a fork: a child forked after the mesh libraries ran their OpenMP threads
+        # hangs in V-HACD (seen with every decimated mesh)
+        args = [str(src), str(raw), str(Path(tmp) / "log.txt"), int(resolution), int(depth), float(concavity),
+                int(max_vertices), int(plane_downsampling)]
+        try:
+            done = subprocess.run([sys.executable, "-c", _VHACD_CHILD, json.dumps(args)], timeout=timeout_s,
+                                  stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        except subprocess.TimeoutExpired:
+            raise DecompositionFailed(f"timed out after {timeout_s:g} s (resolution {resolution}, depth {depth})") \
+                from None
+        if done.returncode != 0 or not raw.exists():
+            raise DecompositionFailed(f"V-HACD failed (exit status {done.returncode})")
+        parts = trimesh.load(raw, force="scene", process=False, split_object=True, group_material=False)
+        geoms = list(parts.geometry.values()) if isinstance(parts, trimesh.Scene) else [parts]
+    hulls = []
+    for g in geoms:
+        if len(g.vertices) < 4:
+            continue
+        try:
+            h = trimesh.convex.convex_hull(np.asarray(g.vertices) / stretch + centre)
+        except Exception:  # a flat part has no 3-D hull
+            continue
+        if h.volume > 0:
+            hulls.append(h)
+    if not hulls:
+        raise DecompositionFailed("V-HACD produced no hull")
+    return hulls
+
+
+_VHACD_CHILD = """
+import json, sys
+import pybullet
+src, out, log, resolution, depth, concavity, max_vertices, downsampling = json.loads(sys.argv[1])
+pybullet.vhacd(src, out, log, resolution=resolution, depth=depth, concavity=concavity,
+               maxNumVerticesPerCH=max_vertices, planeDownsampling=downsampling,
+               convexhullDownsampling=downsampling)
+"""
+"""The V-HACD child process of :func:`run_vhacd` (its arguments: one JSON list)."""
+
+
+def merge_hulls(hulls: list[trimesh.Trimesh], max_hulls: int, max_added_volume: float) -> list[trimesh.Trimesh]:
+    """Merge pairs of hulls into their joint hull, the pair whose merge adds the least volume first, while
+    there are more than ``max_hulls`` or a merge adds less than ``max_added_volume`` (units^3)."""
+    hulls = list(hulls)
+    if len(hulls) < 2:
+        return hulls
+    cost: dict[tuple[int, int], tuple[float, trimesh.Trimesh]] = {}
+    ids = list(range(len(hulls)))
+    by_id = dict(enumerate(hulls))
+
+    def pair(a: int, b: int) -> None:
+        joint = trimesh.convex.convex_hull(np.vstack([by_id[a].vertices, by_id[b].vertices]))
+        cost[(a, b)] = (float(joint.volume - by_id[a].volume - by_id[b].volume), joint)
+
+    for i, a in enumerate(ids):
+        for b in ids[i + 1:]:
+            pair(a, b)
+    next_id = len(hulls)
+    while len(by_id) > 1:
+        (a, b), (added, joint) = min(cost.items(), key=lambda kv: kv[1][0])
+        if len(by_id) <= max_hulls and added >= max_added_volume:
+            break
+        del by_id[a], by_id[b]
+        cost = {k: v for k, v in cost.items() if a not in k and b not in k}
+        by_id[next_id] = joint
+        for other in by_id:
+            if other != next_id:
+                pair(other, next_id)
+        next_id += 1
+    return list(by_id.values())
+
+
+def reduce_vertices(hull: trimesh.Trimesh, max_vertices: int) -> trimesh.Trimesh:
+    """The hull of at most ``max_vertices`` of ``hull``'s vertices, picked farthest-first (the extremes stay)."""
+    v = np.asarray(hull.vertices)
+    if len(v) <= max_vertices:
+        return hull
+    chosen = [int(np.argmax(np.linalg.norm(v - v.mean(axis=0), axis=1)))]
+    dist = np.linalg.norm(v - v[chosen[0]], axis=1)
+    while len(chosen) < max_vertices:
+        k = int(np.argmax(dist))
+        chosen.append(k)
+        dist = np.minimum(dist, np.linalg.norm(v - v[k], axis=1))
+    return trimesh.convex.convex_hull(v[chosen])
+
+
+def convex_parts_text(parts: list[trimesh.Trimesh]) -> str:
+    """One OBJ text with an ``o hull_NNN`` object per part (Blender imports each as its own object)."""
+    lines = ["# convex decomposition, one object per hull"]
+    offset = 1
+    for i, p in enumerate(parts):
+        lines.append(f"o hull_{i:03d}")
+        lines.extend(f"v {x:.9g} {y:.9g} {z:.9g}" for x, y, z in p.vertices)
+        lines.extend(f"f {a + offset} {b + offset} {c + offset}" for a, b, c in p.faces)
+        offset += len(p.vertices)
+    return "\n".join(lines) + "\n"
+
+
+def read_convex_parts(path: Path) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(vertices (V, 3), faces (F, 3) zero-based) of each ``o`` object of an OBJ of convex parts
+    (:func:`convex_parts_text` writes them), in file order."""
+    parts: list[tuple[list, list]] = []
+    offset = 0
+    for line in Path(path).read_text().splitlines():
+        if line.startswith("o "):
+            if parts:
+                offset += len(parts[-1][0])
+            parts.append(([], []))
+        elif line.startswith("v "):
+            if not parts:
+                parts.append(([], []))
+            parts[-1][0].append([float(x) for x in line.split()[1:4]])
+        elif line.startswith("f "):
+            parts[-1][1].append([int(x.split("/")[0]) - 1 - offset for x in line.split()[1:4]])
+    return [(np.asarray(v, float).reshape(-1, 3), np.asarray(f, int).reshape(-1, 3)) for v, f in parts if f]

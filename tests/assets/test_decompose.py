@@ -1,0 +1,96 @@
+"""Convex decomposition for physics: a budget of hulls and vertices, a time limit with recorded fallbacks, a
+cache by content, and the thin shapes whose V-HACD voxel grid used to explode (plates: minutes each)."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import trimesh
+
+from assets import Library, build_library
+from assets.decompose import HullBudget, decompose, merge_hulls, read_convex_parts, reduce_vertices
+from assets.normalize import decimate, normalize_mesh
+from assets.procedural import generate
+from assets.sources import SourceAsset
+
+
+def _unit(category: str, seed: int = 0) -> trimesh.Trimesh:
+    n = normalize_mesh(generate(category, seed).mesh)
+    return decimate(n.collision, 3000, keep_uv=False)
+
+
+def _outside_union(points: np.ndarray, hulls: list[trimesh.Trimesh]) -> np.ndarray:
+    """How far each point lies outside every hull (0 inside one), from the hulls' face planes."""
+    best = np.full(len(points), np.inf)
+    for h in hulls:
+        s = (points @ h.face_normals.T - np.einsum("ij,ij->i", h.face_normals, h.triangles[:, 0])).max(axis=1)
+        best = np.minimum(best, np.maximum(s, 0.0))
+    return best
+
+
+def test_a_thin_plate_decomposes_in_seconds_within_the_budget(tmp_path):
+    """A plate is 10x wider than thick: V-HACD 2.2's grid had 64 voxels across its thickness (26 M in all)."""
+    plate = _unit("plate", 10)
+    budget = HullBudget(max_hulls=8, max_vertices=24)
+    record = decompose(plate, tmp_path / "parts.obj", budget)
+    assert record["method"] == "vhacd" and record["fallback"] is None, record
+    hulls = [trimesh.Trimesh(v, f) for v, f in read_convex_parts(tmp_path / "parts.obj")]
+    assert 2 <= len(hulls) == record["hulls"] <= 8
+    assert all(len(h.vertices) <= 24 for h in hulls) and record["vertices"] == sum(len(h.vertices) for h in hulls)
+    assert all(h.is_convex and h.volume > 0 for h in hulls)
+    surface, _ = trimesh.sample.sample_surface(plate, 2000, seed=0)
+    assert np.percentile(_outside_union(surface, hulls), 99) < 0.01  # the hulls cover the plate
+
+
+def test_past_its_time_limit_it_falls_back_and_records_why(tmp_path):
+    cup = _unit("cup")
+    record = decompose(cup, tmp_path / "a.obj", HullBudget(timeout_s=0.01))
+    assert record["method"] == "convex_hull" and record["hulls"] == 1
+    assert record["fallback"]["to"] == "convex_hull"
+    assert "vhacd: timed out after 0.01 s" in record["fallback"]["because"]
+    assert "vhacd-coarse: timed out" in record["fallback"]["because"]
+    (hull,) = [trimesh.Trimesh(v, f) for v, f in read_convex_parts(tmp_path / "a.obj")]
+    assert hull.volume == pytest.approx(cup.convex_hull.volume, rel=0.05)
+
+
+def test_the_cache_makes_a_second_decomposition_of_the_same_mesh_free(tmp_path):
+    book = _unit("book")
+    first = decompose(book, tmp_path / "a.obj", cache_dir=tmp_path / "cache")
+    again = decompose(book, tmp_path / "b.obj", cache_dir=tmp_path / "cache")
+    assert not first["cached"] and again["cached"]
+    assert (tmp_path / "a.obj").read_bytes() == (tmp_path / "b.obj").read_bytes()
+    assert {k: v for k, v in again.items() if k not in ("cached", "seconds")} == \
+           {k: v for k, v in first.items() if k not in ("cached", "seconds")}
+    other = decompose(book, tmp_path / "c.obj", HullBudget(max_hulls=2), cache_dir=tmp_path / "cache")
+    assert not other["cached"]  # another budget is another key
+
+
+def test_merging_keeps_the_budget_and_joins_what_costs_least():
+    boxes = [trimesh.creation.box((1, 1, 1)).apply_translation((x, 0, 0)) for x in (0.0, 1.0, 5.0)]
+    merged = merge_hulls(boxes, max_hulls=2, max_added_volume=0.0)
+    assert sorted(round(h.volume, 6) for h in merged) == [1.0, 2.0]  # the touching pair, not the far box
+    assert len(merge_hulls(boxes, max_hulls=3, max_added_volume=1e-6)) == 2  # a free merge is taken anyway
+    sphere = trimesh.creation.icosphere(3)
+    small = reduce_vertices(sphere, 20)
+    assert len(small.vertices) <= 20 and small.volume > 0.6 * sphere.volume
+
+
+def test_the_library_records_hulls_vertices_radius_and_fallback(tmp_path):
+    assets = [SourceAsset("builtin", f"procedural/{c}/0000", c, "MIT", procedural=(c, 0)) for c in ("tray", "box")]
+    build_library(assets, tmp_path / "lib", workers=1, progress=False, hull_cache=tmp_path / "cache")
+    lib = Library.open(tmp_path / "lib")
+    by_cat = {e["category"]: e for e in lib}
+    tray, box = by_cat["tray"], by_cat["box"]
+    assert tray["decomposition"]["method"] == "vhacd" and tray["decomposition"]["fallback"] is None
+    assert tray["n_convex_parts"] == tray["decomposition"]["hulls"] <= HullBudget().max_hulls
+    parts = read_convex_parts(lib.path(tray["key"], "convex_parts"))
+    assert tray["decomposition"]["vertices"] == sum(len(v) for v, _ in parts)
+    assert box["convex"] and box["decomposition"]["method"] == "convex_hull" and box["n_convex_parts"] == 1
+    for e in (tray, box):
+        visual = trimesh.load(lib.path(e["key"], "visual"), force="mesh")
+        assert e["bounding_radius"] == pytest.approx(np.linalg.norm(visual.vertices, axis=1).max(), rel=1e-6)
+    # a second library of the same meshes takes its hulls from the cache
+    build_library(assets, tmp_path / "lib2", workers=1, progress=False, hull_cache=tmp_path / "cache")
+    tray2 = json.loads((tmp_path / "lib2" / "library.json").read_text())["assets"][tray["key"]]
+    assert tray2["decomposition"]["cached"] and tray2["decomposition"]["hulls"] == tray["decomposition"]["hulls"]
