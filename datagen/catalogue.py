@@ -39,7 +39,8 @@ def build_catalogue(lib: Library, split: str | None, seed: int, sizes_per_asset:
             for i, size in enumerate(sizes):
                 out.append(CatalogueEntry(obj_id=len(out) + 1, asset_key=asset_key, original_key=key, size_index=i,
                                           diameter=float(size / largest), largest_extent=float(size),
-                                          category=entry["category"], split=entry["split"]))
+                                          category=entry["category"], split=entry["split"],
+                                          extents=tuple(float(x * size / largest) for x in entry["extents"])))
     return out
 
 

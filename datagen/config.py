@@ -27,6 +27,7 @@ from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 
+from datagen.render_device import DEVICE_CHOICES
 from datagen.tonemap import TONE_CURVES
 from geometry.errors import ConfigError
 
@@ -137,12 +138,13 @@ _BOUNDS: dict[str, _Bound] = {
     "objects.count": AT_LEAST_1, "objects.size": POSITIVE, "objects.sizes_per_asset": AT_LEAST_1,
     "objects.variant_ratio": UNIT, "objects.max_assets": AT_LEAST_1,
     "platform.size": POSITIVE, "platform.thickness": POSITIVE, "platform.wall_height": POSITIVE,
-    "drop.area_fraction": _Bound(0, 1, lo_open=True), "drop.base_height": NONNEG,
+    "drop.area_fraction": _Bound(0, 1, lo_open=True), "drop.base_height": NONNEG, "drop.clearance": NONNEG,
+    "drop.candidates": AT_LEAST_1,
     "physics.fps": AT_LEAST_1, "physics.substeps": AT_LEAST_1, "physics.solver_iterations": AT_LEAST_1,
     "physics.max_seconds": POSITIVE, "physics.min_seconds": NONNEG, "physics.check_every": AT_LEAST_1,
     "physics.lin_vel_threshold": POSITIVE, "physics.ang_vel_threshold": POSITIVE, "physics.friction": NONNEG,
     "physics.restitution": UNIT, "physics.density": POSITIVE, "physics.collision_margin": NONNEG,
-    "physics.max_escaped_fraction": UNIT,
+    "physics.max_escaped_fraction": UNIT, "physics.deactivate_lin_vel": POSITIVE, "physics.deactivate_ang_vel": POSITIVE,
     "lights.count": NONNEG, "lights.power": NONNEG, "lights.size": POSITIVE, "lights.distance": POSITIVE,
     "lights.elevation_deg": ELEVATION, "lights.color_temperature": POSITIVE,
     "lights.spot_angle_deg": _Bound(0, 180, lo_open=True),
@@ -162,6 +164,7 @@ _BOUNDS: dict[str, _Bound] = {
 
 _CHOICES: dict[str, tuple[str, ...]] = {
     "render.rgb_format": ("jpg", "png"),
+    "render.device": DEVICE_CHOICES,
     "render.tone_mapping": TONE_CURVES,
     "lights.types": ("point", "area", "spot"),
 }

@@ -17,6 +17,7 @@ from typing import Any, Literal
 import numpy as np
 
 from geometry.camera import look_at
+from geometry.se3 import quat_wxyz_to_matrix
 
 SPEC_VERSION = 2
 """2: ``ObjectSpec.diameter`` (was ``scale``, which meant the diameter)."""
@@ -40,6 +41,12 @@ class CatalogueEntry:
     largest_extent: float  # metres
     category: str
     split: str
+    extents: tuple[float, float, float] | None = None  # metres: bounding box sides in the object frame
+                                                       # (None, catalogues before it: a cube of largest_extent)
+
+    def __post_init__(self):
+        if self.extents is not None:  # read back from JSON as a list
+            object.__setattr__(self, "extents", tuple(float(v) for v in self.extents))
 
 
 @dataclass(frozen=True)
@@ -118,6 +125,9 @@ class PhysicsSpec:
     ang_vel_threshold: float
     collision_margin: float
     max_escaped_fraction: float
+    deactivation: bool = False         # Bullet's sleeping (specs written before it: off)
+    deactivate_lin_vel: float = 0.05   # m/s
+    deactivate_ang_vel: float = 0.3    # rad/s
 
 
 @dataclass(frozen=True)
@@ -133,6 +143,7 @@ class RenderSpec:
     tone_mapping: str = "standard"     # datagen.tonemap: standard | filmic (specs written before it: standard)
     auto_exposure: bool = False
     exposure_key: float = 0.18         # linear log-average luminance the auto exposure aims at
+    device: str = "cpu"                # auto | cpu | cuda | optix (datagen.render_device; specs before it: cpu)
 
 
 @dataclass(frozen=True)
@@ -254,23 +265,40 @@ def choose_objects(rng: np.random.Generator, catalogue: list[CatalogueEntry], co
     return out
 
 
-def _drop_positions(rng: np.random.Generator, diameters: np.ndarray, platform: float, area_fraction: float,
-                    base_height: float) -> np.ndarray:
-    """Non-overlapping start positions: objects in grid cells of the largest diameter, stacked in layers."""
-    cell = float(diameters.max()) * 1.05
-    span = platform * area_fraction
-    per_row = max(1, int(span // cell))
-    per_layer = per_row * per_row
-    n = len(diameters)
-    slots = rng.permutation(max(per_layer * int(np.ceil(n / per_layer)), n))[:n]
-    layer, rem = np.divmod(slots, per_layer)
-    row, col = np.divmod(rem, per_row)
-    origin = -0.5 * per_row * cell + 0.5 * cell
-    xy_jitter = rng.uniform(-0.5, 0.5, size=(n, 2)) * (cell - diameters[:, None] * 1.0)
-    x = origin + col * cell + xy_jitter[:, 0]
-    y = origin + row * cell + xy_jitter[:, 1]
-    z = base_height + (layer + 0.5) * cell
-    return np.stack([x, y, z], axis=1)
+def _drop_positions(rng: np.random.Generator, half_extents: np.ndarray, platform: float, area_fraction: float,
+                    base_height: float, clearance: float, candidates: int) -> np.ndarray:
+    """Collision-free start positions (N, 3), metres: the objects' world boxes stacked greedily, low.
+
+    ``half_extents`` (N, 3): half sides of each object's axis-aligned world box at its start orientation
+    (:func:`world_half_extents`), centred on its position. Object by object, ``candidates`` spots are drawn
+    over the central ``area_fraction`` of the platform; at each spot the box rests ``clearance`` above every box
+    placed before it that it overlaps in x and y (and above the plane ``base_height`` over the platform), and
+    the lowest spot wins. No two boxes overlap (nor, inside them, the objects, whatever their shapes), and the
+    pile starts as low as it can, so objects fall a few centimetres onto each other instead of metres: drops
+    from high, overlapping or stacked grids threw objects about and over the walls.
+    """
+    n = len(half_extents)
+    half = platform * area_fraction / 2
+    pos = np.zeros((n, 3))
+    for i, h in enumerate(half_extents):
+        lim = np.maximum(half - h[:2], 0.0)
+        xy = rng.uniform(-lim, lim, size=(int(candidates), 2))
+        z = np.full(len(xy), base_height + h[2])
+        if i:
+            reach = h[None, None, :2] + half_extents[None, :i, :2] + clearance  # (1, i, 2)
+            overlap = np.all(np.abs(xy[:, None, :] - pos[None, :i, :2]) < reach, axis=-1)  # (candidates, i)
+            tops = pos[:i, 2] + half_extents[:i, 2] + h[2] + clearance
+            z = np.maximum(z, np.where(overlap, tops[None, :], -np.inf).max(axis=1))
+        k = int(np.argmin(z))
+        pos[i] = (xy[k, 0], xy[k, 1], z[k])
+    return pos
+
+
+def world_half_extents(entry: CatalogueEntry, quaternion: tuple[float, float, float, float]) -> np.ndarray:
+    """Half sides (3,), metres, of the axis-aligned world box holding the object's bounding box (centred on its
+    origin, the normalized mesh's box centre) turned by ``quaternion`` (w, x, y, z)."""
+    ext = np.asarray(entry.extents if entry.extents is not None else (entry.largest_extent,) * 3, float)
+    return np.abs(quat_wxyz_to_matrix(quaternion)) @ (ext / 2)
 
 
 def _sample_lights(rng: np.random.Generator, cfg) -> tuple[LightSpec, ...]:
@@ -327,16 +355,22 @@ def sample_scene(cfg, run_seed: int, scene_index: int, catalogue: list[Catalogue
     oc, mc, pc = cfg.objects, cfg.materials, cfg.physics
     entries = choose_objects(rng, catalogue, _ui(rng, oc.count), variants or {}, float(oc.variant_ratio))
     platform_size = _u(rng, cfg.platform.size)
-    diameters = np.array([e.diameter for e in entries])
-    positions = _drop_positions(rng, diameters, platform_size, float(cfg.drop.area_fraction), float(cfg.drop.base_height))
+    quaternions = [random_quaternion(rng) for _ in entries]
+    half = np.array([world_half_extents(e, q) for e, q in zip(entries, quaternions)]).reshape(-1, 3)
+    dc = cfg.drop
+    positions = _drop_positions(rng, half, platform_size, float(dc.area_fraction), float(dc.base_height),
+                                float(dc.clearance), int(dc.candidates))
+    # the invisible walls stand above the whole starting pile, so nothing can leave over them
+    top = float((positions[:, 2] + half[:, 2]).max()) if len(entries) else 0.0
+    wall_height = max(float(cfg.platform.wall_height), top + float(dc.clearance))
     objects = tuple(
         ObjectSpec(obj_id=e.obj_id, asset_key=e.asset_key, diameter=e.diameter, position=tuple(float(v) for v in p),
-                   quaternion=random_quaternion(rng), base_color=_random_color(rng), roughness=_u(rng, mc.roughness),
+                   quaternion=q, base_color=_random_color(rng), roughness=_u(rng, mc.roughness),
                    metallic=float(rng.uniform() < float(mc.metallic_probability)), specular=_u(rng, mc.specular),
                    friction=_u(rng, pc.friction), restitution=_u(rng, pc.restitution), density=_u(rng, pc.density))
-        for e, p in zip(entries, positions))
+        for e, p, q in zip(entries, positions, quaternions))
     platform = PlatformSpec(size=platform_size, thickness=float(cfg.platform.thickness),
-                            wall_height=float(cfg.platform.wall_height), base_color=_random_color(rng),
+                            wall_height=wall_height, base_color=_random_color(rng),
                             color_2=_random_color(rng), roughness=_u(rng, mc.roughness),
                             texture_kind=("noise", "checker", "wave", "voronoi")[int(rng.integers(4))],
                             texture_scale=_u(rng, mc.platform_texture_scale))
@@ -344,13 +378,15 @@ def sample_scene(cfg, run_seed: int, scene_index: int, catalogue: list[Catalogue
                           max_seconds=float(pc.max_seconds), min_seconds=float(pc.min_seconds),
                           check_every=int(pc.check_every), lin_vel_threshold=float(pc.lin_vel_threshold),
                           ang_vel_threshold=float(pc.ang_vel_threshold), collision_margin=float(pc.collision_margin),
-                          max_escaped_fraction=float(pc.max_escaped_fraction))
+                          max_escaped_fraction=float(pc.max_escaped_fraction), deactivation=bool(pc.deactivation),
+                          deactivate_lin_vel=float(pc.deactivate_lin_vel),
+                          deactivate_ang_vel=float(pc.deactivate_ang_vel))
     rc = cfg.render
     render = RenderSpec(samples=int(rc.samples), adaptive_threshold=float(rc.adaptive_threshold), denoise=bool(rc.denoise),
                         max_bounces=int(rc.max_bounces), exposure=_u(rng, rc.exposure), threads=int(rc.threads),
                         rgb_format=str(rc.rgb_format), depth_scale=float(cfg.writer.depth_scale),
                         tone_mapping=str(rc.tone_mapping), auto_exposure=bool(rc.auto_exposure),
-                        exposure_key=float(rc.exposure_key))
+                        exposure_key=float(rc.exposure_key), device=str(rc.device))
     lights = _sample_lights(rng, cfg.lights)
     dome = _sample_dome(rng, cfg.dome, hdr_files or [])
     cameras = _sample_cameras(rng, cfg.cameras, len(objects), int(cfg.image.width), int(cfg.image.height))

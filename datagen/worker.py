@@ -65,7 +65,8 @@ def run(spec_path: Path, lib_root: Path, out_dir: Path, result_path: Path, threa
         write_bop_scene(out_dir, views, depth_scale=spec.render.depth_scale, rgb_format=spec.render.rgb_format)
         t_write = time.perf_counter() - t0
         timing = dict(scene["timing"], labels=t_labels, write=t_write, total=time.perf_counter() - t_start)
-        result.update(status="ok", timing=timing, physics=scene["physics"], skipped=scene["skipped"],
+        result.update(status="ok", timing=timing, physics=scene["physics"], render_device=scene["render_device"],
+                      skipped=scene["skipped"],
                       escaped=scene["escaped"], n_objects=len(scene["objects"]),
                       obj_ids=sorted({o["obj_id"] for o in scene["objects"]}),
                       objects=[{"index": o["index"], "obj_id": o["obj_id"], "asset_key": o["asset_key"],

@@ -231,6 +231,11 @@ def _quat_wxyz_to_matrix(q: np.ndarray) -> np.ndarray:
     return np.stack([np.stack(r, axis=-1) for r in rows], axis=-2)
 
 
+def quat_wxyz_to_matrix(q: ArrayLike) -> np.ndarray:
+    """Unit quaternions (..., 4) as (w, x, y, z), Blender's order -> rotation matrices (..., 3, 3)."""
+    return _quat_wxyz_to_matrix(np.asarray(q, dtype=np.float64))
+
+
 def _shape(size: int | tuple[int, ...] | None) -> tuple[int, ...]:
     """Batch shape from a numpy-style ``size`` argument (None means a single sample)."""
     if size is None:

@@ -15,6 +15,8 @@ platform:
 drop:
   area_fraction: 0.7         # objects start above this central share of the platform side
   base_height: 0.05          # lowest layer's clearance above the platform
+  clearance: 0.005           # metres between the objects' turned bounding boxes at the start (no overlaps)
+  candidates: 64             # random spots tried per object; the lowest free one is taken
 physics:
   fps: 60
   substeps: 10
@@ -28,6 +30,9 @@ physics:
   restitution: [0.0, 0.2]
   density: [200.0, 1200.0]   # kg/m^3, mass from volume
   collision_margin: 0.0005   # metres; Blender's default (4 cm) would float small objects
+  deactivation: true         # Bullet puts objects to sleep once they have moved slower than below for 2 s
+  deactivate_lin_vel: 0.05   # m/s
+  deactivate_ang_vel: 0.3    # rad/s
   max_escaped_fraction: 0.2  # more objects outside the walls than this fails the scene
 lights:
   count: [0, 5]
@@ -67,6 +72,7 @@ render:
   auto_exposure: true        # scale each view so its log-average luminance is exposure_key, as a camera would
   exposure_key: 0.18         # linear, (0, 1]: 0.18 = middle grey
   threads: 0                 # 0 = all cores of the worker
+  device: auto               # auto (a GPU when Cycles finds one, else the CPU) | cpu | cuda | optix
   rgb_format: jpg
 writer:
   depth_scale: 0.1           # BOP: depth_mm = png_value * depth_scale

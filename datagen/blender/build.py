@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
+from assets.decompose import read_convex_parts
 from datagen.blender import require_bpy
 from datagen.scene_spec import DomeSpec, LightSpec, ObjectSpec, PlatformSpec
 
@@ -133,67 +134,132 @@ def _platform_material(spec: PlatformSpec):
     return mat
 
 
-def _import_obj(path: Path) -> list:
-    """Import an OBJ with its own axes (z up, no conversion); returns the new objects."""
+class AssetMeshes:
+    """Blender mesh data of a scene's assets, made once and shared by every object that uses it.
+
+    One mesh per (file, diameter): the unit-diameter OBJ scaled to metres, so objects of the same obj_id (an
+    asset at one size) share their rendered mesh and their collision hulls; materials are per object (slot
+    link ``OBJECT``), so sharing changes no object's look. Files are imported into a scratch scene that holds
+    nothing else: an operator re-evaluates the whole view layer it runs in, which made importing into the
+    filling scene quadratic in the number of objects (7.5 s of a paper-preset scene).
+    """
+
+    def __init__(self):
+        self._scratch = bpy.data.scenes.new("fpsynth_import")
+        self._unit: dict[Path, object] = {}
+        self._visual: dict[tuple[Path, float], object] = {}
+        self._hulls: dict[tuple[Path, float], list] = {}
+        self._volume: dict[int, float] = {}
+
+    def visual(self, path: Path, diameter: float):
+        """The rendered mesh of ``path`` at ``diameter`` metres (a Blender mesh with at least one material slot)."""
+        key = (Path(path), float(diameter))
+        if key not in self._visual:
+            mesh = self._unit_mesh(key[0]).copy()
+            mesh.transform(Matrix.Diagonal((diameter, diameter, diameter, 1.0)))
+            mesh.update()
+            self._visual[key] = mesh
+        return self._visual[key]
+
+    def hulls(self, path: Path, diameter: float) -> list[tuple[object, float]]:
+        """(mesh, volume m^3) of each convex part of ``path`` (an OBJ with one ``o`` object per hull) at
+        ``diameter`` metres."""
+        key = (Path(path), float(diameter))
+        if key not in self._hulls:
+            out = []
+            for i, (v, f) in enumerate(read_convex_parts(key[0])):
+                v = v * diameter
+                mesh = bpy.data.meshes.new(f"hull_{i:03d}")
+                mesh.from_pydata(v.tolist(), [], f.tolist())
+                mesh.update()
+                out.append((mesh, convex_volume(v, f)))
+            if not out:
+                raise RuntimeError(f"{path} holds no convex part")
+            self._hulls[key] = out
+        return self._hulls[key]
+
+    def volume(self, mesh) -> float:
+        """Volume (m^3) of a mesh: enclosed when it is closed, its convex hull's otherwise."""
+        if mesh.as_pointer() not in self._volume:
+            self._volume[mesh.as_pointer()] = mesh_volume(*_mesh_arrays(mesh))
+        return self._volume[mesh.as_pointer()]
+
+    def _unit_mesh(self, path: Path):
+        if path not in self._unit:
+            objs = _import_obj(path, self._scratch)
+            if len(objs) > 1:  # several objects in one OBJ: join into one mesh
+                with bpy.context.temp_override(scene=self._scratch, active_object=objs[0],
+                                               selected_editable_objects=objs):
+                    bpy.ops.object.join()
+            mesh = objs[0].data
+            if not mesh.materials:
+                mesh.materials.append(None)  # one slot, filled per object
+            bpy.data.objects.remove(objs[0], do_unlink=True)
+            self._unit[path] = mesh
+        return self._unit[path]
+
+
+def _import_obj(path: Path, scene) -> list:
+    """Import an OBJ with its own axes (z up, no conversion) into ``scene``; returns the new objects."""
     before = set(bpy.data.objects)
-    bpy.ops.wm.obj_import(filepath=str(path), forward_axis="Y", up_axis="Z", use_split_objects=True,
-                          use_split_groups=False, validate_meshes=True)
+    with bpy.context.temp_override(scene=scene, view_layer=scene.view_layers[0],
+                                   collection=scene.collection):
+        bpy.ops.wm.obj_import(filepath=str(path), forward_axis="Y", up_axis="Z", use_split_objects=True,
+                              use_split_groups=False, validate_meshes=True)
     new = [o for o in bpy.data.objects if o not in before and o.type == "MESH"]
     if not new:
         raise RuntimeError(f"Blender imported no mesh from {path}")
     return new
 
 
-def _scale_mesh(obj, s: float) -> None:
-    obj.data.transform(Matrix.Diagonal((s, s, s, 1.0)))
-    obj.data.update()
+def convex_volume(vertices: np.ndarray, faces: np.ndarray) -> float:
+    """Volume (m^3) of a closed triangle mesh from the divergence theorem (sign-free)."""
+    tri = vertices[faces]
+    return abs(float(np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])).sum()) / 6.0)
 
 
-def _mesh_volume(obj) -> float:
-    """Volume of a Blender mesh (metres^3), via trimesh; 0 for open meshes."""
-    me = obj.data
-    v = np.array([vert.co[:] for vert in me.vertices])
-    tris = []
-    for poly in me.polygons:
-        idx = list(poly.vertices)
-        tris += [(idx[0], idx[i], idx[i + 1]) for i in range(1, len(idx) - 1)]
-    m = trimesh.Trimesh(v, np.array(tris), process=True)
+def mesh_volume(vertices: np.ndarray, faces: np.ndarray) -> float:
+    """Volume (m^3): enclosed when the mesh is closed (watertight), its convex hull's otherwise."""
+    m = trimesh.Trimesh(vertices, faces, process=True)
     return abs(float(m.volume)) if m.is_watertight else float(m.convex_hull.volume)
 
 
-def build_object(index: int, spec: ObjectSpec, visual: Path, convex_parts: Path | None, margin: float) -> BuiltObject:
-    """Import one object at its size (``spec.diameter`` times the unit-diameter mesh) and drop pose, with its
-    material and rigid body."""
-    parts = _import_obj(visual)
-    if len(parts) > 1:  # several objects in one OBJ: join into one mesh
-        with bpy.context.temp_override(active_object=parts[0], selected_editable_objects=parts):
-            bpy.ops.object.join()
-    obj = parts[0]
-    obj.name = f"obj_{index:03d}"
-    obj.location = (0.0, 0.0, 0.0)
+def _mesh_arrays(mesh) -> tuple[np.ndarray, np.ndarray]:
+    """(vertices (V, 3), triangles (T, 3)) of a Blender mesh, read in bulk."""
+    mesh.calc_loop_triangles()
+    v = np.empty(len(mesh.vertices) * 3)
+    mesh.vertices.foreach_get("co", v)
+    t = np.empty(len(mesh.loop_triangles) * 3, dtype=np.int64)
+    mesh.loop_triangles.foreach_get("vertices", t)
+    return v.reshape(-1, 3), t.reshape(-1, 3)
+
+
+def build_object(index: int, spec: ObjectSpec, visual: Path, convex_parts: Path | None, margin: float,
+                 meshes: AssetMeshes) -> BuiltObject:
+    """One object at its size (``spec.diameter`` times the unit-diameter mesh) and drop pose, with its material
+    and rigid body; mesh data comes from ``meshes`` (shared with every object of the same file and size)."""
+    mesh = meshes.visual(visual, spec.diameter)
+    obj = bpy.data.objects.new(f"obj_{index:03d}", mesh)
+    bpy.context.scene.collection.objects.link(obj)
     obj.rotation_mode = "QUATERNION"
-    obj.rotation_quaternion = (1.0, 0.0, 0.0, 0.0)
-    obj.scale = (1.0, 1.0, 1.0)
-    _scale_mesh(obj, spec.diameter)
     obj.pass_index = index + 1
     textured = _style_object(obj, spec)
     built = BuiltObject(index=index, spec=spec, obj=obj, textured=textured)
     if convex_parts is not None:
-        hulls = _import_obj(convex_parts)
-        total_volume = 0.0
-        for h in hulls:
-            _scale_mesh(h, spec.diameter)
+        hulls = meshes.hulls(convex_parts, spec.diameter)
+        total_volume = sum(v for _, v in hulls)
+        mass = max(1e-3, spec.density * total_volume)
+        for i, (hull_mesh, volume) in enumerate(hulls):
+            h = bpy.data.objects.new(f"obj_{index:03d}_hull_{i:03d}", hull_mesh)
+            bpy.context.scene.collection.objects.link(h)
             h.hide_render = True
             h.parent = obj
-            total_volume += _mesh_volume(h)
-        mass = max(1e-3, spec.density * total_volume)
-        for h in hulls:
             _add_rigid_body(h, "ACTIVE", "CONVEX_HULL", spec.friction, spec.restitution,
-                            mass=mass * _mesh_volume(h) / max(total_volume, 1e-12), margin=margin)
+                            mass=mass * volume / max(total_volume, 1e-12), margin=margin)
+            built.colliders.append(h)
         _add_rigid_body(obj, "ACTIVE", "COMPOUND", spec.friction, spec.restitution, mass=mass, margin=margin)
-        built.colliders = hulls
     else:
-        mass = max(1e-3, spec.density * _mesh_volume(obj))
+        mass = max(1e-3, spec.density * meshes.volume(mesh))
         _add_rigid_body(obj, "ACTIVE", "CONVEX_HULL", spec.friction, spec.restitution, mass=mass, margin=margin)
     obj.location = spec.position
     obj.rotation_quaternion = Quaternion(spec.quaternion)
@@ -202,15 +268,21 @@ def build_object(index: int, spec: ObjectSpec, visual: Path, convex_parts: Path 
 
 def _style_object(obj, spec: ObjectSpec) -> bool:
     """Randomised PBR parameters; keep the asset's image texture when it has one. Returns whether textured."""
-    mat = obj.active_material
+    shared = obj.data.materials[0]  # the mesh's own (imported) material, shared by every object of the mesh
     textured = False
-    if mat is not None and mat.use_nodes:
-        textured = any(n.type == "TEX_IMAGE" and n.image is not None for n in mat.node_tree.nodes)
-    if not textured:
+    if shared is not None and shared.use_nodes:
+        textured = any(n.type == "TEX_IMAGE" and n.image is not None for n in shared.node_tree.nodes)
+    if textured:  # the textured material, copied per object (other slots keep the mesh's)
+        mat = shared.copy()
+        mat.name = f"mat_{obj.name}"
+        slots = obj.material_slots[:1]
+    else:
         mat = _new_material(f"mat_{obj.name}")
-        obj.data.materials.clear()
-        obj.data.materials.append(mat)
         _set_principled(_principled(mat), color=spec.base_color)
+        slots = obj.material_slots
+    for slot in slots:  # linked to the object, so objects sharing a mesh keep their own look
+        slot.link = "OBJECT"
+        slot.material = mat
     bsdf = _principled(mat)
     _set_principled(bsdf, roughness=spec.roughness, metallic=spec.metallic, specular=spec.specular)
     bsdf.inputs["Alpha"].default_value = 1.0

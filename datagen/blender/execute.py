@@ -9,7 +9,7 @@ import numpy as np
 
 from assets.library import Library
 from datagen.blender import require_bpy
-from datagen.blender.build import build_dome, build_light, build_object, build_platform, reset_scene
+from datagen.blender.build import AssetMeshes, build_dome, build_light, build_object, build_platform, reset_scene
 from datagen.blender.physics import SceneFailed, check_containment, simulate
 from datagen.blender.render import add_camera, exr_to_arrays, render_view, setup_cycles
 from datagen.scene_spec import SceneSpec, object_motion, resolve_camera
@@ -49,7 +49,8 @@ def _asset_files(lib: Library, key: str) -> tuple[Path, Path | None]:
 def run_scene(spec: SceneSpec, lib: Library, work_dir: Path) -> dict[str, Any]:
     """Build, simulate and render ``spec``. Raises SceneFailed when the scene is unusable.
 
-    Returns ``{"objects": [...], "views": [...], "skipped": {...}, "escaped": [...], "physics": {...}, "timing": {...}}``
+    Returns ``{"objects": [...], "views": [...], "skipped": {...}, "escaped": [...], "physics": {...}, "timing": {...},
+    "render_device": "CPU" | "OPTIX: <GPU names>" | ...}``
     where each view has ``view_id, K, T_world_cam, width, height, rgb, depth, index`` and each object
     ``index, obj_id, asset_key, diameter, T_world_obj`` (objects that left the platform are not included).
     """
@@ -58,11 +59,12 @@ def run_scene(spec: SceneSpec, lib: Library, work_dir: Path) -> dict[str, Any]:
     reset_scene()
     margin = spec.physics.collision_margin
     build_platform(spec.platform, margin)
+    meshes = AssetMeshes()
     built, skipped = [], {}
     for i, ospec in enumerate(spec.objects):
         try:
             visual, parts = _asset_files(lib, ospec.asset_key)
-            built.append(build_object(i, ospec, visual, parts, margin))
+            built.append(build_object(i, ospec, visual, parts, margin, meshes))
         except Exception as exc:  # a corrupt asset must not stop the scene
             skipped[i] = f"{ospec.asset_key}: {type(exc).__name__}: {exc}"
             for o in [o for o in bpy.data.objects if o.name.startswith(f"obj_{i:03d}")]:
@@ -74,9 +76,10 @@ def run_scene(spec: SceneSpec, lib: Library, work_dir: Path) -> dict[str, Any]:
     build_dome(spec.dome)
     timing["build"] = time.perf_counter() - t0
 
-    t0 = time.perf_counter()
+    t0, cpu0 = time.perf_counter(), time.process_time()
     objs = [b.obj for b in built]
     phys = simulate(objs, spec.physics)
+    timing["physics_cpu"] = time.process_time() - cpu0  # Bullet runs on one core: CPU-s, not wall
     below, outside = check_containment(phys.poses, spec.platform.size)
     if below.any():
         names = [built[k].spec.asset_key for k in np.flatnonzero(below)]
@@ -103,12 +106,19 @@ def run_scene(spec: SceneSpec, lib: Library, work_dir: Path) -> dict[str, Any]:
         all_positions[b.index] = T[:3, 3]
         kept_mask[b.index] = True
     width, height = spec.cameras[0].width, spec.cameras[0].height
-    setup_cycles(spec.render, width, height)
+    device = setup_cycles(spec.render, width, height)
     tone = ToneMap(spec.render.tone_mapping, spec.render.exposure, spec.render.auto_exposure, spec.render.exposure_key)
     views = []
     render_s = 0.0
     moving = _moving_object(spec, kept)
+    # every camera before the first render: the scene then stays as it is between views, so Cycles
+    # (persistent data) keeps its geometry and BVH and only moves the camera (and a sequence's moving object)
+    cameras = []
     for v, cam_spec in enumerate(spec.cameras):
+        T_world_cam = resolve_camera(cam_spec, all_positions, kept_mask)
+        K = np.asarray(cam_spec.K, float)
+        cameras.append((K, T_world_cam, add_camera(f"camera_{v}", K, cam_spec.width, cam_spec.height, T_world_cam)))
+    for v, (cam_spec, (K, T_world_cam, cam)) in enumerate(zip(spec.cameras, cameras)):
         object_poses = {}
         if moving is not None:
             b, T_settled = moving
@@ -116,9 +126,6 @@ def run_scene(spec: SceneSpec, lib: Library, work_dir: Path) -> dict[str, Any]:
             b.obj.matrix_world = Matrix([list(r) for r in T_v])
             bpy.context.view_layer.update()
             object_poses[b.index] = T_v
-        K = np.asarray(cam_spec.K, float)
-        T_world_cam = resolve_camera(cam_spec, all_positions, kept_mask)
-        cam = add_camera(f"camera_{v}", K, cam_spec.width, cam_spec.height, T_world_cam)
         exr = work_dir / f"view_{v:06d}.exr"
         tr = time.perf_counter()
         render_view(cam, exr)
@@ -131,5 +138,7 @@ def run_scene(spec: SceneSpec, lib: Library, work_dir: Path) -> dict[str, Any]:
     objects = [{"index": b.index, "obj_id": b.spec.obj_id, "asset_key": b.spec.asset_key, "diameter": b.spec.diameter,
                 "T_world_obj": T} for b, T in kept]
     return {"objects": objects, "views": views, "skipped": skipped, "escaped": escaped, "timing": timing,
+            "render_device": device.describe(),
             "physics": {"seconds": phys.seconds_simulated, "settled": phys.settled,
-                        "max_lin_vel": phys.max_lin_vel, "max_ang_vel": phys.max_ang_vel}}
+                        "max_lin_vel": phys.max_lin_vel, "max_ang_vel": phys.max_ang_vel,
+                        "hulls": sum(max(1, len(b.colliders)) for b in built)}}

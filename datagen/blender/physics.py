@@ -48,6 +48,10 @@ def simulate(objs, spec: PhysicsSpec) -> PhysicsResult:
     world.substeps_per_frame = spec.substeps
     world.solver_iterations = spec.solver_iterations
     world.use_split_impulse = True
+    for o in objs:  # Bullet's sleeping: a body slower than these for 2 s stops costing solver time
+        o.rigid_body.use_deactivation = spec.deactivation
+        o.rigid_body.deactivate_linear_velocity = spec.deactivate_lin_vel
+        o.rigid_body.deactivate_angular_velocity = spec.deactivate_ang_vel
     max_frames = int(np.ceil(spec.max_seconds * fps)) + 1
     world.point_cache.frame_start = 1
     world.point_cache.frame_end = max_frames
@@ -83,8 +87,10 @@ def _to_matrix(T: np.ndarray):
 
 
 def check_containment(poses: np.ndarray, platform_size: float, tolerance: float = 0.01) -> tuple[np.ndarray, np.ndarray]:
-    """(below, outside) masks: centres under the platform top, and centres beyond the walls."""
-    below = poses[:, 2, 3] < -tolerance
+    """(below, outside) masks of ``poses`` (N, 4, 4) T_world_obj: centres under the platform top inside its
+    footprint (fell through it), and centres beyond the walls (left the platform, wherever they ended up:
+    an object thrown over a wall falls past the platform's edge, which is not a fall through it)."""
     half = platform_size / 2 + tolerance
     outside = (np.abs(poses[:, 0, 3]) > half) | (np.abs(poses[:, 1, 3]) > half)
+    below = (poses[:, 2, 3] < -tolerance) & ~outside
     return below, outside

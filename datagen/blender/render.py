@@ -17,6 +17,7 @@ from typing import Callable
 import numpy as np
 
 from datagen.blender import require_bpy
+from datagen.render_device import AUTO_ORDER, RenderDevice, choose_device
 from datagen.scene_spec import RenderSpec
 from datagen.tonemap import ToneMap
 from dataset.layers import rendered
@@ -28,11 +29,42 @@ from mathutils import Matrix  # noqa: E402
 BACKGROUND_DEPTH = 1e9  # Cycles writes ~1e10 where no surface is hit
 
 
-def setup_cycles(spec: RenderSpec, width: int, height: int) -> None:
+def cycles_devices() -> dict[str, list[str]]:
+    """{Cycles backend: [GPU names]} of every GPU Cycles finds on this machine (empty on a CPU-only one)."""
+    prefs = bpy.context.preferences.addons["cycles"].preferences
+    found = {}
+    for backend in AUTO_ORDER:
+        try:
+            names = [d.name for d in prefs.get_devices_for_type(backend) if d.type == backend]
+        except (TypeError, ValueError, RuntimeError):  # a backend this build of Cycles lacks
+            continue
+        if names:
+            found[backend] = names
+    return found
+
+
+def use_device(requested: str) -> RenderDevice:
+    """Point Cycles at the device ``render.device`` = ``requested`` picks (:func:`datagen.render_device
+    .choose_device`) and return it; a GPU backend gets every device of that backend."""
+    device = choose_device(requested, {} if requested == "cpu" else cycles_devices())
+    scene = bpy.context.scene
+    prefs = bpy.context.preferences.addons["cycles"].preferences
+    if device.is_gpu:
+        prefs.compute_device_type = device.backend
+        for d in prefs.get_devices_for_type(device.backend):
+            d.use = d.type == device.backend
+        scene.cycles.device = "GPU"
+    else:
+        scene.cycles.device = "CPU"
+    return device
+
+
+def setup_cycles(spec: RenderSpec, width: int, height: int) -> RenderDevice:
+    """Cycles for ``spec`` at ``width`` x ``height``; returns the device it renders on."""
     scene = bpy.context.scene
     scene.render.engine = "CYCLES"
+    device = use_device(spec.device)
     cy = scene.cycles
-    cy.device = "CPU"
     cy.samples = spec.samples
     cy.use_adaptive_sampling = spec.adaptive_threshold > 0
     if spec.adaptive_threshold > 0:
@@ -68,6 +100,7 @@ def setup_cycles(spec: RenderSpec, width: int, height: int) -> None:
     s.file_format = "OPEN_EXR_MULTILAYER"
     s.color_depth = "32"
     s.exr_codec = "ZIP"
+    return device
 
 
 def add_camera(name: str, K: np.ndarray, width: int, height: int, T_world_cam: np.ndarray):

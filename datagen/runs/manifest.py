@@ -131,7 +131,8 @@ def object_record(lib: Library, e: CatalogueEntry) -> dict[str, Any]:
 
 
 def finish(out: Path, manifest: dict, ok: set[int], failed: dict[int, str]) -> None:
-    """Update ``failures.json`` (drop the scenes that succeeded, add ``failed``) and the manifest's counts."""
+    """Update ``failures.json`` (drop the scenes that succeeded, add ``failed``), the manifest's counts and the
+    devices that rendered the scenes of ``ok`` (``render_devices``)."""
     layout = DatasetLayout(out)
     failures = read_json(layout.failures) if layout.failures.exists() else {}
     for sid in ok:
@@ -141,5 +142,20 @@ def finish(out: Path, manifest: dict, ok: set[int], failed: dict[int, str]) -> N
     index = ShardIndex.load(layout.shards)
     manifest["counts"] = {"scenes": len(layout.scene_ids()), "images": index.count, "failed_scenes": len(failures),
                           "obj_ids_used": len(read_json(layout.models_info)) if layout.models_info.exists() else 0}
+    manifest["render_devices"] = render_devices(out, ok)
     manifest["updated"] = time.strftime("%Y-%m-%dT%H:%M:%S")
     write_json(layout.manifest, manifest)
+
+
+def render_devices(out: Path, scenes: set[int]) -> dict[str, int]:
+    """{device (``CPU``, ``OPTIX: <GPU>`` ...): scenes} over ``scenes``, from their results (``render.device``
+    picks it per worker; results written before it was recorded count as ``unknown``)."""
+    layout = DatasetLayout(out)
+    counts: dict[str, int] = {}
+    for sid in sorted(scenes):
+        try:
+            device = read_json(layout.result(sid)).get("render_device", "unknown")
+        except (OSError, ValueError):
+            continue
+        counts[device] = counts.get(device, 0) + 1
+    return dict(sorted(counts.items()))

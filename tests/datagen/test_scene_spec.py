@@ -7,7 +7,7 @@ import pytest
 from assets.library import Library
 from datagen.catalogue import build_catalogue, variants_map
 from datagen.config import load_generate_config
-from datagen.scene_spec import SceneSpec, resolve_camera, sample_scene
+from datagen.scene_spec import SceneSpec, resolve_camera, sample_scene, world_half_extents
 
 
 def _library(tmp_path, n=6, variants=0) -> Library:
@@ -74,14 +74,25 @@ def test_variant_ratio_mixes_originals_and_variants(tmp_path):
 
 
 def test_drop_positions_do_not_overlap(tmp_path):
+    """Start poses are collision-free whatever the shapes (the objects' turned bounding boxes apart by the
+    clearance), each box rests on the base plane or on a box below it (a pile, no metre-high gaps to fall), and
+    the walls stand above the pile."""
+    cfg = load_generate_config("paper")
     cat = build_catalogue(_library(tmp_path), None, 0, 3, (0.05, 0.30))
-    spec = sample_scene(load_generate_config("paper"), 0, 5, cat)
+    by_id = {e.obj_id: e for e in cat}
+    spec = sample_scene(cfg, 0, 5, cat)
     p = np.array([o.position for o in spec.objects])
-    d = np.array([o.diameter for o in spec.objects])
-    dist = np.linalg.norm(p[:, None] - p[None], axis=-1)
-    np.fill_diagonal(dist, np.inf)
-    assert np.all(dist >= (d[:, None] + d[None]) / 2 - 1e-9)
-    assert np.all(np.abs(p[:, :2]) <= spec.platform.size / 2)
+    h = np.array([world_half_extents(by_id[o.obj_id], o.quaternion) for o in spec.objects])
+    c = cfg.drop.clearance
+    gap = np.abs(p[:, None] - p[None]) - h[:, None] - h[None]  # (N, N, 3): > 0 where apart along that axis
+    apart = (gap >= c - 1e-9).any(axis=-1)
+    np.fill_diagonal(apart, True)
+    assert apart.all()
+    assert np.all(np.abs(p[:, :2]) + h[:, :2] <= spec.platform.size * cfg.drop.area_fraction / 2 + 1e-9)
+    below = (gap[..., :2] < c).all(axis=-1) & (p[None, :, 2] < p[:, None, 2])  # [i, j]: j under i
+    support = np.where(below, p[None, :, 2] + h[None, :, 2] + h[:, None, 2] + c, cfg.drop.base_height + h[:, None, 2])
+    assert np.allclose(p[:, 2], support.max(axis=1))
+    assert spec.platform.wall_height >= (p[:, 2] + h[:, 2]).max()
 
 
 def test_camera_looks_at_its_target(tmp_path):

@@ -1,0 +1,82 @@
+"""Physics of the drop: the three assets that fell through the platform in a learning run settle on it.
+
+Assets ``78cba8e600f4b55d``, ``6f8e394bdf708f0e`` and ``900b40afe179276e`` are the built-in procedural cup, book
+and tray of seed 0 (their keys are content hashes of the generator's inputs, checked below). Each of those scenes
+failed with "objects fell through the platform": the check counted every object whose centre ended under the
+platform top, also one thrown over the walls that then fell past the platform's edge, and the drop threw objects
+over them: it started the pile as a grid of cells as large as the largest object, stacked metres above walls of
+0.6 m (the fast preset's 18-24 objects on a 0.3 m drop area: one cell per layer, a column up to 4 m high; the
+books and trays, the thinnest shapes, were squeezed out of it). Now objects start collision-free just above
+each other, the walls stand above the whole pile, and the check tells an object that left over the walls from
+one that fell through the platform.
+"""
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import trimesh
+
+from assets import Library, build_library
+from assets.sources import SourceAsset
+from datagen.catalogue import build_catalogue
+from datagen.config import load_generate_config
+from datagen.scene_spec import sample_scene
+
+pytestmark = pytest.mark.blender
+
+FELL_THROUGH = {"cup": "78cba8e600f4b55d", "book": "6f8e394bdf708f0e", "tray": "900b40afe179276e"}
+
+
+@pytest.fixture(scope="module")
+def thin_library(tmp_path_factory):
+    root = tmp_path_factory.mktemp("thin_lib")
+    assets = [SourceAsset("builtin", f"procedural/{c}/0000", c, "MIT", procedural=(c, 0)) for c in FELL_THROUGH]
+    assert {a.category: a.content_key() for a in assets} == FELL_THROUGH
+    summary = build_library(assets, root, workers=2, progress=False, hull_cache=root / "hull_cache")
+    assert summary.added == 3, summary.lines()
+    return Library.open(root)
+
+
+def test_containment_tells_a_fall_through_from_an_object_over_the_walls():
+    from datagen.blender.physics import check_containment
+
+    poses = np.tile(np.eye(4), (4, 1, 1))
+    poses[:, :3, 3] = [(0.0, 0.0, 0.02),     # on the platform
+                       (0.1, 0.0, -0.05),    # under its top, inside its footprint: fell through
+                       (0.4, 0.0, -3.0),     # over the wall and past the edge: outside, not through
+                       (0.0, -0.35, 0.01)]   # beyond the wall, still up
+    below, outside = check_containment(poses, platform_size=0.6)
+    assert below.tolist() == [False, True, False, False]
+    assert outside.tolist() == [False, False, True, True]
+
+
+def test_the_assets_that_fell_through_settle_on_the_platform(thin_library):
+    """A fast-preset pile of small cups, books and trays (5-8 cm: the thinnest, books 3 mm thick) stays on
+    the platform, inside the walls, resting, with no hull under the platform top."""
+    from datagen.blender.build import AssetMeshes, build_object, build_platform, reset_scene
+    from datagen.blender.execute import _asset_files
+    from datagen.blender.physics import check_containment, simulate
+
+    cfg = load_generate_config("fast", ["objects.count=[16,16]", "objects.size=[0.05,0.08]",
+                                        "objects.variant_ratio=0.0"])
+    lib = thin_library
+    catalogue = build_catalogue(lib, None, 0, 2, (0.05, 0.08))
+    for scene in range(2):
+        spec = sample_scene(cfg, 11, scene, catalogue)
+        assert max(o.position[2] for o in spec.objects) < spec.platform.wall_height
+        reset_scene()
+        build_platform(spec.platform, spec.physics.collision_margin)
+        meshes = AssetMeshes()
+        built = [build_object(i, o, *_asset_files(lib, o.asset_key), spec.physics.collision_margin, meshes)
+                 for i, o in enumerate(spec.objects)]
+        result = simulate([b.obj for b in built], replace(spec.physics, max_seconds=6.0))
+        below, outside = check_containment(result.poses, spec.platform.size)
+        assert not below.any() and not outside.any(), (scene, below, outside)
+        assert result.settled, (scene, result.max_lin_vel, result.max_ang_vel)
+        for b, T in zip(built, result.poses):
+            visual, _ = _asset_files(lib, b.spec.asset_key)
+            v = trimesh.load(visual, force="mesh", process=False).vertices * b.spec.diameter
+            lowest = (v @ T[:3, :3].T + T[:3, 3])[:, 2].min()
+            assert lowest > -2e-3, (scene, b.spec.asset_key, lowest)
