@@ -57,10 +57,10 @@ plates took 40 s to 4 min on 2 busy cores, and 5 of the 13 plates ran past 300 s
 so the limit leaves room for a loaded machine: a limit that trips on slow assets rejects them for good."""
 DEFAULT_RECYCLE_AFTER = 50
 """Assets a worker process handles before it is replaced by a fresh one (the mesh libraries leak)."""
-SECONDS_PER_BUILTIN_ASSET = 10.0
-"""Worker-seconds per built-in asset, for the estimate printed before a build. Measured on 2 shared cores with
-2 workers: the 272 assets' own times add up to 2451 s (9 s each; the 13 plates 1766 s of it), plus a little
-for the tail; a first build there took 1596 s wall, 5 plates of it stopped at a 300 s limit."""
+SECONDS_PER_BUILTIN_ASSET = 1.3
+"""CPU-seconds per built-in asset, for the estimate printed before a build (an idle core per worker; the progress
+bar's ETA follows the real pace). Measured with the bounded decomposition (assets.decompose) and an empty hull
+cache: the 272 assets took 344 CPU-seconds in all (user + system, every process), 1.26 each."""
 BUILD_LOCK = ".build.lock"
 NO_SYMMETRIES = {"symmetries_continuous": [], "symmetries_discrete": []}
 

@@ -8,9 +8,10 @@ linearly in their number, and with their vertices), so every asset gets a budget
 The steps (:func:`decompose`):
 
 1. V-HACD (the 2.x version shipped inside pybullet) on the decimated copy (``NormalizeOptions
-   .decomposition_faces``) at a bounded voxel resolution and clipping depth, in a child process with a time
-   limit (V-HACD cannot be interrupted otherwise);
-2. when it runs past the limit or fails: the same at a coarser resolution and depth (``fallback: coarse``);
+   .decomposition_faces``) at a bounded voxel resolution and clipping depth, in a child process with a limit
+   on its CPU time (V-HACD cannot be interrupted otherwise; CPU seconds, not wall clock, so a loaded machine
+   makes the same library as an idle one) and a generous wall-clock backstop;
+2. when it runs past a limit or fails: the same at a coarser resolution and depth (``fallback: coarse``);
    when that fails too: the mesh's convex hull (``fallback: convex_hull``);
 3. hulls merged, smallest added volume first, down to ``max_hulls`` and while a merge adds less than
    ``merge_volume`` (a fraction of the unit-diameter mesh's bounding box); each hull reduced to
@@ -25,7 +26,9 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
+import signal
 import subprocess
 import sys
 import tempfile
@@ -54,7 +57,8 @@ class HullBudget:
     depth: int = 5                   # V-HACD clipping depth (at most 2^depth parts before merging)
     concavity: float = 0.0025        # V-HACD's target concavity
     plane_downsampling: int = 4      # V-HACD's clipping-plane search granularity (larger: coarser, faster)
-    timeout_s: float = 30.0          # per V-HACD attempt, wall clock
+    cpu_limit_s: float = 20.0        # per V-HACD attempt, CPU seconds (whole seconds; about 1.5 s is usual)
+    timeout_s: float = 300.0         # per V-HACD attempt, wall clock: a backstop for a child that stalls
     coarse_resolution: int = 5_000   # the fallback attempt
     coarse_depth: int = 3
 
@@ -122,7 +126,7 @@ def _hulls_with_fallback(mesh: trimesh.Trimesh, budget: HullBudget
     for method, resolution, depth in attempts:
         try:
             hulls = run_vhacd(mesh, resolution, depth, budget.concavity, budget.max_vertices, budget.timeout_s,
-                              budget.plane_downsampling)
+                              budget.plane_downsampling, budget.cpu_limit_s)
         except DecompositionFailed as exc:
             reasons.append(f"{method}: {exc}")
             continue
@@ -136,9 +140,11 @@ class DecompositionFailed(RuntimeError):
 
 
 def run_vhacd(mesh: trimesh.Trimesh, resolution: int, depth: int, concavity: float, max_vertices: int,
-              timeout_s: float, plane_downsampling: int = 4) -> list[trimesh.Trimesh]:
+              timeout_s: float, plane_downsampling: int = 4, cpu_limit_s: float | None = None
+              ) -> list[trimesh.Trimesh]:
     """V-HACD's hulls of ``mesh`` (each a closed convex Trimesh), computed in a child process that is killed
-    after ``timeout_s`` seconds (wall clock). Raises DecompositionFailed."""
+    after ``timeout_s`` seconds of wall clock or ``cpu_limit_s`` seconds of CPU time (rounded up to whole
+    seconds; None: no CPU limit). Raises DecompositionFailed."""
     # V-HACD 2.2 puts at least 64 voxels across the shortest side of the bounding box, so a plate 10x wider
     # than thick got 26 M voxels and minutes of work: it runs on the mesh stretched to a cube instead (an
     # axis-aligned scaling maps convex hulls to convex hulls, so mapping its hulls back is exact)
@@ -151,13 +157,17 @@ def run_vhacd(mesh: trimesh.Trimesh, resolution: int, depth: int, concavity: flo
         # a fresh interpreter, not a fork: a child forked after the mesh libraries ran their OpenMP threads
         # hangs in V-HACD (seen with every decimated mesh)
         args = [str(src), str(raw), str(Path(tmp) / "log.txt"), int(resolution), int(depth), float(concavity),
-                int(max_vertices), int(plane_downsampling)]
+                int(max_vertices), int(plane_downsampling),
+                None if cpu_limit_s is None else max(1, math.ceil(cpu_limit_s))]
         try:
             done = subprocess.run([sys.executable, "-c", _VHACD_CHILD, json.dumps(args)], timeout=timeout_s,
                                   stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         except subprocess.TimeoutExpired:
             raise DecompositionFailed(f"timed out after {timeout_s:g} s (resolution {resolution}, depth {depth})") \
                 from None
+        if done.returncode == -signal.SIGXCPU:
+            raise DecompositionFailed(f"ran past its CPU time limit of {args[-1]} s (resolution {resolution}, "
+                                      f"depth {depth})")
         if done.returncode != 0 or not raw.exists():
             raise DecompositionFailed(f"V-HACD failed (exit status {done.returncode})")
         parts = trimesh.load(raw, force="scene", process=False, split_object=True, group_material=False)
@@ -178,9 +188,11 @@ def run_vhacd(mesh: trimesh.Trimesh, resolution: int, depth: int, concavity: flo
 
 
 _VHACD_CHILD = """
-import json, sys
+import json, resource, sys
+src, out, log, resolution, depth, concavity, max_vertices, downsampling, cpu_s = json.loads(sys.argv[1])
+if cpu_s is not None:  # the kernel stops the process with SIGXCPU past it
+    resource.setrlimit(resource.RLIMIT_CPU, (cpu_s, cpu_s + 1))
 import pybullet
-src, out, log, resolution, depth, concavity, max_vertices, downsampling = json.loads(sys.argv[1])
 pybullet.vhacd(src, out, log, resolution=resolution, depth=depth, concavity=concavity,
                maxNumVerticesPerCH=max_vertices, planeDownsampling=downsampling,
                convexhullDownsampling=downsampling)

@@ -54,6 +54,16 @@ def test_past_its_time_limit_it_falls_back_and_records_why(tmp_path):
     assert hull.volume == pytest.approx(cup.convex_hull.volume, rel=0.05)
 
 
+def test_the_cpu_time_limit_holds_on_a_loaded_machine_too(tmp_path):
+    """The limit counts V-HACD's CPU seconds, so how busy the machine is does not change which assets fall back."""
+    cup = _unit("cup")
+    heavy = HullBudget(resolution=2_000_000, depth=12, concavity=1e-6, cpu_limit_s=1, coarse_resolution=2_000_000,
+                       coarse_depth=12)
+    record = decompose(cup, tmp_path / "a.obj", heavy)
+    assert record["method"] == "convex_hull", record
+    assert "vhacd: ran past its CPU time limit of 1 s" in record["fallback"]["because"]
+
+
 def test_the_cache_makes_a_second_decomposition_of_the_same_mesh_free(tmp_path):
     book = _unit("book")
     first = decompose(book, tmp_path / "a.obj", cache_dir=tmp_path / "cache")
