@@ -18,12 +18,12 @@ drop:
   clearance: 0.005           # metres between the objects' turned bounding boxes at the start (no overlaps)
   candidates: 64             # random spots tried per object; the lowest free one is taken
 physics:
-  fps: 60
-  substeps: 10
-  solver_iterations: 20
+  fps: 20                    # frames of the bake: Blender evaluates every object each frame, so few frames...
+  substeps: 10               # ...of many Bullet steps (200 Hz; before: 60 x 10 = 600 Hz, 20 iterations)
+  solver_iterations: 10
   max_seconds: 12.0          # time limit of the simulation
   min_seconds: 1.0
-  check_every: 10            # frames between rest checks
+  check_every: 4             # frames between rest checks (0.2 s)
   lin_vel_threshold: 0.02    # m/s, absolute, every object
   ang_vel_threshold: 0.3     # rad/s, absolute, every object
   friction: [0.4, 1.0]

@@ -1,14 +1,16 @@
 """Physics of the drop: the three assets that fell through the platform in a learning run settle on it.
 
 Assets ``78cba8e600f4b55d``, ``6f8e394bdf708f0e`` and ``900b40afe179276e`` are the built-in procedural cup, book
-and tray of seed 0 (their keys are content hashes of the generator's inputs, checked below). Each of those scenes
-failed with "objects fell through the platform": the check counted every object whose centre ended under the
-platform top, also one thrown over the walls that then fell past the platform's edge, and the drop threw objects
-over them: it started the pile as a grid of cells as large as the largest object, stacked metres above walls of
-0.6 m (the fast preset's 18-24 objects on a 0.3 m drop area: one cell per layer, a column up to 4 m high; the
-books and trays, the thinnest shapes, were squeezed out of it). Now objects start collision-free just above
-each other, the walls stand above the whole pile, and the check tells an object that left over the walls from
-one that fell through the platform.
+and tray of seed 0 (their keys are content hashes of the generator's inputs, checked below): thin shapes (at
+5 cm the book is 2.5 mm thick, the tray's bottom hulls 1 mm). Each of those scenes failed with "objects fell
+through the platform". That check counted every object whose centre ended under the platform top, also one
+thrown over the walls that then fell past the platform's edge; and the drop started the pile as a grid of cells
+as large as the largest object, stacked far above the walls (the fast preset's 18-24 objects on a 0.3 m drop
+area: one cell per layer, a column 4-5 m high against walls of 0.6 m), so objects hit the pile at up to 10 m/s
+(16 mm per Bullet step) and the top of the column was free to leave over the walls. The failure did not recur
+in 41 scenes of the old code rerun here, so which of the two it was is not known; both are gone: objects start
+collision-free just above each other under walls that stand above the whole pile, and the check tells an object
+that left over the walls from one that fell through the platform.
 """
 from __future__ import annotations
 
@@ -53,7 +55,7 @@ def test_containment_tells_a_fall_through_from_an_object_over_the_walls():
 
 
 def test_the_assets_that_fell_through_settle_on_the_platform(thin_library):
-    """A fast-preset pile of small cups, books and trays (5-8 cm: the thinnest, books 3 mm thick) stays on
+    """A fast-preset pile of small cups, books and trays (5-8 cm: the thinnest, books 2.5-4 mm thick) stays on
     the platform, inside the walls, resting, with no hull under the platform top."""
     from datagen.blender.build import AssetMeshes, build_object, build_platform, reset_scene
     from datagen.blender.execute import _asset_files

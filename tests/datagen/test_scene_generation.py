@@ -157,6 +157,7 @@ def test_scene_gt_lists_every_object_in_the_frustum(dataset):
 def test_physics_settled_contained_without_interpenetration(dataset):
     meshes = _models(dataset)
     manifest = json.loads((dataset / "dataset.json").read_text())
+    pairs = 0
     for sid in range(3):
         res = _results(dataset, sid)
         assert res["physics"]["settled"], res["physics"]
@@ -165,11 +166,14 @@ def test_physics_settled_contained_without_interpenetration(dataset):
         half = spec["platform"]["size"] / 2
         world = []
         for o in res["objects"]:
-            m = meshes[o["obj_id"]].copy()
+            m = meshes[o["obj_id"]]
+            # the PLY splits vertices along texture seams: merged, the closed models are watertight again
+            m = trimesh.Trimesh(m.vertices, m.faces, process=True)
             m.apply_transform(np.asarray(o["T_world_obj"]))
             world.append(m)
             assert m.vertices[:, 2].min() > -2e-3, f"scene {sid}: object {o['index']} below the platform"
             assert np.abs(m.vertices[:, :2]).max() < half + 0.02, f"scene {sid}: object outside the walls"
+        assert sum(m.is_watertight for m in world) >= len(world) - 1
         for i in range(len(world)):
             for j in range(len(world)):
                 a, b = world[i], world[j]
@@ -179,6 +183,8 @@ def test_physics_settled_contained_without_interpenetration(dataset):
                     continue
                 depth = trimesh.proximity.signed_distance(b, a.vertices)  # > 0 inside b
                 assert depth.max() < 3e-3, f"scene {sid}: objects {i} and {j} interpenetrate by {depth.max():.4f} m"
+                pairs += 1
+    assert pairs >= 3  # touching pairs were measured, not skipped
 
 
 def test_same_seed_and_index_give_identical_labels(dataset, tiny_library, tmp_path):
