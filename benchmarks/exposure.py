@@ -13,6 +13,12 @@ square root of ``px_count_all``, its visible fraction and its occluded share ins
 
 ``--paper-size`` renders the paper preset smaller (focal length scales with the width, so object sizes in
 pixels scale by the same factor; the clipped share does not depend on it); ``full`` keeps 640x480.
+
+Measured 2026-12-15 (2 shared cores, x86_64 VM, under load from other jobs; builtin library, defaults: 20 scenes
+per row, seed 7, paper at 320x240), before -> after: clipped pixels median / p90, fast 35.3 % / 61.7 % ->
+0.3 % / 2.9 %, paper 21.4 % / 43.0 % -> 0.5 % / 1.3 %; fast objects 54 -> 56 px across (median), 8 -> 12
+shown per view, visib_fract median 0.95 -> 0.73, instances at least 25 % occluded 12 % -> 26 % (paper: 53 %);
+fast seconds per scene x 1.99, paper x 1.03.
 """
 from __future__ import annotations
 

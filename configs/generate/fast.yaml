@@ -13,7 +13,7 @@ drop:
 physics:
   max_seconds: 6.0
 cameras:
-  radius: [0.35, 0.6]    # objects about 60 px across at 256x192 (median, benchmarks/exposure.py)
+  radius: [0.35, 0.6]    # objects 56 px across at 256x192 (median over 20 scenes, benchmarks/exposure.py)
   elevation_deg: [30.0, 80.0]
   roll_deg: [-30.0, 30.0]
 render:
