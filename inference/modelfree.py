@@ -86,7 +86,13 @@ class ModelFreeObject:
         if not 0.0002 <= float(voxel) <= 0.05:
             raise InputError(f"ModelFreeObject.build: voxel is the marching-cubes cell in metres, 0.0002 .. 0.05; got "
                              f"{voxel!r} (2 mm is 0.002)")
-        rec = reconstruct(refs, settings or FieldSettings(), voxel, max_views, device, progress, log)
+        return cls.from_reconstruction(reconstruct(refs, settings or FieldSettings(), voxel, max_views, device,
+                                                   progress, log), refs)
+
+    @classmethod
+    def from_reconstruction(cls, rec: Reconstruction, refs: References) -> "ModelFreeObject":
+        """The object of a finished :class:`posenet.modelfree.Reconstruction` of ``refs`` (its views, for the
+        preview)."""
         mesh = mesh_model(rec.vertices, rec.faces, vertex_colors=rec.colors, where="reconstruction")
         return cls(mesh, _info(rec, refs, mesh), rec, refs)
 

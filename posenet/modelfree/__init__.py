@@ -11,7 +11,7 @@ Modules (one job each):
 * ``normalize``: the object's cube from the fused masked depth (``fused_points``, ``normaliser``) and space
   carving (``carve``);
 * ``field``: the field (``ObjectField``: dense multi-resolution grids + MLPs, pure torch);
-* ``train``: fitting it (``FieldSettings``, ``fit_field``);
+* ``train``: fitting it (``FieldSettings``, ``new_field``, ``fit_field``);
 * ``mesh``: marching cubes (scikit-image) and colours from the views (``extract_mesh``, ``color_vertices``), and
   the Chamfer distance between meshes (``chamfer``, ``surface_distances``);
 * ``preview``: the reconstruction from the reference cameras (``render_views``, ``color_error``, ``preview_image``);
@@ -29,9 +29,9 @@ from posenet.modelfree.preview import color_error, preview_image, render_views
 from posenet.modelfree.reconstruct import MAX_VIEWS, Reconstruction, reconstruct
 from posenet.modelfree.references import (MIN_VIEWS, ReferenceError, References, check_references, read_references,
                                           select_views)
-from posenet.modelfree.train import FieldSettings, fit_field
+from posenet.modelfree.train import FieldSettings, fit_field, new_field
 
 __all__ = ["FieldSettings", "MAX_VIEWS", "MIN_VIEWS", "Normaliser", "ObjectField", "Reconstruction",
            "ReferenceError", "References", "carve", "chamfer", "check_references", "color_error", "color_vertices",
-           "extract_mesh", "fit_field", "fused_points", "normaliser", "preview_image", "read_references",
+           "extract_mesh", "fit_field", "fused_points", "new_field", "normaliser", "preview_image", "read_references",
            "reconstruct", "render_views", "select_views", "surface_distances"]

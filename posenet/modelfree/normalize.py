@@ -87,7 +87,8 @@ def carve(views: dict, x_norm: torch.Tensor, norm: Normaliser, truncation: float
     """(P,) int8 per point x_norm (P, 3) of the normalised cube: -1 empty, 1 inside, 0 unknown.
 
     ``views``: :func:`device_views` of the references (on the points' device). A view calls a point empty when it
-    projects into its image outside the object's mask (dilated as ``device_views`` says), or in front of the
+    projects into its image outside the object's mask (dilated as ``device_views`` says) and not onto an occluder
+    pixel (another object, ``References.occluder``) more than ``truncation`` in front of it, or in front of the
     observed depth by more than ``truncation`` metres; behind when it projects inside the mask eroded by one
     pixel, onto valid depth, more than ``truncation`` behind it. Inside: no view calls it empty and at least
     ``min_behind`` views see it behind. Memory: N views x P points (call it in chunks of about 1e5 points).
@@ -110,7 +111,8 @@ def carve(views: dict, x_norm: torch.Tensor, norm: Normaliser, truncation: float
     outer = refs_t["outer"][n_idx, vv, uu]
     inner = refs_t["inner"][n_idx, vv, uu]
     valid = seen & (d > 0)
-    empty = (seen & ~outer) | (valid & outer & (z < d - truncation))
+    hidden = valid & refs_t["occluder"][n_idx, vv, uu] & (z > d + truncation)  # behind another object
+    empty = (seen & ~outer & ~hidden) | (valid & outer & (z < d - truncation))
     behind = (valid & inner & (z > d + truncation)).sum(0)
     empty = empty.any(0)
     state = torch.zeros(len(x), dtype=torch.int8, device=x.device)
@@ -121,7 +123,7 @@ def carve(views: dict, x_norm: torch.Tensor, norm: Normaliser, truncation: float
 
 def device_views(refs: References, device: torch.device, dilate: int = 1) -> dict:
     """The arrays :func:`carve` reads, on ``device``: poses, intrinsics, depth, the masks dilated by ``dilate``
-    pixels (``outer``) and eroded by one (``inner``)."""
+    pixels (``outer``) and eroded by one (``inner``), the occluder pixels (``occluder``)."""
     from scipy.ndimage import binary_dilation, binary_erosion
 
     outer = np.stack([binary_dilation(m, iterations=dilate) if dilate > 0 else m for m in refs.mask])
@@ -129,4 +131,5 @@ def device_views(refs: References, device: torch.device, dilate: int = 1) -> dic
     return {"T_cam_ref": torch.as_tensor(refs.T_cam_ref, device=device),
             "K": torch.as_tensor(refs.K, device=device),
             "depth": torch.as_tensor(refs.depth, device=device),
-            "outer": torch.as_tensor(outer, device=device), "inner": torch.as_tensor(inner, device=device)}
+            "outer": torch.as_tensor(outer, device=device), "inner": torch.as_tensor(inner, device=device),
+            "occluder": torch.as_tensor(refs.occluders(), device=device)}

@@ -62,6 +62,9 @@ class References:
         T_cam_ref: (N, 4, 4) float64, maps reference-frame points (metres) into camera n.
         view_ids: (N,) the views' ids in the source folder.
         source: where the views came from (for messages and records).
+        occluder: (N, H, W) bool or None: pixels of other objects (a scene's other instances' visible masks),
+            where the object may be hidden behind them; such pixels are not taken as free space in front of or
+            around the object. None: no other object (a reference folder of one object).
     """
 
     rgb: np.ndarray
@@ -71,6 +74,7 @@ class References:
     T_cam_ref: np.ndarray
     view_ids: tuple[int, ...]
     source: str = "references"
+    occluder: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.view_ids)
@@ -84,7 +88,12 @@ class References:
         """The views at positions ``index``, in that order."""
         idx = np.asarray(index, dtype=np.int64)
         return replace(self, rgb=self.rgb[idx], depth=self.depth[idx], mask=self.mask[idx], K=self.K[idx],
-                       T_cam_ref=self.T_cam_ref[idx], view_ids=tuple(self.view_ids[i] for i in idx))
+                       T_cam_ref=self.T_cam_ref[idx], view_ids=tuple(self.view_ids[i] for i in idx),
+                       occluder=None if self.occluder is None else self.occluder[idx])
+
+    def occluders(self) -> np.ndarray:
+        """(N, H, W) bool: :attr:`occluder`, all False when None."""
+        return np.zeros(self.mask.shape, bool) if self.occluder is None else self.occluder
 
     def points(self, view: int, max_points: int | None = None, rng: np.random.Generator | None = None) -> np.ndarray:
         """(P, 3) reference-frame points (metres) of view ``view``'s masked valid depth (at most ``max_points``,
@@ -105,8 +114,10 @@ def read_references(folder: str | Path, obj_id: int | None = None, scene_id: int
 
     ``folder`` is a reference folder or a scene folder; a dataset folder (with ``scenes/``) reads its scene
     ``scene_id`` (default: its only scene, else an error listing them). ``obj_id``: the object to read in a scene
-    of several (its poses from ``scene_gt.json`` define the reference frame); None: the folder holds one object
-    and the poses are the cameras' (``cam_R_w2c``, ``cam_t_w2c``).
+    of several (its poses from ``scene_gt.json`` define the reference frame; views where it has fewer than
+    :data:`MIN_MASK_DEPTH_PX` visible pixels with depth are left out; the other instances' visible masks become
+    :attr:`References.occluder`); None: the folder holds one object and the poses are the cameras'
+    (``cam_R_w2c``, ``cam_t_w2c``).
     """
     folder = Path(folder)
     if not folder.is_dir():
@@ -117,7 +128,7 @@ def read_references(folder: str | Path, obj_id: int | None = None, scene_id: int
     ids = view_ids(cams)
     if not ids:
         raise ReferenceError(f"{folder / SCENE_CAMERA} lists no views")
-    rgbs, depths, masks, Ks, poses, kept = [], [], [], [], [], []
+    rgbs, depths, masks, occluders, Ks, poses, kept = [], [], [], [], [], [], []
     for vid in ids:
         try:
             K, T_world_cam, depth_scale = parse_camera(folder, cams[str(vid)], vid)
@@ -133,23 +144,30 @@ def read_references(folder: str | Path, obj_id: int | None = None, scene_id: int
             objs = sorted({int(g["obj_id"]) for g in gts[str(vid)]})
             raise ReferenceError(f"{folder}: view {vid} holds {len(objs)} objects {objs}; name the one to "
                                  "reconstruct (obj_id, --obj-id)")
-        rgbs.append(_read_rgb(folder, vid))
-        depths.append(_read_depth(folder, vid, depth_scale))
-        masks.append(_read_mask(folder, vid, inst))
+        rgb, depth, mask = _read_rgb(folder, vid), _read_depth(folder, vid, depth_scale), _read_mask(folder, vid, inst)
+        for name, a in (("depth", depth), ("mask", mask)):
+            if a.shape != rgb.shape[:2]:
+                raise ReferenceError(f"{folder}: view {vid} {name} is {a.shape[1]}x{a.shape[0]} (WxH) but its RGB "
+                                     f"image is {rgb.shape[1]}x{rgb.shape[0]}")
+        if obj_id is not None and int((mask & (depth > 0)).sum()) < MIN_MASK_DEPTH_PX:
+            continue  # a scene's frame where the named object is hidden (or nearly): not a reference view of it
+        others = [i for i in range(len(gts.get(str(vid), []))) if i != inst] if obj_id is not None else []
+        rgbs.append(rgb)
+        depths.append(depth)
+        masks.append(mask)
+        occluders.append(_read_occluder(folder, vid, others, mask.shape))
         Ks.append(K)
         poses.append(T_cam_ref)
         kept.append(vid)
-        for name, a in (("depth", depths[-1]), ("mask", masks[-1])):
-            if a.shape != rgbs[-1].shape[:2]:
-                raise ReferenceError(f"{folder}: view {vid} {name} is {a.shape[1]}x{a.shape[0]} (WxH) but its RGB "
-                                     f"image is {rgbs[-1].shape[1]}x{rgbs[-1].shape[0]}")
     if obj_id is not None and not kept:
-        raise ReferenceError(f"{folder / SCENE_GT}: obj_id {obj_id} appears in no view")
+        raise ReferenceError(f"{folder / SCENE_GT}: obj_id {obj_id} is visible in no view (at least "
+                             f"{MIN_MASK_DEPTH_PX} mask pixels with depth)")
     if len({r.shape for r in rgbs}) > 1:
         raise ReferenceError(f"{folder}: the views have different image sizes {sorted({r.shape[:2] for r in rgbs})}; "
                              "references must share one size")
     refs = References(np.stack(rgbs), np.stack(depths), np.stack(masks), np.stack(Ks), np.stack(poses),
-                      tuple(kept), str(folder) + (f" obj_id {obj_id}" if obj_id is not None else ""))
+                      tuple(kept), str(folder) + (f" obj_id {obj_id}" if obj_id is not None else ""),
+                      np.stack(occluders) if obj_id is not None else None)
     check_references(refs)
     return refs
 
@@ -224,6 +242,22 @@ def _read_mask(folder: Path, vid: int, inst: int) -> np.ndarray:
     return (m[..., 0] if m.ndim == 3 else m) > 127
 
 
+def _read_occluder(folder: Path, vid: int, others: list[int], shape: tuple[int, int]) -> np.ndarray:
+    """(H, W) bool: the union of the visible masks (``mask_visib/``) of view ``vid``'s other instances
+    ``others`` (those without a mask file are skipped)."""
+    out = np.zeros(shape, bool)
+    for i in others:
+        path = layer_file(folder, "mask_visib", vid, i)
+        if path.is_file():
+            m = _decode(path)
+            m = (m[..., 0] if m.ndim == 3 else m) > 127
+            if m.shape != shape:
+                raise ReferenceError(f"{path} is {m.shape[1]}x{m.shape[0]} (WxH) but the view's images are "
+                                     f"{shape[1]}x{shape[0]}")
+            out |= m
+    return out
+
+
 def _decode(path: Path) -> np.ndarray:
     try:
         return read_image(path)
@@ -265,8 +299,9 @@ def check_references(refs: References) -> None:
 
 def pose_agreement(refs: References, max_points: int = 1500, tolerance: float | None = None) -> np.ndarray:
     """(N,) per view: the median over the other views of the fraction of its masked depth points (at most
-    ``max_points``) that, projected into the other view, land inside its mask (dilated by 2 pixels) and no more
-    than ``tolerance`` metres in front of its observed depth; points that leave the other image are not counted.
+    ``max_points``) that, projected into the other view, land inside its mask (dilated by 2 pixels), or on an
+    occluder pixel (:attr:`References.occluder`) whose observed depth is in front of them, and no more than
+    ``tolerance`` metres in front of its observed depth; points that leave the other image are not counted.
     ``tolerance`` None: 2 % of the fused points' extent, at least 5 mm."""
     from scipy.ndimage import binary_dilation
 
@@ -276,6 +311,7 @@ def pose_agreement(refs: References, max_points: int = 1500, tolerance: float | 
         allp = np.concatenate(pts)
         tolerance = max(0.005, 0.02 * float(np.linalg.norm(np.percentile(allp, 99, 0) - np.percentile(allp, 1, 0))))
     masks = [binary_dilation(m, iterations=2) for m in refs.mask]
+    occ = refs.occluders()
     h, w = refs.shape
     frac = np.full((len(refs), len(refs)), np.nan)
     for i in range(len(refs)):
@@ -293,7 +329,8 @@ def pose_agreement(refs: References, max_points: int = 1500, tolerance: float | 
                 continue
             u, v, zz = u[inside], v[inside], z[front][inside]
             d = refs.depth[j][v, u]
-            ok = masks[j][v, u] & ~((d > 0) & (zz < d - tolerance))
+            hidden = occ[j][v, u] & (d > 0) & (zz > d + tolerance)  # behind another object
+            ok = (masks[j][v, u] | hidden) & ~((d > 0) & (zz < d - tolerance))
             frac[i, j] = ok.mean()
     seen = np.isfinite(frac).any(axis=1)  # a view whose points no other view sees agrees with nothing
     med = np.zeros(len(refs))

@@ -14,7 +14,8 @@ paper's weights, in metres (``Omega`` the truncated SDF, ``lambda`` the truncati
   inside the true surface were inside the field, against 98 % with them detached). The mesh's colours come from
   the views anyway; the appearance network colours what no view saw;
 * eikonal (weight 0.01): ``(|grad Omega| - 1)^2`` at the colour samples (0.1 slowed the surface down likewise);
-* background rays (weight 1, as the released code's free-space loss): ``relu(-Omega)`` along rays outside the mask;
+* background rays (weight 1, as the released code's free-space loss): ``relu(-Omega)`` along rays outside the mask
+  (and outside other objects' pixels, ``References.occluder``, behind which the object may be hidden);
 * carved hull (weight 10; ours): ``relu(Omega)`` at cube points every view sees behind the observed surface and
   ``relu(-Omega)`` at points some view sees as empty (``posenet.modelfree.normalize.carve``). The paper's losses
   say nothing about the object's unobserved interior; this keeps the zero level set closed around it.
@@ -34,7 +35,7 @@ from posenet.modelfree.field import ObjectField, cosine_factor, parameter_groups
 from posenet.modelfree.normalize import INSIDE, Normaliser, carve, device_views
 from posenet.modelfree.references import References
 
-__all__ = ["FieldSettings", "fit_field"]
+__all__ = ["FieldSettings", "fit_field", "new_field"]
 
 Progress = Callable[[int, int, dict], None]
 
@@ -99,6 +100,7 @@ class _Rays:
 
         obj_v, obj_px, bg_v, bg_px = [], [], [], []
         h, w = refs.shape
+        occ = refs.occluders()
         for n in range(len(refs)):
             m = refs.mask[n]
             inner = binary_erosion(m, iterations=1)
@@ -108,7 +110,7 @@ class _Rays:
             box = np.zeros_like(m)
             box[max(0, y0 - my):min(h, y1 + my), max(0, x0 - mx):min(w, x1 + mx)] = True
             obj = np.flatnonzero(inner & (refs.depth[n] > 0))
-            bg = np.flatnonzero(box & ~m)
+            bg = np.flatnonzero(box & ~m & ~occ[n])  # not through other objects: the object may be behind them
             obj_v.append(np.full(len(obj), n)), obj_px.append(obj)
             bg_v.append(np.full(len(bg), n)), bg_px.append(bg)
         self.device = device
@@ -158,6 +160,14 @@ def _stratified(lo: torch.Tensor, hi: torch.Tensor, n: int, gen: torch.Generator
     return lo[:, None] + (hi - lo)[:, None] * u
 
 
+def new_field(settings: FieldSettings) -> ObjectField:
+    """The untrained field of ``settings`` (on the CPU), initialised from ``settings.seed`` without touching the
+    caller's torch random state: what :func:`fit_field` starts from when given no field."""
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(int(settings.seed))
+        return ObjectField(settings.resolutions, settings.features, settings.width)
+
+
 def fit_field(refs: References, norm: Normaliser, settings: FieldSettings = FieldSettings(), device: str = "cpu",
               progress: Progress | None = None, field: ObjectField | None = None, start_step: int = 0
               ) -> tuple[ObjectField, list[dict]]:
@@ -171,9 +181,7 @@ def fit_field(refs: References, norm: Normaliser, settings: FieldSettings = Fiel
     dev = torch.device(device)
     torch_gen = torch.Generator(device="cpu").manual_seed(int(s.seed) + start_step)
     if field is None:
-        with torch.random.fork_rng(devices=[]):
-            torch.manual_seed(int(s.seed))
-            field = ObjectField(s.resolutions, s.features, s.width)
+        field = new_field(s)
     field = field.to(dev).train()
     rays = _Rays(refs, norm, dev)
     views = device_views(refs, dev)

@@ -2,6 +2,7 @@
 cameras around and above it, and the same views written as a reference folder by the dataset's BOP writer."""
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -56,18 +57,48 @@ def synthetic_references(m: trimesh.Trimesh, n: int = 16, seed: int = 0) -> tupl
     return References(rgb, out["depth"], out["mask"], np.repeat(K[None], n, 0), T, tuple(range(n)), "synthetic"), m
 
 
-def write_references(folder: Path, refs: References) -> Path:
-    """``refs`` as a reference folder (BOP scene layout, the object instance 0), through the dataset's writer."""
+OCCLUDER_AT = np.array([0.0, -0.085, 0.0])
+"""Where :func:`occluded_references` stands its post (metres, the mug's frame): beside the mug, hiding part of it
+from the cameras on that side."""
+
+
+def occluded_references(m: trimesh.Trimesh, n: int = 16) -> tuple[References, np.ndarray]:
+    """The views of :func:`synthetic_references` with a grey post (3 x 3 x 14 cm) standing beside ``m``: masks
+    are ``m``'s visible pixels, ``occluder`` the post's, depth and colour composed by depth. Also returns the
+    post's pose in the reference frame (4, 4)."""
+    refs, _ = synthetic_references(m, n)
+    post = trimesh.creation.box((0.03, 0.03, 0.14))
+    T_ref_post = np.eye(4)
+    T_ref_post[:3, 3] = OCCLUDER_AT
+    r = MeshRenderer("cpu")
+    r.add_mesh("post", post.vertices, post.faces, vertex_colors=np.full((len(post.vertices), 3), 128, np.uint8))
+    out = r.render(["post"] * n, refs.T_cam_ref @ T_ref_post, refs.K[0], W, H, outputs=("depth", "mask", "rgb"),
+                   ambient=0.7)
+    in_front = out["mask"] & (~refs.mask | (out["depth"] < refs.depth))
+    rgb = np.where(in_front[..., None], (out["rgb"] * 255).round().astype(np.uint8), refs.rgb)
+    depth = np.where(in_front, out["depth"], refs.depth)
+    return replace(refs, rgb=rgb, depth=depth, mask=refs.mask & ~in_front, occluder=in_front), T_ref_post
+
+
+def write_references(folder: Path, refs: References, T_ref_other: np.ndarray | None = None) -> Path:
+    """``refs`` as a reference folder (BOP scene layout, the object instance 0, obj_id 1), through the dataset's
+    writer; with ``T_ref_other`` the occluder pixels are a second instance (obj_id 2) at that pose."""
     views = []
     for i in range(len(refs)):
         m = refs.mask[i]
+        insts = [(1, m, refs.T_cam_ref[i])]
+        if T_ref_other is not None:
+            insts.append((2, refs.occluders()[i], refs.T_cam_ref[i] @ T_ref_other))
+        inst = np.zeros(m.shape, np.uint16)
+        for k, (_, mk, _) in enumerate(insts):
+            inst[mk] = k + 1
         views.append({"view_id": int(refs.view_ids[i]), "width": W, "height": H, "K": refs.K[i],
                       "T_world_cam": invert_T(refs.T_cam_ref[i]), "rgb": refs.rgb[i], "depth": refs.depth[i],
-                      "inst": m.astype(np.uint16),
-                      "instances": [{"obj_id": 1, "T_cam_obj": refs.T_cam_ref[i], "bbox_obj": [0, 0, 1, 1],
-                                     "bbox_visib": [0, 0, 1, 1], "px_count_all": int(m.sum()),
-                                     "px_count_valid": int(m.sum()), "px_count_visib": int(m.sum()),
-                                     "visib_fract": 1.0, "mask": m, "mask_visib": m}]})
+                      "inst": inst,
+                      "instances": [{"obj_id": oid, "T_cam_obj": T, "bbox_obj": [0, 0, 1, 1],
+                                     "bbox_visib": [0, 0, 1, 1], "px_count_all": int(mk.sum()),
+                                     "px_count_valid": int(mk.sum()), "px_count_visib": int(mk.sum()),
+                                     "visib_fract": 1.0, "mask": mk, "mask_visib": mk} for oid, mk, T in insts]})
     return write_bop_scene(folder, views, depth_scale=0.1, rgb_format="png")
 
 

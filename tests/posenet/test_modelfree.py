@@ -16,10 +16,10 @@ import torch
 
 from dataset.models import mesh_diameter
 from geometry.se3 import geodesic_distance, rotation_about_axis
-from posenet.modelfree import (FieldSettings, ReferenceError, chamfer, color_error, read_references, reconstruct,
-                               select_views, surface_distances)
+from posenet.modelfree import (FieldSettings, ReferenceError, chamfer, color_error, fused_points, normaliser,
+                               read_references, reconstruct, select_views, surface_distances)
 
-from tests.posenet.modelfree_views import H, W, mug, synthetic_references, write_references
+from tests.posenet.modelfree_views import H, W, mug, occluded_references, synthetic_references, write_references
 
 SMALL = FieldSettings(steps=250, rays=512, colour_rays=128, hull_points=2048, resolutions=(8, 16, 32, 64))
 """A field small enough for the default test run (a few hundred steps on 2 cores)."""
@@ -76,12 +76,71 @@ def test_reconstruction_is_repeatable(refs_and_truth, reconstruction):
     """Same references and seed: the same loss history (the field's randomness is seeded)."""
     refs, _ = refs_and_truth
     short = FieldSettings(**{**SMALL.to_json(), "steps": 3, "resolutions": tuple(SMALL.resolutions)})
-    from posenet.modelfree import fit_field, fused_points, normaliser
+    from posenet.modelfree import fit_field
 
     norm = normaliser(fused_points(refs))
     _, h1 = fit_field(refs, norm, short)
     _, h2 = fit_field(refs, norm, short)
     assert h1[-1]["total"] == h2[-1]["total"]
+
+
+# ------------------------------------------------------------------------------------------------ occlusion
+
+@pytest.fixture(scope="module")
+def occluded():
+    return occluded_references(mug())
+
+
+def test_other_objects_do_not_carve_the_object(occluded):
+    """A post beside the mug hides part of it in every view: with the post's pixels known as occluders (a scene's
+    other instances), points just inside the true surface are not taken for free space; without, half are."""
+    from dataclasses import replace
+
+    from dataset.models import vertex_normals
+    from posenet.modelfree import carve
+    from posenet.modelfree.normalize import EMPTY, device_views
+
+    refs, _ = occluded
+    m = mug()
+    v = np.asarray(m.vertices)
+    pts = v - 0.002 * vertex_normals(v, np.asarray(m.faces))  # 2 mm inside
+    assert refs.occluder.any(axis=(1, 2)).sum() >= 12  # most views are partly occluded
+
+    def empty_fraction(r):
+        norm = normaliser(fused_points(r))
+        state = carve(device_views(r, torch.device("cpu")), torch.as_tensor(norm.to_norm(pts)), norm, 0.01)
+        return float((state.numpy() == EMPTY).mean())
+
+    assert empty_fraction(refs) < 0.01
+    assert empty_fraction(replace(refs, occluder=None)) > 0.2  # what the occluder pixels prevent
+
+
+def test_occluded_scene_reads_with_its_occluders(occluded, tmp_path):
+    """A scene of two objects: naming obj_id 1 reads its visible masks and the other instance's as occluders."""
+    refs, T_post = occluded
+    folder = write_references(tmp_path / "scene", refs.subset(range(6)), T_ref_other=T_post)
+    got = read_references(folder, obj_id=1)
+    np.testing.assert_array_equal(got.mask, refs.mask[:6])
+    np.testing.assert_array_equal(got.occluder, refs.occluder[:6])
+    np.testing.assert_allclose(got.T_cam_ref, refs.T_cam_ref[:6], atol=1e-6)
+    post = read_references(folder, obj_id=2)  # the other way round: the post, with the mug as its occluder
+    np.testing.assert_array_equal(post.occluder, refs.mask[:6])
+    with pytest.raises(ReferenceError, match=r"holds 2 objects \[1, 2\]; name the one"):
+        read_references(folder)
+
+
+def test_frames_where_the_object_is_hidden_are_left_out(occluded, tmp_path):
+    """A tracking sequence lists an object in frames where nothing of it shows: those are not reference views."""
+    from dataclasses import replace
+
+    refs, T_post = occluded
+    sub = refs.subset(range(6))
+    mask, occ = sub.mask.copy(), sub.occluder.copy()
+    occ[2] |= mask[2]  # frame 2: the post hides the whole mug
+    mask[2] = False
+    folder = write_references(tmp_path / "scene", replace(sub, mask=mask, occluder=occ), T_ref_other=T_post)
+    got = read_references(folder, obj_id=1)
+    assert got.view_ids == (0, 1, 3, 4, 5)
 
 
 # ------------------------------------------------------------------------------------------------ views
