@@ -1,16 +1,37 @@
-"""Scene generation speed: seconds per scene by stage, the share of wall time that is not path tracing,
-and images per hour at several worker counts.
+"""Scene generation speed and physics quality, this code against a baseline, side by side in one run.
 
-    python benchmarks/generate.py --assets LIB [--preset paper|fast] [--scenes 4] [--workers 1,2] [key=value ...]
+    python benchmarks/generate.py --assets LIB [--preset paper|fast] [--scenes 4] [--workers 1] [--seed 123]
+        [--baseline "KEY=VALUE ..."] [--baseline-assets LIB0] [--baseline-code DIR] [--quality]
+        [--libraries] [KEY=VALUE ...]
 
-Each worker count renders its own fresh dataset (same seed), so the numbers are comparable.
+Each row generates its own fresh dataset (same seed, same scene ids) in a child process, one row after the
+other on the same machine, and prints per scene: seconds by stage (build, physics, path tracing, the rest of
+rendering, labels, write, and ``other``: the worker's start, imports and library loading), the share of the
+scene's wall time that is not path tracing, physics CPU-seconds per simulated second, hulls per scene, the
+share of scenes that reached the rest thresholds, scenes that failed, and images per hour; then the ratios of
+this code's row to the baseline's.
+
+The baseline row is this code with the ``--baseline`` overrides unless ``--baseline-code DIR`` names another
+source tree (e.g. ``git archive <commit> | tar -x -C DIR``: the code as it was), which then runs the baseline
+row, workers included; ``--baseline-assets`` gives it its own library (e.g. one built by that code). A
+baseline that does not record physics CPU time is shown with its physics wall time (marked ``*``).
+
+``--quality`` also checks the settled scenes with the full meshes of ``models/``: objects below the platform or
+outside the walls, and the interpenetration depth of every pair of objects whose boxes overlap (p99 and max,
+mm; vertices of one inside the other, a sample of 400 per object). ``--libraries`` also times building the
+built-in library (all 272 assets) and the demo's (its first 40), each with an empty decomposition cache, and
+the built-in library again into a new folder with that cache filled (a second library of the same meshes),
+for this code (and the baseline code when given).
 """
 from __future__ import annotations
 
 import argparse
 import json
 import os
+import platform
+import shlex
 import shutil
+import subprocess
 import sys
 import tempfile
 import time
@@ -18,33 +39,189 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from datagen.generate import generate_dataset  # noqa: E402
-from dataset.layout import DatasetLayout  # noqa: E402
-
+ROOT = Path(__file__).resolve().parents[1]
 STAGES = ("build", "physics", "render", "render_other", "labels", "write")
+"""Timing keys of a scene result; ``render`` is Cycles' own time (path tracing, BVH, denoising)."""
+
+_GENERATE = """
+import json, sys, time
+from datagen.generate import generate_dataset
+from dataset.layout import DatasetLayout
+a = json.loads(sys.argv[1])
+t0 = time.time()
+s = generate_dataset(a["out"], a["scenes"], assets=a["assets"], preset=a["preset"], overrides=a["overrides"],
+                     workers=a["workers"], seed=a["seed"], split=None, progress=False)
+wall = time.time() - t0
+results = [json.loads(p.read_text()) for p in sorted(DatasetLayout(a["out"]).results.glob("*.json"))]
+print("RESULT " + json.dumps({"wall": wall, "failed": {str(k): v for k, v in s.failed.items()}, "results": results}))
+"""
+
+_BUILD = """
+import json, sys, time
+from assets.build import build_library
+a = json.loads(sys.argv[1])
+kw = {"hull_cache": a["cache"]} if a["cache"] is not None else {}
+t0 = time.time()
+try:
+    s = build_library("builtin", a["out"], limit=a["limit"], workers=a["workers"], progress=False, **kw)
+except TypeError:  # code without a decomposition cache
+    s = build_library("builtin", a["out"], limit=a["limit"], workers=a["workers"], progress=False)
+print("RESULT " + json.dumps({"wall": time.time() - t0, "added": s.added, "rejected": len(s.rejected)}))
+"""
 
 
-def run(assets: Path, preset: str, scenes: int, workers: int, overrides: list[str], keep: Path | None) -> dict:
-    out = Path(tempfile.mkdtemp(prefix=f"bench_gen_w{workers}_"))
+def _child(code_root: Path, program: str, args: dict) -> dict:
+    """Run ``program`` with ``args`` in a child Python whose imports come from ``code_root``."""
+    env = dict(os.environ, PYTHONPATH=str(code_root))
+    done = subprocess.run([sys.executable, "-c", program, json.dumps(args)], cwd=str(code_root), env=env,
+                          capture_output=True, text=True)
+    for line in done.stdout.splitlines():
+        if line.startswith("RESULT "):
+            return json.loads(line[len("RESULT "):])
+    raise RuntimeError(f"benchmark child in {code_root} failed (exit {done.returncode}):\n{done.stderr[-3000:]}")
+
+
+def run_row(name: str, code_root: Path, assets: Path, preset: str, scenes: int, workers: int, seed: int,
+            overrides: list[str], quality: bool) -> dict:
+    """Generate ``scenes`` scenes with ``code_root`` and summarise them (and check them, with ``quality``)."""
+    out = Path(tempfile.mkdtemp(prefix=f"bench_gen_{name}_")) / "d"
     try:
-        t0 = time.time()
-        summary = generate_dataset(out, scenes, assets=assets, preset=preset, overrides=overrides, workers=workers,
-                                   seed=123, split=None, progress=False)
-        wall = time.time() - t0
-        results = [json.loads(p.read_text()) for p in sorted(DatasetLayout(out).results.glob("*.json"))]
-        ok = [r for r in results if r.get("status") == "ok"]
-        stages = {k: float(np.mean([r["timing"][k] for r in ok])) for k in STAGES} if ok else {}
-        per_scene_wall = float(np.mean([r["wall_s"] for r in ok])) if ok else float("nan")
-        images = sum(len(r["instances_per_view"]) for r in ok)
-        return {"workers": workers, "scenes_ok": len(ok), "failed": len(summary.failed), "wall_s": wall,
-                "scene_wall_s": per_scene_wall, "stages": stages, "images_per_hour": images / wall * 3600,
-                "objects": float(np.mean([r["n_objects"] for r in ok])) if ok else 0}
+        r = _child(code_root, _GENERATE, {"out": str(out), "scenes": scenes, "assets": str(assets), "preset": preset,
+                                          "overrides": overrides, "workers": workers, "seed": seed})
+        ok = [x for x in r["results"] if x.get("status") == "ok"]
+        row = {"name": name, "code": str(code_root), "overrides": overrides, "scenes_ok": len(ok),
+               "failed": r["failed"], "wall_s": r["wall"]}
+        if ok:
+            st = {k: float(np.mean([x["timing"].get(k, 0.0) for x in ok])) for k in STAGES}
+            scene_wall = float(np.mean([x["wall_s"] for x in ok]))
+            st["other"] = scene_wall - sum(st.values())
+            cpu = [x["timing"].get("physics_cpu") for x in ok]
+            row["physics_cpu_measured"] = all(c is not None for c in cpu)
+            phys = [c if c is not None else x["timing"]["physics"] for c, x in zip(cpu, ok)]
+            simulated = [x["physics"]["seconds"] for x in ok]
+            row.update(stages=st, scene_wall_s=scene_wall, physics_cpu_s=float(np.mean(phys)),
+                       simulated_s=float(np.mean(simulated)),
+                       cpu_per_simulated_s=float(np.sum(phys) / max(np.sum(simulated), 1e-9)),
+                       settled=float(np.mean([bool(x["physics"]["settled"]) for x in ok])),
+                       objects=float(np.mean([x["n_objects"] for x in ok])),
+                       hulls=float(np.mean([x["physics"].get("hulls", float("nan")) for x in ok])),
+                       not_path_tracing=1.0 - st["render"] / scene_wall,
+                       images_per_hour=sum(len(x["instances_per_view"]) for x in ok) / r["wall"] * 3600,
+                       devices=sorted({x.get("render_device", "CPU") for x in ok}))
+        if quality and ok:
+            row["quality"] = check_quality(out, ok)
+        return row
     finally:
-        if keep:
-            shutil.copytree(out, keep / out.name, dirs_exist_ok=True)
-        shutil.rmtree(out, ignore_errors=True)
+        shutil.rmtree(out.parent, ignore_errors=True)
+
+
+def check_quality(out: Path, results: list[dict], per_object: int = 400) -> dict:
+    """Containment and pairwise interpenetration of the settled objects, with the full models (see module)."""
+    import trimesh
+
+    from dataset.models import read_ply_model
+
+    rng = np.random.default_rng(0)
+    meshes: dict[int, trimesh.Trimesh] = {}
+    for ply in (out / "models").glob("obj_*.ply"):
+        v, f, _, _ = read_ply_model(ply)
+        # merged: the PLY splits vertices along texture seams, and only a closed mesh has an inside
+        meshes[int(ply.stem.split("_")[1])] = trimesh.Trimesh(v, f, process=True)
+    depths, below, outside = [], 0, 0
+    for res in results:
+        spec = json.loads((out / ".work" / "specs" / f"{res['scene_id']:06d}.json").read_text())
+        half = spec["platform"]["size"] / 2
+        world = []
+        for o in res["objects"]:
+            m = meshes[o["obj_id"]].copy()
+            m.apply_transform(np.asarray(o["T_world_obj"]))
+            world.append(m)
+            below += int(m.vertices[:, 2].min() < -2e-3)
+            outside += int(np.abs(m.vertices[:, :2]).max() > half + 0.02)
+        for i, a in enumerate(world):
+            sample = a.vertices[rng.choice(len(a.vertices), min(per_object, len(a.vertices)), replace=False)]
+            for j, b in enumerate(world):
+                if i == j or not b.is_watertight:
+                    continue
+                lo, hi = b.bounds
+                inside_box = np.all((sample >= lo) & (sample <= hi), axis=1)
+                if not inside_box.any():
+                    continue
+                d = trimesh.proximity.signed_distance(b, sample[inside_box])  # > 0 inside b
+                depths.append(max(0.0, float(d.max())))
+    d = np.asarray(depths) * 1000
+    return {"below": below, "outside": outside, "pairs": len(d),
+            "penetration_p99_mm": float(np.percentile(d, 99)) if len(d) else 0.0,
+            "penetration_max_mm": float(d.max()) if len(d) else 0.0}
+
+
+def time_libraries(name: str, code_root: Path, workers: int) -> list[dict]:
+    """Seconds to build the built-in library, the demo's 40 assets (empty cache each) and the built-in library
+    again with the cache filled."""
+    rows = []
+    tmp = Path(tempfile.mkdtemp(prefix=f"bench_lib_{name}_"))
+    try:
+        for what, limit, cache in (("demo library (40 assets)", 40, tmp / "cache_demo"),
+                                   ("built-in library (272 assets)", None, tmp / "cache_full"),
+                                   ("built-in library again, cache filled", None, tmp / "cache_full")):
+            r = _child(code_root, _BUILD, {"out": str(tmp / f"lib_{len(rows)}"), "limit": limit, "workers": workers,
+                                           "cache": str(cache)})
+            rows.append({"name": name, "what": what, **r})
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return rows
+
+
+def _load() -> str:
+    try:
+        return "load average %.2f %.2f %.2f" % os.getloadavg()
+    except OSError:
+        return "load average unknown"
+
+
+def print_rows(rows: list[dict], args) -> None:
+    print(f"\nmachine: {platform.node()}, {os.cpu_count()} cores, {platform.processor() or platform.machine()}; "
+          f"{_load()}; preset {args.preset}, {args.scenes} scenes per row, {args.workers} worker(s), seed {args.seed}")
+    head = ("| row | scenes ok | failed | objects | hulls | scene wall s | " + " | ".join(STAGES) +
+            " | other | not path tracing | physics CPU-s / simulated s | simulated s | settled | images/hour |")
+    print(head)
+    print("|" + "---|" * (head.count("|") - 1))
+    for r in rows:
+        if not r["scenes_ok"]:
+            print(f"| {r['name']} | 0 | {len(r['failed'])} | " + " | ".join(["-"] * 16) + " |")
+            continue
+        st = r["stages"]
+        star = "" if r["physics_cpu_measured"] else "*"
+        print(f"| {r['name']} | {r['scenes_ok']} | {len(r['failed'])} | {r['objects']:.0f} | {r['hulls']:.0f} | "
+              f"{r['scene_wall_s']:.1f} | " + " | ".join(f"{st[k]:.2f}" for k in STAGES) +
+              f" | {st['other']:.2f} | {r['not_path_tracing']:.1%} | {r['cpu_per_simulated_s']:.2f}{star} | "
+              f"{r['simulated_s']:.2f} | {r['settled']:.0%} | {r['images_per_hour']:.0f} |")
+    for r in rows:
+        print(f"{r['name']}: code {r['code']}, overrides {r['overrides'] or 'none'}, render devices "
+              f"{', '.join(r.get('devices', [])) or '-'}")
+        for sid, reason in sorted(r["failed"].items()):
+            print(f"  failed scene {sid}: {reason}")
+    if any("quality" in r for r in rows):
+        print("\n| row | objects below the platform | outside the walls | touching pairs | "
+              "interpenetration p99 mm | max mm |")
+        print("|---|---|---|---|---|---|")
+        for r in rows:
+            q = r.get("quality")
+            if q:
+                print(f"| {r['name']} | {q['below']} | {q['outside']} | {q['pairs']} | "
+                      f"{q['penetration_p99_mm']:.2f} | {q['penetration_max_mm']:.2f} |")
+    if len(rows) == 2 and all(r["scenes_ok"] for r in rows):
+        this, base = rows
+        cpu = (f"physics CPU-s per scene {base['physics_cpu_s'] / this['physics_cpu_s']:.2f}x cheaper "
+               f"({base['physics_cpu_s']:.2f} -> {this['physics_cpu_s']:.2f}); per simulated second "
+               f"{base['cpu_per_simulated_s'] / this['cpu_per_simulated_s']:.2f}x; "
+               if base["physics_cpu_measured"] and this["physics_cpu_measured"] else "")
+        print(f"\nthis / baseline: physics wall s per scene "
+              f"{base['stages']['physics'] / this['stages']['physics']:.2f}x cheaper "
+              f"({base['stages']['physics']:.2f} -> {this['stages']['physics']:.2f}); {cpu}build "
+              f"{base['stages']['build'] / max(this['stages']['build'], 1e-9):.2f}x; images/hour "
+              f"{this['images_per_hour'] / base['images_per_hour']:.2f}x; not path tracing "
+              f"{base['not_path_tracing']:.1%} -> {this['not_path_tracing']:.1%}")
 
 
 def main() -> None:
@@ -52,24 +229,31 @@ def main() -> None:
     p.add_argument("--assets", type=Path, required=True)
     p.add_argument("--preset", default="paper")
     p.add_argument("--scenes", type=int, default=4)
-    p.add_argument("--workers", default="1,2")
-    p.add_argument("--keep", type=Path, default=None, help="copy the datasets here")
-    p.add_argument("overrides", nargs="*")
+    p.add_argument("--workers", type=int, default=1)
+    p.add_argument("--seed", type=int, default=123)
+    p.add_argument("--baseline", default=None, help="overrides of the baseline row, one string (e.g. today's values)")
+    p.add_argument("--baseline-assets", type=Path, default=None, help="the baseline row's library (default --assets)")
+    p.add_argument("--baseline-code", type=Path, default=None, help="a source tree that runs the baseline row")
+    p.add_argument("--quality", action="store_true", help="check containment and interpenetration (slow)")
+    p.add_argument("--libraries", action="store_true", help="also time the built-in and demo library builds")
+    p.add_argument("overrides", nargs="*", help="overrides of this code's row")
     a = p.parse_args()
-    rows = [run(a.assets, a.preset, a.scenes, int(w), a.overrides, a.keep) for w in a.workers.split(",")]
-    print(f"\nmachine: {os.cpu_count()} cores; preset {a.preset}; {a.scenes} scenes per row; overrides {a.overrides}")
-    head = "| workers | scenes ok | objects | scene wall s | " + " | ".join(STAGES) + " | not path tracing | images/hour |"
-    print(head)
-    print("|" + "---|" * (head.count("|") - 1))
-    for r in rows:
-        st = r["stages"]
-        not_pt = 1 - st.get("render", 0) / r["scene_wall_s"] if st else float("nan")
-        print(f"| {r['workers']} | {r['scenes_ok']} | {r['objects']:.0f} | {r['scene_wall_s']:.1f} | "
-              + " | ".join(f"{st.get(k, float('nan')):.2f}" for k in STAGES)
-              + f" | {not_pt:.0%} | {r['images_per_hour']:.0f} |")
-    base = rows[0]["images_per_hour"] / rows[0]["workers"]
-    for r in rows[1:]:
-        print(f"parallel efficiency at {r['workers']} workers: {r['images_per_hour'] / (base * r['workers']):.0%}")
+    baseline = a.baseline is not None or a.baseline_code is not None or a.baseline_assets is not None
+    rows = [run_row("this", ROOT, a.assets, a.preset, a.scenes, a.workers, a.seed, a.overrides, a.quality)]
+    if baseline:
+        rows.append(run_row("baseline", (a.baseline_code or ROOT).resolve(), a.baseline_assets or a.assets, a.preset,
+                            a.scenes, a.workers, a.seed, shlex.split(a.baseline or ""), a.quality))
+    print_rows(rows, a)
+    if a.libraries:
+        libs = time_libraries("this", ROOT, 2)
+        if a.baseline_code:
+            libs += time_libraries("baseline", a.baseline_code.resolve(), 2)
+        print(f"\nasset library builds, 2 worker processes; {_load()}")
+        print("| code | library | seconds | added | rejected |")
+        print("|---|---|---|---|---|")
+        for r in libs:
+            print(f"| {r['name']} | {r['what']} | {r['wall']:.0f} | {r['added']} | {r['rejected']} |")
+    print(f"\nfinished {time.strftime('%Y-%m-%d %H:%M:%S')}; {_load()}")
 
 
 if __name__ == "__main__":
