@@ -206,3 +206,17 @@ def test_evaluate_tracking_on_a_sequence(sequence, tmp_path):
     assert len(rows) == 10 and {r["im_id"] for r in rows} == {1, 2, 3, 4, 5}
     assert len(list((tmp_path / "track" / "overlays").glob("*.png"))) == 2
     assert math.isfinite(s["per_frame"][-1]["adds_mean_mm"])
+
+
+def test_evaluate_estimates_with_the_given_mesh_and_scores_on_the_dataset_model(sequence, tmp_path):
+    """models= (evaluate.py --model, a reconstruction): the estimator gets that mesh, the errors use the dataset's.
+    Object 1 given 2 cm off its own frame: the estimate aligns the shifted mesh, so it is 2 cm off the truth."""
+    shifted = asymmetric_mesh()
+    shifted.apply_translation([0.02, 0.0, 0.0])
+    kw = dict(estimator=_standin_estimator(), max_targets=2, max_overlays=0)
+    own = evaluate(sequence, None, None, tmp_path / "own", **kw)
+    other = evaluate(sequence, None, None, tmp_path / "other", models={1: shifted}, **kw)
+    assert own["per_object"]["1"]["trans_err_mm_median"] < 3.0
+    assert 15.0 < other["per_object"]["1"]["trans_err_mm_median"] < 25.0
+    assert other["per_object"]["2"]["trans_err_mm_median"] == pytest.approx(own["per_object"]["2"]["trans_err_mm_median"])
+    assert other["settings"]["estimate_models"] == [1]
