@@ -236,3 +236,15 @@ def test_poses_in_metres_instead_of_millimetres(ref_folder, tmp_path):
 def test_not_a_reference_folder(tmp_path):
     with pytest.raises(ReferenceError, match="scene_camera.json not found"):
         read_references(tmp_path)
+
+
+def test_reconstruct_cli_refuses_a_bad_folder_in_one_line(ref_folder, tmp_path, capsys):
+    """pipelines/reconstruct.py: a bad reference folder is exit 2 with one line naming the file; nothing written."""
+    from pipelines import reconstruct as cli
+
+    d = _copy(ref_folder, tmp_path)
+    (d / "depth" / "000001.png").unlink()
+    rc = cli.main(["--refs", str(d), "--out", str(tmp_path / "out"), "--steps", "5"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "view 1 has no depth image" in err[0] and "000001.png" in err[0], err
+    assert not (tmp_path / "out").exists()
