@@ -19,7 +19,7 @@ drop:
   candidates: 64             # random spots tried per object; the lowest free one is taken
 physics:
   fps: 20                    # frames of the bake: Blender evaluates every object each frame, so few frames...
-  substeps: 10               # ...of many Bullet steps (200 Hz; before: 60 x 10 = 600 Hz, 20 iterations)
+  substeps: 15               # ...of many Bullet steps (300 Hz; 200 Hz left 2 of 5 paper scenes unsettled at 12 s)
   solver_iterations: 10
   max_seconds: 12.0          # time limit of the simulation
   min_seconds: 1.0
