@@ -20,7 +20,7 @@ drop:
 physics:
   fps: 20                    # frames of the bake: Blender evaluates every object each frame, so few frames...
   substeps: 15               # ...of many Bullet steps (300 Hz; 200 Hz left 2 of 5 paper scenes unsettled at 12 s)
-  solver_iterations: 10
+  solver_iterations: 20      # 10 cost more: piles took longer to come to rest (6.2 s simulated instead of 4.6)
   max_seconds: 12.0          # time limit of the simulation
   min_seconds: 1.0
   check_every: 4             # frames between rest checks (0.2 s)
