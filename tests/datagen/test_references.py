@@ -72,7 +72,7 @@ def test_bad_asset_is_a_user_error(tiny_library, tmp_path, capsys):
 
 
 @pytest.mark.slow
-@pytest.mark.timeout(7200)  # Blender, then 1500 field steps: minutes on 2 idle cores, far more on a shared machine
+@pytest.mark.timeout(7200)  # Blender, then the field: minutes on 2 idle cores, far more on a shared machine
 def test_full_size_reconstruction_meets_the_thresholds(tiny_library, mug_key, tmp_path):
     """16 views at 320x240 of a built-in mug, the default field: Chamfer < 2 % of the diameter, diameter within 3 %,
     median colour error < 0.1 (the issue's "Done means")."""
