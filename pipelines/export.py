@@ -16,7 +16,7 @@ from pathlib import Path
 
 
 from pipelines import cli
-from posenet.export import read_export_config
+from posenet.export import describe_export, read_export_config
 from training.export import export_checkpoint, export_run, run_checkpoints
 
 
@@ -35,8 +35,7 @@ def main(argv: list[str] | None = None) -> int:
     for out in outs.values():
         cfg = read_export_config(out)
         onnx = f", onnx max abs diff {cfg['onnx']['max_abs_diff']:.2g}" if cfg["onnx"] else ""
-        print(f"exported {cfg['architecture']} ({cfg['weights']['num_parameters']:,} parameters, "
-              f"input {cfg['input']['size'][0]}x{cfg['input']['size'][1]}) to {out}{onnx}")
+        print(f"exported {describe_export(cfg)} to {out}{onnx}")
     run = {} if args.all else run_checkpoints(args.checkpoint)
     for name, path in run.items():
         if path != args.checkpoint:

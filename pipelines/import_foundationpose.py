@@ -22,7 +22,7 @@ import argparse
 from pathlib import Path
 
 from pipelines import cli
-from posenet.export import read_export_config
+from posenet.export import describe_export, read_export_config
 from posenet.released import LICENCE, import_foundationpose
 
 
@@ -42,10 +42,8 @@ def main(argv: list[str] | None = None) -> int:
     out = import_foundationpose(args.out, args.refiner, args.scorer, allow_pickle=args.allow_pickle, onnx=args.onnx)
     for role, folder in out.items():
         cfg = read_export_config(folder)
-        print(f"imported the released {cfg['source']['network']} ({cfg['source']['run']}) as a {cfg['architecture']} "
-              f"({cfg['weights']['num_parameters']:,} parameters, input {cfg['input']['size'][0]}x"
-              f"{cfg['input']['size'][1]}, crop ratio {cfg['input']['crop_ratio']:g}, profile "
-              f"{cfg['input']['profile']}) to {folder}")
+        what = describe_export(cfg, f"crop ratio {cfg['input']['crop_ratio']:g}", f"profile {cfg['input']['profile']}")
+        print(f"imported the released {cfg['source']['network']} ({cfg['source']['run']}) as a {what} to {folder}")
     print(f"licence: {LICENCE['name']}: {LICENCE['terms']}; it applies to {LICENCE['applies_to']}")
     return 0
 

@@ -401,6 +401,13 @@ def read_export_config(path: str | Path) -> dict[str, Any]:
     return cfg
 
 
+def describe_export(cfg: Mapping[str, Any], *details: str) -> str:
+    """One line naming an exported model from its ``config.json``: ``arch (N parameters, input WxH, details...)``."""
+    w, h = cfg["input"]["size"][:2]
+    parts = [f"{cfg['weights']['num_parameters']:,} parameters", f"input {w}x{h}", *details]
+    return f"{cfg['architecture']} ({', '.join(parts)})"
+
+
 def load_exported(path: str | Path, map_location: str | torch.device = "cpu") -> nn.Module:
     """Rebuild an exported network from ``path/config.json`` and load ``path/model.safetensors`` into it.
 
