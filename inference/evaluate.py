@@ -396,25 +396,30 @@ def _track_sequences(ds: BopDataset, est: PoseEstimator, objects: _Objects, out:
         current: dict[str, Any] = {}
 
         def gt_detector(rgb, depth, K, inst, current=current):
-            ins = current["img"]["instances"][inst]
-            return _gt_detection(ins, current["img"]["depth"].shape)
+            j = current["match"].get(inst)
+            if j is None:
+                return None
+            return _gt_detection(current["img"]["instances"][j], current["img"]["depth"].shape)
 
         tracker = PoseTracker(est, iterations, loss_threshold, gt_detector if loss_threshold is not None else None)
         for i in start:
             obj = objects[first["instances"][i]["obj_id"]]
             tracker.add(i, obj.estimate_model, pose=first["instances"][i]["T_cam_obj"], symmetries=obj.info)
         overlay_every = max(1, (len(frames) - 1) // max(1, max_overlays)) if max_overlays else 0
+        last_gt = {i: first["instances"][i]["T_cam_obj"] for i in start}
         for n, im in enumerate(frames[1:], start=1):
             img = ds.image(sid, im)
-            current["img"] = img
+            match = match_instances(last_gt, {i: first["instances"][i]["obj_id"] for i in start}, img["instances"])
+            last_gt.update({i: img["instances"][j]["T_cam_obj"] for i, j in match.items()})
+            current["img"], current["match"] = img, match
             t0 = time.perf_counter()
             poses = tracker.track(img["rgb"], img["depth"], img["K"])
             dt = time.perf_counter() - t0
             frame_adds = []
             for i, T in poses.items():
-                ins = img["instances"][i] if i < len(img["instances"]) else None
+                ins = img["instances"][match[i]] if i in match else None
                 oid = first["instances"][i]["obj_id"]
-                if ins is None or ins["obj_id"] != oid:
+                if ins is None:
                     failures.append(f"scene {sid} frame {im}: instance {i} (obj {oid}) is not labelled in this frame")
                     continue
                 st = tracker.states[i]
@@ -433,12 +438,33 @@ def _track_sequences(ds: BopDataset, est: PoseEstimator, objects: _Objects, out:
                               "time_s": dt})
             if overlay_every and n % overlay_every == 0 and n // overlay_every <= max_overlays:
                 _overlay(out, sid, im, img, [(objects[first["instances"][i]["obj_id"]].model,
-                                              img["instances"][i]["T_cam_obj"], T) for i, T in poses.items()
-                                             if i < len(img["instances"])], est)
+                                              img["instances"][match[i]]["T_cam_obj"], T) for i, T in poses.items()
+                                             if i in match], est)
             bar.update(1, frame_adds)
             if log and bar.bar is None and n % 10 == 0:
                 log(f"scene {sid}: frame {n}/{len(frames) - 1}, {len(poses)} object(s), {dt * 1000:.0f} ms; "
                     f"{bar.running()}")
+
+
+def match_instances(last: dict[int, np.ndarray], obj_ids: dict[int, int],
+                    instances: list[dict[str, Any]]) -> dict[int, int]:
+    """Track id -> index into this frame's ``instances``: the entry of the same obj_id whose ground-truth
+    translation is nearest the track's previous one (each entry used once).
+
+    ``scene_gt.json`` lists the objects in each frame's frustum (BOP), so an entry's position changes when an
+    object enters or leaves the view, and BOP has no instance id across frames; objects of a scene move little
+    between frames of a sequence, so the nearest same-object entry is the same instance. Tracks with no entry
+    (the object left the frustum) are absent.
+    """
+    pairs = sorted((float(np.linalg.norm(ins["T_cam_obj"][:3, 3] - last[i][:3, 3])), i, j)
+                   for i in last for j, ins in enumerate(instances) if ins["obj_id"] == obj_ids[i])
+    match: dict[int, int] = {}
+    used: set[int] = set()
+    for _, i, j in pairs:
+        if i not in match and j not in used:
+            match[i] = j
+            used.add(j)
+    return match
 
 
 # -------------------------------------------------------------------------------------- detections

@@ -220,3 +220,21 @@ def test_evaluate_estimates_with_the_given_mesh_and_scores_on_the_dataset_model(
     assert 15.0 < other["per_object"]["1"]["trans_err_mm_median"] < 25.0
     assert other["per_object"]["2"]["trans_err_mm_median"] == pytest.approx(own["per_object"]["2"]["trans_err_mm_median"])
     assert other["settings"]["estimate_models"] == [1]
+
+
+def test_tracks_follow_their_instance_when_an_object_enters_the_frustum():
+    """scene_gt.json lists the frustum's objects per frame, so an object entering the view shifts the positions of
+    the others: tracks are matched by obj_id and nearest translation, not by position."""
+    from inference.evaluate import match_instances
+
+    def ins(obj_id, x):
+        T = np.eye(4)
+        T[:3, 3] = [x, 0.0, 0.5]
+        return {"obj_id": obj_id, "T_cam_obj": T}
+
+    first = [ins(42, 0.0), ins(22, 0.1), ins(42, 0.2)]
+    last = {i: e["T_cam_obj"] for i, e in enumerate(first)}
+    obj_ids = {i: e["obj_id"] for i, e in enumerate(first)}
+    later = [ins(42, 0.01), ins(19, 0.3), ins(22, 0.11), ins(42, 0.19)]  # obj 19 came into view at position 1
+    assert match_instances(last, obj_ids, later) == {0: 0, 1: 2, 2: 3}
+    assert match_instances(last, obj_ids, [ins(42, 0.21)]) == {2: 0}  # the others left the frustum
