@@ -11,16 +11,21 @@ crash must cost one scene only). Workers never outlive the run:
   worker's process group, Blender included) before the exception goes on;
 * a per-scene lock (``.work/locks/{scene:06d}.lock``, an ``flock`` inherited by the worker's process group)
   makes a re-run skip, and report as failed, a scene whose old worker is somehow still alive rather than run
-  it twice (:func:`claim_scene`).
+  it twice (:func:`claim_scene`);
+* each worker gets a scratch folder of its own as ``TMPDIR`` (its renders' EXR files, Blender's own
+  ``blender_*`` folder), which this process removes when the worker ends, however it ends: a killed or
+  timed-out worker leaves nothing in the machine's temporary folder.
 """
 from __future__ import annotations
 
 import fcntl
 import os
 import platform
+import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from pathlib import Path
@@ -117,7 +122,6 @@ def run_worker(out: Path, lib_root: Path, spec_json: str, sid: int, timeout: flo
     the worker program (:data:`WORKER`). The result is also saved to ``.work/results/{sid:06d}.json``.
     """
     layout = DatasetLayout(out)
-    spec_path, result_path, log_path = layout.spec(sid), layout.result(sid), layout.log(sid)
     if workers.stopping:
         return {"scene_id": sid, "status": "failed", "reason": "not started: the run was stopped"}
     lock_fd = claim_scene(layout, sid)
@@ -126,10 +130,26 @@ def run_worker(out: Path, lib_root: Path, spec_json: str, sid: int, timeout: flo
                 "reason": f"not started: an earlier worker ({lock_holder(layout, sid)}) is still running this scene "
                           f"(lock {layout.lock(sid)})"}
     try:
+        scratch = tempfile.mkdtemp(prefix=f"fpsynth_scene{sid:06d}_")
+    except OSError:
+        os.close(lock_fd)
+        raise
+    try:
+        return _run_claimed(layout, lib_root, spec_json, sid, timeout, threads, workers, worker, lock_fd, scratch)
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
+
+
+def _run_claimed(layout: DatasetLayout, lib_root: Path, spec_json: str, sid: int, timeout: float, threads: int,
+                 workers: WorkerSet, worker: Sequence[str], lock_fd: int, scratch: str) -> dict[str, Any]:
+    """:func:`run_worker` once the scene's lock is held (``lock_fd``, closed here): start, wait, read the result."""
+    spec_path, result_path, log_path = layout.spec(sid), layout.result(sid), layout.log(sid)
+    try:
         write_bytes(spec_path, spec_json.encode())
         if result_path.exists():
             result_path.unlink()
-        env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+        env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""),
+                   TMPDIR=scratch)
         # --parent-pid: the worker dies with this process (module docstring: this thread waits for it, below)
         cmd = [sys.executable, *worker, "--spec", str(spec_path), "--library", str(lib_root),
                "--out", str(layout.scene(sid)), "--result", str(result_path), "--threads", str(int(threads)),

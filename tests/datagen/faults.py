@@ -21,6 +21,7 @@ import json
 import os
 import signal
 import sys
+import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -53,6 +54,8 @@ def _worker(kill: set[int], argv: list[str]) -> int:
 
     spec = Path(argv[argv.index("--spec") + 1])
     if int(json.loads(spec.read_text())["scene_id"]) in kill:
+        # what a killed Blender leaves behind: its own temporary folder, with a render in it
+        (Path(tempfile.mkdtemp(prefix="blender_")) / "view_000000.exr").write_bytes(b"\0" * 1024)
         os.kill(os.getpid(), signal.SIGKILL)
     return main(argv)
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -200,11 +201,16 @@ def test_same_seed_and_index_give_identical_labels(dataset, tiny_library, tmp_pa
     assert np.abs(rgb_a - rgb_b).mean() < 1.0
 
 
-def test_killed_worker_is_reported_and_resume_matches(dataset, tiny_library, tmp_path):
+def test_killed_worker_is_reported_and_resume_matches(dataset, tiny_library, tmp_path, monkeypatch):
     out = tmp_path / "faulty"
+    machine_tmp = tmp_path / "machine_tmp"  # the machine's temporary folder, as this run sees it
+    machine_tmp.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(machine_tmp))
+    monkeypatch.setenv("TMPDIR", str(machine_tmp))
     s1 = generate_dataset(out, 3, assets=tiny_library, preset="fast", overrides=TINY, workers=2, seed=5,
                           split=None, progress=False, worker=faults.kill_scenes_worker(1))
     assert s1.done_now == 2 and list(s1.failed) == [1] and "signal 9" in s1.failed[1]
+    assert list(machine_tmp.iterdir()) == []  # nor the killed worker's scratch files (its renders, Blender's)
     assert json.loads((out / "failures.json").read_text()) == {"000001": s1.failed[1]}
     s2 = generate_dataset(out, 3, assets=tiny_library, preset="fast", overrides=TINY, workers=2, seed=5,
                           split=None, progress=False)
