@@ -128,6 +128,7 @@ class PhysicsSpec:
     deactivation: bool = False         # Bullet's sleeping (specs written before it: off)
     deactivate_lin_vel: float = 0.05   # m/s
     deactivate_ang_vel: float = 0.3    # rad/s
+    stage_seconds: float = 0.0         # settle in stages of this length, freezing what rests (0: one bake)
 
 
 @dataclass(frozen=True)
@@ -380,7 +381,8 @@ def sample_scene(cfg, run_seed: int, scene_index: int, catalogue: list[Catalogue
                           ang_vel_threshold=float(pc.ang_vel_threshold), collision_margin=float(pc.collision_margin),
                           max_escaped_fraction=float(pc.max_escaped_fraction), deactivation=bool(pc.deactivation),
                           deactivate_lin_vel=float(pc.deactivate_lin_vel),
-                          deactivate_ang_vel=float(pc.deactivate_ang_vel))
+                          deactivate_ang_vel=float(pc.deactivate_ang_vel),
+                          stage_seconds=float(pc.stage_seconds))
     rc = cfg.render
     render = RenderSpec(samples=int(rc.samples), adaptive_threshold=float(rc.adaptive_threshold), denoise=bool(rc.denoise),
                         max_bounces=int(rc.max_bounces), exposure=_u(rng, rc.exposure), threads=int(rc.threads),

@@ -19,8 +19,8 @@ drop:
   candidates: 64             # random spots tried per object; the lowest free one is taken
 physics:
   fps: 20                    # frames of the bake: Blender evaluates every object each frame, so few frames...
-  substeps: 15               # ...of many Bullet steps (300 Hz; 200 Hz left 2 of 5 paper scenes unsettled at 12 s)
-  solver_iterations: 20      # 10 cost more: piles took longer to come to rest (6.2 s simulated instead of 4.6)
+  substeps: 10               # ...of many Bullet steps (200 Hz)
+  solver_iterations: 10      # with stages, 300 Hz and 20 iterations cost 1.6x and settled no better
   max_seconds: 12.0          # time limit of the simulation
   min_seconds: 1.0
   check_every: 4             # frames between rest checks (0.2 s)
@@ -33,6 +33,7 @@ physics:
   deactivation: true         # Bullet puts objects to sleep once they have moved slower than below for 2 s
   deactivate_lin_vel: 0.05   # m/s
   deactivate_ang_vel: 0.3    # rad/s
+  stage_seconds: 1.0         # settle in stages: after each, objects at rest are frozen (passive); 0 = one bake
   max_escaped_fraction: 0.2  # more objects outside the walls than this fails the scene
 lights:
   count: [0, 5]

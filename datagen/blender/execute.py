@@ -141,4 +141,5 @@ def run_scene(spec: SceneSpec, lib: Library, work_dir: Path) -> dict[str, Any]:
             "render_device": device.describe(),
             "physics": {"seconds": phys.seconds_simulated, "settled": phys.settled,
                         "max_lin_vel": phys.max_lin_vel, "max_ang_vel": phys.max_ang_vel,
+                        "stages": phys.stages, "frozen_max": phys.frozen_max,
                         "hulls": sum(max(1, len(b.colliders)) for b in built)}}

@@ -1,7 +1,9 @@
 """Rigid-body settling with Blender's Bullet world, then the final poses frozen onto the objects.
 
 Rest is judged from absolute finite-difference velocities of every object between checks; the simulation
-stops when all are under the thresholds (after ``min_seconds``) or at ``max_seconds``.
+stops when all are under the thresholds (after ``min_seconds``) or at ``max_seconds``. Objects that have come
+to rest are frozen in stages, so that the few still moving do not keep the whole pile in the solver
+(:func:`simulate`).
 """
 from __future__ import annotations
 
@@ -27,6 +29,8 @@ class PhysicsResult:
     settled: bool
     max_lin_vel: float
     max_ang_vel: float
+    stages: int = 1            # bakes run (see simulate)
+    frozen_max: int = 0        # most objects passive at once
 
 
 def _poses(objs) -> np.ndarray:
@@ -40,11 +44,40 @@ def _rot_angle(Ra: np.ndarray, Rb: np.ndarray) -> np.ndarray:
 
 
 def simulate(objs, spec: PhysicsSpec) -> PhysicsResult:
-    """Step the rigid-body world until every object rests, then freeze poses and remove the world."""
+    """Step the rigid-body world until every object rests, then freeze poses and remove the world.
+
+    With ``spec.stage_seconds > 0`` the settling runs in stages of that length: after each one, the objects
+    that rested through its last two checks become passive (frozen where they are: Bullet stops solving
+    them), and the others go on from their poses. Why: a pile is one simulation island, so one rolling can
+    kept all 80 objects awake (Bullet puts islands to sleep, not bodies), and every active object costs solver
+    time (measured: about 0.045 CPU-s per simulated second each, with everything passive 0.2). A frozen object
+    still holds up and stops the moving ones, like a sleeping body in Bullet, except that it does not wake.
+    Without stages it is one bake over all objects (``stage_seconds: 0``, specs written before stages).
+    """
+    configure_world(objs, spec)
+    if spec.stage_seconds <= 0:
+        final, rested, seconds, (lin, ang) = _bake(objs, spec, spec.max_seconds, None, spec.min_seconds)
+        return PhysicsResult(final, seconds, bool(rested.all()), lin, ang)
+    active = np.ones(len(objs), bool)
+    elapsed, stages, frozen_max = 0.0, 0, 0
+    while True:
+        length = min(spec.stage_seconds, spec.max_seconds - elapsed)
+        final, rested, seconds, (lin, ang) = _bake(objs, spec, length, active, max(0.0, spec.min_seconds - elapsed))
+        elapsed += seconds
+        stages += 1
+        moving = active & ~rested
+        if not moving.any() or elapsed >= spec.max_seconds - 1e-9:
+            break
+        active = moving
+        frozen_max = max(frozen_max, int((~active).sum()))
+    return PhysicsResult(final, elapsed, not moving.any(), lin, ang, stages=stages, frozen_max=frozen_max)
+
+
+def configure_world(objs, spec: PhysicsSpec) -> None:
+    """The rigid-body world's step rate and solver, and the objects' sleeping thresholds, from ``spec``."""
     scene = bpy.context.scene
     world = scene.rigidbody_world
-    fps = spec.fps
-    scene.render.fps = fps
+    scene.render.fps = spec.fps
     world.substeps_per_frame = spec.substeps
     world.solver_iterations = spec.solver_iterations
     world.use_split_impulse = True
@@ -52,32 +85,55 @@ def simulate(objs, spec: PhysicsSpec) -> PhysicsResult:
         o.rigid_body.use_deactivation = spec.deactivation
         o.rigid_body.deactivate_linear_velocity = spec.deactivate_lin_vel
         o.rigid_body.deactivate_angular_velocity = spec.deactivate_ang_vel
-    max_frames = int(np.ceil(spec.max_seconds * fps)) + 1
+
+
+def _bake(objs, spec: PhysicsSpec, seconds: float, active: np.ndarray | None, min_seconds: float):
+    """Simulate from the objects' current poses for at most ``seconds`` (only ``active`` ones move; all when
+    None), stopping once every active object rested through two consecutive checks (one, without stages) and
+    ``min_seconds`` have passed. Writes the final poses onto the objects and disables the world.
+
+    Returns (poses (N, 4, 4), rested (N,) bool: rested through the last checks (frozen ones count as rested),
+    seconds simulated, (max linear, max angular) velocity of the active objects at the last check).
+    """
+    scene = bpy.context.scene
+    world = scene.rigidbody_world
+    if active is not None:
+        for o, a in zip(objs, active):
+            o.rigid_body.type = "ACTIVE" if a else "PASSIVE"
+    active = np.ones(len(objs), bool) if active is None else active
+    need = 1 if spec.stage_seconds <= 0 else 2
+    fps, every = spec.fps, spec.check_every
+    frames = max(int(np.ceil(seconds * fps)), every) + 1  # at least one check: every bake moves time on
     world.point_cache.frame_start = 1
-    world.point_cache.frame_end = max_frames
-    scene.frame_start, scene.frame_end = 1, max_frames
-    scene.frame_set(1)
+    world.point_cache.frame_end = frames
+    scene.frame_start, scene.frame_end = 1, frames
+    world.enabled = True
+    scene.frame_set(1)  # the start frame: the world is rebuilt from the objects' poses
     prev = _poses(objs)
-    dt = spec.check_every / fps
-    settled, lin, ang, frame = False, np.inf, np.inf, 1
-    for frame in range(1 + spec.check_every, max_frames + 1, spec.check_every):
-        for f in range(frame - spec.check_every + 1, frame + 1):
+    dt = every / fps
+    streak = np.zeros(len(objs), int)
+    lin = ang = 0.0
+    frame = 1
+    for frame in range(1 + every, frames + 1, every):
+        for f in range(frame - every + 1, frame + 1):
             scene.frame_set(f)
         cur = _poses(objs)
-        lin = float(np.max(np.linalg.norm(cur[:, :3, 3] - prev[:, :3, 3], axis=1)) / dt) if len(objs) else 0.0
-        ang = float(np.max(_rot_angle(cur[:, :3, :3], prev[:, :3, :3])) / dt) if len(objs) else 0.0
+        v = np.linalg.norm(cur[:, :3, 3] - prev[:, :3, 3], axis=1) / dt
+        w = _rot_angle(cur[:, :3, :3], prev[:, :3, :3]) / dt
         prev = cur
-        if frame / fps >= spec.min_seconds and lin < spec.lin_vel_threshold and ang < spec.ang_vel_threshold:
-            settled = True
+        lin = float(v[active].max()) if active.any() else 0.0
+        ang = float(w[active].max()) if active.any() else 0.0
+        streak = np.where((v < spec.lin_vel_threshold) & (w < spec.ang_vel_threshold), streak + 1, 0)
+        if (frame - 1) / fps >= min_seconds and (streak[active] >= need).all():
             break
     final = prev.copy()
     final[:, :3, :3] = orthonormalize(prev[:, :3, :3])  # drop float32 scale noise
-    # freeze: the simulated transforms live in the cache; write them onto the objects and drop the world
-    scene.rigidbody_world.enabled = False
+    # freeze: the simulated transforms live in the cache; write them onto the objects and disable the world
+    world.enabled = False
     for o, T in zip(objs, final):
         o.matrix_world = _to_matrix(T)
     bpy.context.view_layer.update()
-    return PhysicsResult(poses=final, seconds_simulated=frame / fps, settled=settled, max_lin_vel=lin, max_ang_vel=ang)
+    return final, (streak >= need) | ~active, (frame - 1) / fps, (lin, ang)
 
 
 def _to_matrix(T: np.ndarray):

@@ -82,3 +82,40 @@ def test_the_assets_that_fell_through_settle_on_the_platform(thin_library):
             v = trimesh.load(visual, force="mesh", process=False).vertices * b.spec.diameter
             lowest = (v @ T[:3, :3].T + T[:3, 3])[:, 2].min()
             assert lowest > -2e-3, (scene, b.spec.asset_key, lowest)
+
+
+def _two_cubes(lower_z: float, upper_z: float):
+    """A 4 cm cube resting on a 0.6 m platform and another one above it (Blender objects)."""
+    from datagen.blender.build import _add_rigid_body, _box, build_platform, reset_scene
+    from datagen.scene_spec import PlatformSpec
+
+    reset_scene()
+    build_platform(PlatformSpec(size=0.6, thickness=0.1, wall_height=0.3, base_color=(0.5, 0.5, 0.5),
+                                color_2=(0.2, 0.2, 0.2), roughness=0.5, texture_kind="noise", texture_scale=5.0),
+                   0.0005)
+    cubes = []
+    for i, z in enumerate((lower_z, upper_z)):
+        cube = _box(f"cube_{i}", (0.04, 0.04, 0.04), (0.0, 0.0, z))
+        _add_rigid_body(cube, "ACTIVE", "CONVEX_HULL", friction=0.8, mass=0.05)
+        cubes.append(cube)
+    return cubes
+
+
+def test_a_frozen_object_stays_put_and_holds_up_a_moving_one():
+    """A stage moves only its active objects: the frozen lower cube keeps its pose exactly, the upper one lands
+    on it and rests there (its bottom on the lower cube's top, 4 cm up)."""
+    from datagen.blender.physics import _bake, configure_world
+    from datagen.scene_spec import PhysicsSpec
+
+    phys = PhysicsSpec(fps=20, substeps=10, solver_iterations=10, max_seconds=3.0, min_seconds=0.0, check_every=4,
+                       lin_vel_threshold=0.02, ang_vel_threshold=0.3, collision_margin=0.0005,
+                       max_escaped_fraction=0.2, stage_seconds=3.0)
+    cubes = _two_cubes(0.02, 0.15)
+    configure_world(cubes, phys)
+    poses, rested, seconds, _ = _bake(cubes, phys, 3.0, np.array([False, True]), 0.0)
+    assert rested.all() and 0.2 <= seconds < 3.0
+    expected = np.eye(4)
+    expected[2, 3] = 0.02
+    np.testing.assert_allclose(poses[0], expected, atol=1e-7)  # where it was put (float32)
+    assert abs(poses[1][2, 3] - 0.06) < 2e-3, poses[1][:3, 3]
+    assert np.abs(poses[1][:2, 3]).max() < 0.02  # over the lower one (cubes of 4 cm)
