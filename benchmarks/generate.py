@@ -7,7 +7,8 @@
 Each row generates its own fresh dataset (same seed, same scene ids) in a child process, one row after the
 other on the same machine, and prints per scene: seconds by stage (build, physics, path tracing, the rest of
 rendering, labels, write, and ``other``: the worker's start, imports and library loading), the share of the
-scene's wall time that is not path tracing, physics CPU-seconds per simulated second, hulls per scene, the
+scene's wall time that is not path tracing, the share of the worker's CPU time that is not (what matters when
+several workers share the cores: one worker's single-threaded physics then overlaps another's rendering), physics CPU-seconds per simulated second, hulls per scene, the
 share of scenes that reached the rest thresholds, scenes that failed, and images per hour; then the ratios of
 this code's row to the baseline's.
 
@@ -106,6 +107,7 @@ def run_row(name: str, code_root: Path, assets: Path, preset: str, scenes: int, 
                        objects=float(np.mean([x["n_objects"] for x in ok])),
                        hulls=float(np.mean([x["physics"].get("hulls", float("nan")) for x in ok])),
                        not_path_tracing=1.0 - st["render"] / scene_wall,
+                       cpu_not_path_tracing=_cpu_share(ok),
                        images_per_hour=sum(len(x["instances_per_view"]) for x in ok) / r["wall"] * 3600,
                        devices=sorted({x.get("render_device", "CPU") for x in ok}))
         if quality and ok:
@@ -113,6 +115,15 @@ def run_row(name: str, code_root: Path, assets: Path, preset: str, scenes: int, 
         return row
     finally:
         shutil.rmtree(out.parent, ignore_errors=True)
+
+
+def _cpu_share(results: list[dict]) -> float | None:
+    """Share of the workers' CPU time (imports and Cycles' threads included) not spent path tracing; None for
+    code that does not record it."""
+    cpu = [(x["timing"].get("render_cpu"), x["timing"].get("cpu_total")) for x in results]
+    if any(r is None or t is None for r, t in cpu):
+        return None
+    return 1.0 - sum(r for r, _ in cpu) / max(sum(t for _, t in cpu), 1e-9)
 
 
 def check_quality(out: Path, results: list[dict], per_object: int = 400) -> dict:
@@ -172,6 +183,10 @@ def time_libraries(name: str, code_root: Path, workers: int) -> list[dict]:
     return rows
 
 
+def _pct(x: float | None) -> str:
+    return "-" if x is None else f"{x:.1%}"
+
+
 def _load() -> str:
     try:
         return "load average %.2f %.2f %.2f" % os.getloadavg()
@@ -183,18 +198,19 @@ def print_rows(rows: list[dict], args) -> None:
     print(f"\nmachine: {platform.node()}, {os.cpu_count()} cores, {platform.processor() or platform.machine()}; "
           f"{_load()}; preset {args.preset}, {args.scenes} scenes per row, {args.workers} worker(s), seed {args.seed}")
     head = ("| row | scenes ok | failed | objects | hulls | scene wall s | " + " | ".join(STAGES) +
-            " | other | not path tracing | physics CPU-s / simulated s | simulated s | settled | images/hour |")
+            " | other | not path tracing | CPU not path tracing | physics CPU-s / simulated s | simulated s | settled | images/hour |")
     print(head)
     print("|" + "---|" * (head.count("|") - 1))
     for r in rows:
         if not r["scenes_ok"]:
-            print(f"| {r['name']} | 0 | {len(r['failed'])} | " + " | ".join(["-"] * 16) + " |")
+            print(f"| {r['name']} | 0 | {len(r['failed'])} | " + " | ".join(["-"] * 17) + " |")
             continue
         st = r["stages"]
         star = "" if r["physics_cpu_measured"] else "*"
         print(f"| {r['name']} | {r['scenes_ok']} | {len(r['failed'])} | {r['objects']:.0f} | {r['hulls']:.0f} | "
               f"{r['scene_wall_s']:.1f} | " + " | ".join(f"{st[k]:.2f}" for k in STAGES) +
-              f" | {st['other']:.2f} | {r['not_path_tracing']:.1%} | {r['cpu_per_simulated_s']:.2f}{star} | "
+              f" | {st['other']:.2f} | {r['not_path_tracing']:.1%} | {_pct(r['cpu_not_path_tracing'])} | "
+              f"{r['cpu_per_simulated_s']:.2f}{star} | "
               f"{r['simulated_s']:.2f} | {r['settled']:.0%} | {r['images_per_hour']:.0f} |")
     for r in rows:
         print(f"{r['name']}: code {r['code']}, overrides {r['overrides'] or 'none'}, render devices "

@@ -64,7 +64,8 @@ def run(spec_path: Path, lib_root: Path, out_dir: Path, result_path: Path, threa
         t0 = time.perf_counter()
         write_bop_scene(out_dir, views, depth_scale=spec.render.depth_scale, rgb_format=spec.render.rgb_format)
         t_write = time.perf_counter() - t0
-        timing = dict(scene["timing"], labels=t_labels, write=t_write, total=time.perf_counter() - t_start)
+        timing = dict(scene["timing"], labels=t_labels, write=t_write, total=time.perf_counter() - t_start,
+                      cpu_total=time.process_time())  # this process's CPU-s, imports and Cycles' threads included
         result.update(status="ok", timing=timing, physics=scene["physics"], render_device=scene["render_device"],
                       skipped=scene["skipped"],
                       escaped=scene["escaped"], n_objects=len(scene["objects"]),

@@ -109,7 +109,7 @@ def run_scene(spec: SceneSpec, lib: Library, work_dir: Path) -> dict[str, Any]:
     device = setup_cycles(spec.render, width, height)
     tone = ToneMap(spec.render.tone_mapping, spec.render.exposure, spec.render.auto_exposure, spec.render.exposure_key)
     views = []
-    render_s = 0.0
+    render_s = render_cpu = 0.0
     moving = _moving_object(spec, kept)
     # every camera before the first render: the scene then stays as it is between views, so Cycles
     # (persistent data) keeps its geometry and BVH and only moves the camera (and a sequence's moving object)
@@ -127,13 +127,15 @@ def run_scene(spec: SceneSpec, lib: Library, work_dir: Path) -> dict[str, Any]:
             bpy.context.view_layer.update()
             object_poses[b.index] = T_v
         exr = work_dir / f"view_{v:06d}.exr"
-        tr = time.perf_counter()
+        tr, cr = time.perf_counter(), time.process_time()
         render_view(cam, exr)
         render_s += time.perf_counter() - tr
+        render_cpu += time.process_time() - cr  # Cycles' threads included
         arrays = exr_to_arrays(exr, tone)
         views.append({"view_id": v, "K": K, "T_world_cam": T_world_cam, "width": cam_spec.width,
                       "height": cam_spec.height, "object_poses": object_poses, **arrays})
     timing["render"] = render_s
+    timing["render_cpu"] = render_cpu
     timing["render_other"] = time.perf_counter() - t0 - render_s
     objects = [{"index": b.index, "obj_id": b.spec.obj_id, "asset_key": b.spec.asset_key, "diameter": b.spec.diameter,
                 "T_world_obj": T} for b, T in kept]
