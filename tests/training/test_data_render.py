@@ -57,8 +57,15 @@ def test_crop_window_render_aligns_with_blender_crop(dataset):
             inside = warp_crops(torch.ones_like(blender), box, 64, "nearest")[0, 0] > 0  # window part in the image
             mask = mask & inside
             ious.append(float((mask & crop).sum() / (mask | crop).sum()))
-    # Not 1: the Blender mask is upsampled with nearest (about 3x here), the render is exact per pixel.
-    assert len(ious) >= 3 and min(ious) > 0.85 and np.median(ious) > 0.9
+            # Not equal: the Blender mask is upsampled with nearest (3-8x here), the render is exact per pixel.
+            # So they may differ only within one image pixel of the mask's edge (a shifted window differs more).
+            r = int(np.ceil(64 / float(box[0, 2] - box[0, 0])))
+            c = crop.float()[None, None]
+            grown = torch.nn.functional.max_pool2d(c, 2 * r + 1, 1, r)[0, 0] > 0
+            shrunk = -torch.nn.functional.max_pool2d(-c, 2 * r + 1, 1, r)[0, 0] > 0
+            off_edge = (mask ^ crop) & inside & ~(grown & ~shrunk)
+            assert int(off_edge.sum()) <= 2, (ins["obj_id"], int(off_edge.sum()), r)
+    assert len(ious) >= 3 and np.median(ious) > 0.9
 
 
 def test_meshes_load_once_and_lru_evicts(dataset):
