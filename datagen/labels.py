@@ -38,7 +38,6 @@ class SceneMeshes:
         self.lib = lib
         self.renderer = renderer or MeshRenderer("cpu")
         self._unit: dict[str, trimesh.Trimesh] = {}
-        self._hull: dict[str, np.ndarray] = {}
 
     def unit_mesh(self, asset_key: str) -> trimesh.Trimesh:
         if asset_key not in self._unit:
@@ -46,16 +45,11 @@ class SceneMeshes:
             self._unit[asset_key] = trimesh.load(path, force="mesh", process=False)
         return self._unit[asset_key]
 
-    def hull(self, asset_key: str, diameter: float) -> np.ndarray:
-        """(P, 3) object-frame vertices of the convex hull of the asset at ``diameter`` metres: the points whose
-        projections bound the silhouette (``dataset.gt_info.silhouette_window``)."""
-        if asset_key not in self._hull:
-            m = self.unit_mesh(asset_key)
-            try:
-                self._hull[asset_key] = np.asarray(m.convex_hull.vertices, dtype=np.float64)
-            except Exception:  # a flat or degenerate mesh has no 3-D hull: its vertices bound it as well
-                self._hull[asset_key] = np.asarray(m.vertices, dtype=np.float64)
-        return self._hull[asset_key] * float(diameter)
+    def points(self, asset_key: str, diameter: float) -> np.ndarray:
+        """(P, 3) object-frame vertices of the asset at ``diameter`` metres: the points whose projections bound
+        the silhouette (``dataset.gt_info.silhouette_window``; the same box as their convex hull's vertices,
+        which cost a hull per asset to find)."""
+        return np.asarray(self.unit_mesh(asset_key).vertices, dtype=np.float64) * float(diameter)
 
     def key(self, asset_key: str, diameter: float) -> tuple[str, float]:
         """The renderer key of the asset at ``diameter`` metres (the unit-diameter mesh scaled), registered."""
@@ -92,12 +86,12 @@ def view_labels(view: dict[str, Any], objects: list[dict[str, Any]], meshes: Sce
     for o in objects:
         T = T_cam_world @ np.asarray(moved.get(o["index"], o["T_world_obj"]), float)
         seen = counts[o["index"] + 1] > 0
-        window = silhouette_window(transform_points(T, meshes.hull(o["asset_key"], o["diameter"])), K, W, H)
+        window = silhouette_window(transform_points(T, meshes.points(o["asset_key"], o["diameter"])), K, W, H)
         if window is None or not (seen or window.overlaps(W, H)):
             continue  # outside the frustum
         info = gt_info(_render_window(meshes, o, T, K, window), window, depth, K, dist_factor=factor)
         if not (seen or info.mask.any()):
-            continue  # its hull's box reaches into the image, the object does not
+            continue  # its vertices' box reaches into the image, the object does not
         inst[index == o["index"] + 1] = len(instances) + 1
         instances.append({"obj_id": int(o["obj_id"]), "T_cam_obj": T, **info.record(), "mask": info.mask,
                           "mask_visib": info.mask_visib, "scene_index": int(o["index"])})
