@@ -2,8 +2,10 @@
 
 A non-convex asset collides as a compound of convex hulls. Bullet's cost grows with the hulls of a scene (about
 linearly in their number, and with their vertices), so every asset gets a budget: :class:`HullBudget`'s
-``max_hulls`` hulls of at most ``max_vertices`` vertices each. The scene's total is then at most objects x
-``max_hulls``, and simple shapes use fewer: hulls are merged while a merge adds little volume.
+``max_hulls`` hulls and ``vertex_budget`` vertices in all, shared among its hulls (at most ``max_vertices``
+each: a can that is one hull gets 128, a 16-hull vase 32 per hull). The scene's total is then at most
+objects x ``max_hulls`` hulls and objects x ``vertex_budget`` vertices, and simple shapes use fewer: hulls are
+merged while a merge adds little volume.
 
 The steps (:func:`decompose`):
 
@@ -13,9 +15,13 @@ The steps (:func:`decompose`):
    makes the same library as an idle one) and a generous wall-clock backstop;
 2. when it runs past a limit or fails: the same at a coarser resolution and depth (``fallback: coarse``);
    when that fails too: the mesh's convex hull (``fallback: convex_hull``);
-3. hulls merged, smallest added volume first, down to ``max_hulls`` and while a merge adds less than
-   ``merge_volume`` (a fraction of the unit-diameter mesh's bounding box); each hull reduced to
-   ``max_vertices`` vertices (farthest points, so its shape is kept).
+3. each hull grown to hold the mesh's vertices nearest to it (:func:`fit_to_surface`: V-HACD's hulls follow
+   its voxels and lie up to a voxel inside the surface; with the cut of step 4 a can's visible mesh reached
+   4 % of its diameter beyond its hulls, so it rested that deep in the platform);
+4. hulls merged, smallest added volume first, down to ``max_hulls`` and while a merge adds less than
+   ``merge_volume`` (a fraction of the unit-diameter mesh's bounding box); each hull reduced to its share of
+   ``vertex_budget`` (:func:`reduce_vertices`: the vertex farthest outside the hull so far next, so the part
+   of the surface cut off stays thin: at most 0.7 % of the diameter for a fat can of 128 vertices, 3.4 % at 32).
 
 The result is cached under ``cache_dir`` by the SHA-256 of the input mesh and every parameter, so a second
 library with the same meshes (or a rebuilt one) takes no decomposition time. What was done is returned as a
@@ -42,7 +48,7 @@ import trimesh
 
 from dataset.io import write_bytes
 
-DECOMPOSITION_VERSION = 1
+DECOMPOSITION_VERSION = 2
 """Part of every cache key: bump when the steps above change what they produce."""
 
 
@@ -51,7 +57,8 @@ class HullBudget:
     """What a decomposition may cost and how long it may take. Lengths are of the unit-diameter mesh."""
 
     max_hulls: int = 16              # hulls per asset (the scene's total is at most objects x this)
-    max_vertices: int = 32           # vertices per hull (Bullet's cost grows with them)
+    max_vertices: int = 128          # vertices per hull at most (Bullet's cost grows with them)
+    vertex_budget: int = 512         # vertices per asset, shared among its hulls (16 hulls: 32 each)
     merge_volume: float = 0.0005     # merge hulls while the merged hull adds less than this x bbox volume
     resolution: int = 20_000         # V-HACD voxels
     depth: int = 5                   # V-HACD clipping depth (at most 2^depth parts before merging)
@@ -95,13 +102,16 @@ def decompose(mesh: trimesh.Trimesh, out_path: Path, budget: HullBudget | None =
         except (OSError, ValueError):
             pass  # a damaged cache entry: decompose again and overwrite it
     hulls, method, fallback = _hulls_with_fallback(mesh, budget)
+    hulls = fit_to_surface(hulls, np.asarray(mesh.vertices))
     hulls = merge_hulls(hulls, budget.max_hulls, budget.merge_volume * float(np.prod(mesh.extents)))
-    hulls = [reduce_vertices(h, budget.max_vertices) for h in hulls]
+    per_hull = max(4, min(budget.max_vertices, budget.vertex_budget // len(hulls)))
+    hulls = [reduce_vertices(h, per_hull) for h in hulls]
     text = convex_parts_text(hulls)
     write_bytes(out_path, text.encode())
     record = {"method": method, "fallback": fallback, "hulls": len(hulls),
-              "vertices": int(sum(len(h.vertices) for h in hulls)),
-              "max_hulls": budget.max_hulls, "max_vertices": budget.max_vertices}
+              "vertices": int(sum(len(h.vertices) for h in hulls)), "vertices_per_hull": per_hull,
+              "max_hulls": budget.max_hulls, "max_vertices": budget.max_vertices,
+              "vertex_budget": budget.vertex_budget}
     if cached is not None:
         try:
             cached[0].parent.mkdir(parents=True, exist_ok=True)
@@ -232,17 +242,52 @@ def merge_hulls(hulls: list[trimesh.Trimesh], max_hulls: int, max_added_volume: 
     return list(by_id.values())
 
 
+def outside_distance(points: np.ndarray, hull: trimesh.Trimesh) -> np.ndarray:
+    """How far each point lies outside the convex ``hull`` along its face normals (<= 0 inside)."""
+    n = hull.face_normals
+    return (np.asarray(points) @ n.T - np.einsum("ij,ij->i", n, hull.triangles[:, 0])).max(axis=1)
+
+
+def fit_to_surface(hulls: list[trimesh.Trimesh], points: np.ndarray) -> list[trimesh.Trimesh]:
+    """Each hull grown to hold the ``points`` (the mesh's vertices) that lie outside every hull and nearest to
+    it, so the compound covers the surface, not V-HACD's voxels; points inside a hull change nothing."""
+    if not len(points):
+        return list(hulls)
+    out = np.stack([outside_distance(points, h) for h in hulls])  # (hulls, points)
+    owner, gap = out.argmin(axis=0), out.min(axis=0)
+    grown = []
+    for i, h in enumerate(hulls):
+        extra = points[(owner == i) & (gap > 0)]
+        grown.append(trimesh.convex.convex_hull(np.vstack([h.vertices, extra])) if len(extra) else h)
+    return grown
+
+
 def reduce_vertices(hull: trimesh.Trimesh, max_vertices: int) -> trimesh.Trimesh:
-    """The hull of at most ``max_vertices`` of ``hull``'s vertices, picked farthest-first (the extremes stay)."""
+    """The hull of at most ``max_vertices`` of ``hull``'s vertices: four far apart, then each time the one
+    farthest outside the hull of those chosen (what is cut off stays as thin as the budget allows; picking
+    only far-apart points left flat bottoms cut by up to 4 % of the diameter)."""
     v = np.asarray(hull.vertices)
     if len(v) <= max_vertices:
         return hull
     chosen = [int(np.argmax(np.linalg.norm(v - v.mean(axis=0), axis=1)))]
-    dist = np.linalg.norm(v - v[chosen[0]], axis=1)
+    spread = np.linalg.norm(v - v[chosen[0]], axis=1)
+    current = None
     while len(chosen) < max_vertices:
-        k = int(np.argmax(dist))
+        if current is None:  # fewer than four, or all in one plane: no 3-D hull yet, take the farthest apart
+            k = int(np.argmax(spread))
+        else:
+            d = outside_distance(v, current)
+            k = int(np.argmax(d))
+            if d[k] <= 1e-12:
+                break
         chosen.append(k)
-        dist = np.minimum(dist, np.linalg.norm(v - v[k], axis=1))
+        spread = np.minimum(spread, np.linalg.norm(v - v[k], axis=1))
+        if len(chosen) >= 4:
+            try:
+                current = trimesh.convex.convex_hull(v[chosen])
+                current = current if current.volume > 0 else None
+            except Exception:  # coplanar so far
+                current = None
     return trimesh.convex.convex_hull(v[chosen])
 
 

@@ -20,7 +20,8 @@ drop:
 physics:
   fps: 20                    # frames of the bake: Blender evaluates every object each frame, so few frames...
   substeps: 10               # ...of many Bullet steps (200 Hz)
-  solver_iterations: 10      # with stages, 300 Hz and 20 iterations cost 1.6x and settled no better
+  solver_iterations: 30      # 20 seed-7 paper piles: 20/20 at rest, none sunk into the platform, 5.3 CPU-s each;
+                             # 10 iterations: 19/20, 8 objects 2-11 mm deep, 5.8 CPU-s; 600 Hz cost 2x
   max_seconds: 12.0          # time limit of the simulation
   min_seconds: 1.0
   check_every: 4             # frames between rest checks (0.2 s)

@@ -104,3 +104,18 @@ def test_the_library_records_hulls_vertices_radius_and_fallback(tmp_path):
     build_library(assets, tmp_path / "lib2", workers=1, progress=False, hull_cache=tmp_path / "cache")
     tray2 = json.loads((tmp_path / "lib2" / "library.json").read_text())["assets"][tray["key"]]
     assert tray2["decomposition"]["cached"] and tray2["decomposition"]["hulls"] == tray["decomposition"]["hulls"]
+
+
+@pytest.mark.parametrize("category", ["can", "donut", "vase"])
+def test_the_hulls_hold_the_surface_so_nothing_sinks_into_the_platform(tmp_path, category):
+    """V-HACD's hulls follow its voxels, up to a voxel inside the surface, and a can's hull cut to 32 vertices
+    lost a flat rim: objects then rested up to 6 mm deep in the platform. Each mesh vertex now lies in a hull,
+    up to what the vertex budget cuts off (a fraction of a percent of the diameter)."""
+    mesh = _unit(category, 3)
+    budget = HullBudget()
+    record = decompose(mesh, tmp_path / "parts.obj", budget)
+    hulls = [trimesh.Trimesh(v, f) for v, f in read_convex_parts(tmp_path / "parts.obj")]
+    assert record["vertices"] <= max(budget.vertex_budget, 4 * len(hulls))
+    assert all(len(h.vertices) <= record["vertices_per_hull"] <= budget.max_vertices for h in hulls)
+    gap = _outside_union(np.asarray(mesh.vertices), hulls)  # the unit-diameter mesh: a fraction of it
+    assert gap.max() < 0.01, f"{category}: a vertex {gap.max():.4f} outside every hull"
