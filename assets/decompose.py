@@ -98,7 +98,7 @@ def decompose(mesh: trimesh.Trimesh, out_path: Path, budget: HullBudget | None =
         try:
             record = json.loads(cached[1].read_text())
             write_bytes(out_path, cached[0].read_bytes())
-            return dict(record, cached=True, seconds=round(time.perf_counter() - t0, 3))
+            return dict(record, version=DECOMPOSITION_VERSION, cached=True, seconds=round(time.perf_counter() - t0, 3))
         except (OSError, ValueError):
             pass  # a damaged cache entry: decompose again and overwrite it
     hulls, method, fallback = _hulls_with_fallback(mesh, budget)
@@ -108,7 +108,7 @@ def decompose(mesh: trimesh.Trimesh, out_path: Path, budget: HullBudget | None =
     hulls = [reduce_vertices(h, per_hull) for h in hulls]
     text = convex_parts_text(hulls)
     write_bytes(out_path, text.encode())
-    record = {"method": method, "fallback": fallback, "hulls": len(hulls),
+    record = {"version": DECOMPOSITION_VERSION, "method": method, "fallback": fallback, "hulls": len(hulls),
               "vertices": int(sum(len(h.vertices) for h in hulls)), "vertices_per_hull": per_hull,
               "max_hulls": budget.max_hulls, "max_vertices": budget.max_vertices,
               "vertex_budget": budget.vertex_budget}
@@ -120,6 +120,15 @@ def decompose(mesh: trimesh.Trimesh, out_path: Path, budget: HullBudget | None =
         except OSError:  # a read-only or full cache costs the next build time, never this one
             pass
     return dict(record, cached=False, seconds=round(time.perf_counter() - t0, 3))
+
+
+def outdated(entries) -> list[str]:
+    """Keys of the library ``entries`` whose convex parts an older decomposition made (before version 2 the
+    hulls lay inside the surface, so those objects can rest sunk a few mm into the platform); a rebuilt
+    library (a new folder, the same meshes) replaces them."""
+    return [e["key"] for e in entries
+            if e.get("files", {}).get("convex_parts") and (e.get("decomposition") or {}).get("version", 1)
+            < DECOMPOSITION_VERSION]
 
 
 def _cache_paths(cache_dir: Path, key: str) -> tuple[Path, Path]:

@@ -37,6 +37,7 @@ import numpy as np
 from omegaconf import DictConfig
 
 from assets.build import build_library
+from assets.decompose import outdated
 from assets.library import Library
 from datagen.catalogue import variants_map
 from datagen.config import config_to_dict, format_value, load_generate_config
@@ -97,6 +98,7 @@ def generate_dataset(out: str | Path, n_scenes: int, assets: str | Path | None =
     cfg = load_generate_config(preset, overrides)
     hdr_files = _hdr_files(cfg)
     lib = _open_library(Path(assets) if assets else ensure_builtin_library(progress=progress))
+    _warn_outdated_hulls(lib, builtin=not assets)
     existing = manifests.open_existing(out, cfg, lib, seed, split)
     catalogue = None if existing else manifests.new_catalogue(cfg, lib, seed, split)
     # everything above only reads: a refused command leaves no folder and no file behind
@@ -159,6 +161,17 @@ def _check_arguments(n_scenes: Any, start: Any, workers: Any, seed: Any, split: 
 
 def _is_integer(v: Any) -> bool:
     return isinstance(v, (int, np.integer)) and not isinstance(v, bool)
+
+
+def _warn_outdated_hulls(lib: Library, builtin: bool) -> None:
+    """Say so when the library's collision shapes come from an older decomposition (it still works)."""
+    old = outdated(lib)
+    if old:
+        fix = (f"delete {lib.root} and it is built again on first use" if builtin else
+               "build the library again into a new folder (python pipelines/prepare_assets.py --assets NEW ...)")
+        warnings.warn(f"{len(old)} of {len(lib)} assets in {lib.root} collide as hulls of an older convex "
+                      f"decomposition, which lay inside the surface (objects can rest a few mm deep in the "
+                      f"platform); {fix}", stacklevel=3)
 
 
 def _open_library(root: Path) -> Library:

@@ -229,6 +229,33 @@ def test_a_split_without_assets_is_refused_before_writing(tmp_path):
     assert not (tmp_path / "out").exists()
 
 
+def test_a_library_with_hulls_of_an_older_decomposition_is_used_with_a_warning_that_says_how_to_rebuild(tmp_path):
+    """Libraries built before the hulls held the surface still work, but their objects can rest sunk into the
+    platform: generate says which library and how to replace it; a library of this code is silent."""
+    import warnings
+
+    from assets import build_library
+    from assets.library import Library
+    from assets.sources import SourceAsset
+    from datagen.generate import generate_dataset
+
+    lib = tmp_path / "lib"  # one non-convex asset, in train (val_fraction 0): the val run is refused cheaply
+    build_library([SourceAsset("builtin", "procedural/mug/0000", "mug", "MIT", procedural=("mug", 0))], lib,
+                  workers=1, val_fraction=0.0, progress=False)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no warning from a current library
+        with pytest.raises(ConfigError, match="has no assets in split 'val'"):
+            generate_dataset(tmp_path / "out", 1, assets=lib, split="val", progress=False)
+    library = Library.open(lib)
+    for entry in library:
+        entry["decomposition"].pop("version")  # as written before decomposition version 2
+    library.save()
+    with pytest.warns(UserWarning, match=rf"1 of 1 assets in {lib}.* older convex decomposition.*new folder"):
+        with pytest.raises(ConfigError, match="has no assets in split 'val'"):
+            generate_dataset(tmp_path / "out", 1, assets=lib, split="val", progress=False)
+    assert not (tmp_path / "out").exists()
+
+
 # ------------------------------------------------------------------------------ the command line (Blender)
 @pytest.mark.blender
 def test_bad_options_write_nothing_and_the_corrected_command_works(tiny_library, tmp_path):
