@@ -8,9 +8,9 @@ Each row generates its own fresh dataset (same seed, same scene ids) in a child 
 other on the same machine, and prints per scene: seconds by stage (build, physics, path tracing, the rest of
 rendering, labels, write, and ``other``: the worker's start, imports and library loading), the share of the
 scene's wall time that is not path tracing, the share of the worker's CPU time that is not (what matters when
-several workers share the cores: one worker's single-threaded physics then overlaps another's rendering), physics CPU-seconds per simulated second, hulls per scene, the
-share of scenes that reached the rest thresholds, scenes that failed, and images per hour; then the ratios of
-this code's row to the baseline's.
+several workers share the cores: one worker's single-threaded physics then overlaps another's rendering),
+physics CPU-seconds per simulated second, hulls per scene, the share of scenes that reached the rest
+thresholds, scenes that failed, and images per hour; then the ratios of this code's row to the baseline's.
 
 The baseline row is this code with the ``--baseline`` overrides unless ``--baseline-code DIR`` names another
 source tree (e.g. ``git archive <commit> | tar -x -C DIR``: the code as it was), which then runs the baseline
@@ -198,12 +198,13 @@ def print_rows(rows: list[dict], args) -> None:
     print(f"\nmachine: {platform.node()}, {os.cpu_count()} cores, {platform.processor() or platform.machine()}; "
           f"{_load()}; preset {args.preset}, {args.scenes} scenes per row, {args.workers} worker(s), seed {args.seed}")
     head = ("| row | scenes ok | failed | objects | hulls | scene wall s | " + " | ".join(STAGES) +
-            " | other | not path tracing | CPU not path tracing | physics CPU-s / simulated s | simulated s | settled | images/hour |")
+            " | other | not path tracing | CPU not path tracing | physics CPU-s / simulated s | simulated s |"
+            " settled | images/hour |")
     print(head)
     print("|" + "---|" * (head.count("|") - 1))
     for r in rows:
         if not r["scenes_ok"]:
-            print(f"| {r['name']} | 0 | {len(r['failed'])} | " + " | ".join(["-"] * 17) + " |")
+            print(f"| {r['name']} | 0 | {len(r['failed'])} | " + " | ".join(["-"] * (head.count("|") - 4)) + " |")
             continue
         st = r["stages"]
         star = "" if r["physics_cpu_measured"] else "*"

@@ -9,7 +9,7 @@ import pytest
 import trimesh
 
 from assets import Library, build_library
-from assets.decompose import HullBudget, decompose, merge_hulls, read_convex_parts, reduce_vertices
+from assets.decompose import HullBudget, decompose, merge_hulls, outside_distance, read_convex_parts, reduce_vertices
 from assets.normalize import decimate, normalize_mesh
 from assets.procedural import generate
 from assets.sources import SourceAsset
@@ -22,11 +22,7 @@ def _unit(category: str, seed: int = 0) -> trimesh.Trimesh:
 
 def _outside_union(points: np.ndarray, hulls: list[trimesh.Trimesh]) -> np.ndarray:
     """How far each point lies outside every hull (0 inside one), from the hulls' face planes."""
-    best = np.full(len(points), np.inf)
-    for h in hulls:
-        s = (points @ h.face_normals.T - np.einsum("ij,ij->i", h.face_normals, h.triangles[:, 0])).max(axis=1)
-        best = np.minimum(best, np.maximum(s, 0.0))
-    return best
+    return np.maximum(np.min([outside_distance(points, h) for h in hulls], axis=0), 0.0)
 
 
 def test_a_thin_plate_decomposes_in_seconds_within_the_budget(tmp_path):
