@@ -130,23 +130,14 @@ def check_quality(out: Path, results: list[dict], per_object: int = 400) -> dict
     """Containment and pairwise interpenetration of the settled objects, with the full models (see module)."""
     import trimesh
 
-    from dataset.models import read_ply_model
+    from datagen.pile_check import closed_models, settled_pile
 
     rng = np.random.default_rng(0)
-    meshes: dict[int, trimesh.Trimesh] = {}
-    for ply in (out / "models").glob("obj_*.ply"):
-        v, f, _, _ = read_ply_model(ply)
-        # merged: the PLY splits vertices along texture seams, and only a closed mesh has an inside
-        meshes[int(ply.stem.split("_")[1])] = trimesh.Trimesh(v, f, process=True)
+    models = closed_models(out)
     depths, below, outside = [], 0, 0
     for res in results:
-        spec = json.loads((out / ".work" / "specs" / f"{res['scene_id']:06d}.json").read_text())
-        half = spec["platform"]["size"] / 2
-        world = []
-        for o in res["objects"]:
-            m = meshes[o["obj_id"]].copy()
-            m.apply_transform(np.asarray(o["T_world_obj"]))
-            world.append(m)
+        world, half = settled_pile(out, res, models)
+        for m in world:
             below += int(m.vertices[:, 2].min() < -2e-3)
             outside += int(np.abs(m.vertices[:, :2]).max() > half + 0.02)
         for i, a in enumerate(world):

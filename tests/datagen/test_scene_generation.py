@@ -6,7 +6,6 @@ every check reads it; the fault and resume tests make a few more scenes.
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import tempfile
 from pathlib import Path
@@ -17,6 +16,7 @@ import trimesh
 
 from assets import Library
 from datagen.generate import generate_dataset
+from datagen.pile_check import closed_models, settled_pile
 from dataset import read_bop_scene
 from dataset.models import read_ply_model
 from dataset.gt_info import mask_bbox
@@ -156,22 +156,15 @@ def test_scene_gt_lists_every_object_in_the_frustum(dataset):
 
 
 def test_physics_settled_contained_without_interpenetration(dataset):
-    meshes = _models(dataset)
+    models = closed_models(dataset)  # the PLY splits vertices along texture seams: merged, they are closed again
     manifest = json.loads((dataset / "dataset.json").read_text())
     pairs = 0
     for sid in range(3):
         res = _results(dataset, sid)
         assert res["physics"]["settled"], res["physics"]
         assert res["physics"]["max_lin_vel"] < manifest["config"]["physics"]["lin_vel_threshold"]
-        spec = json.loads((dataset / ".work" / "specs" / f"{sid:06d}.json").read_text())
-        half = spec["platform"]["size"] / 2
-        world = []
-        for o in res["objects"]:
-            m = meshes[o["obj_id"]]
-            # the PLY splits vertices along texture seams: merged, the closed models are watertight again
-            m = trimesh.Trimesh(m.vertices, m.faces, process=True)
-            m.apply_transform(np.asarray(o["T_world_obj"]))
-            world.append(m)
+        world, half = settled_pile(dataset, res, models)
+        for o, m in zip(res["objects"], world):
             assert m.vertices[:, 2].min() > -2e-3, f"scene {sid}: object {o['index']} below the platform"
             assert np.abs(m.vertices[:, :2]).max() < half + 0.02, f"scene {sid}: object outside the walls"
         assert sum(m.is_watertight for m in world) >= len(world) - 1
