@@ -32,12 +32,19 @@ from geometry.se3 import invert_T, transform_points
 
 
 class SceneMeshes:
-    """Loads each asset's visual mesh once and registers it in a renderer at each instance scale."""
+    """Loads each asset's visual mesh once and registers it in a renderer at each instance scale (kept across
+    the scenes of a serving worker, :mod:`datagen.worker`)."""
 
     def __init__(self, lib: Library, renderer: MeshRenderer | None = None):
         self.lib = lib
         self.renderer = renderer or MeshRenderer("cpu")
         self._unit: dict[str, trimesh.Trimesh] = {}
+        self._registered = 0
+
+    @property
+    def size(self) -> int:
+        """Meshes registered in the renderer (one per asset and size)."""
+        return self._registered
 
     def unit_mesh(self, asset_key: str) -> trimesh.Trimesh:
         if asset_key not in self._unit:
@@ -57,6 +64,7 @@ class SceneMeshes:
         if not self.renderer.has_mesh(k):
             m = self.unit_mesh(asset_key)
             self.renderer.add_mesh(k, np.asarray(m.vertices) * diameter, np.asarray(m.faces))
+            self._registered += 1
         return k
 
 

@@ -102,12 +102,8 @@ def make_references(out: str | Path, assets: str | Path, asset_key: str, n_views
             d.mkdir(parents=True, exist_ok=True)
         say(f"rendering {n_views} views of {asset_key} ({a['category']}, {size:.3f} m) at "
             f"{spec.cameras[0].width}x{spec.cameras[0].height}, {spec.render.samples} samples")
-        workers = WorkerSet()
-        try:
+        with WorkerSet() as workers:  # an exception stops the worker, Blender included
             result = run_worker(work, lib.root, spec.to_json(), 0, timeout, 0, workers)
-        except BaseException:
-            workers.stop_all()
-            raise
         if result.get("status") != "ok":
             raise DataError(f"the reference scene failed: {result.get('reason', 'no reason recorded')}")
         T_world_obj = np.asarray(result["objects"][0]["T_world_obj"], dtype=np.float64)

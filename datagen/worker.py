@@ -1,10 +1,22 @@
-"""One scene, start to finish, in its own process: Blender, labels, BOP folder.
+"""Scenes, start to finish, in a worker process: Blender, labels, BOP folder.
 
     python -m datagen.worker --spec SPEC.json --library LIB --out DATASET/scenes/000017 --result RESULT.json
                              [--threads N] [--parent-pid PID]
+    python -m datagen.worker --serve FD --library LIB [--parent-pid PID]
 
-Exit code 0 = written, 3 = the scene failed for a recorded reason (e.g. objects fell through the platform),
-anything else = a crash (the scheduler records stderr). The result JSON holds timings and counts.
+The first form renders one scene: exit code 0 = written, 3 = the scene failed for a recorded reason (e.g.
+objects fell through the platform), anything else = a crash (the scheduler records stderr). The result JSON
+holds timings and counts.
+
+``--serve FD`` renders scene after scene in the same process (what :mod:`datagen.runs.processes` starts: the
+interpreter, Blender's and the renderer's imports, the library and the label meshes are paid for once, not per
+scene; about 1.5 s of a paper scene's 23 s here). ``FD`` is a Unix stream socket: each job arrives as one JSON
+line (``spec, out, result, log, threads``) with the scene's lock descriptor attached (SCM_RIGHTS), and is
+answered with one line ``{"rc": exit code of the first form}`` once its result JSON is written; the lock is
+closed just before the answer. During a job the process's stdout and stderr (Blender's C output included) go
+to the job's ``log``. End of input ends the worker. Every scene starts from Blender's factory settings
+(:func:`datagen.blender.build.reset_scene`), so a scene is the same whichever worker renders it, and after how
+many others.
 
 ``--threads``: render threads (the scheduler shares the cores among its workers; scheduling, not content, so
 it overrides the spec's ``render.threads`` without changing the scene).
@@ -19,8 +31,10 @@ so processes Blender may have started cannot linger either.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import signal
+import socket
 import sys
 import tempfile
 import time
@@ -32,8 +46,35 @@ EXIT_FAILED = 3
 REAPER_POLL_S = 0.2
 
 
-def run(spec_path: Path, lib_root: Path, out_dir: Path, result_path: Path, threads: int | None = None) -> int:
-    """Render the scene of ``spec_path`` into the BOP folder ``out_dir``; write the result JSON; the exit code."""
+class _Loaded:
+    """What a serving worker keeps between scenes: libraries and their label meshes, by library folder."""
+
+    def __init__(self) -> None:
+        self._libs: dict[Path, tuple] = {}
+
+    def get(self, lib_root: Path):
+        """(Library, SceneMeshes) of ``lib_root``; the meshes are dropped when they have grown large."""
+        from assets.library import Library
+        from datagen.labels import SceneMeshes
+
+        if lib_root not in self._libs or self._libs[lib_root][1].size > MESH_CACHE_LIMIT:
+            lib = Library.open(lib_root)
+            self._libs[lib_root] = (lib, SceneMeshes(lib))
+        return self._libs[lib_root]
+
+
+MESH_CACHE_LIMIT = 3000
+"""Label meshes (asset, size) a serving worker keeps; the paper preset's 272 assets x 3 sizes fit."""
+
+
+def run(spec_path: Path, lib_root: Path, out_dir: Path, result_path: Path, threads: int | None = None,
+        loaded: _Loaded | None = None, cpu_start: float = 0.0) -> int:
+    """Render the scene of ``spec_path`` into the BOP folder ``out_dir``; write the result JSON; the exit code.
+
+    ``loaded``: a serving worker's library and meshes (a new one: load them); ``cpu_start``: this process's
+    CPU time when the scene began (its result's ``cpu_total`` counts from there; a worker's first scene counts
+    from the start of the process, imports included).
+    """
     from dataset.io import write_json
     from datagen.scene_spec import SceneSpec
 
@@ -43,13 +84,12 @@ def run(spec_path: Path, lib_root: Path, out_dir: Path, result_path: Path, threa
     result = {"scene_id": spec.scene_id, "status": "failed"}
     t_start = time.perf_counter()
     try:
-        from assets.library import Library
         from datagen.blender.execute import run_scene
         from datagen.blender.physics import SceneFailed
-        from datagen.labels import SceneMeshes, view_labels
+        from datagen.labels import view_labels
         from dataset.bop import write_bop_scene
 
-        lib = Library.open(lib_root)
+        lib, meshes = (loaded or _Loaded()).get(lib_root)
         with tempfile.TemporaryDirectory(prefix=f"scene{spec.scene_id:06d}_") as work:
             try:
                 scene = run_scene(spec, lib, Path(work))
@@ -58,14 +98,13 @@ def run(spec_path: Path, lib_root: Path, out_dir: Path, result_path: Path, threa
                 write_json(result_path, result)
                 return EXIT_FAILED
         t0 = time.perf_counter()
-        meshes = SceneMeshes(lib)
         views = [view_labels(v, scene["objects"], meshes, spec.render.depth_scale) for v in scene["views"]]
         t_labels = time.perf_counter() - t0
         t0 = time.perf_counter()
         write_bop_scene(out_dir, views, depth_scale=spec.render.depth_scale, rgb_format=spec.render.rgb_format)
         t_write = time.perf_counter() - t0
         timing = dict(scene["timing"], labels=t_labels, write=t_write, total=time.perf_counter() - t_start,
-                      cpu_total=time.process_time())  # this process's CPU-s, imports and Cycles' threads included
+                      cpu_total=time.process_time() - cpu_start)  # CPU-s, Cycles' threads (and imports) included
         result.update(status="ok", timing=timing, physics=scene["physics"], render_device=scene["render_device"],
                       skipped=scene["skipped"],
                       escaped=scene["escaped"], n_objects=len(scene["objects"]),
@@ -81,6 +120,77 @@ def run(spec_path: Path, lib_root: Path, out_dir: Path, result_path: Path, threa
         result["traceback"] = traceback.format_exc()
         write_json(result_path, result)
         return 1
+
+
+def serve(sock_fd: int, lib_root: Path, before_scene=None) -> int:
+    """Render the jobs arriving on socket ``sock_fd`` one after another (module docstring) until it closes.
+
+    ``before_scene(spec_path)``: called as each job starts (the test suite's faulty workers).
+    """
+    sock = socket.socket(fileno=sock_fd)
+    loaded, buffer, cpu_start = _Loaded(), b"", 0.0
+    while True:
+        job, fds, buffer = _receive(sock, buffer)
+        if job is None:
+            return 0
+        try:
+            with _output_to(Path(job["log"])):
+                if before_scene is not None:
+                    before_scene(Path(job["spec"]))
+                rc = run(Path(job["spec"]), lib_root, Path(job["out"]), Path(job["result"]), job.get("threads"),
+                         loaded, cpu_start)
+        finally:
+            for fd in fds:  # the scene's lock: free before the scheduler hears that the scene is done
+                os.close(fd)
+        cpu_start = time.process_time()
+        sock.sendall(json.dumps({"rc": rc}).encode() + b"\n")
+
+
+def _receive(sock: socket.socket, buffer: bytes) -> tuple[dict | None, list[int], bytes]:
+    """The next job line on ``sock`` with the descriptors sent along with it; (None, [], b"") at its end."""
+    fds: list[int] = []
+    while b"\n" not in buffer:
+        data, got, _, _ = socket.recv_fds(sock, 65536, 4)
+        fds.extend(got)
+        if not data:
+            for fd in fds:
+                os.close(fd)
+            return None, [], b""
+        buffer += data
+    line, buffer = buffer.split(b"\n", 1)
+    return json.loads(line), fds, buffer
+
+
+class _output_to:
+    """Send this process's stdout and stderr (file descriptors 1 and 2, C code's output too) to the end of
+    ``path``."""
+
+    def __init__(self, path: Path):
+        self.path = path
+
+    def __enter__(self):
+        _flush_all()
+        fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o666)  # the scheduler made it empty
+        os.dup2(fd, 1)
+        os.dup2(fd, 2)
+        os.close(fd)
+        return self
+
+    def __exit__(self, *exc):
+        _flush_all()
+        return False
+
+
+def _flush_all() -> None:
+    """Python's and C's buffered output written out (C's ``fflush(NULL)``), so none lands in the next log."""
+    import ctypes
+
+    sys.stdout.flush()
+    sys.stderr.flush()
+    try:
+        ctypes.CDLL(None).fflush(None)
+    except (OSError, AttributeError):
+        pass
 
 
 def stay_with_parent(parent_pid: int) -> None:
@@ -112,18 +222,27 @@ def _fork_group_reaper() -> None:
         os._exit(0)
 
 
-def main(argv: list[str] | None = None) -> int:
+def main(argv: list[str] | None = None, before_scene=None) -> int:
+    """The command line (module docstring); ``before_scene``: see :func:`serve`."""
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--spec", type=Path, required=True)
+    p.add_argument("--serve", type=int, default=None, metavar="FD", help="render the jobs arriving on socket FD")
+    p.add_argument("--spec", type=Path)
     p.add_argument("--library", type=Path, required=True)
-    p.add_argument("--out", type=Path, required=True)
-    p.add_argument("--result", type=Path, required=True)
+    p.add_argument("--out", type=Path)
+    p.add_argument("--result", type=Path)
+    p.add_argument("--dataset", type=Path, default=None, help="the dataset served (informational: process lists)")
     p.add_argument("--threads", type=int, default=None, help="render threads (default: the spec's render.threads)")
     p.add_argument("--parent-pid", type=int, default=None,
                    help="the scheduler's pid: die as soon as it does (and take this process group along)")
     a = p.parse_args(argv)
+    if a.serve is None and not (a.spec and a.out and a.result):
+        p.error("give --spec, --out and --result (one scene), or --serve FD")
     if a.parent_pid is not None:
         stay_with_parent(a.parent_pid)
+    if a.serve is not None:
+        return serve(a.serve, a.library, before_scene)
+    if before_scene is not None:
+        before_scene(a.spec)
     return run(a.spec, a.library, a.out, a.result, a.threads)
 
 

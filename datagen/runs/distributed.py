@@ -99,6 +99,8 @@ def render_chunk(jobs: SceneJobs, n: int, todo: list[int], done: list[int]) -> d
     except BaseException:  # cancelled (KeyboardInterrupt) or crashed: leave no Blender behind
         running.stop_all()
         raise
+    finally:
+        running.close()
     ok = set(done) | {s for s, r in results.items() if r.get("status") == "ok"}
     scenes = sorted(ok)
     return {"n": n, "results": results, "shard": write_chunk_shard(jobs.out, jobs.split, n, scenes)}

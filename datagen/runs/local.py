@@ -1,4 +1,4 @@
-"""The local scheduler: scenes in a pool of threads, each waiting on its scene's worker process.
+"""The local scheduler: scenes in a pool of threads, each sending its scenes to its own serving worker process.
 
 Ctrl-C, or SIGTERM turned into ``KeyboardInterrupt`` by ``pipelines/cli.py``, kills every running worker (and
 its process group) before the exception goes on: finished scenes are kept, the rest is done on resume.
@@ -33,3 +33,4 @@ def run_local(jobs: SceneJobs, todo: list[int], workers: int, state: RunState, s
         raise
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
+        running.close()

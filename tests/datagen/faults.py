@@ -52,12 +52,13 @@ def dying_once(marker_dir: str | Path):
 def _worker(kill: set[int], argv: list[str]) -> int:
     from datagen.worker import main
 
-    spec = Path(argv[argv.index("--spec") + 1])
-    if int(json.loads(spec.read_text())["scene_id"]) in kill:
-        # what a killed Blender leaves behind: its own temporary folder, with a render in it
-        (Path(tempfile.mkdtemp(prefix="blender_")) / "view_000000.exr").write_bytes(b"\0" * 1024)
-        os.kill(os.getpid(), signal.SIGKILL)
-    return main(argv)
+    def before_scene(spec: Path) -> None:
+        if int(json.loads(spec.read_text())["scene_id"]) in kill:
+            # what a killed Blender leaves behind: its own temporary folder, with a render in it
+            (Path(tempfile.mkdtemp(prefix="blender_")) / "view_000000.exr").write_bytes(b"\0" * 1024)
+            os.kill(os.getpid(), signal.SIGKILL)
+
+    return main(argv, before_scene=before_scene)
 
 
 def _generate(kill: set[int], argv: list[str]) -> int:

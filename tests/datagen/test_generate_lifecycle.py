@@ -60,9 +60,9 @@ def _start(args: list[str], **env: str) -> subprocess.Popen:
 
 
 def _workers(out: Path, sid: int | None = None) -> list[int]:
-    """Pids of live processes of scene workers writing into ``out`` (scene ``sid`` only, if given); zombies have
-    an empty cmdline, so they do not count."""
-    where = str(out if sid is None else out / "scenes" / f"{sid:06d}").encode()
+    """Pids of live scene worker processes serving ``out`` (only the one that holds scene ``sid``'s lock, if
+    given: the worker rendering it); zombies have an empty cmdline, so they do not count."""
+    where = str(out).encode()
     pids = []
     for d in Path("/proc").iterdir():
         if not d.name.isdigit():
@@ -71,8 +71,12 @@ def _workers(out: Path, sid: int | None = None) -> list[int]:
             cmd = (d / "cmdline").read_bytes().split(b"\0")
         except OSError:
             continue
-        if b"datagen.worker" in cmd and any(where in c for c in cmd):
+        if b"datagen.worker" in cmd and any(where == c for c in cmd):
             pids.append(int(d.name))
+    if sid is not None:
+        holder = (out / ".work" / "locks" / f"{sid:06d}.lock")
+        words = holder.read_text().split() if holder.exists() else []
+        pids = [p for p in pids if len(words) == 2 and words[1] == str(p) and not _lock_is_free(out, sid)]
     return pids
 
 
