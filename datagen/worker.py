@@ -33,6 +33,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import signal
 import socket
 import sys
@@ -51,6 +52,7 @@ class _Loaded:
 
     def __init__(self) -> None:
         self._libs: dict[Path, tuple] = {}
+        self.scenes = 0  # scenes begun by this process
 
     def get(self, lib_root: Path):
         """(Library, SceneMeshes) of ``lib_root``; the meshes are dropped when they have grown large."""
@@ -78,10 +80,13 @@ def run(spec_path: Path, lib_root: Path, out_dir: Path, result_path: Path, threa
     from dataset.io import write_json
     from datagen.scene_spec import SceneSpec
 
+    loaded = loaded or _Loaded()
+    loaded.scenes += 1
     spec = SceneSpec.from_json(spec_path.read_text())
     if threads:  # scheduling, not content: the scheduler shares the cores among its workers
         spec = replace(spec, render=replace(spec.render, threads=int(threads)))
-    result = {"scene_id": spec.scene_id, "status": "failed"}
+    result = {"scene_id": spec.scene_id, "status": "failed",
+              "worker": {"pid": os.getpid(), "scene": loaded.scenes}}  # its how-many-th scene
     t_start = time.perf_counter()
     try:
         from datagen.blender.execute import run_scene
@@ -89,7 +94,7 @@ def run(spec_path: Path, lib_root: Path, out_dir: Path, result_path: Path, threa
         from datagen.labels import view_labels
         from dataset.bop import write_bop_scene
 
-        lib, meshes = (loaded or _Loaded()).get(lib_root)
+        lib, meshes = loaded.get(lib_root)
         with tempfile.TemporaryDirectory(prefix=f"scene{spec.scene_id:06d}_") as work:
             try:
                 scene = run_scene(spec, lib, Path(work))
@@ -104,7 +109,8 @@ def run(spec_path: Path, lib_root: Path, out_dir: Path, result_path: Path, threa
         write_bop_scene(out_dir, views, depth_scale=spec.render.depth_scale, rgb_format=spec.render.rgb_format)
         t_write = time.perf_counter() - t0
         timing = dict(scene["timing"], labels=t_labels, write=t_write, total=time.perf_counter() - t_start,
-                      cpu_total=time.process_time() - cpu_start)  # CPU-s, Cycles' threads (and imports) included
+                      cpu_total=time.process_time() - cpu_start,  # CPU-s, Cycles' threads (and imports) included
+                      max_rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)  # the process's peak
         result.update(status="ok", timing=timing, physics=scene["physics"], render_device=scene["render_device"],
                       skipped=scene["skipped"],
                       escaped=scene["escaped"], n_objects=len(scene["objects"]),

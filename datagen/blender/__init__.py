@@ -1,7 +1,8 @@
 """Blender execution of scene specs. The only package that imports ``bpy``.
 
-Import :mod:`datagen.blender.execute` inside a worker process: Blender grows in memory over many scenes, so
-every scene runs in a fresh process (see :mod:`datagen.worker`).
+Import :mod:`datagen.blender.execute` inside a worker process, never in the scheduler: Blender grows in memory
+over many scenes, so a worker renders a bounded number of them, each from factory settings, and then a fresh
+process takes over (see :mod:`datagen.worker` and :mod:`datagen.runs.processes`).
 """
 
 

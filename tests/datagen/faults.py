@@ -1,8 +1,8 @@
 """Failures on purpose, for the generation tests; nothing here is imported by the library.
 
-* A scene worker that dies by SIGKILL for chosen scenes and is ``datagen.worker`` for the others::
+* A scene worker that dies by SIGKILL (or hangs) on chosen scenes and is ``datagen.worker`` for the others::
 
-      generate_dataset(..., worker=kill_scenes_worker(1, 2))
+      generate_dataset(..., worker=kill_scenes_worker(1, 2))     # or hang_scenes_worker(1)
       python -m tests.datagen.faults worker --kill-scenes 1,2 -- --spec ... (what that worker program runs)
 
 * ``pipelines/generate.py`` with that worker (for the command-line tests)::
@@ -22,6 +22,7 @@ import os
 import signal
 import sys
 import tempfile
+import time
 from pathlib import Path
 from typing import Any
 
@@ -29,6 +30,11 @@ from typing import Any
 def kill_scenes_worker(*scene_ids: int) -> tuple[str, ...]:
     """The ``worker`` program of ``generate_dataset`` that SIGKILLs itself for ``scene_ids``."""
     return ("-m", "tests.datagen.faults", "worker", "--kill-scenes", ",".join(str(int(s)) for s in scene_ids), "--")
+
+
+def hang_scenes_worker(*scene_ids: int) -> tuple[str, ...]:
+    """The ``worker`` program of ``generate_dataset`` that hangs (sleeps an hour) on ``scene_ids``."""
+    return ("-m", "tests.datagen.faults", "worker", "--hang-scenes", ",".join(str(int(s)) for s in scene_ids), "--")
 
 
 def dying_once(marker_dir: str | Path):
@@ -49,13 +55,15 @@ def dying_once(marker_dir: str | Path):
     return render_chunk_dying_once
 
 
-def _worker(kill: set[int], argv: list[str]) -> int:
+def _worker(kill: set[int], argv: list[str], hang: bool = False) -> int:
     from datagen.worker import main
 
     def before_scene(spec: Path) -> None:
         if int(json.loads(spec.read_text())["scene_id"]) in kill:
             # what a killed Blender leaves behind: its own temporary folder, with a render in it
             (Path(tempfile.mkdtemp(prefix="blender_")) / "view_000000.exr").write_bytes(b"\0" * 1024)
+            if hang:
+                time.sleep(3600)
             os.kill(os.getpid(), signal.SIGKILL)
 
     return main(argv, before_scene=before_scene)
@@ -70,12 +78,17 @@ def _generate(kill: set[int], argv: list[str]) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``worker|generate --kill-scenes IDS -- ARGS...`` (module docstring)."""
+    """``worker --kill-scenes|--hang-scenes IDS -- ARGS...`` or ``generate --kill-scenes IDS -- ARGS...``
+    (module docstring)."""
     argv = list(sys.argv[1:] if argv is None else argv)
-    if len(argv) < 4 or argv[0] not in ("worker", "generate") or argv[1] != "--kill-scenes" or argv[3] != "--":
-        raise SystemExit(f"usage: python -m tests.datagen.faults worker|generate --kill-scenes 1,2 -- ARGS; got {argv}")
-    kill = {int(s) for s in argv[2].split(",") if s.strip()}
-    return (_worker if argv[0] == "worker" else _generate)(kill, argv[4:])
+    if (len(argv) < 4 or argv[0] not in ("worker", "generate") or argv[3] != "--"
+            or argv[1] not in ("--kill-scenes", "--hang-scenes") or (argv[0], argv[1]) == ("generate", "--hang-scenes")):
+        raise SystemExit("usage: python -m tests.datagen.faults worker --kill-scenes|--hang-scenes 1,2 -- ARGS | "
+                         f"generate --kill-scenes 1,2 -- ARGS; got {argv}")
+    scenes = {int(s) for s in argv[2].split(",") if s.strip()}
+    if argv[0] == "generate":
+        return _generate(scenes, argv[4:])
+    return _worker(scenes, argv[4:], hang=argv[1] == "--hang-scenes")
 
 
 if __name__ == "__main__":
