@@ -89,6 +89,8 @@ def view_labels(view: dict[str, Any], objects: list[dict[str, Any]], meshes: Sce
     depth = view["depth"]
     if depth_scale is not None:
         depth = uint16_to_depth(depth_to_uint16(depth, depth_scale)[0], depth_scale)
+    for o in objects:  # every mesh registered before the first render: the renderer's table is rebuilt once
+        meshes.key(o["asset_key"], o["diameter"])
     inst = np.zeros((H, W), np.uint16)
     instances = []
     for o in objects:
