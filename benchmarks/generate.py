@@ -6,11 +6,13 @@
 
 Each row generates its own fresh dataset (same seed, same scene ids) in a child process, one row after the
 other on the same machine, and prints per scene: seconds by stage (build, physics, path tracing, the rest of
-rendering, labels, write, and ``other``: the worker's start, imports and library loading), the share of the
+rendering, labels, write, and ``other``: the rest, such as a worker's start, imports and library loading, which
+its first scene carries), the share of the
 scene's wall time that is not path tracing, the share of the worker's CPU time that is not (what matters when
 several workers share the cores: one worker's single-threaded physics then overlaps another's rendering),
 physics CPU-seconds per simulated second, hulls per scene, the share of scenes that reached the rest
-thresholds, scenes that failed, and images per hour; then the ratios of this code's row to the baseline's.
+thresholds, scenes that failed, and images per hour; then how many scenes a worker process rendered and its
+peak memory; then the ratios of this code's row to the baseline's.
 
 The baseline row is this code with the ``--baseline`` overrides unless ``--baseline-code DIR`` names another
 source tree (e.g. ``git archive <commit> | tar -x -C DIR``: the code as it was), which then runs the baseline
@@ -109,7 +111,9 @@ def run_row(name: str, code_root: Path, assets: Path, preset: str, scenes: int, 
                        not_path_tracing=1.0 - st["render"] / scene_wall,
                        cpu_not_path_tracing=_cpu_share(ok),
                        images_per_hour=sum(len(x["instances_per_view"]) for x in ok) / r["wall"] * 3600,
-                       devices=sorted({x.get("render_device", "CPU") for x in ok}))
+                       devices=sorted({x.get("render_device", "CPU") for x in ok}),
+                       peak_rss_mb=max((x["timing"].get("max_rss_mb", 0.0) for x in ok), default=0.0) or None,
+                       scenes_per_worker=max((x.get("worker", {}).get("scene", 1) for x in ok), default=1))
         if quality and ok:
             row["quality"] = check_quality(out, ok)
         return row
@@ -205,8 +209,11 @@ def print_rows(rows: list[dict], args) -> None:
               f"{r['cpu_per_simulated_s']:.2f}{star} | "
               f"{r['simulated_s']:.2f} | {r['settled']:.0%} | {r['images_per_hour']:.0f} |")
     for r in rows:
+        rss = r.get("peak_rss_mb")
+        memory = (f"; a worker rendered up to {r['scenes_per_worker']} scenes, peak memory {rss:.0f} MB"
+                  if rss else "")
         print(f"{r['name']}: code {r['code']}, overrides {r['overrides'] or 'none'}, render devices "
-              f"{', '.join(r.get('devices', [])) or '-'}")
+              f"{', '.join(r.get('devices', [])) or '-'}{memory}")
         for sid, reason in sorted(r["failed"].items()):
             print(f"  failed scene {sid}: {reason}")
     if any("quality" in r for r in rows):
@@ -229,7 +236,8 @@ def print_rows(rows: list[dict], args) -> None:
               f"({base['stages']['physics']:.2f} -> {this['stages']['physics']:.2f}); {cpu}build "
               f"{base['stages']['build'] / max(this['stages']['build'], 1e-9):.2f}x; images/hour "
               f"{this['images_per_hour'] / base['images_per_hour']:.2f}x; not path tracing "
-              f"{base['not_path_tracing']:.1%} -> {this['not_path_tracing']:.1%}")
+              f"{base['not_path_tracing']:.1%} -> {this['not_path_tracing']:.1%} of the wall time, "
+              f"{_pct(base['cpu_not_path_tracing'])} -> {_pct(this['cpu_not_path_tracing'])} of the CPU time")
 
 
 def main() -> None:

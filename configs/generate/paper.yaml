@@ -73,7 +73,7 @@ render:
                              # standard: clip linear RGB at 1 (Blender's Standard view; blows out under lamps)
   auto_exposure: true        # scale each view so its log-average luminance is exposure_key, as a camera would
   exposure_key: 0.18         # linear, (0, 1]: 0.18 = middle grey
-  threads: 0                 # 0 = all cores of the worker
+  threads: 0                 # 0 = chosen by the scheduler (locally: twice a worker's share of the cores)
   device: auto               # auto (a GPU when Cycles finds one, else the CPU) | cpu | cuda | optix
   rgb_format: jpg
 writer:

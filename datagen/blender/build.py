@@ -4,6 +4,7 @@ Every function takes plain spec data and returns Blender objects; nothing here d
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -167,7 +168,7 @@ class AssetMeshes:
         key = (Path(path), float(diameter))
         if key not in self._hulls:
             out = []
-            for i, (v, f) in enumerate(read_convex_parts(key[0])):
+            for i, (v, f) in enumerate(_convex_parts(key[0])):
                 v = v * diameter
                 mesh = bpy.data.meshes.new(f"hull_{i:03d}")
                 mesh.from_pydata(v.tolist(), [], f.tolist())
@@ -197,6 +198,18 @@ class AssetMeshes:
             bpy.data.objects.remove(objs[0], do_unlink=True)
             self._unit[path] = mesh
         return self._unit[path]
+
+
+def _convex_parts(path: Path) -> list[tuple[np.ndarray, np.ndarray]]:
+    """:func:`read_convex_parts` of ``path``, parsed once per process and file version (a serving worker reads the
+    same assets in scene after scene)."""
+    st = Path(path).stat()
+    return _parsed_convex_parts(str(path), st.st_mtime_ns, st.st_size)
+
+
+@functools.lru_cache(maxsize=2048)
+def _parsed_convex_parts(path: str, mtime_ns: int, size: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    return read_convex_parts(Path(path))
 
 
 def _import_obj(path: Path, scene) -> list:

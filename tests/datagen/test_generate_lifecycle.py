@@ -363,3 +363,11 @@ def test_sigterm_stops_a_ray_run(tiny_library, tmp_path, reap):
     assert run.returncode == 143 and "stopped by SIGTERM" in stderr, stderr
     _wait_for(lambda: not _workers(out), 5, "no worker left")
 
+
+
+def test_local_workers_render_with_twice_their_share_of_the_cores_at_most_all():
+    from datagen.generate import local_render_threads
+
+    assert [local_render_threads(2, w) for w in (1, 2, 3)] == [2, 2, 1]
+    assert [local_render_threads(16, w) for w in (1, 4, 16, 64)] == [16, 8, 2, 1]
+    assert local_render_threads(1, 1) == 1
