@@ -44,8 +44,9 @@ ROOT = Path(__file__).resolve().parents[2]
 WORKER = ("-m", "datagen.worker")
 """The scene worker program: the ``python`` arguments before the worker's own options. A run can be given
 another (``generate_dataset(worker=...)``), e.g. a test's wrapper that makes chosen scenes' workers fail."""
-SCENES_PER_WORKER = 20
-"""Scenes one worker renders before a fresh one takes over (Blender's memory grows from scene to scene)."""
+SCENES_PER_WORKER = 10
+"""Scenes one worker renders before a fresh one takes over: Blender's memory grows from scene to scene (and so
+do the label meshes it keeps); at the paper preset a worker's peak grew from 1.0 GB to 1.37 GB over 10 scenes."""
 _CLOSE_WAIT_S = 10.0
 
 
@@ -188,7 +189,8 @@ class WorkerSet:
             self.stop_all()
         self.close()
 
-    def worker(self, layout: DatasetLayout, lib_root: Path, worker: Sequence[str], log_path: Path) -> SceneWorker | None:
+    def worker(self, layout: DatasetLayout, lib_root: Path, worker: Sequence[str],
+               log_path: Path) -> SceneWorker | None:
         """This thread's serving worker for ``lib_root`` and the program ``worker``, started (its start-up output
         into ``log_path``) when it has none, a dead one, another program or one that has served its share of
         scenes; None once the set is stopping."""
