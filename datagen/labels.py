@@ -39,12 +39,6 @@ class SceneMeshes:
         self.lib = lib
         self.renderer = renderer or MeshRenderer("cpu")
         self._unit: dict[str, trimesh.Trimesh] = {}
-        self._registered = 0
-
-    @property
-    def size(self) -> int:
-        """Meshes registered in the renderer (one per asset and size)."""
-        return self._registered
 
     def unit_mesh(self, asset_key: str) -> trimesh.Trimesh:
         if asset_key not in self._unit:
@@ -64,7 +58,6 @@ class SceneMeshes:
         if not self.renderer.has_mesh(k):
             m = self.unit_mesh(asset_key)
             self.renderer.add_mesh(k, np.asarray(m.vertices) * diameter, np.asarray(m.faces))
-            self._registered += 1
         return k
 
 

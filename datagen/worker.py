@@ -48,25 +48,22 @@ REAPER_POLL_S = 0.2
 
 
 class _Loaded:
-    """What a serving worker keeps between scenes: libraries and their label meshes, by library folder."""
+    """What a serving worker keeps between scenes: its library and the label meshes (one library per worker:
+    the scheduler starts another worker for another library)."""
 
     def __init__(self) -> None:
-        self._libs: dict[Path, tuple] = {}
+        self._lib = None  # (root, Library, SceneMeshes)
         self.scenes = 0  # scenes begun by this process
 
     def get(self, lib_root: Path):
-        """(Library, SceneMeshes) of ``lib_root``; the meshes are dropped when they have grown large."""
+        """(Library, SceneMeshes) of ``lib_root``, opened on first use."""
         from assets.library import Library
         from datagen.labels import SceneMeshes
 
-        if lib_root not in self._libs or self._libs[lib_root][1].size > MESH_CACHE_LIMIT:
+        if self._lib is None or self._lib[0] != lib_root:
             lib = Library.open(lib_root)
-            self._libs[lib_root] = (lib, SceneMeshes(lib))
-        return self._libs[lib_root]
-
-
-MESH_CACHE_LIMIT = 3000
-"""Label meshes (asset, size) a serving worker keeps; the paper preset's 272 assets x 3 sizes fit."""
+            self._lib = (lib_root, lib, SceneMeshes(lib))
+        return self._lib[1:]
 
 
 def run(spec_path: Path, lib_root: Path, out_dir: Path, result_path: Path, threads: int | None = None,
@@ -212,8 +209,9 @@ def _fork_group_reaper() -> None:
     """Fork a child that waits for this process to end (its parent changes), then SIGKILLs the process group.
 
     Called before anything heavy is imported, so the fork is cheap and the process has a single thread. The
-    reaper is in the group too and goes with it; it also holds what the worker inherited (the scene lock of
-    :mod:`datagen.runs.processes`), so that is released only when the last process of the group is gone.
+    reaper is in the group too and goes with it. (A one-scene worker's inherited scene lock is held by the
+    reaper too, so it is released only when the last process of the group is gone; a serving worker receives
+    each scene's lock after the fork and holds it alone.)
     """
     worker = os.getpid()
     if os.fork() != 0:

@@ -88,19 +88,13 @@ def render_chunk(jobs: SceneJobs, n: int, todo: list[int], done: list[int]) -> d
     ``done``: the shard's scenes that had succeeded before (they are not rendered again). Returns
     ``{"n": n, "results": {scene_id: result}, "shard": (name, index entry)}``.
     """
-    running = WorkerSet()
     results: dict[int, dict] = {}
-    try:
+    with WorkerSet() as running:  # cancelled (KeyboardInterrupt) or crashed: it leaves no Blender behind
         for sid in todo:
             if scene_done(jobs.out, sid):  # finished by an earlier attempt of this task
                 results[sid] = read_json(DatasetLayout(jobs.out).result(sid))
                 continue
             results[sid] = jobs.run(sid, running)
-    except BaseException:  # cancelled (KeyboardInterrupt) or crashed: leave no Blender behind
-        running.stop_all()
-        raise
-    finally:
-        running.close()
     ok = set(done) | {s for s, r in results.items() if r.get("status") == "ok"}
     scenes = sorted(ok)
     return {"n": n, "results": results, "shard": write_chunk_shard(jobs.out, jobs.split, n, scenes)}

@@ -164,15 +164,14 @@ class SceneWorker:
 
 class WorkerSet:
     """The scene workers one scheduler uses, so that it can stop them all at once: the serving worker of each
-    thread (:class:`SceneWorker`) and which scene each is rendering.
+    thread (:class:`SceneWorker`).
 
     Shared by the threads of the local pool (or the loop of a Ray chunk task). After :meth:`stop_all` no worker
-    is started any more, and one that a thread starts in the meantime is killed as soon as it is added.
-    :meth:`close` ends the idle ones; use the set as a context manager to close it.
+    is started any more, and one that a thread starts in the meantime is killed at once. :meth:`close` ends the
+    workers; as a context manager the set stops them all on an exception and closes them on the way out.
     """
 
     def __init__(self) -> None:
-        self._procs: dict[int, subprocess.Popen] = {}
         self._serving: dict[int, SceneWorker] = {}
         self._lock = threading.Lock()
         self._stopping = False
@@ -218,22 +217,11 @@ class WorkerSet:
                 del self._serving[k]
         w.close(kill=kill)
 
-    def add(self, sid: int, proc: subprocess.Popen) -> None:
-        with self._lock:
-            if not self._stopping:
-                self._procs[sid] = proc
-                return
-        kill_worker(proc)
-
-    def remove(self, sid: int) -> None:
-        with self._lock:
-            self._procs.pop(sid, None)
-
     def stop_all(self) -> None:
         """SIGKILL every worker's process group (Blender included) and reap them."""
         with self._lock:
             self._stopping = True
-            procs = list(self._procs.values()) + [w.proc for w in self._serving.values()]
+            procs = [w.proc for w in self._serving.values()]
         for proc in procs:
             kill_worker(proc)
 
@@ -289,14 +277,11 @@ def _run_claimed(layout: DatasetLayout, lib_root: Path, spec_json: str, sid: int
         workers.retire(w, kill=True)
     else:
         return {"scene_id": sid, "status": "failed", "reason": f"the worker could not be started (log: {log_path})"}
-    workers.add(sid, w.proc)
     try:
         rc = w.answer(timeout)
     except subprocess.TimeoutExpired:
         workers.retire(w, kill=True)
         return {"scene_id": sid, "status": "failed", "reason": f"timed out after {timeout:.0f} s (log: {log_path})"}
-    finally:
-        workers.remove(sid)
     if rc is None:  # the worker ended during the scene: its exit code is the scene's
         w.proc.wait()
         rc = w.proc.returncode
