@@ -266,7 +266,7 @@ def _run_claimed(layout: DatasetLayout, lib_root: Path, spec_json: str, sid: int
     job = {"spec": str(spec_path), "out": str(layout.scene(sid)), "result": str(result_path), "log": str(log_path),
            "threads": int(threads)}
     t_start = time.perf_counter()
-    for attempt in range(2):  # a worker that died while idle is replaced once
+    for _ in range(2):  # a worker that died while idle is replaced once
         w = workers.worker(layout, lib_root, worker, log_path)
         if w is None:
             return {"scene_id": sid, "status": "failed", "reason": "not started: the run was stopped"}
