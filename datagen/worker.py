@@ -1,8 +1,8 @@
 """Scenes, start to finish, in a worker process: Blender, labels, BOP folder.
 
     python -m datagen.worker --spec SPEC.json --library LIB --out DATASET/scenes/000017 --result RESULT.json
-                             [--threads N] [--parent-pid PID]
-    python -m datagen.worker --serve FD --library LIB [--parent-pid PID]
+                             [--threads N] [--parent-pid PID [--scratch DIR]]
+    python -m datagen.worker --serve FD --library LIB [--parent-pid PID [--scratch DIR]]
 
 The first form renders one scene: exit code 0 = written, 3 = the scene failed for a recorded reason (e.g.
 objects fell through the platform), anything else = a crash (the scheduler records stderr). The result JSON
@@ -26,7 +26,9 @@ first arranges to be killed the moment that process dies, however it dies, SIGKI
 (:func:`assets.procutil.die_with_parent`: the kernel's parent-death signal on Linux, a polling thread
 elsewhere). The scheduler starts each worker in a session of its own, so the worker leads a process group;
 a worker that leads one also forks a small reaper that SIGKILLs the whole group once the worker is gone,
-so processes Blender may have started cannot linger either.
+so processes Blender may have started cannot linger either. With ``--scratch DIR`` (the worker's own ``TMPDIR``,
+which the scheduler made for it) the reaper also removes that folder: a worker that dies with its scheduler
+leaves nothing in the machine's temporary folder either.
 """
 from __future__ import annotations
 
@@ -196,17 +198,19 @@ def _flush_all() -> None:
         pass
 
 
-def stay_with_parent(parent_pid: int) -> None:
-    """Die with the scheduler ``parent_pid``; as a process-group leader, take the whole group along (docstring)."""
+def stay_with_parent(parent_pid: int, scratch: Path | None = None) -> None:
+    """Die with the scheduler ``parent_pid``; as a process-group leader, take the whole group along and remove
+    ``scratch`` once gone (module docstring)."""
     from assets.procutil import die_with_parent
 
     die_with_parent(parent_pid)
     if os.getpgid(0) == os.getpid():
-        _fork_group_reaper()
+        _fork_group_reaper(scratch)
 
 
-def _fork_group_reaper() -> None:
-    """Fork a child that waits for this process to end (its parent changes), then SIGKILLs the process group.
+def _fork_group_reaper(scratch: Path | None = None) -> None:
+    """Fork a child that waits for this process to end (its parent changes), removes ``scratch``, then SIGKILLs
+    the process group.
 
     Called before anything heavy is imported, so the fork is cheap and the process has a single thread. The
     reaper is in the group too and goes with it. (A one-scene worker's inherited scene lock is held by the
@@ -221,6 +225,10 @@ def _fork_group_reaper() -> None:
         signal.signal(signal.SIGTERM, signal.SIG_DFL)
         while os.getppid() == worker:
             time.sleep(REAPER_POLL_S)
+        if scratch is not None:
+            import shutil
+
+            shutil.rmtree(scratch, ignore_errors=True)
         os.killpg(os.getpgid(0), signal.SIGKILL)
     finally:
         os._exit(0)
@@ -238,11 +246,13 @@ def main(argv: list[str] | None = None, before_scene=None) -> int:
     p.add_argument("--threads", type=int, default=None, help="render threads (default: the spec's render.threads)")
     p.add_argument("--parent-pid", type=int, default=None,
                    help="the scheduler's pid: die as soon as it does (and take this process group along)")
+    p.add_argument("--scratch", type=Path, default=None,
+                   help="this worker's own temporary folder: removed once the worker is gone (with --parent-pid)")
     a = p.parse_args(argv)
     if a.serve is None and not (a.spec and a.out and a.result):
         p.error("give --spec, --out and --result (one scene), or --serve FD")
     if a.parent_pid is not None:
-        stay_with_parent(a.parent_pid)
+        stay_with_parent(a.parent_pid, a.scratch)
     if a.serve is not None:
         return serve(a.serve, a.library, before_scene)
     if before_scene is not None:

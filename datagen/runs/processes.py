@@ -17,8 +17,9 @@ never outlive the run:
   scene whose old worker is somehow still alive rather than run it twice (:func:`claim_scene`); the descriptor
   travels with the scene's job to the worker (SCM_RIGHTS), which holds it while it renders the scene;
 * each worker gets a scratch folder of its own as ``TMPDIR`` (its renders' EXR files, Blender's own
-  ``blender_*`` folder), which this process removes when the worker ends, however it ends: a killed or
-  timed-out worker leaves nothing in the machine's temporary folder.
+  ``blender_*`` folder), which this process removes when the worker ends, however it ends (and the worker's
+  reaper when this process dies first): a killed or timed-out worker leaves nothing in the machine's temporary
+  folder.
 """
 from __future__ import annotations
 
@@ -102,7 +103,7 @@ class SceneWorker:
                        TMPDIR=self.scratch)
             # --parent-pid: the worker dies with this process (module docstring)
             cmd = [sys.executable, *worker, "--serve", str(theirs.fileno()), "--library", str(lib_root),
-                   "--dataset", str(layout.root), "--parent-pid", str(os.getpid())]
+                   "--dataset", str(layout.root), "--parent-pid", str(os.getpid()), "--scratch", self.scratch]
             with open(log_path, "a") as log:  # what it says before its first job: that job's log
                 self.proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, cwd=str(ROOT), env=env,
                                              start_new_session=True, pass_fds=(theirs.fileno(),))

@@ -287,17 +287,19 @@ def test_bad_options_write_nothing_and_the_corrected_command_works(tiny_library,
 
 @linux_only
 @pytest.mark.blender
-def test_a_killed_parent_leaves_no_worker(tiny_library, tmp_path, reap):
-    out = tmp_path / "ds"
-    parent = _start(_cli_args(out, tiny_library, 2, "--workers", "2", *TINY, *SLOW_RENDER))
+def test_a_killed_parent_leaves_no_worker_and_no_scratch_folder(tiny_library, tmp_path, reap):
+    out, tmp = tmp_path / "ds", tmp_path / "tmp"
+    tmp.mkdir()
+    parent = _start(_cli_args(out, tiny_library, 2, "--workers", "2", *TINY, *SLOW_RENDER), TMPDIR=str(tmp))
     reap.append(parent)
     _wait_for(lambda: _rendering(out, 0) and len(_workers(out)) >= 2, 60, "two rendering workers", parent)
     time.sleep(1.0)
-    assert _workers(out)
+    assert _workers(out) and len(list(tmp.glob("fpsynth_worker_*"))) == 2  # each worker's own TMPDIR
     parent.kill()
     parent.communicate()
     _wait_for(lambda: not _workers(out), 5, f"the workers {_workers(out)} to die with their parent")
     assert _lock_is_free(out, 0) and _lock_is_free(out, 1)  # a re-run may start these scenes again
+    _wait_for(lambda: not list(tmp.iterdir()), 5, f"the workers' reapers to remove {list(tmp.iterdir())}")
 
 
 @linux_only
