@@ -85,21 +85,44 @@ def silhouette_window(points_cam: ArrayLike, K: ArrayLike, width: int, height: i
     """The part of the toolkit's canvas that holds the silhouette of a convex set of camera-frame points.
 
     ``points_cam`` (P, 3), metres: points whose convex hull contains the object (its convex-hull vertices, or
-    its vertices). With every point in front of the camera (z > 0) the silhouette lies inside the box of their
-    projections: that box plus ``margin`` pixels, clipped to the canvas, is returned (None when it misses the
-    canvas). A point at or behind the camera plane makes the projected hull unbounded: the whole canvas.
+    its vertices). Only the part of the hull in front of the camera (z > 0) can be seen. With every point in
+    front, the silhouette lies inside the box of their projections. With some at or behind the camera plane,
+    the projection of the part in front is unbounded: it is the hull of the front points' projections plus the
+    cone of the directions (x, y) of the hull's section by the plane z = 0 (a point in front is a convex
+    combination of hull vertices in front and of that section's points; dividing by its z splits it so), so
+    the box runs to the canvas border on each side that some section direction points to. A section point is
+    where a segment between a point in front (f) and one behind (b) crosses the plane; its x has the sign of
+    ``z_f x_b - z_b x_f``, positive for some pair exactly when ``max x_b / -z_b + max x_f / z_f > 0`` (both
+    divisors positive), so no pair need be formed. That box plus ``margin`` pixels, clipped to the canvas, is
+    returned; None when it misses the canvas or no point is in front (wholly behind the camera: no pixel's ray
+    reaches it).
     """
     pts = np.asarray(points_cam, dtype=np.float64).reshape(-1, 3)
     full = canvas(width, height)
-    if len(pts) == 0:
+    front = pts[:, 2] > 1e-9
+    if not front.any():
         return None
-    if (pts[:, 2] <= 1e-9).any():
-        return full
-    uv = project(K, pts)
-    x0 = max(int(np.floor(uv[:, 0].min())) - margin, full.x0)
-    y0 = max(int(np.floor(uv[:, 1].min())) - margin, full.y0)
-    x1 = min(int(np.ceil(uv[:, 0].max())) + margin, full.x0 + full.width - 1)
-    y1 = min(int(np.ceil(uv[:, 1].max())) + margin, full.y0 + full.height - 1)
+    K = np.asarray(K, dtype=np.float64)
+    uv = project(K, pts[front])
+    lo, hi = uv.min(axis=0), uv.max(axis=0)
+    if not front.all():
+        pix = pts @ K.T  # (u z, v z, z): the section's directions in pixels are those of (u - cx, v - cy) z
+        rel = pix[:, :2] - K[:2, 2] * pts[:, 2:3]
+        ahead = rel[front] / pts[front, 2:3]  # u - cx, v - cy of the points in front
+        back = pts[~front, 2]
+        behind, on = rel[~front][back < -1e-9] / -back[back < -1e-9, None], rel[~front][back >= -1e-9]
+        for axis in (0, 1):
+            towards_plus = (len(behind) and behind[:, axis].max() + ahead[:, axis].max() > 0) or (on[:, axis] > 0).any()
+            towards_minus = (len(behind) and behind[:, axis].min() + ahead[:, axis].min() < 0) or (on[:, axis] < 0).any()
+            hi[axis] = np.inf if towards_plus else hi[axis]
+            lo[axis] = -np.inf if towards_minus else lo[axis]
+    edge_lo = np.array([full.x0, full.y0], float) - margin - 1
+    edge_hi = np.array([full.x0 + full.width, full.y0 + full.height], float) + margin
+    lo, hi = np.clip(lo, edge_lo, edge_hi), np.clip(hi, edge_lo, edge_hi)
+    x0 = max(int(np.floor(lo[0])) - margin, full.x0)
+    y0 = max(int(np.floor(lo[1])) - margin, full.y0)
+    x1 = min(int(np.ceil(hi[0])) + margin, full.x0 + full.width - 1)
+    y1 = min(int(np.ceil(hi[1])) + margin, full.y0 + full.height - 1)
     if x1 < x0 or y1 < y0:
         return None
     return Window(x0, y0, x1 - x0 + 1, y1 - y0 + 1)

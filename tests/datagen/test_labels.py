@@ -122,8 +122,9 @@ def test_boxes_follow_calc_2d_bbox():
     assert mask_bbox(np.zeros((4, 4), bool)) == [-1, -1, -1, -1]
 
 
-def test_an_object_across_the_camera_plane_uses_the_whole_canvas(meshes):
-    """A plate reaching behind the camera: its projected hull is unbounded, so the toolkit's whole 3x canvas."""
+def test_an_object_across_the_camera_plane_counts_its_silhouette_to_the_canvas_border(meshes):
+    """A plate reaching behind the camera: its projection is unbounded, so it is counted to the border of the
+    toolkit's 3x canvas."""
     T = np.eye(4)
     T[:3, :3] = trimesh.transformations.rotation_matrix(np.pi / 2, (1, 0, 0))[:3, :3]  # edge-on, along z
     T[:3, 3] = (0.0, 0.05, 0.1)  # spans z = -0.05 .. 0.25
@@ -147,3 +148,38 @@ def test_visibility_reads_the_depth_as_stored(meshes):
     b = view_labels(stored, [_plate(0, T)], meshes)["instances"][0]
     c = view_labels(view, [_plate(0, T)], meshes)["instances"][0]
     assert a["px_count_visib"] == b["px_count_visib"] < c["px_count_visib"]
+
+
+def test_the_window_holds_the_whole_silhouette_wherever_the_object_is():
+    """Random poses around the camera plane, wholly behind it included: the window render has every pixel of the
+    whole-canvas render (and no window when that render is empty), and an object across the plane off to one side
+    gets less than the canvas."""
+    from dataset.gt_info import canvas, silhouette_window
+    from geometry.se3 import transform_points
+
+    rng = np.random.default_rng(3)
+    box = trimesh.creation.box(extents=(0.3, 0.12, 0.05))
+    r = MeshRenderer("cpu")
+    r.add_mesh("box", box.vertices, box.faces)
+    full = canvas(W, H)
+    smaller = behind = 0
+    for _ in range(120):
+        T = np.eye(4)
+        T[:3, :3] = trimesh.transformations.random_rotation_matrix(rng.random(3))[:3, :3]
+        T[:3, 3] = rng.uniform([-0.6, -0.6, -0.3], [0.6, 0.6, 0.4])
+        everything = r.render(["box"], T[None], full.K(K), full.width, full.height, outputs=("mask",))["mask"][0]
+        window = silhouette_window(transform_points(T, box.vertices), K, W, H)
+        if window is None:
+            assert not everything.any(), T
+            behind += transform_points(T, box.vertices)[:, 2].max() <= 0
+            continue
+        part = r.render(["box"], T[None], window.K(K), window.width, window.height, outputs=("mask",))["mask"][0]
+        assert part.sum() == everything.sum(), T
+        z = transform_points(T, box.vertices)[:, 2]
+        smaller += bool((z <= 0).any() and (z > 0).any() and window.width * window.height < full.width * full.height)
+    assert behind > 5 and smaller > 0  # both cases really met
+    side = np.eye(4)  # its long side along z, across the camera plane, right of the camera: the right part only
+    side[:3, :3] = trimesh.transformations.rotation_matrix(np.pi / 2, (0, 1, 0))[:3, :3]
+    side[:3, 3] = (0.1, 0.0, 0.12)
+    window = silhouette_window(transform_points(side, box.vertices), K, W, H)
+    assert window.x0 > full.x0 and window.x0 + window.width == full.x0 + full.width
