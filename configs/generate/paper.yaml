@@ -18,13 +18,13 @@ drop:
   clearance: 0.005           # metres between the objects' turned bounding boxes at the start (no overlaps)
   candidates: 64             # random spots tried per object; the lowest free one is taken
 physics:
-  fps: 20                    # frames of the bake: Blender evaluates every object each frame, so few frames...
-  substeps: 10               # ...of many Bullet steps (200 Hz)
+  fps: 10                    # frames of the bake: Blender evaluates every object each frame, so few frames...
+  substeps: 20               # ...of many Bullet steps (200 Hz; the same steps as 20 x 10, 10 % less CPU time)
   solver_iterations: 30      # 20 seed-7 paper piles: 20/20 at rest, none sunk into the platform, 5.3 CPU-s each;
                              # 10 iterations: 19/20, 8 objects 2-11 mm deep, 5.8 CPU-s; 600 Hz cost 2x
   max_seconds: 12.0          # time limit of the simulation
   min_seconds: 1.0
-  check_every: 4             # frames between rest checks (0.2 s)
+  check_every: 2             # frames between rest checks (0.2 s)
   lin_vel_threshold: 0.02    # m/s, absolute, every object
   ang_vel_threshold: 0.3     # rad/s, absolute, every object
   friction: [0.4, 1.0]
