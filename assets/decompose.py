@@ -3,7 +3,7 @@
 A non-convex asset collides as a compound of convex hulls. Bullet's cost grows with the hulls of a scene (about
 linearly in their number, and with their vertices), so every asset gets a budget: :class:`HullBudget`'s
 ``max_hulls`` hulls and ``vertex_budget`` vertices in all, shared among its hulls (at most ``max_vertices``
-each: a can that is one hull gets 128, a 16-hull vase 32 per hull). The scene's total is then at most
+each: a can that is one hull gets 128, an 8-hull vase 64 per hull). The scene's total is then at most
 objects x ``max_hulls`` hulls and objects x ``vertex_budget`` vertices, and simple shapes use fewer: hulls are
 merged while a merge adds little volume.
 
@@ -56,9 +56,10 @@ DECOMPOSITION_VERSION = 2
 class HullBudget:
     """What a decomposition may cost and how long it may take. Lengths are of the unit-diameter mesh."""
 
-    max_hulls: int = 16              # hulls per asset (the scene's total is at most objects x this)
+    max_hulls: int = 8               # hulls per asset (the scene's total is at most objects x this); 20 seed-7
+                                     # paper piles: 3.68 CPU-s each with 8, 4.42 with 16, all at rest, none sunk
     max_vertices: int = 128          # vertices per hull at most (Bullet's cost grows with them)
-    vertex_budget: int = 512         # vertices per asset, shared among its hulls (16 hulls: 32 each)
+    vertex_budget: int = 512         # vertices per asset, shared among its hulls (8 hulls: 64 each)
     merge_volume: float = 0.0005     # merge hulls while the merged hull adds less than this x bbox volume
     resolution: int = 20_000         # V-HACD voxels
     depth: int = 5                   # V-HACD clipping depth (at most 2^depth parts before merging)
