@@ -3,8 +3,9 @@
 Which instances: every object of the scene whose silhouette covers at least one pixel of the image (the
 objects in the camera's frustum, BOP's convention), hidden ones included, in object order; an object the
 index pass sees is always among them. The statistics are those of the BOP toolkit's ``calc_gt_info.py``
-(``dataset.gt_info``): each object is rendered alone by the project's own renderer
-(:class:`geometry.render.MeshRenderer`, no second Blender render) on the part of the toolkit's 3x canvas
+(``dataset.gt_info``): each object is rendered alone by ray casting through the pixel centres (no second
+Blender render: Embree's kernels, :mod:`geometry.embree_depth`, or warp's :class:`geometry.render.MeshRenderer`
+where ``embreex`` is not installed; the same rays) on the part of the toolkit's 3x canvas
 that holds its silhouette, so ``px_count_all`` and ``bbox_obj`` count the part beyond the image border;
 the visible mask is bop19's depth test against Blender's depth (15 mm), ``visib_fract = px_count_visib /
 px_count_all``.
@@ -27,7 +28,7 @@ import trimesh
 from assets.library import Library
 from dataset.gt_info import Window, distance_factor, gt_info, silhouette_window
 from dataset.layers import depth_to_uint16, rendered, uint16_to_depth
-from geometry.render import MeshRenderer
+from geometry.embree_depth import label_renderer
 from geometry.se3 import invert_T, transform_points
 
 
@@ -35,9 +36,9 @@ class SceneMeshes:
     """Loads each asset's visual mesh once and registers it in a renderer at each instance scale (kept across
     the scenes of a serving worker, :mod:`datagen.worker`)."""
 
-    def __init__(self, lib: Library, renderer: MeshRenderer | None = None):
+    def __init__(self, lib: Library, renderer=None):
         self.lib = lib
-        self.renderer = renderer or MeshRenderer("cpu")
+        self.renderer = renderer or label_renderer()  # add_mesh, has_mesh, render(..., outputs=("depth",))
         self._unit: dict[str, trimesh.Trimesh] = {}
 
     def unit_mesh(self, asset_key: str) -> trimesh.Trimesh:

@@ -34,11 +34,12 @@ class _Lib:
         return self.files[key]
 
 
-@pytest.fixture(scope="module")
-def meshes(tmp_path_factory) -> SceneMeshes:
+@pytest.fixture(scope="module", params=["default", "warp"])
+def meshes(tmp_path_factory, request) -> SceneMeshes:
+    """The labels' meshes with their default renderer (Embree where embreex is installed) and with warp's."""
     path = tmp_path_factory.mktemp("plate") / "plate.obj"
     trimesh.creation.box(extents=(SIDE, SIDE, THICK)).export(path)  # diameter 1: the labels scale by it
-    return SceneMeshes(_Lib({"plate": path}))
+    return SceneMeshes(_Lib({"plate": path}), MeshRenderer("cpu") if request.param == "warp" else None)
 
 
 def _pose(x: float, y: float, z: float) -> np.ndarray:
