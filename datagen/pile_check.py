@@ -24,11 +24,17 @@ def closed_models(root: Path) -> dict[int, trimesh.Trimesh]:
 
 def settled_pile(root: Path, result: dict, models: dict[int, trimesh.Trimesh]) -> tuple[list[trimesh.Trimesh], float]:
     """The objects of the scene ``result`` (its result JSON) at their settled poses (world frame, metres), and
-    half the platform's side (the walls stand there)."""
+    half the platform's side (the walls stand there).
+
+    Their inside tests (``contains``, ``trimesh.proximity.signed_distance``) use trimesh's own ray engine: with
+    ``embreex`` installed (the labels' ray caster) trimesh would take Embree's, whose inside test it documents as
+    approximate; here it reported objects 52 mm deep in one another in piles where the exact test finds none.
+    """
     spec = json.loads(DatasetLayout(Path(root)).spec(result["scene_id"]).read_text())
     world = []
     for o in result["objects"]:
         m = models[o["obj_id"]].copy()
         m.apply_transform(np.asarray(o["T_world_obj"]))
+        m.ray = trimesh.ray.ray_triangle.RayMeshIntersector(m)
         world.append(m)
     return world, spec["platform"]["size"] / 2

@@ -25,9 +25,10 @@ def _obj(category: str, seed: int):
 
 @functools.lru_cache(maxsize=None)
 def _geometry(category: str, seed: int) -> trimesh.Trimesh:
-    """The object's surface with UV seams merged away (position only)."""
+    """The object's surface with UV seams merged away (position only); its rays trimesh's exact ones (with embreex
+    installed trimesh takes Embree's, which reports one hit where ``multiple_hits`` should find two)."""
     m = _obj(category, seed).mesh
-    return trimesh.Trimesh(m.vertices, m.faces, process=True)
+    return trimesh.Trimesh(m.vertices, m.faces, process=True, use_embree=False)
 
 
 def _max_surface_distance(geom: trimesh.Trimesh, rotation: np.ndarray) -> float:

@@ -164,6 +164,8 @@ def test_physics_settled_contained_without_interpenetration(dataset):
         assert res["physics"]["settled"], res["physics"]
         assert res["physics"]["max_lin_vel"] < manifest["config"]["physics"]["lin_vel_threshold"]
         world, half = settled_pile(dataset, res, models)
+        # the exact inside test (Embree's, which trimesh takes when embreex is installed, reported false depths)
+        assert all(isinstance(m.ray, trimesh.ray.ray_triangle.RayMeshIntersector) for m in world)
         for o, m in zip(res["objects"], world):
             assert m.vertices[:, 2].min() > -2e-3, f"scene {sid}: object {o['index']} below the platform"
             assert np.abs(m.vertices[:, :2]).max() < half + 0.02, f"scene {sid}: object outside the walls"
