@@ -3,8 +3,9 @@
 Training-style rows render textured icospheres (~1k, 5k, 20k faces, radius 0.1 m, random poses
 0.5-1.0 m away) into 160x160 crop windows (crop ratio 1.2 around each object's projection, per-item
 intrinsics), all four outputs, for several batch sizes. Scene-style rows render one full 640x480
-image (all outputs, and mask only as for amodal masks). Kernels are compiled and every
-configuration is run once before timing.
+image (all outputs, and mask only as for amodal masks); on the CPU also depth only, as the labels render, with
+warp and with the labels' Embree renderer (``geometry.embree_depth``, result ``embree``) when embreex is
+installed. Kernels are compiled and every configuration is run once before timing.
 
     python benchmarks/renderer.py --device cpu
     python benchmarks/renderer.py --device cuda:0
@@ -20,6 +21,7 @@ import trimesh
 import warp as wp
 from scipy.spatial.transform import Rotation
 
+from geometry.embree_depth import EmbreeDepth
 from geometry.render import OUTPUTS, MeshRenderer, crop_window_K
 
 FULL_K = np.array([[600.0, 0.0, 319.5], [0.0, 600.0, 239.5], [0.0, 0.0, 1.0]])
@@ -81,10 +83,18 @@ def main() -> None:
     rng = np.random.default_rng(args.seed)
     renderer = MeshRenderer(args.device)
     device = wp.get_device(args.device)
+    embree = None
+    if not device.is_cuda:
+        try:
+            embree = EmbreeDepth()
+        except ImportError:
+            print("embreex is not installed: no Embree rows")
     sync = (lambda: wp.synchronize_device(device)) if device.is_cuda else (lambda: None)
     for sub in SUBDIVISIONS:
         mesh, uv, texture = textured_sphere(sub, rng)
         renderer.add_mesh(sub, mesh.vertices, mesh.faces, uv=uv, texture=texture)
+        if embree is not None:
+            embree.add_mesh(sub, mesh.vertices, mesh.faces)
     print(f"device: {renderer.device} ({device.name}); outputs: {', '.join(OUTPUTS)}; warp {wp.config.version}")
 
     rows = []
@@ -111,6 +121,11 @@ def main() -> None:
             hit = renderer.render([sub], T, FULL_K, 640, 480, outputs=("mask",))["mask"].mean()
             name = "all" if outputs == OUTPUTS else "mask"
             rows.append(("640x480", label, faces, 1, name, "numpy", sec, calls, 640 * 480, hit))
+        if embree is not None:  # the labels' render: depth only, warp's kernel and Embree's
+            for name, fn in (("numpy", lambda: renderer.render([sub], T, FULL_K, 640, 480, outputs=("depth",))),
+                             ("embree", lambda: embree.render([sub], T, FULL_K, 640, 480))):
+                sec, calls = time_calls(fn, args.min_seconds, sync)
+                rows.append(("640x480", label, faces, 1, "depth", name, sec, calls, 640 * 480, hit))
 
     print(f"{'image':>8} {'mesh':>4} {'faces':>6} {'batch':>5} {'outputs':>7} {'result':>6} "
           f"{'ms/call':>9} {'calls':>5} {'renders/s':>10} {'Mrays/s':>8} {'hit %':>6}")

@@ -89,14 +89,10 @@ def run_scene(spec: SceneSpec, lib: Library, work_dir: Path) -> dict[str, Any]:
         raise SceneFailed(f"{int(outside.sum())} of {len(objs)} objects left the platform "
                           f"(more than max_escaped_fraction={spec.physics.max_escaped_fraction})")
     escaped = [built[k].index for k in np.flatnonzero(outside)]
-    for k in np.flatnonzero(outside):
-        for child in built[k].colliders:
-            bpy.data.objects.remove(child, do_unlink=True)
-        bpy.data.objects.remove(built[k].obj, do_unlink=True)
     kept = [(b, T) for b, T, out in zip(built, phys.poses, outside) if not out]
-    for b, _ in kept:  # collision hulls are no longer needed and must not render
-        for child in b.colliders:
-            bpy.data.objects.remove(child, do_unlink=True)
+    # collision hulls are no longer needed and must not render, nor must the objects that left the platform:
+    # removed in one call (one at a time, Blender updated its relations after each of the ~350)
+    bpy.data.batch_remove([c for b in built for c in b.colliders] + [built[k].obj for k in np.flatnonzero(outside)])
     timing["physics"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
