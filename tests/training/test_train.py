@@ -221,7 +221,8 @@ def test_recrop_from_a_wide_crop_matches_a_direct_crop(dataset):
     pairs = PairBuilder(hypothesis_renderer(cfg.data, cfg.data.root), 64)
     got = pairs(wide, wide["T_hyp"].float(), 1.2)
     torch.testing.assert_close(got["K_crop"], narrow["K_crop"], atol=1e-3, rtol=1e-5)
-    torch.testing.assert_close(got["rendered"], narrow["rendered"], atol=1e-4, rtol=0)
+    # the intrinsics agree to 1e-3 px, so a steep surface's xyz may differ by its slope times that (0.1 mm seen)
+    torch.testing.assert_close(got["rendered"], narrow["rendered"], atol=5e-4, rtol=0)
     both = (got["observed"][:, 3:] != 0).any(1) & (narrow["observed"][:, 3:] != 0).any(1)
     agree = (got["observed"][:, 3:] - narrow["observed"][:, 3:]).abs().amax(1)[both]
     assert both.float().mean() > 0.2 and (agree < 0.05).float().mean() > 0.95  # nearest sampling differs on edges

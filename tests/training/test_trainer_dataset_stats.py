@@ -43,8 +43,13 @@ def test_manifest_hash_changes_with_the_index(dataset, tmp_path):
 
 
 def test_truncated_instances_are_not_counted(dataset):
-    """The tiny dataset has instances cut by the image border: the default filter (0.8) keeps fewer."""
-    base = [f"root={dataset}", "instances.min_px_count_visib=30"]
-    strict = estimate_steps_per_epoch(load_data_config(base), 1)
+    """The tiny dataset has instances cut by the image border: a filter that wants all of an object's points
+    in the image keeps fewer, and the estimate is still what one epoch yields."""
+    base = [f"root={dataset}", "crop_size=32", "batch_size=1", "shards.resample=false", "shards.epochs=1",
+            "shuffle.views=0", "shuffle.examples=0", "augment.enabled=false", "instances.min_px_count_visib=10",
+            "instances.min_visib_fract=0"]
+    strict_cfg = load_data_config([*base, "instances.min_in_image_fract=0.99"])
+    strict = estimate_steps_per_epoch(strict_cfg, 1)
     loose = estimate_steps_per_epoch(load_data_config([*base, "instances.min_in_image_fract=0"]), 1)
     assert strict < loose
+    assert strict == _examples_of_one_epoch(strict_cfg)
