@@ -112,8 +112,10 @@ def silhouette_window(points_cam: ArrayLike, K: ArrayLike, width: int, height: i
         back = pts[~front, 2]
         behind, on = rel[~front][back < -1e-9] / -back[back < -1e-9, None], rel[~front][back >= -1e-9]
         for axis in (0, 1):
-            towards_plus = (len(behind) and behind[:, axis].max() + ahead[:, axis].max() > 0) or (on[:, axis] > 0).any()
-            towards_minus = (len(behind) and behind[:, axis].min() + ahead[:, axis].min() < 0) or (on[:, axis] < 0).any()
+            towards_plus = ((len(behind) and behind[:, axis].max() + ahead[:, axis].max() > 0)
+                            or (on[:, axis] > 0).any())
+            towards_minus = ((len(behind) and behind[:, axis].min() + ahead[:, axis].min() < 0)
+                             or (on[:, axis] < 0).any())
             hi[axis] = np.inf if towards_plus else hi[axis]
             lo[axis] = -np.inf if towards_minus else lo[axis]
     edge_lo = np.array([full.x0, full.y0], float) - margin - 1

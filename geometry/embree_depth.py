@@ -45,7 +45,8 @@ class EmbreeDepth:
         v = np.ascontiguousarray(vertices, dtype=np.float32)
         f = np.ascontiguousarray(faces, dtype=np.int32)
         if v.ndim != 2 or v.shape[1] != 3 or f.ndim != 2 or f.shape[1] != 3 or not len(f):
-            raise ValueError(f"add_mesh({key!r}): vertices must be (V, 3) and faces (F>=1, 3), got {v.shape}, {f.shape}")
+            raise ValueError(f"add_mesh({key!r}): vertices must be (V, 3) and faces (F>=1, 3), "
+                             f"got {v.shape}, {f.shape}")
         if f.min() < 0 or f.max() >= len(v):
             raise ValueError(f"add_mesh({key!r}): face indices must lie in [0, {len(v) - 1}]")
         scene = self._new_scene()
