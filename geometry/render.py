@@ -71,6 +71,8 @@ import numpy as np
 import warp as wp
 from numpy.typing import ArrayLike
 
+from geometry.pixel_rays import _check_intrinsics, _check_poses, ray_frames
+
 OUTPUTS: tuple[str, ...] = ("depth", "mask", "xyz", "rgb", "normal")
 """Names :meth:`MeshRenderer.render` can produce."""
 
@@ -81,7 +83,6 @@ DEFAULT_GREY: float = 0.8
 """Albedo (all three channels) of a mesh with neither texture nor vertex colours."""
 
 _MAX_T = wp.constant(1.0e6)  # metres; farther hits are reported as misses
-_ORTHONORMAL_TOL = 1e-3
 
 _SHADE_GREY = wp.constant(0)
 _SHADE_VERTEX = wp.constant(1)
@@ -458,23 +459,13 @@ class MeshRenderer:
 
     def _item_params(self, keys: list[Hashable], T: np.ndarray, Ks: np.ndarray) -> np.ndarray:
         """Structured (N,) array of :class:`_Item` from float64 poses and intrinsics."""
-        R = T[:, :3, :3]
-        t = T[:, :3, 3]
-        Rt = np.swapaxes(R, 1, 2)
-        fx, s, cx = Ks[:, 0, 0], Ks[:, 0, 1], Ks[:, 0, 2]
-        fy, cy = Ks[:, 1, 1], Ks[:, 1, 2]
-        # Inverse of the linear part: (u - cx, v - cy, 1) -> (X/Z, Y/Z, 1).
-        k_lin_inv = np.zeros_like(Ks)
-        k_lin_inv[:, 0, 0] = 1.0 / fx
-        k_lin_inv[:, 0, 1] = -s / (fx * fy)
-        k_lin_inv[:, 1, 1] = 1.0 / fy
-        k_lin_inv[:, 2, 2] = 1.0
+        dir_obj, k_lin_inv, origin = ray_frames(T, Ks)
         params = np.zeros(len(keys), dtype=_Item.numpy_dtype())
-        params["dir_obj"] = Rt @ k_lin_inv
+        params["dir_obj"] = dir_obj
         params["dir_cam"] = k_lin_inv
-        params["rot"] = R
-        params["origin"] = -np.einsum("nij,nj->ni", Rt, t)
-        params["pp"] = np.stack([cx, cy], axis=1)
+        params["rot"] = T[:, :3, :3]
+        params["origin"] = origin
+        params["pp"] = Ks[:, :2, 2]
         params["slot"] = [self._slots[k] for k in keys]
         return params
 
@@ -573,33 +564,3 @@ def _light_direction(light_dir_cam: ArrayLike | None) -> tuple[bool, tuple[float
     return False, (float(l[0]), float(l[1]), float(l[2]))
 
 
-def _check_poses(T_cam_obj: ArrayLike, n: int) -> np.ndarray:
-    T = np.asarray(T_cam_obj, dtype=np.float64)
-    if T.shape != (n, 4, 4):
-        raise ValueError(f"render: T_cam_obj must be ({n}, 4, 4) for {n} keys, got shape {T.shape}")
-    if not np.all(np.isfinite(T)):
-        raise ValueError("render: T_cam_obj contains NaN or inf")
-    R = T[:, :3, :3]
-    err = np.abs(np.swapaxes(R, 1, 2) @ R - np.eye(3)).max(axis=(1, 2)) if n else np.zeros(0)
-    bad = np.flatnonzero(err > _ORTHONORMAL_TOL)
-    if bad.size:
-        raise ValueError(
-            f"render: T_cam_obj[{bad[0]}] rotation is not orthonormal (max |R^T R - I| = {err[bad[0]]:.2e}); "
-            "scale belongs in the mesh vertices, not the pose"
-        )
-    return T
-
-
-def _check_intrinsics(K: ArrayLike, n: int) -> np.ndarray:
-    Ks = np.asarray(K, dtype=np.float64)
-    if Ks.shape == (3, 3):
-        Ks = np.broadcast_to(Ks, (n, 3, 3))
-    elif Ks.shape != (n, 3, 3):
-        raise ValueError(f"render: K must be (3, 3) or ({n}, 3, 3), got shape {Ks.shape}")
-    if n and (
-        np.any(Ks[:, 1, 0] != 0.0) or np.any(Ks[:, 2, :2] != 0.0) or np.any(Ks[:, 2, 2] != 1.0)
-    ):
-        raise ValueError("render: K must be upper triangular with K[2] == (0, 0, 1)")
-    if n and (np.any(Ks[:, 0, 0] <= 0.0) or np.any(Ks[:, 1, 1] <= 0.0)):
-        raise ValueError("render: K needs positive focal lengths fx = K[0, 0] and fy = K[1, 1]")
-    return Ks
