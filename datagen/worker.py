@@ -10,7 +10,8 @@ holds timings and counts.
 
 ``--serve FD`` renders scene after scene in the same process (what :mod:`datagen.runs.processes` starts: the
 interpreter, Blender's and the renderer's imports, the library and the label meshes are paid for once, not per
-scene; about 1.5 s of a paper scene's 23 s here). ``FD`` is a Unix stream socket: each job arrives as one JSON
+scene; about 1.5 s of a paper scene's 23 s here; the Blender meshes of the assets are imported once and appended
+by later scenes, :mod:`datagen.blender.mesh_store`, kept in the worker's temporary folder). ``FD`` is a Unix stream socket: each job arrives as one JSON
 line (``spec, out, result, log, threads``) with the scene's lock descriptor attached (SCM_RIGHTS), and is
 answered with one line ``{"rc": exit code of the first form}`` once its result JSON is written; the lock is
 closed just before the answer. During a job the process's stdout and stderr (Blender's C output included) go
@@ -50,12 +51,23 @@ REAPER_POLL_S = 0.2
 
 
 class _Loaded:
-    """What a serving worker keeps between scenes: its library and the label meshes (one library per worker:
-    the scheduler starts another worker for another library)."""
+    """What a serving worker keeps between scenes: its library, the label meshes (one library per worker: the
+    scheduler starts another worker for another library) and, with ``store_dir``, the Blender meshes of its
+    scenes (:mod:`datagen.blender.mesh_store`, in that folder)."""
 
-    def __init__(self) -> None:
+    def __init__(self, store_dir: Path | None = None) -> None:
         self._lib = None  # (root, Library, SceneMeshes)
         self.scenes = 0  # scenes begun by this process
+        self.store_dir = store_dir
+        self._store = None
+
+    def store(self):
+        """The Blender mesh store (None without ``store_dir``)."""
+        if self._store is None and self.store_dir is not None:
+            from datagen.blender.mesh_store import MeshStore
+
+            self._store = MeshStore(self.store_dir)
+        return self._store
 
     def get(self, lib_root: Path):
         """(Library, SceneMeshes) of ``lib_root``, opened on first use."""
@@ -96,7 +108,7 @@ def run(spec_path: Path, lib_root: Path, out_dir: Path, result_path: Path, threa
         lib, meshes = loaded.get(lib_root)
         with tempfile.TemporaryDirectory(prefix=f"scene{spec.scene_id:06d}_") as work:
             try:
-                scene = run_scene(spec, lib, Path(work))
+                scene = run_scene(spec, lib, Path(work), loaded.store())
             except SceneFailed as exc:
                 result["reason"] = str(exc)
                 write_json(result_path, result)
@@ -132,23 +144,29 @@ def serve(sock_fd: int, lib_root: Path, before_scene=None) -> int:
 
     ``before_scene(spec_path)``: called as each job starts (the test suite's faulty workers).
     """
+    import shutil
+
     sock = socket.socket(fileno=sock_fd)
-    loaded, buffer, cpu_start = _Loaded(), b"", 0.0
-    while True:
-        job, fds, buffer = _receive(sock, buffer)
-        if job is None:
-            return 0
-        try:
-            with _output_to(Path(job["log"])):
-                if before_scene is not None:
-                    before_scene(Path(job["spec"]))
-                rc = run(Path(job["spec"]), lib_root, Path(job["out"]), Path(job["result"]), job.get("threads"),
-                         loaded, cpu_start)
-        finally:
-            for fd in fds:  # the scene's lock: free before the scheduler hears that the scene is done
-                os.close(fd)
-        cpu_start = time.process_time()
-        sock.sendall(json.dumps({"rc": rc}).encode() + b"\n")
+    store_dir = Path(tempfile.mkdtemp(prefix="fpsynth_meshes_"))  # in the worker's scratch folder, when it has one
+    loaded, buffer, cpu_start = _Loaded(store_dir), b"", 0.0
+    try:
+        while True:
+            job, fds, buffer = _receive(sock, buffer)
+            if job is None:
+                return 0
+            try:
+                with _output_to(Path(job["log"])):
+                    if before_scene is not None:
+                        before_scene(Path(job["spec"]))
+                    rc = run(Path(job["spec"]), lib_root, Path(job["out"]), Path(job["result"]), job.get("threads"),
+                             loaded, cpu_start)
+            finally:
+                for fd in fds:  # the scene's lock: free before the scheduler hears that the scene is done
+                    os.close(fd)
+            cpu_start = time.process_time()
+            sock.sendall(json.dumps({"rc": rc}).encode() + b"\n")
+    finally:
+        shutil.rmtree(store_dir, ignore_errors=True)
 
 
 def _receive(sock: socket.socket, buffer: bytes) -> tuple[dict | None, list[int], bytes]:

@@ -13,6 +13,7 @@ import trimesh
 
 from assets.decompose import read_convex_parts
 from datagen.blender import require_bpy
+from datagen.blender.mesh_store import MeshStore, file_stamp
 from datagen.scene_spec import DomeSpec, LightSpec, ObjectSpec, PlatformSpec
 
 bpy = require_bpy()
@@ -143,14 +144,44 @@ class AssetMeshes:
     link ``OBJECT``), so sharing changes no object's look. Files are imported into a scratch scene that holds
     nothing else: an operator re-evaluates the whole view layer it runs in, which made importing into the
     filling scene quadratic in the number of objects (7.5 s of a paper-preset scene).
+
+    With a :class:`~datagen.blender.mesh_store.MeshStore` (a serving worker's), :meth:`preload` appends the
+    unit meshes earlier scenes imported and :meth:`keep` stores the ones this scene imported (the scaled copies
+    are made per scene: an asset recurs from scene to scene far more often than one of its sizes does).
     """
 
-    def __init__(self):
+    def __init__(self, store: MeshStore | None = None):
         self._scratch = bpy.data.scenes.new("fpsynth_import")
+        self._store = store
         self._unit: dict[Path, object] = {}
         self._visual: dict[tuple[Path, float], object] = {}
         self._hulls: dict[tuple[Path, float], list] = {}
         self._volume: dict[int, float] = {}
+        self._imported: dict[tuple, list] = {}  # store key -> [unit mesh] imported in this scene
+
+    def preload(self, files: list[Path]) -> None:
+        """Append from the store the unit meshes of the visual ``files`` that earlier scenes imported (nothing
+        without a store; a file that is missing is left to fail where the scene builds its object)."""
+        if self._store is None:
+            return
+        keys = {}
+        for path in files:
+            try:
+                keys[("unit", *file_stamp(path))] = Path(path)
+            except OSError:
+                continue
+        for key, found in self._store.load(keys).items():
+            self._unit[keys[key]] = found[0]
+
+    def keep(self) -> None:
+        """Store the unit meshes this scene imported (with a store), for the scenes after it."""
+        if self._store is None or not self._imported:
+            return
+        made, self._imported = self._imported, {}
+        try:
+            self._store.save(made)
+        except (OSError, RuntimeError) as exc:  # only later scenes' speed depends on it
+            print(f"fpsynth: meshes not stored for later scenes ({type(exc).__name__}: {exc})", flush=True)
 
     def visual(self, path: Path, diameter: float):
         """The rendered mesh of ``path`` at ``diameter`` metres (a Blender mesh with at least one material slot)."""
@@ -197,6 +228,8 @@ class AssetMeshes:
                 mesh.materials.append(None)  # one slot, filled per object
             bpy.data.objects.remove(objs[0], do_unlink=True)
             self._unit[path] = mesh
+            if self._store is not None:
+                self._imported[("unit", *file_stamp(path))] = [mesh]
         return self._unit[path]
 
 

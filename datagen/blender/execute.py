@@ -10,6 +10,7 @@ import numpy as np
 from assets.library import Library
 from datagen.blender import require_bpy
 from datagen.blender.build import AssetMeshes, build_dome, build_light, build_object, build_platform, reset_scene
+from datagen.blender.mesh_store import MeshStore
 from datagen.blender.physics import SceneFailed, check_containment, simulate
 from datagen.blender.render import add_camera, exr_to_arrays, render_view, setup_cycles
 from datagen.scene_spec import SceneSpec, object_motion, resolve_camera
@@ -46,8 +47,11 @@ def _asset_files(lib: Library, key: str) -> tuple[Path, Path | None]:
     return visual, None if convex else lib.root / parts
 
 
-def run_scene(spec: SceneSpec, lib: Library, work_dir: Path) -> dict[str, Any]:
+def run_scene(spec: SceneSpec, lib: Library, work_dir: Path, store: MeshStore | None = None) -> dict[str, Any]:
     """Build, simulate and render ``spec``. Raises SceneFailed when the scene is unusable.
+
+    ``store``: a serving worker's meshes of earlier scenes (:mod:`datagen.blender.mesh_store`), appended where
+    this scene uses them; the meshes this scene builds are added to it.
 
     Returns ``{"objects": [...], "views": [...], "skipped": {...}, "escaped": [...], "physics": {...}, "timing": {...},
     "render_device": "CPU" | "OPTIX: <GPU names>" | ...}``
@@ -59,16 +63,25 @@ def run_scene(spec: SceneSpec, lib: Library, work_dir: Path) -> dict[str, Any]:
     reset_scene()
     margin = spec.physics.collision_margin
     build_platform(spec.platform, margin)
-    meshes = AssetMeshes()
-    built, skipped = [], {}
+    meshes = AssetMeshes(store)
+    files, skipped = {}, {}
     for i, ospec in enumerate(spec.objects):
         try:
-            visual, parts = _asset_files(lib, ospec.asset_key)
-            built.append(build_object(i, ospec, visual, parts, margin, meshes))
+            files[i] = _asset_files(lib, ospec.asset_key)
+        except Exception as exc:  # an asset missing from the library must not stop the scene
+            skipped[i] = f"{ospec.asset_key}: {type(exc).__name__}: {exc}"
+    meshes.preload([visual for visual, _ in files.values()])
+    built = []
+    for i, ospec in enumerate(spec.objects):
+        if i not in files:
+            continue
+        try:
+            built.append(build_object(i, ospec, *files[i], margin, meshes))
         except Exception as exc:  # a corrupt asset must not stop the scene
             skipped[i] = f"{ospec.asset_key}: {type(exc).__name__}: {exc}"
             for o in [o for o in bpy.data.objects if o.name.startswith(f"obj_{i:03d}")]:
                 bpy.data.objects.remove(o, do_unlink=True)
+    meshes.keep()
     if not built:
         raise SceneFailed(f"no object of the scene could be built: {skipped}")
     for j, light in enumerate(spec.lights):
