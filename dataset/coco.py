@@ -39,15 +39,28 @@ __all__ = ["IGNORE_BELOW", "binary_mask_to_rle", "coco_bbox", "rle_to_binary_mas
 def binary_mask_to_rle(mask: np.ndarray) -> dict[str, Any]:
     """COCO uncompressed RLE of an (H, W) boolean mask: column-major run lengths, the first run of zeros
     (0 when the first pixel is set)."""
-    flat = np.asarray(mask, dtype=bool).ravel(order="F")
-    if flat.size == 0:
-        return {"size": list(np.shape(mask)), "counts": []}
+    mask = np.asarray(mask, dtype=bool)
+    size = [int(s) for s in np.shape(mask)]
+    if mask.size == 0:
+        return {"size": size, "counts": []}
+    cols = np.flatnonzero(mask.any(axis=0))
+    if not len(cols):
+        return {"size": size, "counts": [int(mask.size)]}
+    # only the columns the mask reaches are flattened (an instance mask is mostly empty); the columns left and
+    # right of them lengthen the first and the last run of zeros
+    h = mask.shape[0]
+    flat = mask[:, cols[0]:cols[-1] + 1].ravel(order="F")
     change = np.flatnonzero(flat[1:] != flat[:-1]) + 1
-    bounds = np.concatenate(([0], change, [flat.size]))
-    counts = np.diff(bounds).tolist()
+    counts = np.diff(np.concatenate(([0], change, [flat.size])))
     if flat[0]:
-        counts = [0] + counts
-    return {"size": [int(s) for s in np.shape(mask)], "counts": [int(c) for c in counts]}
+        counts = np.concatenate(([0], counts))
+    counts[0] += cols[0] * h
+    if flat[-1]:
+        counts = np.concatenate((counts, [0]))
+    counts[-1] += (mask.shape[1] - 1 - cols[-1]) * h
+    if counts[-1] == 0:
+        counts = counts[:-1]
+    return {"size": size, "counts": [int(c) for c in counts]}
 
 
 def rle_to_binary_mask(rle: dict[str, Any]) -> np.ndarray:

@@ -171,6 +171,36 @@ def test_scene_gt_coco_round_trips(tmp_path, views):
         assert a["bbox"] == [xs.min(), ys.min(), xs.max() - xs.min() + 1, ys.max() - ys.min() + 1]  # COCO's extent
 
 
+def test_rle_runs_are_those_of_a_plain_column_major_scan():
+    """Masks of every kind (empty, full, touching the first or last column or not, set in the first or last
+    pixel or not): the counts are the run lengths of the column-major pixels, zeros first, none of length 0
+    but a leading one, and they decode back to the mask."""
+    from dataset.coco import binary_mask_to_rle
+
+    rng = np.random.default_rng(3)
+    masks = [np.zeros((4, 6), bool), np.ones((4, 6), bool), np.eye(5, dtype=bool)]
+    for _ in range(500):
+        h, w = rng.integers(1, 9, 2)
+        m = rng.random((h, w)) < rng.random()
+        if rng.random() < 0.5:
+            m[:, :rng.integers(0, w + 1)] = False
+        if rng.random() < 0.5:
+            m[:, rng.integers(0, w + 1):] = False
+        masks.append(m)
+    for m in masks:
+        flat = m.ravel(order="F").tolist()
+        runs, value, n = [], False, 0
+        for px in flat:
+            if px != value:
+                runs.append(n)
+                value, n = px, 0
+            n += 1
+        runs.append(n)
+        rle = binary_mask_to_rle(m)
+        assert rle == {"size": list(m.shape), "counts": runs}, m.astype(int)
+        np.testing.assert_array_equal(_decode_rle(rle), m)
+
+
 def test_depth_quantisation_and_clipping(tmp_path, views):
     d = np.array([[0.0, 1.23456, 7.0, np.nan], [0.00004, 6.5535, 6.55356, 0.5]], np.float32)
     q, n_clipped = depth_to_uint16(d, 0.1)
