@@ -261,7 +261,9 @@ def choose_objects(rng: np.random.Generator, catalogue: list[CatalogueEntry], co
         variant_keys = [k for k in variants.get(key, []) if k in options]
         if variant_keys and rng.uniform() < variant_ratio:
             asset = variant_keys[int(rng.integers(len(variant_keys)))]
-        sizes = options.get(asset) or options[key]
+        if asset not in options:  # a catalogue of variants only (make_references --asset VARIANT)
+            asset = key if key in options else sorted(options)[0]
+        sizes = options[asset]
         out.append(sizes[int(rng.integers(len(sizes)))])
     return out
 

@@ -5,8 +5,9 @@
     generate_dataset(out, n, ..., ray="ray://head:10001")
 
 How a run is split: shard ``n`` holds scenes ``[n*S, (n+1)*S)`` (``writer.scenes_per_shard``); one Ray task
-renders the unfinished scenes of one shard, one after another, each in a fresh ``python -m datagen.worker``
-process (:func:`datagen.runs.jobs.run_scene_job`, the local pool's code path), then writes that shard itself
+renders the unfinished scenes of one shard, one after another, in a serving ``python -m datagen.worker``
+process (:func:`datagen.runs.jobs.run_scene_job`, the local pool's code path: a fresh process after
+:data:`~datagen.runs.processes.SCENES_PER_WORKER` scenes, a time-out or a crash), then writes that shard itself
 from the scene folders (:func:`datagen.runs.shards.write_chunk_shard`) and returns the scenes' results and the
 shard's index entry. The driver only writes models (once per obj_id), merges index entries into
 ``shards/index.json`` at the end and keeps the manifest, so no single process handles every image.

@@ -73,6 +73,21 @@ def test_variant_ratio_mixes_originals_and_variants(tmp_path):
     assert all(o.asset_key in originals for o in none.objects)
 
 
+def test_a_texture_variant_alone_is_the_object_of_its_reference_scene(tmp_path):
+    """``make_references --asset VARIANT``: the catalogue holds the variant only (not its original); the
+    reference scene's one object is that variant (it raised KeyError on the original's key)."""
+    from datagen.references import reference_spec
+    from datagen.scene_spec import CatalogueEntry
+
+    lib = _library(tmp_path, n=1, variants=1)
+    (variant,) = [k for k, a in lib.assets.items() if a["variant_of"]]
+    entry = CatalogueEntry(obj_id=1, asset_key=variant, original_key=lib.assets[variant]["variant_of"], size_index=0,
+                           diameter=0.15, largest_extent=0.15, category="cat0", split="val")
+    cfg = load_generate_config("fast", ["objects.count=[1,1]", "sequence.frames=0"])
+    spec = reference_spec(cfg, entry, 4)
+    assert [o.asset_key for o in spec.objects] == [variant] and len(spec.cameras) == 4
+
+
 def test_drop_positions_do_not_overlap(tmp_path):
     """Start poses are collision-free whatever the shapes (the objects' turned bounding boxes apart by the
     clearance), each box rests on the base plane or on a box below it (a pile, no metre-high gaps to fall), and
