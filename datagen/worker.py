@@ -10,14 +10,14 @@ holds timings and counts.
 
 ``--serve FD`` renders scene after scene in the same process (what :mod:`datagen.runs.processes` starts: the
 interpreter, Blender's and the renderer's imports, the library and the label meshes are paid for once, not per
-scene; about 1.5 s of a paper scene's 23 s here; the Blender meshes of the assets are imported once and appended
-by later scenes, :mod:`datagen.blender.mesh_store`, kept in the worker's temporary folder). ``FD`` is a Unix stream socket: each job arrives as one JSON
-line (``spec, out, result, log, threads``) with the scene's lock descriptor attached (SCM_RIGHTS), and is
-answered with one line ``{"rc": exit code of the first form}`` once its result JSON is written; the lock is
-closed just before the answer. During a job the process's stdout and stderr (Blender's C output included) go
-to the job's ``log``. End of input ends the worker. Every scene starts from Blender's factory settings
-(:func:`datagen.blender.build.reset_scene`), so a scene is the same whichever worker renders it, and after how
-many others.
+scene; about 1.5 s of a paper scene's 23 s here; each asset's Blender mesh is imported once and appended by
+later scenes from the worker's temporary folder, :mod:`datagen.blender.mesh_store`). ``FD`` is a Unix stream
+socket: each job arrives as one JSON line (``spec, out, result, log, threads``) with the scene's lock descriptor
+attached (SCM_RIGHTS), and is answered with one line ``{"rc": exit code of the first form}`` once its result
+JSON is written; the lock is closed just before the answer. During a job the process's stdout and stderr
+(Blender's C output included) go to the job's ``log``. End of input ends the worker. Every scene starts from
+Blender's factory settings (:func:`datagen.blender.build.reset_scene`), so a scene is the same whichever worker
+renders it, and after how many others.
 
 ``--threads``: render threads (the scheduler shares the cores among its workers; scheduling, not content, so
 it overrides the spec's ``render.threads`` without changing the scene).

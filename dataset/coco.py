@@ -55,11 +55,11 @@ def binary_mask_to_rle(mask: np.ndarray) -> dict[str, Any]:
     if flat[0]:
         counts = np.concatenate(([0], counts))
     counts[0] += cols[0] * h
-    if flat[-1]:
-        counts = np.concatenate((counts, [0]))
-    counts[-1] += (mask.shape[1] - 1 - cols[-1]) * h
-    if counts[-1] == 0:
-        counts = counts[:-1]
+    trailing = (mask.shape[1] - 1 - cols[-1]) * h
+    if not flat[-1]:
+        counts[-1] += trailing
+    elif trailing:
+        counts = np.concatenate((counts, [trailing]))
     return {"size": size, "counts": [int(c) for c in counts]}
 
 

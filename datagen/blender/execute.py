@@ -82,6 +82,7 @@ def run_scene(spec: SceneSpec, lib: Library, work_dir: Path, store: MeshStore | 
             for o in [o for o in bpy.data.objects if o.name.startswith(f"obj_{i:03d}")]:
                 bpy.data.objects.remove(o, do_unlink=True)
     meshes.keep()
+    skipped = dict(sorted(skipped.items()))  # in object order, whichever pass skipped them
     if not built:
         raise SceneFailed(f"no object of the scene could be built: {skipped}")
     for j, light in enumerate(spec.lights):

@@ -35,9 +35,6 @@ class MeshStore:
         self._stored: dict[Hashable, tuple[Path, tuple[str, ...]]] = {}  # key -> (.blend, mesh names there)
         self._files = 0
 
-    def __contains__(self, key: Hashable) -> bool:
-        return key in self._stored
-
     def load(self, keys: Iterable[Hashable]) -> dict[Hashable, list]:
         """``{key: meshes}`` for the stored ones among ``keys``, appended into the current Blender file with one
         read of each ``.blend`` involved."""
