@@ -14,11 +14,18 @@ optionally ``mask_visib/{im:06d}_{inst:06d}.png``. Models: ``DIR/models/obj_{obj
 (:meth:`~BopDataset.view_labels`: every view's instance labels without reading images). Scene JSONs are
 read once per scene and kept for the last :data:`SCENE_CACHE` scenes of each reader (no global cache: a
 new reader reads the files again).
+
+Real data is read as it is: ground-truth rotations that are not orthonormal (LM-O's ``scene_gt.json`` comes
+from the original LINEMOD annotations, orthonormal only to about 1e-2) are projected onto SO(3) (the nearest
+rotation, :func:`geometry.se3.orthonormalize`) as the scene is read, since renderers and metrics need rigid
+poses; the reader warns once, naming how many rotations of its split deviate by more than
+:data:`GT_ROTATION_TOL` and the largest deviation (:attr:`BopDataset.projected_rotations`).
 """
 from __future__ import annotations
 
 import json
 import os
+import warnings
 from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,6 +38,7 @@ from dataset.bop import DatasetError, layer_file, pose_from_mm, read_image, uint
 from dataset.layout import MODELS, MODELS_INFO, OBJECTS, SCENE_CAMERA, SCENE_GT, SCENE_GT_INFO, SCENES, scene_dir_name
 from dataset.mesh import MeshModel, load_bop_model
 from dataset.models import ModelInfo, model_info, read_models_info
+from geometry.se3 import orthonormalize
 
 __all__ = ["BopDataset", "DatasetError", "InstanceLabel", "SCENE_DIR_CANDIDATES", "Target", "ViewLabels"]
 
@@ -39,6 +47,8 @@ SCENE_DIR_CANDIDATES = (SCENES, "test", "val", "test_primesense", "train_pbr")
 SCENE_CACHE = 8
 """Scenes whose JSON files a reader keeps in memory."""
 TEST_TARGETS = "test_targets_bop19.json"
+GT_ROTATION_TOL = 1e-6
+"""Largest ``max |R^T R - I|`` of a ground-truth rotation read as it is; above it, the rotation is projected."""
 
 
 @dataclass(frozen=True)
@@ -109,6 +119,9 @@ class BopDataset:
         """The entries as stored (BOP, mm); :meth:`model_info` reads one as metres."""
         self._models: dict[int, MeshModel] = {}
         self._scenes: OrderedDict[int, tuple[dict, dict, dict | None]] = OrderedDict()
+        self.projected_rotations: dict[str, float] | None = None
+        """``{"count", "max_deviation"}`` over the split's ground truth once a scene with rotations off SO(3) by
+        more than :data:`GT_ROTATION_TOL` has been read (they are projected); None until then."""
 
     @property
     def name(self) -> str:
@@ -251,10 +264,51 @@ class BopDataset:
             self._scenes.move_to_end(sid)
             return self._scenes[sid]
         data = _read_scene_json(self.scene_dir(sid))
+        if _project_rotations(data[1]) and self.projected_rotations is None:
+            self._warn_projected()
         self._scenes[sid] = data
         while len(self._scenes) > SCENE_CACHE:
             self._scenes.popitem(last=False)
         return data
+
+
+    def _warn_projected(self) -> None:
+        """Count the split's rotations off SO(3) (every ``scene_gt.json``, read once) and warn once."""
+        count, largest = 0, 0.0
+        for sid in self.scene_ids():
+            path = self.scene_dir(sid) / SCENE_GT
+            try:
+                dev = _rotation_deviations(json.loads(path.read_text()))
+            except (OSError, ValueError):  # the scene's own read names the problem
+                continue
+            else:
+                count += int((dev > GT_ROTATION_TOL).sum())
+                largest = max(largest, float(dev.max(initial=0.0)))
+        self.projected_rotations = {"count": count, "max_deviation": largest}
+        warnings.warn(f"{self.scenes_dir}: {count} ground-truth rotation(s) of scene_gt.json are not orthonormal (max "
+                      f"|R^T R - I| = {largest:.2e}); projected onto SO(3) (the nearest rotation) as they are read",
+                      stacklevel=3)
+
+
+def _rotation_deviations(gts: dict) -> np.ndarray:
+    """``max |R^T R - I|`` of every ``cam_R_m2c`` of a ``scene_gt.json``, in file order."""
+    R = [g["cam_R_m2c"] for view in gts.values() for g in view]
+    if not R:
+        return np.zeros(0)
+    R = np.asarray(R, dtype=np.float64).reshape(-1, 3, 3)
+    return np.abs(np.swapaxes(R, 1, 2) @ R - np.eye(3)).max(axis=(1, 2))
+
+
+def _project_rotations(gts: dict) -> bool:
+    """Replace, in place, every ``cam_R_m2c`` off SO(3) by more than :data:`GT_ROTATION_TOL` by its nearest rotation;
+    whether any was."""
+    entries = [g for view in gts.values() for g in view]
+    dev = _rotation_deviations(gts)
+    bad = np.flatnonzero(dev > GT_ROTATION_TOL)
+    for i in bad:
+        R = np.asarray(entries[i]["cam_R_m2c"], dtype=np.float64).reshape(3, 3)
+        entries[i]["cam_R_m2c"] = orthonormalize(R).ravel().tolist()
+    return bool(bad.size)
 
 
 def _read_scene_json(d: Path) -> tuple[dict, dict, dict | None]:

@@ -26,7 +26,9 @@ Outputs in ``out``:
 
 * ``fpsynth_{dataset}-{split}.csv``: estimates in the BOP results format (:mod:`dataset.results`);
 * ``metrics.json``: ``{"mode", "dataset", "n_targets", "n_estimated", "metrics": {...}, "per_object": {...},
-  "failures": [...], "settings": {...}}`` (tracking adds ``"per_frame"`` and ``"tracking_hz"``);
+  "failures": [...], "settings": {...}, "gt_rotations_projected"}`` (tracking adds ``"per_frame"`` and
+  ``"tracking_hz"``; ``gt_rotations_projected``: the reader's count and largest deviation of ground-truth
+  rotations it projected onto SO(3), :attr:`dataset.reader.BopDataset.projected_rotations`, or null);
 * ``per_object.csv`` and ``per_object.md``: the summary per obj_id;
 * ``errors.csv``: one row per target (tracking: per frame and object);
 * ``overlays/{scene:06d}_{im:06d}.png``: ground-truth contours in green, estimates in magenta.
@@ -243,7 +245,8 @@ def evaluate(
                   for o in sorted({r["obj_id"] for r in records})}
     summary = {"mode": "tracking" if track else "estimation", "dataset": ds.name, "n_targets": len(records),
                "n_estimated": sum(math.isfinite(r["add"]) for r in records), "metrics": summarise(records),
-               "per_object": per_object, **result, "csv": csv_path.name, "settings": settings}
+               "per_object": per_object, **result, "csv": csv_path.name, "settings": settings,
+               "gt_rotations_projected": ds.projected_rotations}
     (out / "metrics.json").write_text(json.dumps(_finite(summary), indent=2) + "\n")
     _write_errors(out / "errors.csv", records)
     _write_per_object(out, per_object)

@@ -119,3 +119,27 @@ def test_inference_re_exports_the_dataset_reader():
     assert inference.BopDataset is dataset.reader.BopDataset and inference.Target is dataset.reader.Target
     assert inference.read_bop_csv is dataset.results.read_bop_csv
     assert inference.MeshModel is dataset.mesh.MeshModel and inference.load_mesh is dataset.mesh.load_mesh
+
+
+def test_rotations_off_so3_are_read_as_their_nearest_rotation(root, recwarn):
+    """Real BOP ground truth (LM-O: orthonormal to about 1e-2) is projected onto SO(3) as it is read, with one
+    warning naming how many deviate and the largest deviation; orthonormal ground truth is read as written."""
+    from geometry.se3 import orthonormalize
+
+    root, views = root
+    clean = [[ins.T_cam_obj for ins in v.instances] for v in BopDataset(root).view_labels()]
+    assert BopDataset(root).projected_rotations is None and not recwarn.list
+    path = root / "scenes" / "000003" / "scene_gt.json"
+    gts = json.loads(path.read_text())
+    gts["1"][0]["cam_R_m2c"] = (np.asarray(gts["1"][0]["cam_R_m2c"]) * 1.01).tolist()  # |R^T R - I| = 0.0201
+    path.write_text(json.dumps(gts))
+    ds = BopDataset(root)
+    with pytest.warns(UserWarning, match=r"1 ground-truth rotation\(s\) .* = 2\.01e-02\)") as caught:
+        got = [[ins.T_cam_obj for ins in v.instances] for v in ds.view_labels()]
+    assert len(caught) == 1 and ds.projected_rotations["count"] == 1
+    assert ds.projected_rotations["max_deviation"] == pytest.approx(0.0201)
+    R = got[1][0][:3, :3]
+    np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-12)
+    np.testing.assert_allclose(R, orthonormalize(clean[1][0][:3, :3] * 1.01), atol=1e-12)
+    np.testing.assert_allclose(got[1][0], clean[1][0], atol=1e-9)  # a uniform scale projects back to R itself
+    np.testing.assert_allclose(ds.image(3, 1)["instances"][0]["T_cam_obj"], got[1][0])

@@ -238,3 +238,47 @@ def test_tracks_follow_their_instance_when_an_object_enters_the_frustum():
     later = [ins(42, 0.01), ins(19, 0.3), ins(22, 0.11), ins(42, 0.19)]  # obj 19 came into view at position 1
     assert match_instances(last, obj_ids, later) == {0: 0, 1: 2, 2: 3}
     assert match_instances(last, obj_ids, [ins(42, 0.21)]) == {2: 0}  # the others left the frustum
+
+
+def _real_bop_copy(sequence, root, distort=None):
+    """``sequence`` as a BOP challenge folder (test/000048, no gt_info); ``distort(R) -> R'`` rewrites every
+    ground-truth rotation of scene_gt.json."""
+    import shutil
+
+    shutil.copytree(sequence / "models", root / "models")
+    shutil.copytree(sequence / "scenes" / "000000", root / "test" / "000048")
+    shutil.rmtree(root / "test" / "000048" / "inst")
+    (root / "test" / "000048" / "scene_gt_info.json").unlink()
+    if distort is not None:
+        path = root / "test" / "000048" / "scene_gt.json"
+        gts = json.loads(path.read_text())
+        for view in gts.values():
+            for g in view:
+                g["cam_R_m2c"] = distort(np.asarray(g["cam_R_m2c"]).reshape(3, 3)).ravel().tolist()
+        path.write_text(json.dumps(gts))
+    return root
+
+
+def test_ground_truth_rotations_off_so3_are_projected_and_evaluate_as_their_orthonormal_copy(sequence, tmp_path):
+    """LM-O's scene_gt.json rotations are orthonormal to about 1e-2 only: the reader projects them onto SO(3),
+    warns once with the largest deviation, and evaluation (VSD renders the ground truth) gives the metrics of a
+    copy whose rotations were orthonormalised beforehand."""
+    from geometry.se3 import orthonormalize
+
+    E = np.array([[0.005, 0.002, -0.001], [0.002, -0.004, 0.003], [-0.001, 0.003, 0.002]])  # max |R'^T R' - I| ~ 1e-2
+
+    def off(R):
+        return R @ (np.eye(3) + E)
+
+    deviating = _real_bop_copy(sequence, tmp_path / "lmo", off)
+    clean = _real_bop_copy(sequence, tmp_path / "lmo_clean", lambda R: orthonormalize(off(R)))
+    kw = dict(estimator=_standin_estimator(), max_targets=3, max_overlays=1, min_visib_fract=0.0)
+    with pytest.warns(UserWarning, match=r"12 ground-truth rotation\(s\) .* not orthonormal \(max \|R\^T R - I\| = "
+                                         r"1\.[0-9]+e-02\); projected onto SO\(3\)") as caught:
+        got = evaluate(deviating, None, None, tmp_path / "out", **kw)
+    assert sum("not orthonormal" in str(w.message) for w in caught) == 1
+    want = evaluate(clean, None, None, tmp_path / "out_clean", **kw)
+    assert got["n_estimated"] == want["n_estimated"] == 3
+    assert got["gt_rotations_projected"]["count"] == 12 and want["gt_rotations_projected"] is None
+    for key, value in want["metrics"].items():
+        assert got["metrics"][key] == pytest.approx(value, rel=1e-9, abs=1e-12), key
