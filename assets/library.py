@@ -8,7 +8,7 @@ Schema of ``library.json`` (version 1)::
         KEY: {
           "key": str,              content hash of the source mesh (+ texture, + variant parameters)
           "category": str,         category tag, e.g. "mug"
-          "source": str,           "builtin" | "folder" | "gso" | "objaverse" | "texture_variant"
+          "source": str,           "builtin" | "folder" | "gso" | "bop" | "objaverse" | "texture_variant"
           "source_id": str,        id inside the source (relative path, uid, procedural name)
           "license": str | None,
           "files": {               paths relative to LIB
@@ -28,6 +28,10 @@ Schema of ``library.json`` (version 1)::
                          "symmetries_discrete": [[16 floats], ...]}   BOP convention, object frame, metres
                                                                        of the normalized (unit-diameter) mesh
           "variant_of": str | None,     key of the original asset for texture variants
+          "bop": {"dataset": str, "obj_id": int, "diameter_m": float, "models_info_diameter_mm": float}
+                                   a BOP dataset's object only (source "bop"): its obj_id and true size; its
+                                   frame is the BOP model's (not re-centred), its parts are all kept
+          "vertex_colors": bool,   "bop" only: the visual OBJ carries the model's vertex colours
           ... texture-variant fields (prompt, description, llm_backend, texture_backend, seed) when present
         }
       }

@@ -37,6 +37,8 @@ class NormalizeOptions:
     fuse_alpha: float = 0.015           # alpha-wrap ball size, as a fraction of the diameter
     convex_threshold: float = 0.95      # volume / hull volume above which the hull is a faithful collider
     hull_budget: HullBudget = field(default_factory=HullBudget)  # convex decomposition of the others
+    keep_model: bool = False            # a dataset's reference model (BOP): keep its frame (no centring) and all
+                                        # its parts, since labels and evaluation use that very model; only scale
 
 
 @dataclass
@@ -200,7 +202,8 @@ def decimate(mesh: trimesh.Trimesh, face_budget: int, keep_uv: bool = True) -> t
 
 
 def normalize_mesh(mesh: trimesh.Trimesh, opts: NormalizeOptions | None = None) -> NormalizedMesh:
-    """Clean, keep the largest part, centre at the bounding-box centre and scale to unit diameter.
+    """Clean, keep the largest part, centre at the bounding-box centre and scale to unit diameter
+    (``opts.keep_model``: clean and scale only).
 
     Raises MeshRejected for unusable input (empty, NaN, zero area, absurdly large).
     """
@@ -208,16 +211,17 @@ def normalize_mesh(mesh: trimesh.Trimesh, opts: NormalizeOptions | None = None) 
     _validate(mesh, opts)
     notes: list[str] = []
     mesh = _clean(mesh)
-    if opts.merge_overlapping_parts:
-        mesh = _union_overlapping_parts(mesh, notes)
-    if opts.fuse_parts:
-        _, areas = _component_areas(mesh)
-        if len(areas) > 1 and areas.max() / areas.sum() < opts.fuse_min_area_fraction:
-            mesh = _alpha_wrap(mesh, opts.fuse_alpha, notes)
-    mesh = _largest_component(mesh, notes)
+    if not opts.keep_model:
+        if opts.merge_overlapping_parts:
+            mesh = _union_overlapping_parts(mesh, notes)
+        if opts.fuse_parts:
+            _, areas = _component_areas(mesh)
+            if len(areas) > 1 and areas.max() / areas.sum() < opts.fuse_min_area_fraction:
+                mesh = _alpha_wrap(mesh, opts.fuse_alpha, notes)
+        mesh = _largest_component(mesh, notes)
     if not mesh.area > 0:
         raise MeshRejected("largest component has zero area")
-    center = mesh.bounds.mean(axis=0)
+    center = np.zeros(3) if opts.keep_model else mesh.bounds.mean(axis=0)
     diameter = mesh_diameter(mesh.vertices - center)
     if not diameter > 0 or not np.isfinite(diameter):
         raise MeshRejected("mesh has zero extent")

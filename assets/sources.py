@@ -1,8 +1,8 @@
 """Asset sources: small adapters that list meshes with a category tag, an id and a licence.
 
 Each adapter returns a list of :class:`SourceAsset` (plain, picklable data); the library builder loads and
-normalizes them in worker processes. Select one with ``"builtin"``, ``"folder:DIR"``, ``"gso:DIR"`` or
-``"objaverse"`` (see :func:`list_source`).
+normalizes them in worker processes. Select one with ``"builtin"``, ``"folder:DIR"``, ``"gso:DIR"``,
+``"bop:DIR"`` or ``"objaverse"`` (see :func:`list_source`).
 """
 from __future__ import annotations
 
@@ -22,6 +22,20 @@ PROCEDURAL_VERSION = 1  # bump when the generator changes shapes, so keys (conte
 
 
 @dataclass(frozen=True)
+class BopObject:
+    """What a BOP dataset says of one of its objects: ``obj_id``, the dataset's name (its folder's) and the
+    object's ``models_info.json`` entry as stored (JSON text: mm, BOP's symmetries)."""
+
+    dataset: str
+    obj_id: int
+    info_json: str
+
+    @property
+    def info(self) -> dict:
+        return json.loads(self.info_json)
+
+
+@dataclass(frozen=True)
 class SourceAsset:
     """One mesh offered by a source. Exactly one of ``mesh_path`` or ``procedural`` is set."""
 
@@ -33,10 +47,13 @@ class SourceAsset:
     texture_path: str | None = None
     procedural: tuple[str, int] | None = None  # (category, seed) of assets.procedural
     fuse_parts: bool = False                   # fragmented model: alpha-wrap instead of keeping one part
+    bop: BopObject | None = None               # a BOP dataset's object: kept as it is (frame, size, obj_id)
 
     def content_key(self) -> str:
         """Content hash (16 hex chars) of what makes this asset: file bytes, or generator inputs."""
         h = hashlib.sha256()
+        if self.bop is not None:
+            h.update(f"bop:{self.bop.dataset}:{self.bop.obj_id}:{self.bop.info_json}".encode())
         if self.procedural is not None:
             h.update(f"procedural:v{PROCEDURAL_VERSION}:{self.procedural[0]}:{self.procedural[1]}".encode())
         else:
@@ -201,6 +218,63 @@ def gso_assets(directory: str | Path) -> list[SourceAsset]:
     return out
 
 
+# ------------------------------------------------------------------------------------------------- bop
+BOP_MODEL_FOLDERS = ("models", "models_eval", "models_cad")
+
+
+def bop_assets(directory: str | Path, models: str = "models") -> list[SourceAsset]:
+    """The objects of a BOP dataset: ``DIR/{models}/obj_{obj_id:06d}.ply`` (mm, vertex colours or a texture named
+    by ``comment TextureFile``) with ``models_info.json`` (that folder's, else ``DIR/models/``'s).
+
+    Each keeps its obj_id, its frame and its true size, and its symmetries (``symmetries_discrete`` and
+    ``symmetries_continuous``) go into the library entry; the category is ``tags.json`` / ``tags.csv``'s in the
+    models folder (keys: obj_id, file name or stem), else ``object``. All are tagged with the dataset's name (the
+    folder's).
+    """
+    root = _existing_dir(directory, "bop")
+    if models not in BOP_MODEL_FOLDERS:
+        raise ConfigError(f"--models: expected one of {', '.join(BOP_MODEL_FOLDERS)}, got {models!r}")
+    folder = root / models
+    if not folder.is_dir():
+        present = [m for m in BOP_MODEL_FOLDERS if (root / m).is_dir()]
+        raise DataError(f"bop source {root}: no {models}/ folder" + (f" (it has {', '.join(present)})" if present
+                                                                      else " (is this a BOP dataset folder?)"))
+    info_path = next((p for p in (folder / "models_info.json", root / "models" / "models_info.json") if p.is_file()),
+                     None)
+    if info_path is None:
+        raise DataError(f"bop source {root}: {folder / 'models_info.json'} not found (BOP lists each object's "
+                        "diameter and symmetries there)")
+    try:
+        infos = {int(k): v for k, v in json.loads(info_path.read_text()).items()}
+    except (ValueError, AttributeError) as exc:
+        raise DataError(f"{info_path}: expected a JSON object mapping obj_id -> entry ({exc})") from None
+    tags = _read_tag_table(folder)
+    out = []
+    for obj_id in sorted(infos):
+        ply = folder / f"obj_{obj_id:06d}.ply"
+        if not ply.is_file():
+            raise DataError(f"{info_path} lists obj_id {obj_id}, but {ply} does not exist")
+        category = tags.get(str(obj_id)) or tags.get(ply.name) or tags.get(ply.stem) or "object"
+        out.append(SourceAsset("bop", f"{root.name}/{models}/{ply.name}", _slug(category), None, str(ply),
+                               _ply_texture(ply),
+                               bop=BopObject(root.name, obj_id, json.dumps(infos[obj_id], sort_keys=True))))
+    if not out:
+        raise DataError(f"{info_path}: lists no object")
+    return out
+
+
+def _ply_texture(ply: Path) -> str | None:
+    """The texture file a PLY's header names (``comment TextureFile NAME``, BOP's convention), when it exists."""
+    with open(ply, "rb") as f:
+        head = f.read(4096).split(b"end_header")[0].decode("ascii", errors="replace")
+    for line in head.splitlines():
+        words = line.split()
+        if len(words) >= 3 and words[0] == "comment" and words[1] == "TextureFile":
+            tex = ply.parent / words[2]
+            return str(tex) if tex.is_file() else None
+    return None
+
+
 # ------------------------------------------------------------------------------------------- objaverse
 def objaverse_cache_dir() -> Path:
     """Where the ``objaverse`` package keeps its files (``~/.objaverse/hf-objaverse-v1`` unless overridden)."""
@@ -285,16 +359,18 @@ def _existing_dir(directory: str | Path, source: str) -> Path:
 
 
 SOURCES: dict[str, Callable[..., list[SourceAsset]]] = {
-    "builtin": builtin_assets, "folder": folder_assets, "gso": gso_assets, "objaverse": objaverse_assets,
+    "builtin": builtin_assets, "folder": folder_assets, "gso": gso_assets, "bop": bop_assets,
+    "objaverse": objaverse_assets,
 }
 
 
 def list_source(spec: str, **kwargs) -> list[SourceAsset]:
-    """Assets of a source named ``builtin``, ``folder:DIR``, ``gso:DIR`` or ``objaverse[:CACHE_DIR]``."""
+    """Assets of a source named ``builtin``, ``folder:DIR``, ``gso:DIR``, ``bop:DIR`` or ``objaverse[:CACHE_DIR]``."""
     name, _, arg = spec.partition(":")
     if name not in SOURCES:
-        raise ConfigError(f"unknown asset source {spec!r}; expected one of builtin, folder:DIR, gso:DIR, objaverse[:CACHE]")
-    if name in ("folder", "gso"):
+        raise ConfigError(f"unknown asset source {spec!r}; expected one of builtin, folder:DIR, gso:DIR, bop:DIR, "
+                          "objaverse[:CACHE]")
+    if name in ("folder", "gso", "bop"):
         if not arg:
             raise ConfigError(f"source {name!r} needs a folder: --source {name}:DIR")
         return SOURCES[name](arg, **kwargs)

@@ -3,6 +3,7 @@
     python pipelines/prepare_assets.py --source builtin --assets LIB [--limit N] [--workers K]
     python pipelines/prepare_assets.py --source folder:DIR --assets LIB
     python pipelines/prepare_assets.py --source gso:DIR --assets LIB
+    python pipelines/prepare_assets.py --source bop:DIR --assets LIB [--models models|models_eval|models_cad]
     python pipelines/prepare_assets.py --source objaverse[:CACHE_DIR] --assets LIB [--download] [--categories mug,bowl]
 """
 from __future__ import annotations
@@ -13,13 +14,16 @@ from pathlib import Path
 
 from assets import NormalizeOptions, build_library
 from assets.build import DEFAULT_ASSET_TIMEOUT_S
+from assets.sources import BOP_MODEL_FOLDERS
+from geometry.errors import ConfigError
 from pipelines import cli
 
 
 @cli.command
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--source", default="builtin", help="builtin | folder:DIR | gso:DIR | objaverse[:CACHE_DIR]")
+    p.add_argument("--source", default="builtin",
+                   help="builtin | folder:DIR | gso:DIR | bop:DIR | objaverse[:CACHE_DIR]")
     cli.add_renamed(p, "--assets", "--out", type=Path, default=None,
                     help="library folder (created or extended; --out is the old spelling)")
     p.add_argument("--limit", type=cli.pos_int, default=None, help="take only the first N assets of the source")
@@ -33,6 +37,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--download", action="store_true", help="objaverse: download annotations and objects (network)")
     p.add_argument("--categories", default=None, help="objaverse: comma-separated LVIS categories")
     p.add_argument("--per-category", type=cli.pos_int, default=None, help="objaverse: at most N objects per category")
+    p.add_argument("--models", default=None, choices=BOP_MODEL_FOLDERS,
+                   help="bop: the models folder to read (default models; each keeps its obj_id and true size)")
     cli.add_debug_flag(p)
     args = cli.resolve_renamed(p.parse_args(argv))
     cli.require(args, "assets", "the library folder to create or extend")
@@ -41,6 +47,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.source.startswith("objaverse"):
         kwargs = {"download": args.download, "per_category": args.per_category,
                   "categories": args.categories.split(",") if args.categories else None}
+    elif args.source.startswith("bop:"):
+        kwargs = {"models": args.models or "models"}
+    elif args.models:
+        raise ConfigError(f"--models: only for a bop:DIR source, not {args.source}")
     summary = build_library(args.source, args.assets, limit=args.limit, workers=args.workers,
                             opts=NormalizeOptions(face_budget=args.face_budget), val_fraction=args.val_fraction,
                             retry_rejected=args.retry_rejected, asset_timeout_s=args.asset_timeout, **kwargs)
