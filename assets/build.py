@@ -210,7 +210,8 @@ def process_asset(asset: SourceAsset, lib_root: str, opts: NormalizeOptions, key
         "variant_of": None, "notes": norm.notes, "seconds": round(time.perf_counter() - t0, 2),
     }
     if bop is not None:  # a BOP dataset's object: its obj_id, true size, dataset tag, and vertex colours
-        entry.update(bop=bop, vertex_colors=has_vertex_colors(norm.visual) and texture is None)
+        entry.update(bop=bop, vertex_colors=has_vertex_colors(norm.visual) and texture is None,
+                     box_center=[float(c) for c in norm.visual.bounds.mean(axis=0)])
     return entry
 
 

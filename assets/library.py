@@ -32,6 +32,7 @@ Schema of ``library.json`` (version 1)::
                                    a BOP dataset's object only (source "bop"): its obj_id and true size; its
                                    frame is the BOP model's (not re-centred), its parts are all kept
           "vertex_colors": bool,   "bop" only: the visual OBJ carries the model's vertex colours
+          "box_center": [x, y, z], "bop" only: the bounding box's centre in the (unit-diameter) object frame
           ... texture-variant fields (prompt, description, llm_backend, texture_backend, seed) when present
         }
       }

@@ -44,6 +44,15 @@ def build_catalogue(lib: Library, split: str | None, seed: int, sizes_per_asset:
     return out
 
 
+def entries_by_obj_id(catalogue: list[CatalogueEntry]) -> dict[int, CatalogueEntry]:
+    """obj_id -> its entry. A target's texture variants share its obj_id (``datagen.targets``); its original, listed
+    first, is the entry its model and ``objects.json`` record are made from."""
+    out: dict[int, CatalogueEntry] = {}
+    for e in catalogue:
+        out.setdefault(e.obj_id, e)
+    return out
+
+
 def variants_map(catalogue: list[CatalogueEntry]) -> dict[str, list[str]]:
     """original key -> sorted variant keys present in the catalogue."""
     out: dict[str, set[str]] = {}

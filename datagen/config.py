@@ -7,7 +7,8 @@ run writes a single file. What is checked, leaf by leaf:
 - the name: every key must exist in ``paper.yaml`` (a preset or an override cannot add keys);
 - the type, taken from ``paper.yaml``: an integer where the base has one, a number (integers accepted) where
   it has a float, ``true``/``false`` where a bool, a string where a string; ``null`` only where the base is
-  ``null`` (``dome.hdr_dir``: null or a folder; ``objects.max_assets``: null or an integer);
+  ``null`` (``dome.hdr_dir``: null or a folder; ``objects.max_assets``: null or an integer; ``cameras.K``: null
+  or four numbers ``[fx, fy, cx, cy]`` with fx and fy within 1 %);
 - a two-number list in the base is a range ``[min, max]`` with ``min <= max``, of integers where the base's
   are (``objects.count``, ``lights.count``), a one-element or scalar value is refused;
 - the bounds in :data:`_BOUNDS` (counts >= 1 or >= 0, sizes > 0, probabilities in [0, 1], image sides >= 16,
@@ -32,7 +33,7 @@ from datagen.tonemap import TONE_CURVES
 from geometry.errors import ConfigError
 
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs"
-PRESETS = ("paper", "fast")
+PRESETS = ("paper", "fast", "bop")
 _KEY = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*")
 
 
@@ -152,7 +153,8 @@ _BOUNDS: dict[str, _Bound] = {
     "dome.strength": NONNEG, "dome.sun_elevation_deg": ELEVATION, "dome.air_density": NONNEG,
     "dome.dust_density": NONNEG,
     "cameras.count": AT_LEAST_1, "cameras.radius": POSITIVE, "cameras.elevation_deg": _Bound(0, 90),
-    "cameras.roll_deg": ANY, "cameras.fx": POSITIVE, "cameras.target_jitter": NONNEG,
+    "cameras.roll_deg": ANY, "cameras.fx": POSITIVE, "cameras.K": POSITIVE, "cameras.target_jitter": NONNEG,
+    "targets.count": AT_LEAST_1, "targets.variant_ratio": UNIT, "targets.distractor_obj_ids_from": AT_LEAST_1,
     "materials.roughness": UNIT, "materials.metallic_probability": UNIT, "materials.specular": UNIT,
     "materials.platform_texture_scale": POSITIVE,
     "render.samples": AT_LEAST_1, "render.adaptive_threshold": NONNEG, "render.max_bounces": NONNEG,
@@ -171,8 +173,8 @@ _CHOICES: dict[str, tuple[str, ...]] = {
 }
 """Allowed words of string leaves (for a list such as ``lights.types``: of each element)."""
 
-_NULLABLE: dict[str, type] = {"dome.hdr_dir": str, "objects.max_assets": int}
-"""Leaves whose base value is ``null``: what they may be instead."""
+_NULLABLE: dict[str, type | int] = {"dome.hdr_dir": str, "objects.max_assets": int, "cameras.K": 4}
+"""Leaves whose base value is ``null``: what they may be instead (a number n: a list of n numbers)."""
 
 _NUMBERS = frozenset({"writer.scene_timeout_s"})
 """Leaves written as integers in ``paper.yaml`` that take any number (seconds)."""
@@ -196,6 +198,10 @@ def validate_generate_config(cfg: DictConfig | Mapping) -> None:
         if key not in have:
             raise ConfigError(f"{key}: missing from the config (expected {_describe(key, base_value)})")
         _check_leaf(key, have[key], base_value)
+    K = data["cameras"]["K"]
+    if K is not None and abs(K[0] - K[1]) > 0.01 * min(K[0], K[1]):
+        raise ConfigError(f"cameras.K: fx {format_value(K[0])} and fy {format_value(K[1])} differ by more than 1 %; "
+                          "Blender renders square pixels (every view's K then has fx = fy = sqrt(fx fy))")
     physics = data["physics"]
     if physics["min_seconds"] > physics["max_seconds"]:
         raise ConfigError(f"physics.min_seconds: expected at most physics.max_seconds "
@@ -207,7 +213,11 @@ def _check_leaf(key: str, value: Any, base_value: Any) -> None:
         kind = _NULLABLE[key]
         if value is None:
             return
-        ok = isinstance(value, str) and value != "" if kind is str else _is_int(value) and _BOUNDS[key].ok(value)
+        if isinstance(kind, int):
+            ok = (isinstance(value, list) and len(value) == kind
+                  and all(_is_number(v) and math.isfinite(v) and _BOUNDS[key].ok(v) for v in value))
+        else:
+            ok = isinstance(value, str) and value != "" if kind is str else _is_int(value) and _BOUNDS[key].ok(value)
         if not ok:
             raise ConfigError(f"{key}: expected {_describe(key, base_value)}, got {format_value(value)}")
         return
@@ -241,7 +251,11 @@ def _number_fits(key: str, v: Any, integer: bool) -> bool:
 def _describe(key: str, base_value: Any) -> str:
     bound = _BOUNDS[key].text() if key in _BOUNDS else ""
     if base_value is None:
-        return "null or a folder path" if _NULLABLE[key] is str else f"null or an integer{bound}"
+        kind = _NULLABLE[key]
+        if isinstance(kind, int):
+            return f"null or a list of {kind} numbers{bound}" + (" ([fx, fy, cx, cy] pixels)" if key == "cameras.K"
+                                                                 else "")
+        return "null or a folder path" if kind is str else f"null or an integer{bound}"
     if isinstance(base_value, bool):
         return "true or false"
     if isinstance(base_value, int) and key not in _NUMBERS:

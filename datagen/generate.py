@@ -49,6 +49,7 @@ from datagen.runs.models import USD_MISSING, ModelWriter
 from datagen.runs.processes import WORKER
 from datagen.runs.shards import ShardScheduler
 from datagen.runs.state import GenerateSummary, RunState
+from datagen.targets import scene_library, target_catalogue, write_scene_library
 from dataset.io import read_json, write_json
 from dataset.layout import DEFAULT_DATASET, SCENE_USD, DatasetLayout
 from geometry.errors import ConfigError
@@ -88,8 +89,14 @@ def local_render_threads(cores: int, workers: int) -> int:
 def generate_dataset(out: str | Path, n_scenes: int, assets: str | Path | None = None, preset: str = "paper",
                      overrides: list[str] | None = None, workers: int | None = None, seed: int = 0,
                      split: str | None = "train", start: int = 0, progress: bool = True,
-                     ray: str | None = None, worker: Sequence[str] = WORKER) -> GenerateSummary:
+                     ray: str | None = None, worker: Sequence[str] = WORKER, targets: str | Path | None = None,
+                     record: dict[str, Any] | None = None) -> GenerateSummary:
     """Generate scenes ``start .. start+n_scenes-1`` into ``out`` (resuming whatever is already there).
+
+    ``targets``: a library of a BOP dataset's objects (:mod:`datagen.targets`): they go into every scene at their
+    true size under their obj_ids, and ``assets`` is then the distractors' library (None: no distractors; the
+    split applies to the distractors). ``record``: more fields for a new dataset's manifest (where the camera or
+    the targets came from).
 
     ``ray``: None runs scenes in a local pool of ``workers`` processes; ``"local"`` starts Ray on this machine
     (or uses the Ray instance this process already started), ``"auto"`` joins the running cluster, any other
@@ -106,15 +113,22 @@ def generate_dataset(out: str | Path, n_scenes: int, assets: str | Path | None =
     layout = DatasetLayout(out)
     cfg = load_generate_config(preset, overrides)
     hdr_files = _hdr_files(cfg)
-    lib = _open_library(Path(assets) if assets else ensure_builtin_library(progress=progress))
-    _warn_outdated_hulls(lib, builtin=not assets)
+    if targets is None:
+        lib = _open_library(Path(assets) if assets else ensure_builtin_library(progress=progress))
+    else:
+        lib = scene_library(layout.scene_library, _open_library(Path(targets), "--targets"),
+                            _open_library(Path(assets), "--distractors") if assets else None)
+    _warn_outdated_hulls(lib, builtin=not assets and targets is None)
     existing = manifests.open_existing(out, cfg, lib, seed, split)
-    catalogue = None if existing else manifests.new_catalogue(cfg, lib, seed, split)
+    catalogue = None if existing else (manifests.new_catalogue(cfg, lib, seed, split) if targets is None
+                                       else target_catalogue(cfg, lib, seed, split))
     # everything above only reads: a refused command leaves no folder and no file behind
     out.mkdir(parents=True, exist_ok=True)
     for d in layout.work_dirs():
         d.mkdir(parents=True, exist_ok=True)
-    manifest, catalogue = existing or manifests.create(out, cfg, lib, seed, split, preset, catalogue)
+    if targets is not None:
+        write_scene_library(lib)
+    manifest, catalogue = existing or manifests.create(out, cfg, lib, seed, split, preset, catalogue, record)
     wanted = list(range(start, start + n_scenes))
     summary = GenerateSummary(requested=n_scenes, out=out)
     done = {s for s in wanted if scene_done(out, s)}
@@ -183,11 +197,11 @@ def _warn_outdated_hulls(lib: Library, builtin: bool) -> None:
                       f"platform); {fix}", stacklevel=3)
 
 
-def _open_library(root: Path) -> Library:
+def _open_library(root: Path, option: str = "--assets") -> Library:
     try:
         return Library.open(root.resolve())
     except FileNotFoundError as exc:
-        raise ConfigError(f"--assets: {exc}") from None
+        raise ConfigError(f"{option}: {exc}") from None
 
 
 def _hdr_files(cfg: DictConfig) -> list[str]:

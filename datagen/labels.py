@@ -68,7 +68,8 @@ def view_labels(view: dict[str, Any], objects: list[dict[str, Any]], meshes: Sce
 
     ``view`` holds ``K, T_world_cam, width, height`` and the rendered layers (``rgb, depth, index``; Blender pass
     index = object index + 1);
-    ``objects`` holds ``index, obj_id, asset_key, diameter, T_world_obj`` of the objects in the scene; a view's
+    ``objects`` holds ``index, obj_id, asset_key, diameter, T_world_obj`` of the objects in the scene (and
+    ``labelled``: False leaves the object out of the instances, its pixels 0 in ``inst``); a view's
     ``object_poses`` ({index: T_world_obj}) overrides poses of objects that move in a sequence.
     ``depth_scale`` (mm per unit, the writer's): the visibility test reads the depth as the BOP file will store
     it (quantised), so the toolkit recomputing it from the files gets the same counts; None: as rendered.
@@ -88,6 +89,8 @@ def view_labels(view: dict[str, Any], objects: list[dict[str, Any]], meshes: Sce
     inst = np.zeros((H, W), np.uint16)
     instances = []
     for o in objects:
+        if not o.get("labelled", True):
+            continue  # an unlabelled distractor: it occludes (Blender's depth), it is no instance
         T = T_cam_world @ np.asarray(moved.get(o["index"], o["T_world_obj"]), float)
         seen = counts[o["index"] + 1] > 0
         window = silhouette_window(transform_points(T, meshes.points(o["asset_key"], o["diameter"])), K, W, H)

@@ -43,10 +43,16 @@ class CatalogueEntry:
     split: str
     extents: tuple[float, float, float] | None = None  # metres: bounding box sides in the object frame
                                                        # (None, catalogues before it: a cube of largest_extent)
+    role: Literal["object", "target", "distractor"] = "object"  # target: a BOP dataset's object at its true
+                                                                 # size under its obj_id (datagen.targets)
+    labelled: bool = True                                        # False: rendered, left out of the labels
+    box_center: tuple[float, float, float] | None = None  # metres, object frame: the bounding box's centre
+                                                          # (None: the origin, as normalized assets have it)
 
     def __post_init__(self):
-        if self.extents is not None:  # read back from JSON as a list
-            object.__setattr__(self, "extents", tuple(float(v) for v in self.extents))
+        for name in ("extents", "box_center"):  # read back from JSON as lists
+            if getattr(self, name) is not None:
+                object.__setattr__(self, name, tuple(float(v) for v in getattr(self, name)))
 
 
 @dataclass(frozen=True)
@@ -63,6 +69,7 @@ class ObjectSpec:
     friction: float
     restitution: float
     density: float                     # kg/m^3
+    labelled: bool = True              # False: an unlabelled distractor (rendered, in no label, model or USD)
 
 
 @dataclass(frozen=True)
@@ -268,6 +275,34 @@ def choose_objects(rng: np.random.Generator, catalogue: list[CatalogueEntry], co
     return out
 
 
+def _choose_targets_and_distractors(rng: np.random.Generator, cfg, catalogue: list[CatalogueEntry],
+                                    variants: dict[str, list[str]]) -> list[CatalogueEntry]:
+    """A scene's targets (``targets.count``, with replacement when the set is smaller, variants with
+    ``targets.variant_ratio``) followed by its distractors (``objects.count``, ``objects.variant_ratio``; none when
+    the catalogue has none)."""
+    targets = [e for e in catalogue if e.role == "target"]
+    distractors = [e for e in catalogue if e.role != "target"]
+    out = choose_objects(rng, targets, _ui(rng, cfg.targets.count), variants, float(cfg.targets.variant_ratio))
+    if distractors:
+        out += choose_objects(rng, distractors, _ui(rng, cfg.objects.count), variants,
+                              float(cfg.objects.variant_ratio))
+    return out
+
+
+def _metallic(rng: np.random.Generator, probability: float, entry: CatalogueEntry) -> float:
+    """1.0 with ``probability``, else 0.0; always 0.0 for a target, which keeps its own look (the draw is made
+    either way, so the scene's later draws do not depend on it)."""
+    metal = float(rng.uniform() < probability)
+    return 0.0 if entry.role == "target" else metal
+
+
+def upright_quaternion(rng: np.random.Generator) -> tuple[float, float, float, float]:
+    """A rotation about the world z axis by a uniform angle, as a unit quaternion (w, x, y, z), w >= 0: the
+    object's z axis stays up."""
+    a = float(rng.uniform(-np.pi, np.pi))
+    return (float(np.cos(a / 2)), 0.0, 0.0, float(np.sin(a / 2)))
+
+
 def _drop_positions(rng: np.random.Generator, half_extents: np.ndarray, platform: float, area_fraction: float,
                     base_height: float, clearance: float, candidates: int) -> np.ndarray:
     """Collision-free start positions (N, 3), metres: the objects' world boxes stacked greedily, low.
@@ -298,10 +333,15 @@ def _drop_positions(rng: np.random.Generator, half_extents: np.ndarray, platform
 
 
 def world_half_extents(entry: CatalogueEntry, quaternion: tuple[float, float, float, float]) -> np.ndarray:
-    """Half sides (3,), metres, of the axis-aligned world box holding the object's bounding box (centred on its
-    origin, the normalized mesh's box centre) turned by ``quaternion`` (w, x, y, z)."""
+    """Half sides (3,), metres, of the axis-aligned world box centred on the object's origin that holds its
+    bounding box turned by ``quaternion`` (w, x, y, z): the box itself for a normalized asset (its origin is its
+    box centre), a larger one around a BOP model's own origin (``entry.box_center``)."""
     ext = np.asarray(entry.extents if entry.extents is not None else (entry.largest_extent,) * 3, float)
-    return np.abs(quat_wxyz_to_matrix(quaternion)) @ (ext / 2)
+    R = quat_wxyz_to_matrix(quaternion)
+    half = np.abs(R) @ (ext / 2)
+    if entry.box_center is not None:
+        half = half + np.abs(R @ np.asarray(entry.box_center, float))
+    return half
 
 
 def _sample_lights(rng: np.random.Generator, cfg) -> tuple[LightSpec, ...]:
@@ -331,9 +371,20 @@ def _intrinsics(fx_at_640: float, width: int, height: int) -> tuple[tuple[float,
     return ((f, 0.0, width / 2.0 - 0.5), (0.0, f, height / 2.0 - 0.5), (0.0, 0.0, 1.0))
 
 
+def given_intrinsics(K4) -> tuple[tuple[float, float, float], ...]:
+    """K of ``cameras.K`` (``[fx, fy, cx, cy]``, a target dataset's camera): Blender renders square pixels, so fx and
+    fy (within 1 % of each other, checked by the config) become their geometric mean; the principal point is
+    rendered with a lens shift."""
+    fx, fy, cx, cy = (float(v) for v in K4)
+    f = float(np.sqrt(fx * fy))
+    return ((f, 0.0, cx), (0.0, f, cy), (0.0, 0.0, 1.0))
+
+
 def shared_intrinsics(cfg) -> np.ndarray | None:
     """The (3, 3) K every view of a dataset made with the generation config ``cfg`` has, or None when the
     focal length is drawn per camera (``cameras.fx`` a range with min < max, the paper's setting)."""
+    if cfg.cameras.get("K") is not None:
+        return np.asarray(given_intrinsics(cfg.cameras.K))
     lo, hi = (float(v) for v in cfg.cameras.fx)
     return np.asarray(_intrinsics(lo, int(cfg.image.width), int(cfg.image.height))) if lo == hi else None
 
@@ -341,7 +392,7 @@ def shared_intrinsics(cfg) -> np.ndarray | None:
 def _sample_cameras(rng: np.random.Generator, cfg, n_objects: int, width: int, height: int) -> tuple[CameraSpec, ...]:
     cams = []
     for _ in range(int(cfg.count)):
-        K = _intrinsics(_u(rng, cfg.fx), width, height)
+        K = given_intrinsics(cfg.K) if cfg.get("K") is not None else _intrinsics(_u(rng, cfg.fx), width, height)
         cams.append(CameraSpec(
             target_object=int(rng.integers(n_objects)),
             target_jitter=tuple(float(v) for v in rng.uniform(-1, 1, size=3) * float(cfg.target_jitter)),
@@ -356,9 +407,14 @@ def sample_scene(cfg, run_seed: int, scene_index: int, catalogue: list[Catalogue
     """Draw scene ``scene_index`` of run ``run_seed`` from the generation config ``cfg`` (OmegaConf or dict-like)."""
     rng = scene_rng(run_seed, scene_index)
     oc, mc, pc = cfg.objects, cfg.materials, cfg.physics
-    entries = choose_objects(rng, catalogue, _ui(rng, oc.count), variants or {}, float(oc.variant_ratio))
+    if any(e.role == "target" for e in catalogue):
+        entries = _choose_targets_and_distractors(rng, cfg, catalogue, variants or {})
+    else:
+        entries = choose_objects(rng, catalogue, _ui(rng, oc.count), variants or {}, float(oc.variant_ratio))
     platform_size = _u(rng, cfg.platform.size)
-    quaternions = [random_quaternion(rng) for _ in entries]
+    upright = bool(cfg.get("targets", {}).get("upright", False))
+    quaternions = [upright_quaternion(rng) if upright and e.role == "target" else random_quaternion(rng)
+                   for e in entries]
     half = np.array([world_half_extents(e, q) for e, q in zip(entries, quaternions)]).reshape(-1, 3)
     dc = cfg.drop
     positions = _drop_positions(rng, half, platform_size, float(dc.area_fraction), float(dc.base_height),
@@ -369,8 +425,9 @@ def sample_scene(cfg, run_seed: int, scene_index: int, catalogue: list[Catalogue
     objects = tuple(
         ObjectSpec(obj_id=e.obj_id, asset_key=e.asset_key, diameter=e.diameter, position=tuple(float(v) for v in p),
                    quaternion=q, base_color=_random_color(rng), roughness=_u(rng, mc.roughness),
-                   metallic=float(rng.uniform() < float(mc.metallic_probability)), specular=_u(rng, mc.specular),
-                   friction=_u(rng, pc.friction), restitution=_u(rng, pc.restitution), density=_u(rng, pc.density))
+                   metallic=_metallic(rng, float(mc.metallic_probability), e),
+                   specular=_u(rng, mc.specular), friction=_u(rng, pc.friction), restitution=_u(rng, pc.restitution),
+                   density=_u(rng, pc.density), labelled=e.labelled)
         for e, p, q in zip(entries, positions, quaternions))
     platform = PlatformSpec(size=platform_size, thickness=float(cfg.platform.thickness),
                             wall_height=wall_height, base_color=_random_color(rng),

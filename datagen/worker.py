@@ -125,9 +125,10 @@ def run(spec_path: Path, lib_root: Path, out_dir: Path, result_path: Path, threa
         result.update(status="ok", timing=timing, physics=scene["physics"], render_device=scene["render_device"],
                       skipped=scene["skipped"],
                       escaped=scene["escaped"], n_objects=len(scene["objects"]),
-                      obj_ids=sorted({o["obj_id"] for o in scene["objects"]}),
+                      obj_ids=sorted({o["obj_id"] for o in scene["objects"] if o["labelled"]}),
                       objects=[{"index": o["index"], "obj_id": o["obj_id"], "asset_key": o["asset_key"],
-                                "diameter": o["diameter"], "T_world_obj": o["T_world_obj"].tolist()}
+                                "diameter": o["diameter"], "T_world_obj": o["T_world_obj"].tolist(),
+                                **({} if o["labelled"] else {"labelled": False})}
                                for o in scene["objects"]],
                       instances_per_view=[len(v["instances"]) for v in views])
         write_json(result_path, result)

@@ -52,7 +52,7 @@ from geometry.errors import DataError, UserError
 from geometry.se3 import invert_T, rigid_problem
 
 __all__ = ["BopFormatError", "DatasetError", "RgbFormat", "SCENE_CAMERA", "SCENE_GT", "SCENE_GT_INFO", "camera_json",
-           "camera_record", "decode_image", "depth_to_uint16", "encode_png", "encode_rgb", "gt_records",
+           "camera_record", "read_camera_json", "decode_image", "depth_to_uint16", "encode_png", "encode_rgb", "gt_records",
            "layer_file", "m_to_mm", "mm_to_m", "parse_camera", "parse_instances", "pose_from_mm", "read_bop_scene",
            "read_image", "read_scene_json", "uint16_to_depth", "view_ids", "write_bop_scene"]
 
@@ -148,6 +148,32 @@ def camera_json(K: Any, width: int, height: int, depth_scale: float) -> dict:
         raise BopFormatError(f"camera.json has no skew term, K has skew {K[0, 1]}")
     return {"cx": float(K[0, 2]), "cy": float(K[1, 2]), "depth_scale": float(depth_scale), "fx": float(K[0, 0]),
             "fy": float(K[1, 1]), "height": int(height), "width": int(width)}
+
+
+def read_camera_json(path: str | os.PathLike) -> dict:
+    """BOP's root ``camera.json`` (``fx, fy, cx, cy, width, height``, optional ``depth_scale``) as ``{K (3, 3),
+    width, height, depth_scale}``; a :class:`BopFormatError` names the file and the missing or bad field."""
+    path = Path(path)
+    if not path.is_file():
+        raise BopFormatError(f"{path}: camera file not found (a BOP dataset's camera.json)")
+    try:
+        cam = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise BopFormatError(f"{path}: not valid JSON ({exc})") from None
+    if not isinstance(cam, dict):
+        raise BopFormatError(f"{path}: expected an object with fx, fy, cx, cy, width, height")
+    values = {}
+    for key in ("fx", "fy", "cx", "cy", "width", "height"):
+        v = cam.get(key)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or v <= 0:
+            raise BopFormatError(f"{path}: field {key!r} must be a positive number, got {v!r}")
+        values[key] = float(v)
+    for key in ("width", "height"):
+        if not values[key].is_integer():
+            raise BopFormatError(f"{path}: field {key!r} must be a whole number of pixels, got {cam[key]!r}")
+    K = np.array([[values["fx"], 0.0, values["cx"]], [0.0, values["fy"], values["cy"]], [0.0, 0.0, 1.0]])
+    return {"K": K, "width": int(values["width"]), "height": int(values["height"]),
+            "depth_scale": float(cam.get("depth_scale", 1.0))}
 
 
 def gt_records(view: dict) -> tuple[list[dict], list[dict]]:

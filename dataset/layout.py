@@ -21,6 +21,8 @@
         logs/{scene_id:06d}.log        worker logs
         shard_index/{shard}.json       index entries written by chunk tasks, not yet merged into shards/index.json
         locks/{scene_id:06d}.lock      per-scene locks held by the scene's worker process group
+        library/                       with --targets: the run's scene library (targets and distractors joined,
+                                       ``assets/KEY`` linking to each asset's own library)
 
 :class:`DatasetLayout` names them for one root; the module constants are the bare names, for code that reads
 other BOP datasets (whose scene folders are ``test/``, ``train_pbr/`` ...) or a folder of shards alone.
@@ -117,6 +119,7 @@ class DatasetLayout:
     work = _Under(WORK)
     results = _Under(WORK, "results")
     shard_index_parts = _Under(WORK, "shard_index")
+    scene_library = _Under(WORK, "library")
 
     def __init__(self, root: str | os.PathLike):
         object.__setattr__(self, "root", Path(root))

@@ -38,7 +38,7 @@ from dataset.bop import DatasetError, layer_file, pose_from_mm, read_image, uint
 from dataset.layout import MODELS, MODELS_INFO, OBJECTS, SCENE_CAMERA, SCENE_GT, SCENE_GT_INFO, SCENES, scene_dir_name
 from dataset.mesh import MeshModel, load_bop_model
 from dataset.models import ModelInfo, model_info, read_models_info
-from geometry.se3 import orthonormalize
+from geometry.se3 import invert_T, orthonormalize
 
 __all__ = ["BopDataset", "DatasetError", "InstanceLabel", "SCENE_DIR_CANDIDATES", "Target", "ViewLabels"]
 
@@ -78,7 +78,8 @@ class InstanceLabel:
 @dataclass(frozen=True)
 class ViewLabels:
     """What a view's label files say: intrinsics ``K`` (3, 3), the image size in pixels (from the RGB file's
-    header) and the instances, in ``scene_gt.json`` order."""
+    header), the instances, in ``scene_gt.json`` order, and the camera's pose in the scene's world frame
+    (``T_world_cam`` (4, 4), metres) when ``scene_camera.json`` has ``cam_R_w2c`` / ``cam_t_w2c``, else None."""
 
     scene_id: int
     view_id: int
@@ -86,6 +87,7 @@ class ViewLabels:
     width: int
     height: int
     instances: tuple[InstanceLabel, ...]
+    T_world_cam: np.ndarray | None = None
 
 
 class BopDataset:
@@ -167,7 +169,7 @@ class BopDataset:
                 width, height = _image_size(self.scene_dir(sid), im)
                 instances = tuple(_instance(g, infos[key][i] if infos is not None else None)
                                   for i, g in enumerate(gts.get(key, [])))
-                yield ViewLabels(sid, im, K, width, height, instances)
+                yield ViewLabels(sid, im, K, width, height, instances, _world_cam(cams[key]))
 
     def targets(self, obj_ids: Iterable[int] | None = None, min_visib_fract: float = 0.1) -> list[Target]:
         """Instances to evaluate: ``test_targets_bop19.json`` entries when the dataset has that file,
@@ -331,6 +333,14 @@ def _camera_K(cam: dict, scene_dir: Path, im_id: int) -> np.ndarray:
     if "cam_K" not in cam:
         raise DatasetError(f"{scene_dir / SCENE_CAMERA} view '{im_id}' lacks field 'cam_K'")
     return np.asarray(cam["cam_K"], dtype=np.float64).reshape(3, 3)
+
+
+def _world_cam(cam: dict) -> np.ndarray | None:
+    """``T_world_cam`` of a ``scene_camera.json`` entry with ``cam_R_w2c`` / ``cam_t_w2c`` (real BOP test splits
+    mostly lack them), else None."""
+    if "cam_R_w2c" not in cam or "cam_t_w2c" not in cam:
+        return None
+    return invert_T(pose_from_mm(cam["cam_R_w2c"], cam["cam_t_w2c"]))
 
 
 def _instance(g: dict, info: dict | None) -> InstanceLabel:

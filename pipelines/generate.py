@@ -6,6 +6,8 @@
                                  [--seed S] [--split train|val|all] [--ray local|auto|ADDRESS] [key=value ...]
     python pipelines/generate.py --scenes 600000 --dataset /shared/ds --ray auto    # on a Ray cluster
     python pipelines/generate.py --scenes 1 --sequence 60 --moving-object --preset fast --dataset out/seq
+    python pipelines/generate.py --scenes N --dataset DIR --targets LIB --distractors LIB2 --preset bop \
+                                 [--camera BOP/camera.json] [--match-test BOP/test]     # a BOP dataset's objects
 
 Re-running into the same --dataset resumes (finished scenes are kept). key=value overrides any config entry,
 e.g. render.samples=32 objects.count=[20,30] (see configs/generate/paper.yaml). Options and overrides are
@@ -26,7 +28,9 @@ import sys
 from pathlib import Path
 
 
+from datagen.camera_match import camera_settings
 from datagen.generate import generate_dataset
+from geometry.errors import ConfigError
 from dataset.layout import DEFAULT_DATASET
 from pipelines import cli
 
@@ -38,7 +42,8 @@ def main(argv: list[str] | None = None) -> int:
     cli.add_renamed(p, "--dataset", "--out", type=Path, default=None,
                     help="dataset folder (default: out/dataset; --out is the old spelling)")
     p.add_argument("--assets", type=Path, default=None, help="asset library (default: built-in, built on first use)")
-    p.add_argument("--preset", default="paper", help="paper (default, 640x480, 70-90 objects) or fast")
+    p.add_argument("--preset", default="paper",
+                   help="paper (default, 640x480, 70-90 objects), fast, or bop (with --targets)")
     p.add_argument("--workers", type=cli.pos_int, default=None, help="parallel scene workers (default: cores)")
     p.add_argument("--seed", type=cli.nonneg_int, default=0)
     p.add_argument("--split", default="train", choices=("train", "val", "all"),
@@ -47,6 +52,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--sequence", type=cli.nonneg_int, default=0, metavar="FRAMES",
                    help="render each scene from a smooth camera trajectory of FRAMES frames (tracking sequences)")
     p.add_argument("--moving-object", action="store_true", help="with --sequence: one object also moves")
+    p.add_argument("--targets", type=Path, default=None, metavar="LIB",
+                   help="a BOP dataset's objects (prepare_assets.py --source bop:DIR): in every scene at their true "
+                        "size under their obj_ids (targets.* overrides)")
+    p.add_argument("--distractors", type=Path, default=None, metavar="LIB",
+                   help="with --targets: the distractors' library (objects.* overrides; default: none)")
+    p.add_argument("--camera", type=Path, default=None, metavar="BOP/camera.json",
+                   help="render with this BOP camera's intrinsics and image size")
+    p.add_argument("--match-test", type=Path, default=None, metavar="BOP/test",
+                   help="camera distances and elevations spanning those of this BOP split's ground-truth poses")
     p.add_argument("--ray", default=None, metavar="local|auto|ADDRESS",
                    help="run scenes as Ray tasks: 'local' starts Ray here, 'auto' joins the running cluster, or a "
                         "cluster address; --dataset must then be on a filesystem every node sees")
@@ -56,9 +70,13 @@ def main(argv: list[str] | None = None) -> int:
     dataset = a.dataset if a.dataset is not None else DEFAULT_DATASET
     if a.sequence:
         a.overrides = [f"sequence.frames={a.sequence}", f"sequence.moving_object={a.moving_object}"] + a.overrides
-    summary = generate_dataset(dataset, a.scenes, assets=a.assets, preset=a.preset, overrides=a.overrides,
-                               workers=a.workers, seed=a.seed, split=None if a.split == "all" else a.split,
-                               start=a.start, ray=a.ray)
+    if a.distractors is not None and (a.targets is None or a.assets is not None):
+        raise ConfigError("--distractors: only with --targets (and instead of --assets)")
+    camera, record = camera_settings(a.camera, a.match_test)
+    summary = generate_dataset(dataset, a.scenes, assets=a.distractors or a.assets, preset=a.preset,
+                               overrides=camera + a.overrides, workers=a.workers, seed=a.seed,
+                               split=None if a.split == "all" else a.split, start=a.start, ray=a.ray,
+                               targets=a.targets, record=record)
     print("\n".join(summary.lines()))
     print(f"dataset: {dataset.resolve()}")
     if not summary.complete:

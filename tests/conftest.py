@@ -72,3 +72,22 @@ def dataset(tiny_library, tmp_path_factory) -> Path:
                                split=None, progress=False)
     assert summary.done_now == 3, summary.lines()
     return out
+
+
+@pytest.fixture(scope="session")
+def bop_objects(tmp_path_factory) -> Path:
+    """A BOP dataset folder holding only its objects (``tests/bop_set.py``: obj_ids 3, 7, 12, mm, symmetries)."""
+    from tests.bop_set import write_bop_objects
+
+    return write_bop_objects(tmp_path_factory.mktemp("bop") / "tinybop")
+
+
+@pytest.fixture(scope="session")
+def bop_targets(bop_objects, tmp_path_factory) -> Path:
+    """The targets library of :func:`bop_objects` (``--source bop:DIR``), built once per session."""
+    from assets import build_library
+
+    root = tmp_path_factory.mktemp("targets") / "lib"
+    summary = build_library(f"bop:{bop_objects}", root, workers=2, progress=False)
+    assert summary.added == 3 and not summary.rejected, summary.lines()
+    return root

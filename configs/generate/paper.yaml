@@ -57,7 +57,16 @@ cameras:
   elevation_deg: [15.0, 89.0]
   roll_deg: [-180.0, 180.0]
   fx: [500.0, 800.0]         # pixels at image width 640 (scaled with the width)
+  K: null                    # [fx, fy, cx, cy] pixels at image.width x image.height, every view's (generate.py
+                             # --camera DIR/camera.json sets it and the image size); null: cameras.fx, centred
   target_jitter: 0.05        # look-at point = a settled object's centre + uniform jitter (metres)
+targets:                     # generate.py --targets LIB: a BOP dataset's objects (prepare_assets.py --source bop:DIR)
+  count: [20, 20]            # target objects per scene, with replacement, at their true size, under their obj_ids
+  variant_ratio: 0.0         # chance to use a texture variant of a target (0: the model's own look)
+  upright: false             # drop targets upright (turned about their z axis only), as LM-style objects stand
+  distractor_labels: true    # label the distractors (--distractors LIB, counted and sized by objects.*); false:
+                             # leave them out of the labels and models/, as BOP's PBR data does
+  distractor_obj_ids_from: 1000  # the distractors' first obj_id (above every target's, so none can take one)
 materials:
   roughness: [0.05, 0.95]
   metallic_probability: 0.2

@@ -313,7 +313,8 @@ def build_object(index: int, spec: ObjectSpec, visual: Path, convex_parts: Path 
 
 
 def _style_object(obj, spec: ObjectSpec) -> bool:
-    """Randomised PBR parameters; keep the asset's image texture when it has one. Returns whether textured."""
+    """Randomised PBR parameters; keep the asset's image texture or vertex colours when it has them. Returns whether
+    it has either."""
     shared = obj.data.materials[0]  # the mesh's own (imported) material, shared by every object of the mesh
     textured = False
     if shared is not None and shared.use_nodes:
@@ -325,6 +326,12 @@ def _style_object(obj, spec: ObjectSpec) -> bool:
     else:
         mat = _new_material(f"mat_{obj.name}")
         _set_principled(_principled(mat), color=spec.base_color)
+        colors = obj.data.color_attributes
+        if len(colors):  # a vertex-coloured model (a BOP dataset's, e.g. LINEMOD's): its own colours
+            attr = mat.node_tree.nodes.new("ShaderNodeVertexColor")
+            attr.layer_name = colors[0].name
+            mat.node_tree.links.new(attr.outputs["Color"], _principled(mat).inputs["Base Color"])
+            textured = True
         slots = obj.material_slots
     for slot in slots:  # linked to the object, so objects sharing a mesh keep their own look
         slot.link = "OBJECT"

@@ -56,7 +56,8 @@ def run_scene(spec: SceneSpec, lib: Library, work_dir: Path, store: MeshStore | 
     Returns ``{"objects": [...], "views": [...], "skipped": {...}, "escaped": [...], "physics": {...}, "timing": {...},
     "render_device": "CPU" | "OPTIX: <GPU names>" | ...}``
     where each view has ``view_id, K, T_world_cam, width, height, rgb, depth, index`` and each object
-    ``index, obj_id, asset_key, diameter, T_world_obj`` (objects that left the platform are not included).
+    ``index, obj_id, asset_key, diameter, T_world_obj, labelled`` (objects that left the platform are not
+    included).
     """
     timing: dict[str, float] = {}
     t0 = time.perf_counter()
@@ -148,7 +149,7 @@ def run_scene(spec: SceneSpec, lib: Library, work_dir: Path, store: MeshStore | 
     timing["render_cpu"] = render_cpu
     timing["render_other"] = time.perf_counter() - t0 - render_s
     objects = [{"index": b.index, "obj_id": b.spec.obj_id, "asset_key": b.spec.asset_key, "diameter": b.spec.diameter,
-                "T_world_obj": T} for b, T in kept]
+                "T_world_obj": T, "labelled": b.spec.labelled} for b, T in kept]
     return {"objects": objects, "views": views, "skipped": skipped, "escaped": escaped, "timing": timing,
             "render_device": device.describe(),
             "physics": {"seconds": phys.seconds_simulated, "settled": phys.settled,

@@ -16,7 +16,7 @@ from typing import Any
 from omegaconf import DictConfig
 
 from assets.library import Library
-from datagen.catalogue import build_catalogue, catalogue_from_json, catalogue_to_json
+from datagen.catalogue import build_catalogue, catalogue_from_json, catalogue_to_json, entries_by_obj_id
 from datagen.config import config_to_dict, format_value
 from datagen.scene_spec import CatalogueEntry, shared_intrinsics
 from dataset.bop import camera_json
@@ -88,16 +88,16 @@ def new_catalogue(cfg: DictConfig, lib: Library, seed: int, split: str | None) -
 
 
 def create(out: Path, cfg: DictConfig, lib: Library, seed: int, split: str | None, preset: str,
-           catalogue: list[CatalogueEntry]) -> tuple[dict, list[CatalogueEntry]]:
+           catalogue: list[CatalogueEntry], record: dict[str, Any] | None = None) -> tuple[dict, list[CatalogueEntry]]:
     """Write the catalogue (``objects.json``, from :func:`new_catalogue`) and the manifest (``dataset.json``) of a
-    new dataset."""
+    new dataset; ``record``: more fields of the manifest (where targets, the camera or its distances came from)."""
     layout = DatasetLayout(out)
     objects = {"catalogue": catalogue_to_json(catalogue),
-               "objects": {str(e.obj_id): object_record(lib, e) for e in catalogue}}
+               "objects": {str(i): object_record(lib, e) for i, e in entries_by_obj_id(catalogue).items()}}
     write_json(layout.objects, objects, indent=1)
     manifest = {"format_version": DATASET_VERSION, "preset": preset, "seed": seed, "split": split,
                 "library": str(lib.root.resolve()), "config": config_to_dict(cfg), "versions": package_versions(),
-                "created": time.strftime("%Y-%m-%dT%H:%M:%S"), "counts": {}}
+                "created": time.strftime("%Y-%m-%dT%H:%M:%S"), "counts": {}, **(record or {})}
     write_json(layout.manifest, manifest)
     K = shared_intrinsics(cfg)
     if K is not None:  # BOP's root camera.json only where it is true of every view
@@ -124,6 +124,8 @@ def object_record(lib: Library, e: CatalogueEntry) -> dict[str, Any]:
     rec = {"asset_key": e.asset_key, "original_key": e.original_key, "category": e.category, "split": e.split,
            "size_index": e.size_index, "diameter_m": e.diameter, "largest_extent_m": e.largest_extent,
            "source": a.get("source"), "source_id": a.get("source_id"), "variant": e.asset_key != e.original_key}
+    if e.role != "object":  # a targets-and-distractors run (datagen.targets)
+        rec.update(role=e.role, labelled=e.labelled)
     for k in ("prompt", "description", "llm_backend", "texture_backend", "seed"):
         if k in a:
             rec[f"texture_{k}" if k != "seed" else "texture_seed"] = a[k]

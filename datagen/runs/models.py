@@ -1,7 +1,7 @@
 """The BOP models of a dataset (``models/``): written once per obj_id as scenes start using it.
 
 A model is the asset's mesh at the obj_id's size (metres in memory, mm in the PLY, ``dataset.models``), with
-its texture when it has one, its ``models_info.json`` entry (diameter, box, symmetries, our extras) and, when
+its texture (or a BOP model's vertex colours) when it has one, its ``models_info.json`` entry (diameter, box, symmetries, our extras) and, when
 usd-core is installed, its ``.usda`` twin that the scenes' ``scene.usda`` files reference.
 """
 from __future__ import annotations
@@ -14,8 +14,10 @@ from typing import Iterable
 import numpy as np
 import trimesh
 
+from assets.build import has_vertex_colors
 from assets.library import Library
 from assets.normalize import NormalizeOptions
+from datagen.catalogue import entries_by_obj_id
 from datagen.runs.manifest import read_catalogue
 from datagen.scene_spec import CatalogueEntry
 from dataset.io import read_json
@@ -43,7 +45,7 @@ class ModelWriter:
         self.dir = layout.models
         self.dir.mkdir(parents=True, exist_ok=True)
         self.lib = lib
-        self.by_id = {e.obj_id: e for e in catalogue}
+        self.by_id = entries_by_obj_id(catalogue)
         self.info = read_models_info(self.dir) if layout.models_info.exists() else {}
         self.usd = usd_available() if usd is None else usd
         self._usd_done: set[int] = set()
@@ -63,12 +65,15 @@ class ModelWriter:
             if tex_src is not None and tex_src.exists() and uv is not None:
                 tex_name = model_file_name(obj_id).replace(".ply", tex_src.suffix)
                 shutil.copyfile(tex_src, self.dir / tex_name)
+            colors = np.asarray(mesh.visual.vertex_colors)[:, :3] if has_vertex_colors(mesh) and not tex_name else None
             write_ply_model(self.dir / model_file_name(obj_id), v, np.asarray(mesh.faces),
-                            uv=np.asarray(uv) if tex_name else None, texture_png_name=tex_name)
+                            uv=np.asarray(uv) if tex_name else None, texture_png_name=tex_name, vertex_colors=colors)
             sym = scale_symmetries(entry.get("symmetries") or {}, e.diameter, np.zeros(3))
-            self.info[obj_id] = models_info_entry(v, sym, {"asset_key": e.asset_key, "category": e.category,
-                                                           "variant": e.asset_key != e.original_key,
-                                                           "source": entry.get("source")})
+            extras = {"asset_key": e.asset_key, "category": e.category, "variant": e.asset_key != e.original_key,
+                      "source": entry.get("source")}
+            if entry.get("bop"):
+                extras["bop_dataset"] = entry["bop"]["dataset"]
+            self.info[obj_id] = models_info_entry(v, sym, extras)
         if new:
             write_models_info(self.dir, self.info)
         if self.usd:
@@ -79,7 +84,10 @@ class ModelWriter:
         normalization's face budget), unless the asset has a texture that only its visual mesh carries UVs
         for. Texture variants share the original's untextured copy, so without this their models would
         render grey while Blender renders them textured, and the training renders of hypotheses would not
-        look like the observed objects. Visual meshes above the face budget keep the untextured copy."""
+        look like the observed objects. Visual meshes above the face budget keep the untextured copy.
+        A BOP dataset's object (``bop``) is its own model, whole, with its texture or vertex colours."""
+        if entry.get("bop"):
+            return trimesh.load(self.lib.path(key, "visual"), force="mesh", process=False)
         mesh = trimesh.load(self.lib.path(key, "collision"), force="mesh", process=False)
         tex, visual = self.lib.path(key, "texture"), self.lib.path(key, "visual")
         if (getattr(mesh.visual, "uv", None) is None and tex is not None and tex.exists() and visual is not None

@@ -162,7 +162,8 @@ def write_scene_usd(scene_dir: str | os.PathLike, spec: Mapping[str, Any], resul
     lights, dome, platform, cameras' image size. ``result``: the worker's result (``.work/results/{id}.json``)
     whose ``objects`` give ``index``, ``obj_id``, ``asset_key``, ``diameter`` (``scale`` in results of spec
     version 1) and the final ``T_world_obj`` (4x4,
-    metres) of every object left in the scene. Camera poses and K come from ``scene_dir/scene_camera.json``.
+    metres) of every object left in the scene (but unlabelled distractors, ``labelled: false``, whose models are not
+    written). Camera poses and K come from ``scene_dir/scene_camera.json``.
     ``models_dir`` is the dataset's ``models/`` folder; references to it are written relative to the scene
     folder, so a dataset can be moved as a whole.
     """
@@ -179,6 +180,8 @@ def write_scene_usd(scene_dir: str | os.PathLike, spec: Mapping[str, Any], resul
     spec_objects = spec["objects"]
     references: list[tuple[str, str]] = []
     for o in result["objects"]:
+        if not o.get("labelled", True):
+            continue  # an unlabelled distractor has no model in models/ to reference
         idx, obj_id = int(o["index"]), int(o["obj_id"])
         if not 0 <= idx < len(spec_objects):
             raise ValueError(f"result object index {idx} out of range for the spec's {len(spec_objects)} objects")
