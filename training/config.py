@@ -96,6 +96,7 @@ RULES: dict[str, tuple[str, Callable[[Any], bool]]] = {
     "trainer.max_steps": _int(1, nullable=True, note="null: stage.epochs x trainer.steps_per_epoch"),
     "trainer.steps_per_epoch": _int(1, nullable=True, note="null: estimated from the dataset"),
     "trainer.stop_at_step": _int(1, nullable=True),
+    "trainer.max_minutes": _float(0.0, strict=True, nullable=True),
     "trainer.optimizer.name": _choice("adamw", "adam", "sgd"),
     "trainer.optimizer.lr": _float(0.0, strict=True),
     "trainer.optimizer.weight_decay": _float(0.0),

@@ -7,6 +7,8 @@ dist_backend: auto         # auto: nccl on CUDA, gloo on CPU (used when WORLD_SI
 max_steps: null            # optimiser steps; null: stage.epochs * steps_per_epoch
 steps_per_epoch: null      # null: estimated from the dataset (views x selected instances / global batch)
 stop_at_step: null         # stop early (with a checkpoint) as if interrupted; the schedule still spans max_steps
+max_minutes: null          # stop (with a checkpoint and the final validation) after this much training-loop time;
+                           # the schedule still spans max_steps; resume=true continues with a fresh budget
 
 optimizer:
   name: adamw              # adamw | adam | sgd

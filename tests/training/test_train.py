@@ -102,6 +102,15 @@ def test_resume_continues_the_exact_step_count_and_loss_curve(dataset, tmp_path)
         torch.testing.assert_close(wa[k], wb[k], rtol=0, atol=1e-6)
 
 
+def test_a_time_budget_stops_with_a_checkpoint_and_a_validation(dataset, tmp_path):
+    """trainer.max_minutes: the loop stops at the first step past the budget, saves, validates, says so."""
+    res = train(cfg_for(tmp_path, dataset, "timed", "trainer.max_steps=500", "trainer.max_minutes=1e-6",
+                        f"val_root={dataset}"))
+    assert res["timed_out"] and res["step"] == 1 and res["max_steps"] == 500 and res["val"]
+    assert read_checkpoint(tmp_path / "timed" / "checkpoints" / "last.pt")["step"] == 1
+    assert not train(cfg_for(tmp_path, dataset, "untimed", "trainer.max_steps=2"))["timed_out"]
+
+
 def test_rank_then_e2e_from_checkpoints(dataset, tmp_path):
     rank = train(cfg_for(tmp_path, dataset, "rank", "stage=rank", "trainer.max_steps=2", "data.batch_size=2"))
     assert math.isfinite(rank["loss_last"])

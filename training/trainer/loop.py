@@ -214,6 +214,15 @@ class Trainer:
             dist.barrier()
         return metrics
 
+    def _past(self, deadline: float) -> bool:
+        """Whether the time budget is spent, as rank 0 sees it (every rank stops at the same step)."""
+        past = time.perf_counter() >= deadline
+        if not self.ctx.distributed:
+            return past
+        flag = torch.tensor([float(past)], device=self.device)
+        dist.broadcast(flag, src=0)
+        return bool(flag.item())
+
     # ------------------------------------------------------------------ the loop
     def run(self) -> dict[str, Any]:
         ctx, t = self.ctx, self.tcfg
@@ -232,6 +241,8 @@ class Trainer:
 
             bar = tqdm(total=self.stop, initial=self.start_step, desc=self.cfg.stage.name, dynamic_ncols=True)
         t_start = time.perf_counter()
+        deadline = t_start + 60.0 * float(t.max_minutes) if t.get("max_minutes") else None
+        timed_out = False
         interval: dict[str, list[float]] = {}
         n_examples, t_interval = 0, time.perf_counter()
         rates, logged, last_val = [], [], {}
@@ -266,8 +277,9 @@ class Trainer:
                         interval.setdefault(k, []).append(float(v.detach()))
                 interval.setdefault("grad_norm", []).append(float(grad_norm))
                 n_examples += int(batch["T_hyp"].shape[0])
+                timed_out = deadline is not None and self._past(deadline)
 
-                if step % log_every == 0 or step == self.stop:
+                if step % log_every == 0 or step == self.stop or timed_out:
                     now = time.perf_counter()
                     rate = n_examples * ctx.world_size / max(now - t_interval, 1e-9)
                     row = mean_over_ranks({k: float(np.mean(v)) for k, v in interval.items()}, ctx)
@@ -285,8 +297,13 @@ class Trainer:
                     interval, n_examples, t_interval = {}, 0, time.perf_counter()
                 if bar is not None:
                     bar.update(1)
-                if step % self.ckpt_every == 0 or step == self.stop:
+                if step % self.ckpt_every == 0 or step == self.stop or timed_out:
                     self.save(step)
+                if timed_out:
+                    if ctx.is_main:
+                        log.info("trainer.max_minutes=%g reached: stopping at step %d of %d", float(t.max_minutes),
+                                 step, self.stop)
+                    break
                 if val_every > 0 and step % val_every == 0 and step != self.stop:
                     last_val = self.validate(step, mlog)
             if self.stop > self.start_step:
@@ -305,6 +322,7 @@ class Trainer:
             "val": last_val, "samples_per_s": float(np.mean(rates)) if rates else None,
             "wall_s": time.perf_counter() - t_start, "device": str(self.device), "world_size": ctx.world_size,
             "precision": self.precision, "threads": self.threads, "steps_per_epoch": self.steps_per_epoch,
+            "timed_out": timed_out,
         }
 
 
