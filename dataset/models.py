@@ -125,8 +125,9 @@ def write_ply_model(path: str | os.PathLike, vertices_m: np.ndarray, faces: np.n
 
 
 def read_ply(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray, list[str]]:
-    """Read a binary triangle PLY: (vertex structured array with the file's properties, faces (F, 3) int64,
-    header comments). Values are as stored (mm for BOP models)."""
+    """Read a triangle PLY, binary or ASCII (some BOP datasets' models, e.g. T-LESS's, are ASCII): (vertex
+    structured array with the file's properties, faces (F, 3) int64, header comments). Values are as stored (mm
+    for BOP models)."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"PLY file not found: {path}")
@@ -142,15 +143,17 @@ def read_ply(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray, list[str]
         if not words or words[0] == "end_header":
             continue
         if words[0] == "format":
-            if words[1] not in ("binary_little_endian", "binary_big_endian"):
-                raise DataError(f"{path}: only binary PLY is read here, got format {words[1]!r}")
-            endian = "<" if words[1] == "binary_little_endian" else ">"
+            if words[1] not in ("binary_little_endian", "binary_big_endian", "ascii"):
+                raise DataError(f"{path}: unknown PLY format {words[1]!r} (expected ascii or binary)")
+            endian = {"binary_little_endian": "<", "binary_big_endian": ">", "ascii": "ascii"}[words[1]]
         elif words[0] in ("comment", "obj_info"):
             comments.append(line.split(None, 1)[1] if len(words) > 1 else "")
         elif words[0] == "element":
             elements.append((words[1], int(words[2]), []))
         elif words[0] == "property":
             elements[-1][2].append(words[1:])
+    if endian == "ascii":
+        return (*_read_ascii_elements(path, data[body:], elements), comments)
     offset = body
     vertices, faces = None, None
     for name, count, props in elements:
@@ -167,6 +170,41 @@ def read_ply(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray, list[str]
     if vertices is None or faces is None:
         raise DataError(f"{path}: PLY lacks a 'vertex' or 'face' element")
     return vertices, faces, comments
+
+
+def _read_ascii_elements(path: Path, body: bytes, elements: list) -> tuple[np.ndarray, np.ndarray]:
+    """(vertices, faces (F, 3) int64) of an ASCII PLY's body: one line per element, in header order; a face line
+    starts with its vertex count (3) and indices."""
+    rows = body.decode("ascii", errors="replace").splitlines()
+    pos, vertices, faces = 0, None, None
+    for name, count, props in elements:
+        lines = rows[pos:pos + count]
+        pos += count
+        if len(lines) < count:
+            raise DataError(f"{path}: the ASCII body ends inside element {name!r} ({len(lines)} of {count} lines)")
+        if name == "vertex":
+            if any(p[0] == "list" for p in props):
+                raise DataError(f"{path}: a list property in the vertex element is not read here")
+            try:
+                values = np.array([line.split()[:len(props)] for line in lines], dtype=np.float64).reshape(count, -1)
+            except ValueError as exc:
+                raise DataError(f"{path}: bad vertex line ({exc})") from None
+            vertices = np.empty(count, dtype=_element_dtype(path, name, props, "<"))
+            for i, p in enumerate(props):
+                vertices[p[1]] = values[:, i]
+        elif name == "face":
+            if not props or props[0][0] != "list":
+                raise DataError(f"{path}: the face element's first property must be its vertex index list")
+            try:
+                values = np.array([line.split()[:4] for line in lines], dtype=np.int64).reshape(count, -1)
+            except ValueError as exc:
+                raise DataError(f"{path}: bad face line (only triangles are read here; {exc})") from None
+            if count and (values.shape[1] != 4 or (values[:, 0] != 3).any()):
+                raise DataError(f"{path}: only triangle faces are read here")
+            faces = values[:, 1:4]
+    if vertices is None or faces is None:
+        raise DataError(f"{path}: PLY lacks a 'vertex' or 'face' element")
+    return vertices, faces
 
 
 def _element_dtype(path: Path, name: str, props: list[list[str]], endian: str) -> np.dtype:

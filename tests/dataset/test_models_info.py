@@ -58,3 +58,30 @@ def test_no_symmetries_is_the_identity():
     np.testing.assert_array_equal(symmetry_rotations({"diameter": 10.0}, 36), np.eye(3)[None])
     with pytest.raises(ValueError, match="continuous_steps"):
         symmetry_rotations({}, 0)
+
+
+def test_ascii_ply_models_read_as_binary_ones(tmp_path):
+    """Some BOP datasets ship ASCII PLY models (T-LESS): read as the same vertices, faces and colours."""
+    import trimesh
+
+    from dataset.mesh import load_bop_model
+    from dataset.models import read_ply, write_ply_model
+
+    m = trimesh.creation.cylinder(radius=30.0, height=90.0, sections=12)  # mm, as BOP stores it
+    colors = (np.arange(len(m.vertices) * 3) % 250).reshape(-1, 3).astype(np.uint8)
+    binary = tmp_path / "bin" / "obj_000001.ply"
+    binary.parent.mkdir()
+    write_ply_model(binary, m.vertices / 1000.0, m.faces, vertex_colors=colors)
+    ascii_ply = tmp_path / "asc" / "obj_000001.ply"
+    ascii_ply.parent.mkdir()
+    m.visual.vertex_colors = np.concatenate([colors, np.full((len(colors), 1), 255, np.uint8)], 1)
+    ascii_ply.write_bytes(m.export(file_type="ply", encoding="ascii"))
+    assert b"format ascii" in ascii_ply.read_bytes()[:100]
+    vb, fb, _ = read_ply(binary)
+    va, fa, _ = read_ply(ascii_ply)
+    np.testing.assert_array_equal(fa, fb)
+    for name in ("x", "y", "z", "red", "green", "blue"):
+        np.testing.assert_allclose(va[name], vb[name], rtol=1e-6, atol=1e-6)
+    a, b = load_bop_model(ascii_ply.parent, 1), load_bop_model(binary.parent, 1)
+    np.testing.assert_allclose(a.vertices, b.vertices, rtol=1e-6, atol=1e-9)
+    np.testing.assert_array_equal(a.vertex_colors, b.vertex_colors)
