@@ -160,3 +160,18 @@ def test_match_test_spans_the_test_splits_distances_and_elevations(tmp_path):
                                atol=1e-6)
     overrides, record = camera_settings(None, split)
     assert set(record) == {"camera_match"}
+
+
+def test_generate_cli_refuses_bad_target_options_before_writing(tiny_library, tmp_path, capsys):
+    from pipelines.generate import main
+
+    out = tmp_path / "ds"
+    assert main(["--scenes", "1", "--dataset", str(out), "--distractors", str(tiny_library)]) == 2
+    assert "--distractors: only with --targets" in capsys.readouterr().err
+    bad = tmp_path / "camera.json"
+    bad.write_text(json.dumps({"fx": 500, "cx": 3, "cy": 2, "width": 64, "height": 48}))
+    assert main(["--scenes", "1", "--dataset", str(out), "--targets", str(tiny_library), "--camera", str(bad)]) == 2
+    assert "field 'fy' must be a positive number" in capsys.readouterr().err
+    assert main(["--scenes", "1", "--dataset", str(out), "--targets", str(tiny_library), "--preset", "bop"]) == 2
+    assert "has no BOP obj_id" in capsys.readouterr().err
+    assert not out.exists()
