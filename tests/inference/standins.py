@@ -166,19 +166,28 @@ def write_bop_dataset(root, meshes: list[trimesh.Trimesh], poses: np.ndarray, K:
                         vertex_colors=np.asarray(m.visual.vertex_colors)[:, :3])
         entries[i] = models_info_entry(m.vertices, (symmetries or [None] * len(meshes))[i - 1])
     write_models_info(root / "models", entries)
+    write_bop_scene(root / "scenes" / "000000", bop_views(meshes, range(1, len(meshes) + 1), poses, K, size),
+                    rgb_format="png")
+    return root
+
+
+def bop_views(meshes: list[trimesh.Trimesh], obj_ids, poses: np.ndarray, K: np.ndarray = K_TEST,
+              size: tuple[int, int] = (W_TEST, H_TEST)) -> list[dict]:
+    """The views (``dataset.bop`` writer format) of ``poses`` (F, M, 4, 4) of the M meshes labelled ``obj_ids``,
+    rendered by :func:`render_frames`; every instance counts as fully visible (``visib_fract`` 1, its box both
+    ``bbox_obj`` and ``bbox_visib``)."""
     views = []
     for f, P in enumerate(poses):
         rgb, depth, masks = render_frames(meshes, P, K, size)
         inst = np.zeros(depth.shape, np.uint16)
         instances = []
-        for i, m in enumerate(masks):
+        for i, (obj_id, m) in enumerate(zip(obj_ids, masks)):
             inst[m] = i + 1
             ys, xs = np.nonzero(m)
             box = [int(xs.min()), int(ys.min()), int(xs.max() - xs.min() + 1), int(ys.max() - ys.min() + 1)]
-            instances.append({"obj_id": i + 1, "T_cam_obj": P[i], "bbox_obj": box, "bbox_visib": box,
+            instances.append({"obj_id": int(obj_id), "T_cam_obj": P[i], "bbox_obj": box, "bbox_visib": box,
                               "px_count_all": int(m.sum()), "px_count_valid": int(m.sum()),
                               "px_count_visib": int(m.sum()), "visib_fract": 1.0, "mask": m, "mask_visib": m})
         views.append({"view_id": f, "width": size[0], "height": size[1], "K": K, "T_world_cam": np.eye(4),
                       "rgb": rgb, "depth": depth, "inst": inst, "instances": instances})
-    write_bop_scene(root / "scenes" / "000000", views, rgb_format="png")
-    return root
+    return views

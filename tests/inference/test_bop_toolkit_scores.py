@@ -26,7 +26,7 @@ from dataset.bop import write_bop_scene
 from dataset.models import models_info_entry, write_models_info, write_ply_model
 from inference import NetInput, PoseEstimator, evaluate
 
-from tests.inference.standins import AgreementRanker, ICPRefiner, asymmetric_mesh, pose, render_frames, small_rotation
+from tests.inference.standins import AgreementRanker, ICPRefiner, asymmetric_mesh, bop_views, pose, small_rotation
 
 TOOLKIT = os.environ.get("BOP_TOOLKIT_DIR")
 
@@ -71,23 +71,11 @@ def _write_lmo(root: Path) -> Path:
                             vertex_colors=np.asarray(m.visual.vertex_colors)[:, :3])
             entries[obj_id] = models_info_entry(m.vertices, sym)
         write_models_info(root / folder, entries)
-    views, targets = [], []
     grid = [(x, y) for y in (-0.1, 0.1) for x in (-0.24, -0.08, 0.08, 0.24)]
-    for v in range(2):
-        poses = np.stack([pose(small_rotation([1.0, 0.4 * i - 1, 0.3 * v + 0.2], 25.0 * i + 40.0 * v + 10.0),
-                               [x, y, 0.75 + 0.05 * ((i + v) % 3)]) for i, (x, y) in enumerate(grid)])
-        rgb, depth, masks = render_frames(meshes, poses, K, SIZE)
-        instances = []
-        for i, m in enumerate(masks):
-            ys, xs = np.nonzero(m)
-            box = [int(xs.min()), int(ys.min()), int(xs.max() - xs.min() + 1), int(ys.max() - ys.min() + 1)]
-            instances.append({"obj_id": LMO_IDS[i], "T_cam_obj": poses[i], "bbox_obj": box, "bbox_visib": box,
-                              "px_count_all": int(m.sum()), "px_count_valid": int(m.sum()),
-                              "px_count_visib": int(m.sum()), "visib_fract": 1.0, "mask": m, "mask_visib": m})
-            targets.append({"scene_id": 2, "im_id": v, "obj_id": LMO_IDS[i], "inst_count": 1})
-        views.append({"view_id": v, "width": SIZE[0], "height": SIZE[1], "K": K, "T_world_cam": np.eye(4),
-                      "rgb": rgb, "depth": depth, "inst": np.zeros(depth.shape, np.uint16), "instances": instances})
-    write_bop_scene(root / "test" / "000002", views, rgb_format="png")
+    poses = np.stack([[pose(small_rotation([1.0, 0.4 * i - 1, 0.3 * v + 0.2], 25.0 * i + 40.0 * v + 10.0),
+                            [x, y, 0.75 + 0.05 * ((i + v) % 3)]) for i, (x, y) in enumerate(grid)] for v in range(2)])
+    write_bop_scene(root / "test" / "000002", bop_views(meshes, LMO_IDS, poses, K, SIZE), rgb_format="png")
+    targets = [{"scene_id": 2, "im_id": v, "obj_id": i, "inst_count": 1} for v in range(2) for i in LMO_IDS]
     shutil.rmtree(root / "test" / "000002" / "inst")
     (root / "test_targets_bop19.json").write_text(json.dumps(targets))
     return root

@@ -11,7 +11,7 @@ import pytest
 from dataset.bop import write_bop_scene
 
 from tests.bop_set import bop_meshes, write_bop_objects
-from tests.inference.standins import pose, render_frames, small_rotation
+from tests.inference.standins import bop_views, pose, small_rotation
 
 pytestmark = [pytest.mark.blender, pytest.mark.usefixtures("one_torch_thread")]
 
@@ -32,21 +32,10 @@ def write_bop_dataset_with_test_split(root):
                                                   "fy": 110.0, "height": 96, "width": 128}))
     meshes = bop_meshes()
     ids = sorted(meshes)
-    views = []
-    for v in range(2):
-        poses = np.stack([pose(small_rotation([1, 0.3 * i, v], 30.0 + 40 * i), [-0.09 + 0.09 * i, 0.01 * v, 0.45])
-                          for i in range(len(ids))])
-        rgb, depth, masks = render_frames([meshes[i] for i in ids], poses, K, SIZE)
-        instances = []
-        for i, m in enumerate(masks):
-            ys, xs = np.nonzero(m)
-            box = [int(xs.min()), int(ys.min()), int(xs.max() - xs.min() + 1), int(ys.max() - ys.min() + 1)]
-            instances.append({"obj_id": ids[i], "T_cam_obj": poses[i], "bbox_obj": box, "bbox_visib": box,
-                              "px_count_all": int(m.sum()), "px_count_valid": int(m.sum()),
-                              "px_count_visib": int(m.sum()), "visib_fract": 1.0, "mask": m, "mask_visib": m})
-        views.append({"view_id": v, "width": SIZE[0], "height": SIZE[1], "K": K, "T_world_cam": np.eye(4),
-                      "rgb": rgb, "depth": depth, "inst": np.zeros(depth.shape, np.uint16), "instances": instances})
-    write_bop_scene(root / "test" / "000001", views, rgb_format="png")
+    poses = np.stack([[pose(small_rotation([1, 0.3 * i, v], 30.0 + 40 * i), [-0.09 + 0.09 * i, 0.01 * v, 0.45])
+                       for i in range(len(ids))] for v in range(2)])
+    write_bop_scene(root / "test" / "000001", bop_views([meshes[i] for i in ids], ids, poses, K, SIZE),
+                    rgb_format="png")
     targets = [{"scene_id": 1, "im_id": 0, "obj_id": 7, "inst_count": 1},
                {"scene_id": 1, "im_id": 1, "obj_id": 3, "inst_count": 1}]
     (root / "test_targets_bop19.json").write_text(json.dumps(targets))
