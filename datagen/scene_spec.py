@@ -16,6 +16,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from datagen.sensor_depth import DepthSensorSpec
 from geometry.camera import look_at
 from geometry.se3 import quat_wxyz_to_matrix
 
@@ -180,6 +181,7 @@ class SceneSpec:
     physics: PhysicsSpec
     render: RenderSpec
     sequence: SequenceSpec | None = None
+    depth_sensor: DepthSensorSpec | None = None  # None: the depth files hold the exact rendered depth
     version: int = SPEC_VERSION
 
     def to_json(self) -> str:
@@ -211,6 +213,7 @@ def spec_from_dict(d: dict[str, Any]) -> SceneSpec:
         physics=build(PhysicsSpec, d["physics"]),
         render=build(RenderSpec, d["render"]),
         sequence=build(SequenceSpec, d["sequence"]) if d.get("sequence") else None,
+        depth_sensor=build(DepthSensorSpec, d["depth_sensor"]) if d.get("depth_sensor") else None,
     )
 
 
@@ -402,7 +405,8 @@ def sample_scene(cfg, run_seed: int, scene_index: int, catalogue: list[Catalogue
         sequence = SequenceSpec(frames=int(sc.frames), moving_object=moving, lift=float(sc.lift),
                                 spin=float(np.deg2rad(float(sc.spin_deg))))
     return SceneSpec(scene_id=int(scene_index), run_seed=int(run_seed), objects=objects, lights=lights, dome=dome,
-                     cameras=cameras, platform=platform, physics=physics, render=render, sequence=sequence)
+                     cameras=cameras, platform=platform, physics=physics, render=render, sequence=sequence,
+                     depth_sensor=DepthSensorSpec.from_config(cfg.get("depth_sensor")))
 
 
 def _sequence_cameras(rng: np.random.Generator, sc, first: CameraSpec) -> tuple[CameraSpec, ...]:

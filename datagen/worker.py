@@ -115,6 +115,8 @@ def run(spec_path: Path, lib_root: Path, out_dir: Path, result_path: Path, threa
                 return EXIT_FAILED
         t0 = time.perf_counter()
         views = [view_labels(v, scene["objects"], meshes, spec.render.depth_scale) for v in scene["views"]]
+        if spec.depth_sensor is not None:
+            views = [_with_sensor_depth(v, spec) for v in views]
         t_labels = time.perf_counter() - t0
         t0 = time.perf_counter()
         write_bop_scene(out_dir, views, depth_scale=spec.render.depth_scale, rgb_format=spec.render.rgb_format)
@@ -137,6 +139,16 @@ def run(spec_path: Path, lib_root: Path, out_dir: Path, result_path: Path, threa
         result["traceback"] = traceback.format_exc()
         write_json(result_path, result)
         return 1
+
+
+def _with_sensor_depth(view: dict, spec) -> dict:
+    """The labelled ``view`` with its depth as the spec's sensor measures it (labels stay those of the exact depth)."""
+    from datagen.sensor_depth import glossy_drop_map, sensor_depth, view_rng
+
+    sensor = spec.depth_sensor
+    glossy = glossy_drop_map(view["inst"], view["instances"], spec.objects, sensor)
+    rng = view_rng(spec.run_seed, spec.scene_id, view["view_id"])
+    return dict(view, depth=sensor_depth(view["depth"], view["rgb"], float(view["K"][0, 0]), sensor, rng, glossy))
 
 
 def serve(sock_fd: int, lib_root: Path, before_scene=None) -> int:

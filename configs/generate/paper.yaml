@@ -76,6 +76,20 @@ render:
   threads: 0                 # 0 = chosen by the scheduler (locally: twice a worker's share of the cores)
   device: auto               # auto (a GPU when Cycles finds one, else the CPU) | cpu | cuda | optix
   rgb_format: jpg
+depth_sensor:                # the depth files as an RGB-D sensor would measure them (datagen/sensor_depth.py);
+  enabled: false             # labels always come from the exact depth; the learning benchmark's held-out domain
+  noise_base: 0.0012         # m: axial noise sigma = noise_base + noise_quad * (z - noise_z0)^2 (Kinect fit)
+  noise_quad: 0.0019         # 1/m
+  noise_z0: 0.4              # m
+  edge_jump: 0.01            # m: 4-neighbours this far apart in depth make a depth edge
+  edge_px: 1                 # pixels on each side of an edge that may be lost
+  edge_drop: 0.6             # probability an edge pixel is lost
+  dark_threshold: 0.06       # image luminance in [0, 1] under which a pixel may be lost...
+  dark_drop: 0.7             # ...with this probability
+  specular_drop: 0.5         # probability a pixel of a metallic or glossy object is lost
+  specular_roughness: 0.15   # objects with roughness under this count as glossy
+  disparity_step: 0.125      # px: depth from disparity = fx * baseline / z rounded to this step; 0 = none
+  baseline: 0.075            # m
 writer:
   depth_scale: 0.1           # BOP: depth_mm = png_value * depth_scale
   scenes_per_shard: 500      # 1000 views per shard with 2 cameras
