@@ -50,11 +50,21 @@ LIBRARY_FILE = "library.json"
 REJECTED_FILE = "rejected.json"
 
 
+def split_rank(key: str, seed: int = 0) -> float:
+    """A number in [0, 1) from a hash of (seed, key): the order in which assets go to the val split."""
+    digest = hashlib.sha256(f"{seed}:{key}".encode()).digest()
+    return int.from_bytes(digest[:8], "big") / 2**64
+
+
 def stable_split(key: str, val_fraction: float = 0.1, seed: int = 0) -> str:
     """'train' or 'val' from a hash of (seed, key): stable across runs, machines and library growth."""
-    digest = hashlib.sha256(f"{seed}:{key}".encode()).digest()
-    u = int.from_bytes(digest[:8], "big") / 2**64
-    return "val" if u < val_fraction else "train"
+    return "val" if split_rank(key, seed) < val_fraction else "train"
+
+
+def has_symmetries(entry: dict[str, Any]) -> bool:
+    """Whether a library entry lists any symmetry (continuous or discrete)."""
+    sym = entry.get("symmetries") or {}
+    return bool(sym.get("symmetries_continuous") or sym.get("symmetries_discrete"))
 
 
 @dataclass
@@ -118,6 +128,30 @@ class Library:
 
     def __len__(self) -> int:
         return len(self.assets)
+
+    def balance_val_split(self, asymmetric: int, symmetric: int, seed: int = 0) -> dict[str, list[str]]:
+        """Re-split the library so that val holds ``asymmetric`` originals without symmetries and ``symmetric``
+        ones with some (the first of each kind in :func:`split_rank` order), every other original in train, and
+        every texture variant in its original's split. A val set of mostly symmetric shapes measures little of
+        rotation (up to symmetry, a can's error is only its axis' tilt); this keeps an evaluation honest.
+
+        Raises ValueError when the library has too few of a kind. Returns the val keys by kind; call
+        :meth:`save` to keep the split.
+        """
+        originals = self.keys(originals_only=True)
+        kinds = {"asymmetric": [k for k in originals if not has_symmetries(self.assets[k])],
+                 "symmetric": [k for k in originals if has_symmetries(self.assets[k])]}
+        want = {"asymmetric": int(asymmetric), "symmetric": int(symmetric)}
+        val: dict[str, list[str]] = {}
+        for kind, keys in kinds.items():
+            if want[kind] > len(keys):
+                raise ValueError(f"{self.root}: asked for {want[kind]} {kind} val objects, the library has "
+                                 f"{len(keys)}")
+            val[kind] = sorted(sorted(keys, key=lambda k: split_rank(k, seed))[:want[kind]])
+        chosen = {k for keys in val.values() for k in keys}
+        for key, entry in self.assets.items():
+            entry["split"] = "val" if (entry.get("variant_of") or key) in chosen else "train"
+        return val
 
     def load_rejected(self) -> dict[str, Any]:
         path = self.root / REJECTED_FILE

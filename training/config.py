@@ -90,6 +90,8 @@ RULES: dict[str, tuple[str, Callable[[Any], bool]]] = {
     "resume": _bool(),
     "stage.name": _choice("refine", "rank", "e2e"),
     "stage.epochs": _int(1, note="used when trainer.max_steps is null"),
+    "stage.iterations": _int(1, note="refinement steps each refiner example is trained through"),
+    "stage.loss.refiner": _choice("l2", "points"),
     "trainer.device": ("auto, cpu, cuda or cuda:N", _choice("auto", "cpu", "cuda", pattern=_cuda_index)[1]),
     "trainer.precision": _choice("auto", "32", "bf16", "16"),
     "trainer.threads": ("auto or an integer >= 1", _threads),

@@ -35,6 +35,8 @@ from typing import Literal
 import torch
 from torch import Tensor
 
+from posenet.pose_update import apply_update
+
 POSITIVE_THRESHOLD_RAD = math.radians(10.0)
 """Contrast validation: a hypothesis can be a positive only when its rotation error is below this (rad)."""
 
@@ -50,6 +52,40 @@ def refiner_loss(
     (object radii) and ``dR_target`` (B, 3) (rotation vector / max_rot); see the module docstring."""
     loss_trans = (pred["dt"] - dt_target).pow(2).sum(-1).mean()
     loss_rot = (torch.tanh(pred["w"]) - dR_target.clamp(-1.0, 1.0)).pow(2).sum(-1).mean()
+    return {"loss": weight_trans * loss_trans + weight_rot * loss_rot, "loss_trans": loss_trans, "loss_rot": loss_rot}
+
+
+REFINER_LOSSES = ("l2", "points")
+"""Refiner losses (``stage.loss.kind``): the paper's L2 on the update, or disentangled point matching."""
+
+
+def point_matching_loss(
+    pred: Mapping[str, Tensor],
+    T_hyp: Tensor,
+    R_gt: Tensor,
+    t_gt: Tensor,
+    radius: Tensor,
+    max_rotation: float,
+    points: Tensor,
+    weight_trans: float = 1.0,
+    weight_rot: float = 1.0,
+) -> dict[str, Tensor]:
+    """Disentangled point matching of the refined pose (CosyPose's and MegaPose's refiner loss), in object radii.
+
+    The refined pose ``(R+, t+)`` is :func:`posenet.pose_update.apply_update` of the raw outputs ``pred`` on
+    ``T_hyp`` (B, 4, 4); ``points`` (B, P, 3) are model points (object frame, m), ``R_gt`` (B, 3, 3) and ``t_gt``
+    (B, 3) the pose to reach (symmetry-aware ``R_gt`` where wanted), ``radius`` (B,) m::
+
+        loss_rot   = mean_b mean_p || (R+ - R_gt) X_p || / radius     the rotation alone (translation at GT)
+        loss_trans = mean_b || t+ - t_gt || / radius                  the translation alone (every point moves so)
+
+    A rotation error thus costs what it moves the object's points, as it moves them in the crops, and both terms
+    are distances (not squares), so small residual errors keep a gradient of full size.
+    """
+    R_new, t_new = apply_update(T_hyp[:, :3, :3], T_hyp[:, :3, 3], pred["dt"], pred["w"], radius, max_rotation)
+    diff = (points @ (R_new - R_gt).transpose(-1, -2))  # (B, P, 3)
+    loss_rot = (torch.linalg.vector_norm(diff, dim=-1).mean(-1) / radius).mean()
+    loss_trans = (torch.linalg.vector_norm(t_new - t_gt, dim=-1) / radius).mean()
     return {"loss": weight_trans * loss_trans + weight_rot * loss_rot, "loss_trans": loss_trans, "loss_rot": loss_rot}
 
 

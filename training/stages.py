@@ -41,11 +41,11 @@ from dataset.layout import MODELS
 from dataset.models import symmetry_rotations
 from geometry.errors import ConfigError
 from posenet.models import unwrap_model
-from posenet.pose_update import apply_update, bounded_rotation, compose_T, targets
+from posenet.pose_update import apply_update, bounded_rotation, compose_T, rotation_angle, targets
 from training.data.batch import flatten_hypotheses
 from training.data.meshes import ObjectModels
 from training.data.render import HypothesisRenderer
-from training.losses import ranking_loss, refiner_loss
+from training.losses import REFINER_LOSSES, point_matching_loss, ranking_loss, refiner_loss
 from training.profile import input_rules
 from training.recrop import PairBuilder, wide_data_config
 
@@ -96,23 +96,30 @@ class Symmetries:
         return torch.as_tensor(out, dtype=R_gt.dtype, device=R_gt.device)
 
 
+def target_rotation(T_hyp: Tensor, T_gt: Tensor, symmetries: Symmetries | None = None,
+                    obj_ids: Sequence[int] | None = None) -> Tensor:
+    """(N, 3, 3) ground-truth rotations the refiner is trained towards: ``R_gt``, or with ``symmetries`` (and the
+    ``obj_ids``) its symmetric equivalent closest to each hypothesis ``T_hyp`` (N, 4, 4): rotation about a symmetry
+    axis cannot be seen in the crops, so without this reduction its target is noise the network cannot fit."""
+    R_gt = T_gt[:, :3, :3].float()
+    if symmetries is None:
+        return R_gt
+    if obj_ids is None:
+        raise ValueError("refiner_targets: symmetry-aware targets need the obj_ids")
+    return symmetries.closest_gt(obj_ids, R_gt, T_hyp[:, :3, :3].float())
+
+
 def refiner_targets(T_hyp: Tensor, T_gt: Tensor, radius: Tensor, max_rotation: float,
                     symmetries: Symmetries | None = None, obj_ids: Sequence[int] | None = None) -> tuple[Tensor, Tensor]:
     """Refiner targets ``(dt, dR)`` (N, 3) float32 that take hypotheses ``T_hyp`` (N, 4, 4) onto ``T_gt`` (N, 4, 4).
 
     ``dt`` in object radii (``radius`` (N,) m); ``dR = bounded_rotation(w_target)``: the rotation vector in
     units of ``max_rotation`` (the refiner's bound, rad), components clipped to (-1, 1)
-    (:func:`posenet.pose_update.targets`). With ``symmetries`` (and the ``obj_ids``), the rotation target is
-    the symmetric equivalent of the GT closest to each hypothesis: rotation about a symmetry axis cannot be
-    seen in the crops, so without this reduction its target is noise the network cannot fit.
+    (:func:`posenet.pose_update.targets`), towards :func:`target_rotation` (symmetry-aware with ``symmetries``).
     """
-    R_hyp, t_hyp = T_hyp[:, :3, :3].float(), T_hyp[:, :3, 3].float()
-    R_gt = T_gt[:, :3, :3].float()
-    if symmetries is not None:
-        if obj_ids is None:
-            raise ValueError("refiner_targets: symmetry-aware targets need the obj_ids")
-        R_gt = symmetries.closest_gt(obj_ids, R_gt, R_hyp)
-    dt, w = targets(R_hyp, t_hyp, R_gt, T_gt[:, :3, 3].float(), radius.float(), max_rotation)
+    R_gt = target_rotation(T_hyp, T_gt, symmetries, obj_ids)
+    dt, w = targets(T_hyp[:, :3, :3].float(), T_hyp[:, :3, 3].float(), R_gt, T_gt[:, :3, 3].float(), radius.float(),
+                    max_rotation)
     return dt, bounded_rotation(w)
 
 
@@ -122,42 +129,133 @@ class RefineStage:
     """The refiner alone on refiner batches (module docstring).
 
     Args:
-        weight_trans, weight_rot: loss = weight_trans * translation L2 + weight_rot * rotation L2.
+        weight_trans, weight_rot: loss = weight_trans * translation term + weight_rot * rotation term.
         symmetries: the dataset's object symmetries for symmetry-aware targets; None: plain targets.
+        kind: ``stage.loss.refiner``: ``"l2"``, the paper's L2 on the update (:func:`training.losses.refiner_loss`), or ``"points"``, the
+            disentangled point-matching loss (:func:`training.losses.point_matching_loss`) on ``points``.
+        iterations: refinement steps each example is trained through. 1: the paper (the loader's hypothesis);
+            N > 1: steps 2..N start from the refiner's own (detached) output of the step before, re-cut and
+            re-rendered by ``pairs`` as at inference, and the loss is the mean over the N steps.
+        pairs: re-cuts the inputs of a refined pose out of the loader's wide crops (needed when iterations > 1).
+        crop_ratio, context: the refiner's window ratio and how much wider the loader's crops are (iterations > 1).
+        points: model points (obj_id -> (P, 3) m) of the point-matching loss (needed for ``kind="points"``).
     """
 
     name = "refine"
     networks = ("refiner",)
-    render_in_loader = True
 
-    def __init__(self, weight_trans: float, weight_rot: float, symmetries: Symmetries | None):
+    def __init__(self, weight_trans: float, weight_rot: float, symmetries: Symmetries | None, kind: str = "l2",
+                 iterations: int = 1, pairs: PairBuilder | None = None, crop_ratio: float = 1.2,
+                 context: float = 1.0, points: "ModelPoints | None" = None):
+        if kind not in REFINER_LOSSES:
+            raise ConfigError(f"stage.loss.refiner must be one of {REFINER_LOSSES}, got {kind!r}")
+        if int(iterations) < 1:
+            raise ConfigError(f"stage.iterations must be >= 1 refinement steps, got {iterations}")
+        if int(iterations) > 1 and pairs is None:
+            raise ValueError("RefineStage: training through iterations re-renders refined poses and needs pairs")
+        if kind == "points" and points is None:
+            raise ValueError("RefineStage: the point-matching loss needs the model points")
         self.weight_trans, self.weight_rot = float(weight_trans), float(weight_rot)
-        self.symmetries = symmetries
+        self.symmetries, self.kind, self.iterations = symmetries, kind, int(iterations)
+        self.pairs, self.crop_ratio, self.context, self.points = pairs, float(crop_ratio), float(context), points
+
+    @property
+    def render_in_loader(self) -> bool:
+        """The loader renders the one hypothesis of a one-step stage; with iterations the stage renders each step."""
+        return self.iterations == 1
 
     @classmethod
     def from_config(cls, cfg: DictConfig, renderer: HypothesisRenderer | None = None) -> "RefineStage":
-        """From ``stage.loss`` (``weight_trans``, ``weight_rot``, ``symmetry_aware``) of a composed config."""
-        loss = cfg.stage.loss
-        return cls(loss.weight_trans, loss.weight_rot, _symmetries(cfg) if loss.symmetry_aware else None)
+        """From ``stage.loss`` (``refiner``, ``weight_trans``, ``weight_rot``, ``symmetry_aware``), ``stage.iterations``
+        and ``stage.context`` of a composed config; ``renderer`` draws the refined poses (iterations > 1)."""
+        loss, iterations = cfg.stage.loss, stage_iterations(cfg)
+        kind = str(loss.get("refiner", "l2"))
+        pairs = None
+        if iterations > 1:
+            if renderer is None:
+                raise ValueError("build_stage: stage refine with iterations > 1 renders refined poses and needs a "
+                                 "renderer")
+            pairs = pair_builder(cfg.data, renderer)
+        points = ModelPoints(ObjectModels(Path(cfg.data.root) / MODELS)) if kind == "points" else None
+        return cls(loss.weight_trans, loss.weight_rot, _symmetries(cfg) if loss.symmetry_aware else None, kind,
+                   iterations, pairs, float(cfg.data.refine.crop_ratio), float(cfg.stage.get("context", 1.0)),
+                   points)
 
     def data_config(self, data: DictConfig) -> DictConfig:
-        return _with_mode(data, "refine")
+        refine = _with_mode(data, "refine")
+        return refine if self.iterations == 1 else wide_data_config(refine, self.context, int(data.crop_size))
 
     def loss(self, nets: Mapping[str, nn.Module], batch: Mapping[str, Any], amp: Amp = no_amp) -> dict[str, Tensor]:
-        return self.forward(nets["refiner"], batch, amp)[0]
+        refiner = nets["refiner"]
+        if self.iterations == 1:
+            return self.forward(refiner, batch, amp)[0]
+        max_rotation = unwrap_model(refiner).max_rotation
+        T = batch["T_hyp"].float()
+        steps = []
+        for _ in range(self.iterations):
+            inputs = self.pairs(batch, T, self.crop_ratio, "refiner")
+            losses, pred = self.forward(refiner, {**batch, **inputs, "T_hyp": T}, amp)
+            steps.append(losses)
+            with torch.no_grad():
+                R, t = apply_update(T[:, :3, :3], T[:, :3, 3], pred["dt"], pred["w"], batch["radius"].float(),
+                                    max_rotation)
+                T = compose_T(R, t)
+        out = {k: torch.stack([s[k] for s in steps]).mean() for k in steps[0]}
+        out["rot_err_out_deg"] = steps[-1]["rot_err_out_deg"]  # after the last step, as inference ends
+        out["rot_err_in_deg"] = steps[0]["rot_err_in_deg"]  # of the loader's hypotheses
+        return out
 
     def forward(self, refiner: nn.Module, batch: Mapping[str, Any], amp: Amp = no_amp
                 ) -> tuple[dict[str, Tensor], dict[str, Tensor]]:
         """(losses, float32 predictions {"dt", "w"}) of ``refiner`` on a refiner-shaped batch.
 
-        Targets: :func:`refiner_targets` with the refiner's ``max_rotation`` (symmetry-aware with ``symmetries``).
+        Targets: those of :func:`refiner_targets` with the refiner's ``max_rotation`` (symmetry-aware with
+        ``symmetries``). Besides the loss terms, ``rot_err_in_deg`` and ``rot_err_out_deg`` (the batch's mean rotation error
+        before and after the predicted step, towards the same ground truth as the targets) are logged.
         """
         with amp():
             out = refiner(batch["rendered"], batch["observed"])
         pred = {k: v.float() for k, v in out.items()}
-        dt, dR = refiner_targets(batch["T_hyp"], batch["T_gt"], batch["radius"], unwrap_model(refiner).max_rotation,
-                                 self.symmetries, batch["obj_id"].tolist())
-        return refiner_loss(pred, dt, dR, self.weight_trans, self.weight_rot), pred
+        net = unwrap_model(refiner)
+        T_hyp, T_gt, radius = batch["T_hyp"].float(), batch["T_gt"].float(), batch["radius"].float()
+        obj_ids = batch["obj_id"].tolist()
+        R_gt = target_rotation(T_hyp, T_gt, self.symmetries, obj_ids)
+        if self.kind == "l2":
+            dt, w = targets(T_hyp[:, :3, :3], T_hyp[:, :3, 3], R_gt, T_gt[:, :3, 3], radius, net.max_rotation)
+            losses = refiner_loss(pred, dt, bounded_rotation(w), self.weight_trans, self.weight_rot)
+        else:
+            losses = point_matching_loss(pred, T_hyp, R_gt, T_gt[:, :3, 3], radius, net.max_rotation,
+                                         self.points.of(obj_ids, T_hyp.device), self.weight_trans, self.weight_rot)
+        with torch.no_grad():
+            R_out = apply_update(T_hyp[:, :3, :3], T_hyp[:, :3, 3], pred["dt"], pred["w"], radius,
+                                 net.max_rotation)[0]
+            losses["rot_err_in_deg"] = torch.rad2deg(rotation_angle(T_hyp[:, :3, :3], R_gt)).mean()
+            losses["rot_err_out_deg"] = torch.rad2deg(rotation_angle(R_out, R_gt)).mean()
+        return losses, pred
+
+
+class ModelPoints:
+    """Model points of each obj_id for the point-matching loss: ``count`` vertices of its mesh (a fixed subset), m."""
+
+    def __init__(self, models: ObjectModels, count: int = 256):
+        self.models, self.count = models, int(count)
+        self._points: dict[int, Tensor] = {}
+
+    def of(self, obj_ids: Sequence[int], device: torch.device | str = "cpu") -> Tensor:
+        """(N, P, 3) float32 points of each of ``obj_ids`` (object frame, metres) on ``device``."""
+        for o in {int(i) for i in obj_ids} - set(self._points):
+            v = np.asarray(self.models.load(o).vertices, dtype=np.float64)
+            if len(v) > self.count:
+                v = v[np.random.default_rng(o).choice(len(v), self.count, replace=False)]
+            elif len(v) < self.count:
+                v = v[np.arange(self.count) % len(v)]
+            self._points[o] = torch.as_tensor(v, dtype=torch.float32)
+        return torch.stack([self._points[int(i)] for i in obj_ids]).to(device)
+
+
+def stage_iterations(cfg: DictConfig) -> int:
+    """Refinement steps each refiner example is trained through (``stage.iterations``; 1 where the stage has none)."""
+    return int(cfg.stage.get("iterations", 1) or 1)
 
 
 class RankStage:
@@ -230,7 +328,10 @@ class E2EStage:
             raise ValueError("build_stage: stage e2e renders refined poses and needs a renderer")
         d, loss = cfg.data, cfg.stage.loss
         symmetries = _symmetries(cfg)
-        refine = RefineStage(loss.weight_trans, loss.weight_rot, symmetries if loss.symmetry_aware else None)
+        kind = str(loss.get("refiner", "l2"))
+        points = ModelPoints(ObjectModels(Path(d.root) / MODELS)) if kind == "points" else None
+        refine = RefineStage(loss.weight_trans, loss.weight_rot, symmetries if loss.symmetry_aware else None, kind,
+                             points=points)
         return cls(pair_builder(d, renderer), symmetries, refine,
                    RankStage.from_config(cfg), float(d.refine.crop_ratio), float(d.rank.crop_ratio),
                    float(cfg.stage.context), loss.weight_refiner, loss.weight_ranker)

@@ -13,7 +13,9 @@ to the best and the mean one.
 
 Metric names (flat keys of the returned dict)::
 
-    refiner_rot_deg@N, refiner_trans_mm@N, refiner_add_mm@N, refiner_adds_mm@N, refiner_adds01d@N, refiner_count
+    refiner_rot_deg@N, refiner_trans_mm@N, refiner_add_mm@N, refiner_adds_mm@N, refiner_adds01d@N (means),
+    refiner_rot_deg_median@N, refiner_trans_mm_median@N, and the same over the objects without symmetries,
+    refiner_rot_deg_median_asym@N, refiner_trans_mm_median_asym@N; refiner_count, refiner_count_asym
         (N = 0: the hypotheses before refinement; N = 1, 3, ...: after N steps)
     ranker_top1, ranker_chance, ranker_spearman, ranker_picked_rot_deg, ranker_best_rot_deg, ranker_mean_rot_deg,
     ranker_count
@@ -162,8 +164,16 @@ class Validator:
                 ren = last["rendered"][:n, :3]
                 blend = torch.where(last["render_mask"][:n], 0.5 * obs + 0.5 * ren, obs)
                 panel = _grid([first["observed"][:n, :3], first["rendered"][:n, :3], ren, blend])
-        metrics = {k: float(np.mean(np.concatenate(v))) for k, v in acc.items()}
-        metrics["refiner_count"] = float(sum(len(x) for x in acc["refiner_rot_deg@0"]))
+        metrics = {k: float(np.mean(np.concatenate(v))) for k, v in acc.items() if not k.startswith("_")}
+        asym = np.concatenate(acc["_asymmetric"])
+        for key in [k for k in acc if k.startswith(("refiner_rot_deg@", "refiner_trans_mm@"))]:
+            name, it = key.split("@")
+            values = np.concatenate(acc[key])
+            metrics[f"{name}_median@{it}"] = float(np.median(values))
+            if asym.any():
+                metrics[f"{name}_median_asym@{it}"] = float(np.median(values[asym]))
+        metrics["refiner_count"] = float(len(asym))
+        metrics["refiner_count_asym"] = float(asym.sum())
         return metrics, panel
 
     def _errors(self, acc: dict[str, list[np.ndarray]], it: int, src: Mapping[str, Any], T: Tensor) -> None:
@@ -179,6 +189,8 @@ class Validator:
         s = np.array([adds(Te[i, :3, :3], Te[i, :3, 3], Tg[i, :3, :3], Tg[i, :3, 3], self.points(o))
                       for i, o in enumerate(obj_ids)])
         diam = np.array([self.models.diameter(o) for o in obj_ids])
+        if it == 0:
+            acc.setdefault("_asymmetric", []).append(np.array([len(self.symmetries.of(o)) == 1 for o in obj_ids]))
         for key, val in (("rot_deg", rot), ("trans_mm", trans), ("add_mm", 1000.0 * a), ("adds_mm", 1000.0 * s),
                          ("adds01d", (s < 0.1 * diam).astype(np.float64))):
             acc.setdefault(f"refiner_{key}@{it}", []).append(np.asarray(val, dtype=np.float64))
@@ -250,10 +262,14 @@ def summary_lines(metrics: Mapping[str, float]) -> list[str]:
         lines.append(f"refiner on {int(metrics.get('refiner_count', 0))} held-out examples:")
         for it in its:
             label = "before" if it == 0 else f"after {it} it"
+            median = ""
+            if f"refiner_rot_deg_median@{it}" in metrics:
+                median = (f" (median rot {metrics[f'refiner_rot_deg_median@{it}']:5.2f} deg, trans "
+                          f"{metrics[f'refiner_trans_mm_median@{it}']:5.2f} mm)")
             lines.append(f"  {label:>10}: rot {metrics[f'refiner_rot_deg@{it}']:6.2f} deg, trans "
                          f"{metrics[f'refiner_trans_mm@{it}']:6.2f} mm, ADD {metrics[f'refiner_add_mm@{it}']:6.2f} mm, "
                          f"ADD-S {metrics[f'refiner_adds_mm@{it}']:6.2f} mm, ADD-S<0.1d "
-                         f"{100 * metrics[f'refiner_adds01d@{it}']:5.1f} %")
+                         f"{100 * metrics[f'refiner_adds01d@{it}']:5.1f} %{median}")
     if "ranker_top1" in metrics:
         lines.append(f"ranker on {int(metrics['ranker_count'])} held-out objects: "
                      f"top-1 {100 * metrics['ranker_top1']:.1f} % "

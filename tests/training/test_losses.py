@@ -6,7 +6,8 @@ import math
 import pytest
 import torch
 
-from training.losses import infonce_ranking_loss, ranking_loss, refiner_loss, triplet_ranking_loss
+from training.losses import (infonce_ranking_loss, point_matching_loss, ranking_loss, refiner_loss,
+                             triplet_ranking_loss)
 from posenet.pose_update import so3_exp, targets
 
 DEG = math.pi / 180.0
@@ -46,6 +47,26 @@ def test_refiner_loss_is_zero_at_the_pose_update_targets():
     assert out["loss"].item() == 0.0
     dR_unclipped = _t([[0.0, 0.1, 0.0], [30 * DEG, 0.0, 0.0]]) / MAX_ROT
     assert refiner_loss({"dt": dt, "w": w}, dt, dR_unclipped)["loss_rot"].item() < 1e-11
+
+
+def test_point_matching_loss_is_the_points_distance_of_the_refined_pose():
+    # Hypothesis: identity at the origin; the refiner turns it 10 deg about z and moves it 3 cm in x (radius 0.05).
+    pts = _t([[[0.05, 0.0, 0.0], [0.0, 0.05, 0.0], [0.0, 0.0, 0.05]]])
+    T_hyp = torch.eye(4, dtype=torch.float64)[None]
+    w = torch.atanh(_t([[0.0, 0.0, 10 * DEG / MAX_ROT]]))
+    pred = {"dt": _t([[0.6, 0.0, 0.0]]), "w": w}
+    R_gt, t_gt, r = torch.eye(3, dtype=torch.float64)[None], torch.zeros(1, 3, dtype=torch.float64), _t([0.05])
+    out = point_matching_loss(pred, T_hyp, R_gt, t_gt, r, MAX_ROT, pts)
+    # x and y points move by the chord 2 r sin(5 deg), z stays: mean / r = 2 * 2 sin(5 deg) / 3
+    assert out["loss_rot"].item() == pytest.approx(4 * math.sin(5 * DEG) / 3)
+    assert out["loss_trans"].item() == pytest.approx(0.6)
+    assert out["loss"].item() == pytest.approx(0.6 + 4 * math.sin(5 * DEG) / 3)
+    # at the ground truth (the update's own targets) it costs nothing, weighted terms add up
+    R_true = so3_exp(_t([[0.0, 0.0, 10 * DEG]]))
+    exact = point_matching_loss(pred, T_hyp, R_true, _t([[0.03, 0.0, 0.0]]), r, MAX_ROT, pts, 2.0, 3.0)
+    assert exact["loss"].item() == pytest.approx(0.0, abs=1e-12)
+    weighted = point_matching_loss(pred, T_hyp, R_gt, t_gt, r, MAX_ROT, pts, 2.0, 3.0)
+    assert weighted["loss"].item() == pytest.approx(2 * 0.6 + 3 * 4 * math.sin(5 * DEG) / 3)
 
 
 def test_triplet_single_positive():

@@ -38,7 +38,7 @@ from training.config import GENERATE_HINT, check_train_config, resolve_data_root
 from training.data.pipeline import hypothesis_renderer
 from training.networks import build_networks
 from training.profile import adopt_init_exports, apply_profile, inherited_extra, input_rules
-from training.stages import STAGES, build_stage
+from training.stages import STAGES, build_stage, stage_iterations
 from training.trainer.checkpoints import RunCheckpoints
 from training.trainer.dataset_stats import data_manifest_hash, estimate_steps_per_epoch
 from training.trainer.distributed import (DistContext, mean_over_ranks, resolve_threads, setup_distributed,
@@ -110,7 +110,8 @@ class Trainer:
             check_dataset(cfg.val_root, pattern, key="val_root",
                           hint="generate held-out data: python pipelines/generate.py --split val --dataset DIR")
 
-        renderer = hypothesis_renderer(cfg.data, cfg.data.root, str(self.device)) if cfg.stage.name == "e2e" else None
+        renders = cfg.stage.name == "e2e" or (cfg.stage.name == "refine" and stage_iterations(cfg) > 1)
+        renderer = hypothesis_renderer(cfg.data, cfg.data.root, str(self.device)) if renders else None
         self.stage = build_stage(cfg, renderer)
         self.names = list(self.stage.networks)
 
