@@ -57,7 +57,7 @@ class ObjectSpec:
     diameter: float                    # metres (= metres per unit of the normalized, unit-diameter mesh)
     position: tuple[float, float, float]  # drop position, world
     quaternion: tuple[float, float, float, float]  # drop orientation (w, x, y, z)
-    base_color: tuple[float, float, float]  # linear RGB, used when the asset has no texture
+    base_color: tuple[float, float, float]  # linear RGB, used when the asset has no texture (asset_color)
     roughness: float
     metallic: float
     specular: float
@@ -245,6 +245,21 @@ def _random_color(rng: np.random.Generator) -> tuple[float, float, float]:
     return tuple(float(c) ** 2.2 for c in (r, g, b))
 
 
+def asset_color(asset_key: str) -> tuple[float, float, float]:
+    """The linear-RGB colour of an untextured asset, fixed per asset (from a hash of its key): Blender paints it
+    and its BOP models carry it as vertex colours (:func:`display_color`), so a hypothesis rendered from
+    ``models/`` has the colour of the object it is compared with."""
+    import hashlib
+
+    seed = int.from_bytes(hashlib.sha256(f"color:{asset_key}".encode()).digest()[:8], "big")
+    return _random_color(np.random.default_rng(seed))
+
+
+def display_color(linear_rgb) -> np.ndarray:
+    """(3,) uint8 display (gamma 2.2) colour of a linear-RGB colour in [0, 1], as :func:`_random_color` encodes it."""
+    return np.round(255.0 * np.clip(np.asarray(linear_rgb, float), 0.0, 1.0) ** (1 / 2.2)).astype(np.uint8)
+
+
 def choose_objects(rng: np.random.Generator, catalogue: list[CatalogueEntry], count: int,
                    variants: dict[str, list[str]], variant_ratio: float) -> list[CatalogueEntry]:
     """Pick ``count`` obj_ids: distinct original assets while there are enough, a variant with ``variant_ratio``."""
@@ -371,7 +386,7 @@ def sample_scene(cfg, run_seed: int, scene_index: int, catalogue: list[Catalogue
     wall_height = max(float(cfg.platform.wall_height), top + float(dc.clearance))
     objects = tuple(
         ObjectSpec(obj_id=e.obj_id, asset_key=e.asset_key, diameter=e.diameter, position=tuple(float(v) for v in p),
-                   quaternion=q, base_color=_random_color(rng), roughness=_u(rng, mc.roughness),
+                   quaternion=q, base_color=asset_color(e.asset_key), roughness=_u(rng, mc.roughness),
                    metallic=float(rng.uniform() < float(mc.metallic_probability)), specular=_u(rng, mc.specular),
                    friction=_u(rng, pc.friction), restitution=_u(rng, pc.restitution), density=_u(rng, pc.density))
         for e, p, q in zip(entries, positions, quaternions))

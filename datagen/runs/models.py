@@ -1,7 +1,7 @@
 """The BOP models of a dataset (``models/``): written once per obj_id as scenes start using it.
 
 A model is the asset's mesh at the obj_id's size (metres in memory, mm in the PLY, ``dataset.models``), with
-its texture when it has one, its ``models_info.json`` entry (diameter, box, symmetries, our extras) and, when
+its texture when it has one (else the colour Blender paints it, as vertex colours), its ``models_info.json`` entry (diameter, box, symmetries, our extras) and, when
 usd-core is installed, its ``.usda`` twin that the scenes' ``scene.usda`` files reference.
 """
 from __future__ import annotations
@@ -17,7 +17,7 @@ import trimesh
 from assets.library import Library
 from assets.normalize import NormalizeOptions
 from datagen.runs.manifest import read_catalogue
-from datagen.scene_spec import CatalogueEntry
+from datagen.scene_spec import CatalogueEntry, asset_color, display_color
 from dataset.io import read_json
 from dataset.layout import DatasetLayout, model_file_name
 from dataset.models import models_info_entry, read_models_info, scale_symmetries, write_models_info, write_ply_model
@@ -63,8 +63,9 @@ class ModelWriter:
             if tex_src is not None and tex_src.exists() and uv is not None:
                 tex_name = model_file_name(obj_id).replace(".ply", tex_src.suffix)
                 shutil.copyfile(tex_src, self.dir / tex_name)
+            colors = None if tex_name else np.tile(display_color(asset_color(e.asset_key)), (len(v), 1))
             write_ply_model(self.dir / model_file_name(obj_id), v, np.asarray(mesh.faces),
-                            uv=np.asarray(uv) if tex_name else None, texture_png_name=tex_name)
+                            uv=np.asarray(uv) if tex_name else None, texture_png_name=tex_name, vertex_colors=colors)
             sym = scale_symmetries(entry.get("symmetries") or {}, e.diameter, np.zeros(3))
             self.info[obj_id] = models_info_entry(v, sym, {"asset_key": e.asset_key, "category": e.category,
                                                            "variant": e.asset_key != e.original_key,
