@@ -16,6 +16,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from datagen.sensor_depth import DepthSensorSpec
 from geometry.camera import look_at
 from geometry.se3 import quat_wxyz_to_matrix
 
@@ -62,7 +63,7 @@ class ObjectSpec:
     diameter: float                    # metres (= metres per unit of the normalized, unit-diameter mesh)
     position: tuple[float, float, float]  # drop position, world
     quaternion: tuple[float, float, float, float]  # drop orientation (w, x, y, z)
-    base_color: tuple[float, float, float]  # linear RGB, used when the asset has no texture
+    base_color: tuple[float, float, float]  # linear RGB, used when the asset has no texture (asset_color)
     roughness: float
     metallic: float
     specular: float
@@ -187,6 +188,7 @@ class SceneSpec:
     physics: PhysicsSpec
     render: RenderSpec
     sequence: SequenceSpec | None = None
+    depth_sensor: DepthSensorSpec | None = None  # None: the depth files hold the exact rendered depth
     version: int = SPEC_VERSION
 
     def to_json(self) -> str:
@@ -218,6 +220,7 @@ def spec_from_dict(d: dict[str, Any]) -> SceneSpec:
         physics=build(PhysicsSpec, d["physics"]),
         render=build(RenderSpec, d["render"]),
         sequence=build(SequenceSpec, d["sequence"]) if d.get("sequence") else None,
+        depth_sensor=build(DepthSensorSpec, d["depth_sensor"]) if d.get("depth_sensor") else None,
     )
 
 
@@ -247,6 +250,21 @@ def _random_color(rng: np.random.Generator) -> tuple[float, float, float]:
 
     r, g, b = colorsys.hsv_to_rgb(rng.uniform(), rng.uniform(0.0, 1.0), rng.uniform(0.05, 1.0))
     return tuple(float(c) ** 2.2 for c in (r, g, b))
+
+
+def asset_color(asset_key: str) -> tuple[float, float, float]:
+    """The linear-RGB colour of an untextured asset, fixed per asset (from a hash of its key): Blender paints it
+    and its BOP models carry it as vertex colours (:func:`display_color`), so a hypothesis rendered from
+    ``models/`` has the colour of the object it is compared with."""
+    import hashlib
+
+    seed = int.from_bytes(hashlib.sha256(f"color:{asset_key}".encode()).digest()[:8], "big")
+    return _random_color(np.random.default_rng(seed))
+
+
+def display_color(linear_rgb) -> np.ndarray:
+    """(3,) uint8 display (gamma 2.2) colour of a linear-RGB colour in [0, 1], as :func:`_random_color` encodes it."""
+    return np.round(255.0 * np.clip(np.asarray(linear_rgb, float), 0.0, 1.0) ** (1 / 2.2)).astype(np.uint8)
 
 
 def choose_objects(rng: np.random.Generator, catalogue: list[CatalogueEntry], count: int,
@@ -424,7 +442,7 @@ def sample_scene(cfg, run_seed: int, scene_index: int, catalogue: list[Catalogue
     wall_height = max(float(cfg.platform.wall_height), top + float(dc.clearance))
     objects = tuple(
         ObjectSpec(obj_id=e.obj_id, asset_key=e.asset_key, diameter=e.diameter, position=tuple(float(v) for v in p),
-                   quaternion=q, base_color=_random_color(rng), roughness=_u(rng, mc.roughness),
+                   quaternion=q, base_color=asset_color(e.asset_key), roughness=_u(rng, mc.roughness),
                    metallic=_metallic(rng, float(mc.metallic_probability), e),
                    specular=_u(rng, mc.specular), friction=_u(rng, pc.friction), restitution=_u(rng, pc.restitution),
                    density=_u(rng, pc.density), labelled=e.labelled)
@@ -459,7 +477,8 @@ def sample_scene(cfg, run_seed: int, scene_index: int, catalogue: list[Catalogue
         sequence = SequenceSpec(frames=int(sc.frames), moving_object=moving, lift=float(sc.lift),
                                 spin=float(np.deg2rad(float(sc.spin_deg))))
     return SceneSpec(scene_id=int(scene_index), run_seed=int(run_seed), objects=objects, lights=lights, dome=dome,
-                     cameras=cameras, platform=platform, physics=physics, render=render, sequence=sequence)
+                     cameras=cameras, platform=platform, physics=physics, render=render, sequence=sequence,
+                     depth_sensor=DepthSensorSpec.from_config(cfg.get("depth_sensor")))
 
 
 def _sequence_cameras(rng: np.random.Generator, sc, first: CameraSpec) -> tuple[CameraSpec, ...]:

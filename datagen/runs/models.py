@@ -1,8 +1,9 @@
 """The BOP models of a dataset (``models/``): written once per obj_id as scenes start using it.
 
 A model is the asset's mesh at the obj_id's size (metres in memory, mm in the PLY, ``dataset.models``), with
-its texture (or a BOP model's vertex colours) when it has one, its ``models_info.json`` entry (diameter, box, symmetries, our extras) and, when
-usd-core is installed, its ``.usda`` twin that the scenes' ``scene.usda`` files reference.
+its texture when it has one (else its own vertex colours, a BOP model's, or the colour Blender paints it), its
+``models_info.json`` entry (diameter, box, symmetries, our extras) and, when usd-core is installed, its ``.usda``
+twin that the scenes' ``scene.usda`` files reference.
 """
 from __future__ import annotations
 
@@ -19,7 +20,7 @@ from assets.library import Library
 from assets.normalize import NormalizeOptions
 from datagen.catalogue import entries_by_obj_id
 from datagen.runs.manifest import read_catalogue
-from datagen.scene_spec import CatalogueEntry
+from datagen.scene_spec import CatalogueEntry, asset_color, display_color
 from dataset.io import read_json
 from dataset.layout import DatasetLayout, model_file_name
 from dataset.models import models_info_entry, read_models_info, scale_symmetries, write_models_info, write_ply_model
@@ -65,7 +66,12 @@ class ModelWriter:
             if tex_src is not None and tex_src.exists() and uv is not None:
                 tex_name = model_file_name(obj_id).replace(".ply", tex_src.suffix)
                 shutil.copyfile(tex_src, self.dir / tex_name)
-            colors = np.asarray(mesh.visual.vertex_colors)[:, :3] if has_vertex_colors(mesh) and not tex_name else None
+            if tex_name:
+                colors = None
+            elif has_vertex_colors(mesh):
+                colors = np.asarray(mesh.visual.vertex_colors)[:, :3]
+            else:
+                colors = np.tile(display_color(asset_color(e.asset_key)), (len(v), 1))
             write_ply_model(self.dir / model_file_name(obj_id), v, np.asarray(mesh.faces),
                             uv=np.asarray(uv) if tex_name else None, texture_png_name=tex_name, vertex_colors=colors)
             sym = scale_symmetries(entry.get("symmetries") or {}, e.diameter, np.zeros(3))
