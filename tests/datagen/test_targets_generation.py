@@ -63,7 +63,8 @@ def test_targets_keep_obj_ids_frames_and_true_sizes(bop_run, bop_objects):
         vert, _, _ = read_ply(out / "models" / f"obj_{obj_id:06d}.ply")
         v = np.stack([vert["x"], vert["y"], vert["z"]], 1) / 1000.0
         np.testing.assert_allclose([v.min(0), v.max(0)], bop_meshes()[obj_id].bounds, atol=1e-5)  # its own frame
-        assert ("red" in vert.dtype.names) == (obj_id == 3)  # the model's vertex colours go into models/
+        colors = np.unique(np.stack([vert["red"], vert["green"], vert["blue"]], 1), axis=0)
+        assert (len(colors) > 1) == (obj_id == 3)  # the model's own vertex colours, else the one Blender paints
     objects = json.loads((out / "objects.json").read_text())["objects"]
     assert {objects[str(i)]["role"] for i in OBJ_IDS} == {"target"}
     np.testing.assert_allclose(info[12]["symmetries_discrete"], source[12]["symmetries_discrete"], atol=1e-6)
