@@ -155,11 +155,30 @@ def test_match_test_spans_the_test_splits_distances_and_elevations(tmp_path):
         path.write_text(json.dumps({k: {x: c[x] for x in ("cam_K", "depth_scale")} for k, c in cams.items()}))
     again, record = match_split_overrides(split)
     assert record["up"] == ["object z"]
-    np.testing.assert_allclose([float(x) for o in again for x in o.split("=")[1].strip("[]").split(",")],
-                               [float(x) for o in overrides for x in o.split("=")[1].strip("[]").split(",")],
-                               atol=1e-6)
+    np.testing.assert_allclose(_values(again), _values(overrides), atol=1e-6)
+    # identity world poses in every view (a writer without a world frame): no world, the object's z axis again
+    for path in split.glob("*/scene_camera.json"):
+        cams = json.loads(path.read_text())
+        path.write_text(json.dumps({k: {**c, "cam_R_w2c": np.eye(3).ravel().tolist(), "cam_t_w2c": [0, 0, 0]}
+                                    for k, c in cams.items()}))
+    identity, record = match_split_overrides(split)
+    assert record["up"] == ["object z"] and record["below_fraction"] == 0.0
+    np.testing.assert_allclose(_values(identity), _values(overrides), atol=1e-6)
     overrides, record = camera_settings(None, split)
     assert set(record) == {"camera_match"}
+
+
+def _values(overrides: list[str]) -> list[float]:
+    return [float(x) for o in overrides for x in o.split("=")[1].strip("[]").split(",")]
+
+
+def test_match_test_warns_when_the_cameras_look_from_below(tmp_path):
+    """Elevations are clipped to [0, 90] deg; a split seen mostly from below its objects' horizontal plane says so."""
+    split = _test_split(tmp_path / "below", np.linspace(0.7, 1.3, 9), np.linspace(-70.0, -20.0, 9))
+    with pytest.warns(UserWarning, match=r"below the object's horizontal plane \(world z \(cam_R_w2c\) up\) for "
+                                         r"100 % of the targets.*cameras.elevation_deg=\[LO,HI\]"):
+        overrides, record = match_split_overrides(split)
+    assert record["below_fraction"] == 1.0 and _values(overrides)[2:] == [0.0, 0.0]
 
 
 def test_generate_cli_refuses_bad_target_options_before_writing(tiny_library, tmp_path, capsys):

@@ -21,7 +21,7 @@ TINY_GENERATE = ["targets.count=[3,3]", "objects.count=[2,2]", "cameras.count=2"
                  "render.denoise=false", "physics.max_seconds=8.0", "platform.size=[0.5,0.6]",
                  "drop.area_fraction=0.5", "writer.scenes_per_shard=2"]
 TINY_TRAIN = ["debug=default", "model.refiner.args.input_size=64", "model.ranker.args.input_size=64",
-              "data.instances.min_px_count_visib=30"]
+              "data.instances.min_px_count_visib=30", "val.batch_size=1"]  # the validator keeps whole batches only
 
 
 def write_bop_dataset_with_test_split(root):
@@ -32,8 +32,9 @@ def write_bop_dataset_with_test_split(root):
                                                   "fy": 110.0, "height": 96, "width": 128}))
     meshes = bop_meshes()
     ids = sorted(meshes)
-    poses = np.stack([[pose(small_rotation([1, 0.3 * i, v], 30.0 + 40 * i), [-0.09 + 0.09 * i, 0.01 * v, 0.45])
-                       for i in range(len(ids))] for v in range(2)])
+    # seen from 34 to 58 deg above each object's horizontal plane (its z up; scene_camera.json has no world frame)
+    poses = np.stack([[pose(small_rotation([1, 0.3 * i, 0.2 * v], 125.0 + 15 * i + 10 * v),
+                            [-0.09 + 0.09 * i, 0.01 * v, 0.45]) for i in range(len(ids))] for v in range(2)])
     write_bop_scene(root / "test" / "000001", bop_views([meshes[i] for i in ids], ids, poses, K, SIZE),
                     rgb_format="png")
     targets = [{"scene_id": 1, "im_id": 0, "obj_id": 7, "inst_count": 1},
