@@ -6,8 +6,9 @@
 Writes a BOP dataset folder, as a user's own recorded one would be laid out::
 
     BOP_DIR/models/obj_{id:06d}.ply, models_info.json, tags.json   the objects (mm, textures, symmetries)
-    BOP_DIR/camera.json                                            LM-O's camera scaled to --size
-    BOP_DIR/test/{scene:06d}/                                      rgb, depth (noisy, uint16 mm), mask_visib,
+    BOP_DIR/camera.json                                            LM-O's camera scaled to --size (square
+                                                                   pixels: fx = fy, as Blender renders)
+    BOP_DIR/test/{scene:06d}/                                      rgb, depth (sensor depth), mask_visib,
                                                                    scene_camera.json, scene_gt.json, scene_gt_info.json
     BOP_DIR/test_targets_bop19.json                                every target with visib_fract >= 0.1
 
@@ -17,8 +18,10 @@ objects as targets (``--targets``, upright, each once per scene) among unlabelle
 built-in library than the recipe's distractors, in a domain unlike the recipe's training data
 (:data:`TEST_DOMAIN`: one or two warm area lights and a dim dome instead of 0-5 lights of any colour and a bright
 sky, a clipping tone curve instead of the filmic one, matte materials, a camera at LM-O's distances, 0.7-1.3 m,
-with little roll, and LM-O's intrinsics); its depth then gets sensor-like noise (:func:`sensor_depth`). Helper
-files (libraries, the generated split before conversion) go to ``--work`` (default ``BOP_DIR_work``).
+with little roll, and LM-O's intrinsics) and its depth is what a depth sensor measures (``depth_sensor.enabled``:
+noise growing with distance, holes on edges and dark or glossy surfaces, disparity steps; the labels come from
+the exact depth). Helper files (libraries, the generated split before it is copied) go to ``--work`` (default
+``BOP_DIR_work``).
 """
 from __future__ import annotations
 
@@ -36,9 +39,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from assets import Library, build_library  # noqa: E402
 from assets.sources import builtin_assets  # noqa: E402
 from datagen.generate import generate_dataset  # noqa: E402
-from dataset.bop import camera_json, read_image  # noqa: E402
 from dataset.io import write_json  # noqa: E402
-from dataset.layers import depth_to_uint16, uint16_to_depth  # noqa: E402
 from dataset.models import models_info_entry, scale_symmetries, write_models_info, write_ply_model  # noqa: E402
 
 LMO_IDS = (1, 5, 6, 8, 9, 10, 11, 12)
@@ -53,7 +54,7 @@ TEST_DOMAIN = ["targets.upright=true", "targets.distractor_labels=false", "objec
                "cameras.roll_deg=[-10.0,10.0]", "lights.count=[1,2]", "lights.types=[area]", "lights.power=[60.0,160.0]",
                "lights.color_temperature=[2800.0,3800.0]", "dome.strength=[0.05,0.25]", "materials.roughness=[0.5,0.9]",
                "materials.metallic_probability=0.0", "render.tone_mapping=standard", "render.samples=24",
-               "platform.size=[1.0,1.2]"]
+               "platform.size=[1.0,1.2]", "depth_sensor.enabled=true"]
 """The test domain's generation overrides, over configs/generate/bop.yaml (module docstring)."""
 
 
@@ -107,43 +108,18 @@ def write_models(lib: Library, keys: list[str], folder: Path, rng: np.random.Gen
     return records
 
 
-def sensor_depth(depth_m: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """Depth as a structured-light sensor gives it: noise growing with distance (sigma 1.5 mm at 1 m, times z^2),
-    holes on depth edges (half of the pixels whose 3x3 neighbourhood spans over 2 cm) and 1 % random dropout,
-    whole millimetres. 0 stays 0 (no return)."""
-    z = depth_m.astype(np.float64)
-    valid = z > 0
-    noisy = z + rng.normal(size=z.shape) * 0.0015 * z ** 2
-    pad = np.pad(np.where(valid, z, np.nan), 1, mode="edge")
-    windows = np.stack([pad[i:i + z.shape[0], j:j + z.shape[1]] for i in range(3) for j in range(3)])
-    span = np.nanmax(windows, axis=0) - np.nanmin(windows, axis=0)
-    holes = ((span > 0.02) & (rng.uniform(size=z.shape) < 0.5)) | (rng.uniform(size=z.shape) < 0.01)
-    out = np.where(valid & ~holes, np.round(noisy * 1000.0) / 1000.0, 0.0)
-    return out.astype(np.float32)
-
-
-def convert_split(generated: Path, split: Path, rng: np.random.Generator) -> list[dict]:
-    """Copy a generated dataset's scenes into a BOP split folder with sensor depth (uint16 mm, depth_scale 1);
-    returns the split's targets (test_targets_bop19.json entries: visib_fract >= 0.1)."""
+def copy_split(generated: Path, split: Path) -> list[dict]:
+    """Copy a generated dataset's scenes (their images, masks and labels) into a BOP split folder; returns the
+    split's targets (test_targets_bop19.json entries: every instance with visib_fract >= 0.1)."""
     targets = []
     for scene in sorted(p for p in (generated / "scenes").iterdir() if p.is_dir()):
         dst = split / scene.name
         if dst.exists():
             shutil.rmtree(dst)
         dst.mkdir(parents=True)
-        for folder in ("rgb", "mask_visib"):
+        for folder in ("rgb", "depth", "mask_visib"):
             shutil.copytree(scene / folder, dst / folder)
-        cams = json.loads((scene / "scene_camera.json").read_text())
-        (dst / "depth").mkdir()
-        for im, cam in cams.items():
-            src = scene / "depth" / f"{int(im):06d}.png"
-            depth = uint16_to_depth(read_image(src), float(cam["depth_scale"]))
-            from PIL import Image
-
-            Image.fromarray(depth_to_uint16(sensor_depth(depth, rng), 1.0)[0]).save(dst / "depth" / src.name)
-            cam["depth_scale"] = 1.0
-        write_json(dst / "scene_camera.json", cams)
-        for name in ("scene_gt.json", "scene_gt_info.json"):
+        for name in ("scene_camera.json", "scene_gt.json", "scene_gt_info.json"):
             shutil.copyfile(scene / name, dst / name)
         gts = json.loads((scene / "scene_gt.json").read_text())
         infos = json.loads((scene / "scene_gt_info.json").read_text())
@@ -189,9 +165,9 @@ def main(argv: list[str] | None = None) -> int:
                                workers=a.workers, seed=a.seed, split=None)
     print("\n".join(summary.lines()))
     t_render = time.time() - t0
-    targets = convert_split(work / "test_generated", out / "test", rng)
+    targets = copy_split(work / "test_generated", out / "test")
     write_json(out / "test_targets_bop19.json", targets, indent=None)
-    write_json(out / "camera.json", camera_json(np.array([[K[0], 0, K[2]], [0, K[1], K[3]], [0, 0, 1]]), w, h, 1.0))
+    shutil.copyfile(work / "test_generated" / "camera.json", out / "camera.json")  # the renders' camera
     print(f"\n{out}: {len(records)} objects, {a.test_scenes} test scenes, {len(targets)} targets "
           f"(assets {t_assets:.0f} s, test split {t_render:.0f} s)")
     print("| obj_id | category | diameter (mm) | symmetric | asset |\n| --- | --- | --- | --- | --- |")
