@@ -75,8 +75,10 @@ def run_bop_recipe(r: BopRecipe) -> dict[str, Any]:
     from geometry.errors import ConfigError
 
     bop, out = Path(r.bop).resolve(), Path(r.out).resolve()
-    if not (bop / "models").is_dir():
-        raise ConfigError(f"--bop: {bop} is not a BOP dataset folder (it has no models/)")
+    if not (bop / r.models).is_dir():
+        raise ConfigError(f"--bop: {bop} is not a BOP dataset folder (it has no {r.models}/)",
+                          hint="a BOP dataset folder holds models/ (or models_eval/, models_cad/: --models) with "
+                          "models_info.json")
     split = _test_split(bop, r.test_split)
     out.mkdir(parents=True, exist_ok=True)
     st = Stages(out, r.log)

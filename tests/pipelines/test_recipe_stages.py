@@ -80,3 +80,13 @@ def test_init_foundationpose_takes_released_runs_or_their_import(tmp_path):
         _import_foundationpose(only, tmp_path / "x")
     with pytest.raises(ConfigError, match="holds no released run"):
         _import_foundationpose(tmp_path / "missing", tmp_path / "x")
+
+
+def test_a_folder_without_the_models_folder_is_refused_before_anything_is_written(tmp_path, capsys):
+    from pipelines.bop_recipe import main
+
+    (tmp_path / "bop" / "models").mkdir(parents=True)
+    assert main(["--bop", str(tmp_path / "bop"), "--out", str(tmp_path / "out"), "--models", "models_eval"]) == 2
+    err = capsys.readouterr().err
+    assert "has no models_eval/" in err and "hint: a BOP dataset folder holds models/" in err
+    assert not (tmp_path / "out").exists()
