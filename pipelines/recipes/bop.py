@@ -226,10 +226,14 @@ def _train(stage: str, out: Path, minutes: float, init: list[str], overrides: tu
 
 
 def _export(refine: dict[str, Any], rank: dict[str, Any], out: Path) -> dict[str, Any]:
+    """The exported folders and their weights' sha256: the folders keep their paths when training continued, so
+    the digests are what tells the evaluation's key that the networks changed."""
+    from posenet.export import read_export_config
     from training.export import export_checkpoint
 
-    return {"refiner": export_checkpoint(refine["checkpoint"], out / "refiner"),
-            "ranker": export_checkpoint(rank["checkpoint"], out / "ranker")}
+    folders = {"refiner": export_checkpoint(refine["checkpoint"], out / "refiner"),
+               "ranker": export_checkpoint(rank["checkpoint"], out / "ranker")}
+    return {**folders, "sha256": {k: read_export_config(v)["weights"]["sha256"] for k, v in folders.items()}}
 
 
 def _evaluate(r: BopRecipe, bop: Path, split: str, models: dict[str, Any], out: Path) -> dict[str, Any]:

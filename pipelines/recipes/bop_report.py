@@ -46,8 +46,8 @@ def _data(done: dict[str, Any]) -> list[str]:
     lines = ["", "## Data", ""]
     for name, what in (("generate", "training data"), ("val", "validation data (targets alone labelled)")):
         c = done[name]["counts"]
-        lines.append(f"- {what}: {c.get('scenes')} scenes, {c.get('images')} images, {c.get('obj_ids_used')} obj_ids "
-                     f"labelled: `{done[name]['dataset']}`")
+        lines.append(f"- {what}: {_count(c.get('scenes'), 'scene')}, {_count(c.get('images'), 'image')}, "
+                     f"{_count(c.get('obj_ids_used'), 'obj_id')} labelled: `{done[name]['dataset']}`")
     lines.append(f"- distractors: {done['distractors']['assets']} assets of `{done['distractors']['library']}`")
     return lines
 
@@ -98,6 +98,10 @@ def _evaluation(out: Path, ev: dict[str, Any] | None) -> list[str]:
         lines += ["Overlays (ground truth green, estimate magenta):", ""]
         lines += [f"![{p.stem}]({p.relative_to(out).as_posix()})" for p in overlays]
     return lines
+
+
+def _count(n: Any, noun: str) -> str:
+    return f"{n} {noun}" if n == 1 else f"{n} {noun}s"
 
 
 def _num(x: Any, scale: float = 1.0) -> str:

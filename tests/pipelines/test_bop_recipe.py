@@ -78,3 +78,16 @@ def test_bop_recipe_end_to_end_then_every_stage_reused(tiny_library, tmp_path, c
         assert f"=== {s}: reused" in printed, s
     assert {p: p.stat().st_mtime_ns for p in mtimes} == mtimes  # nothing redone, nothing rewritten
     assert "| refine |" in (out / "report.md").read_text() and "| reused |" in (out / "report.md").read_text()
+
+    # Two more training steps: both stages continue from their checkpoints, and the evaluation reruns on the new
+    # weights although the exported folders keep their paths; the data stages stay reused.
+    assert main(argv + ["--train", "trainer.max_steps=6"]) == 0
+    printed = capsys.readouterr().out
+    for s in ("targets", "distractors", "generate", "val"):
+        assert f"=== {s}: reused" in printed, s
+    for s in ("refine", "rank", "export", "evaluate"):
+        assert f"=== {s}: reused" not in printed and f"=== {s}: done" in printed, s
+    again = {s: json.loads((out / "recipe" / f"{s}.json").read_text()) for s in ("refine", "export", "evaluate")}
+    assert again["refine"]["outputs"]["start_step"] == 4 and again["refine"]["outputs"]["step"] == 6
+    assert again["export"]["outputs"]["sha256"] != records["export"]["outputs"]["sha256"]
+    assert again["evaluate"]["key"]["models"]["sha256"] == again["export"]["outputs"]["sha256"]
