@@ -68,8 +68,13 @@ class MeshModel:
 
 
 def mesh_model(vertices: ArrayLike, faces: ArrayLike, uv: ArrayLike | None = None, texture: ArrayLike | None = None,
-               vertex_colors: ArrayLike | None = None, check_scale: bool = True, where: str = "mesh") -> MeshModel:
-    """A :class:`MeshModel` from arrays in metres; with ``check_scale`` the diameter must lie in [5 mm, 3 m]."""
+               vertex_colors: ArrayLike | None = None, check_scale: bool = True, where: str = "mesh",
+               diameter: float | None = None) -> MeshModel:
+    """A :class:`MeshModel` from arrays in metres; with ``check_scale`` the diameter must lie in [5 mm, 3 m].
+
+    ``diameter`` (metres): the model's known diameter (its ``models_info.json`` entry), which spares the search
+    over vertex pairs (:func:`dataset.models.mesh_diameter`, a tenth of a second for a smooth 10k-vertex model);
+    None: searched."""
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces)
     if v.ndim != 2 or v.shape[1] != 3 or len(v) < 3 or not np.all(np.isfinite(v)):
@@ -89,7 +94,7 @@ def mesh_model(vertices: ArrayLike, faces: ArrayLike, uv: ArrayLike | None = Non
         c = np.asarray(vertex_colors)
         if c.shape[0] == len(v) and c.ndim == 2 and c.shape[1] in (3, 4):
             cols = (np.clip(c[:, :3], 0, 1) * 255).round().astype(np.uint8) if c.dtype.kind == "f" else c[:, :3].astype(np.uint8)
-    diameter = mesh_diameter(v)
+    diameter = mesh_diameter(v) if diameter is None else float(diameter)
     if check_scale:
         check_diameter(diameter, where)
     h = hashlib.sha1()
@@ -186,13 +191,14 @@ def _trimesh_arrays(mesh: Any) -> tuple[np.ndarray, np.ndarray, Any, Any, Any]:
     return np.asarray(mesh.vertices), np.asarray(mesh.faces), uv, texture, colors
 
 
-def load_bop_model(models_dir: str | os.PathLike, obj_id: int, check_scale: bool = True) -> MeshModel:
+def load_bop_model(models_dir: str | os.PathLike, obj_id: int, check_scale: bool = True,
+                   diameter: float | None = None) -> MeshModel:
     """A BOP model (PLY in mm, binary or ASCII) as a :class:`MeshModel` in metres, with its texture
     (``comment TextureFile``) or vertex colours when present.
 
     A file that neither the binary PLY reader nor trimesh can parse (random bytes, truncated, empty,
     no faces) raises :class:`geometry.errors.InputError` naming it, both readers' errors in the message.
-    ``check_scale``: the diameter must lie in [5 mm, 3 m] (see :func:`mesh_model`).
+    ``check_scale``: the diameter must lie in [5 mm, 3 m]; ``diameter``: the known one, metres (see :func:`mesh_model`).
     """
     path = Path(models_dir) / model_file_name(obj_id)
     if not path.is_file():
@@ -210,7 +216,8 @@ def load_bop_model(models_dir: str | os.PathLike, obj_id: int, check_scale: bool
             check_mesh_read(path, m.vertices, m.faces)
             colors = np.asarray(m.visual.vertex_colors) if getattr(m.visual, "kind", None) == "vertex" else None
             vertices, faces = np.asarray(m.vertices), np.asarray(m.faces)
-        return mesh_model(mm_to_m(vertices), faces, vertex_colors=colors, check_scale=check_scale, where=str(path))
+        return mesh_model(mm_to_m(vertices), faces, vertex_colors=colors, check_scale=check_scale, where=str(path),
+                          diameter=diameter)
     check_mesh_read(path, vert, faces)
     texture = None
     if tex_name and uv is not None:
@@ -221,4 +228,4 @@ def load_bop_model(models_dir: str | os.PathLike, obj_id: int, check_scale: bool
             texture = np.asarray(im.convert("RGB"), dtype=np.uint8)
         colors = None
     return mesh_model(v, faces, uv if texture is not None else None, texture, colors, check_scale=check_scale,
-                      where=str(path))
+                      where=str(path), diameter=diameter)

@@ -66,5 +66,5 @@ class ObjectModels:
         return symmetry_rotations(self.entry(obj_id), continuous_steps)
 
     def load(self, obj_id: int) -> MeshModel:
-        """Read the model's PLY (and texture) from disk."""
-        return load_bop_model(self.dir, int(obj_id), check_scale=False)
+        """Read the model's PLY (and texture) from disk; its diameter is the ``models_info.json`` one."""
+        return load_bop_model(self.dir, int(obj_id), check_scale=False, diameter=self.diameter(obj_id))
