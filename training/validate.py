@@ -75,6 +75,8 @@ class Validator:
                      "loader": {"num_workers": 0, "persistent_workers": False}}
         data = OmegaConf.merge(data, overrides)
         for mode in ("refine", "rank"):  # val.perturb.MODE: validation hypotheses other than the training ones
+            if "near_fraction" in data[mode].perturb:  # a training curriculum, not the hypotheses to measure on
+                data[mode].perturb.near_fraction = 0.0
             if self.val.perturb[mode] is not None:
                 data[mode].perturb = OmegaConf.merge(data[mode].perturb, self.val.perturb[mode])
         # Refinement moves the pose, so its observed crops are read wider; ranker hypotheses stay where they are.

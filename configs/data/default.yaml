@@ -58,6 +58,8 @@ refine:
     rot_max_deg: 20.0              # angle about a uniformly random axis
     trans_dist: uniform            # uniform: U(-max, max); normal: N(0, (max/2)^2) clipped
     rot_dist: uniform              # uniform: U(0, max); normal: |N(0, (max/2)^2)| clipped
+    near_fraction: 0.0             # share of hypotheses whose translation offset is scaled by near_scale (our
+    near_scale: 0.25               # addition: as after a refinement step, the rotation is what differs); 0: paper
 
 rank:
   crop_ratio: 1.1

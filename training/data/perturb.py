@@ -35,14 +35,22 @@ class PerturbSpec:
         trans_max: (3,) metres, largest translation offset per camera axis (x, y, z).
         rot_max: radians, largest rotation angle.
         trans_dist, rot_dist: ``"uniform"`` or ``"normal"`` (module docstring).
+        near_fraction: share of hypotheses whose translation offset is scaled by ``near_scale``: hypotheses as a
+            refinement step leaves them (translation mostly corrected, rotation not yet), where the rotation
+            is what differs between the crops. 0: none (the paper).
     """
 
     trans_max: tuple[float, float, float] = (0.02, 0.02, 0.05)
     rot_max: float = float(np.deg2rad(20.0))
     trans_dist: Distribution = "uniform"
     rot_dist: Distribution = "uniform"
+    near_fraction: float = 0.0
+    near_scale: float = 0.25
 
     def __post_init__(self) -> None:
+        if not (0.0 <= self.near_fraction <= 1.0 and 0.0 <= self.near_scale <= 1.0):
+            raise ValueError(f"PerturbSpec.near_fraction and near_scale must lie in [0, 1], got "
+                             f"{self.near_fraction} and {self.near_scale}")
         tm = tuple(float(x) for x in self.trans_max)
         if len(tm) != 3 or min(tm) < 0:
             raise ValueError(f"PerturbSpec.trans_max must be 3 non-negative metres (x, y, z), got {self.trans_max}")
@@ -56,9 +64,11 @@ class PerturbSpec:
     @classmethod
     def from_config(cls, cfg) -> "PerturbSpec":
         """From a config node with ``trans_max`` (m), ``rot_max_deg``, ``trans_dist`` and ``rot_dist``
-        (``data.refine.perturb``, ``data.rank.perturb`` of ``configs/data/default.yaml``)."""
+        (``data.refine.perturb``, ``data.rank.perturb`` of ``configs/data/default.yaml``; ``near_fraction``
+        and ``near_scale`` optional)."""
         return cls(trans_max=tuple(cfg.trans_max), rot_max=float(np.deg2rad(cfg.rot_max_deg)),
-                   trans_dist=cfg.trans_dist, rot_dist=cfg.rot_dist)
+                   trans_dist=cfg.trans_dist, rot_dist=cfg.rot_dist,
+                   near_fraction=float(cfg.get("near_fraction", 0.0)), near_scale=float(cfg.get("near_scale", 0.25)))
 
 
 def sample_offsets(spec: PerturbSpec, rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -68,6 +78,8 @@ def sample_offsets(spec: PerturbSpec, rng: np.random.Generator, n: int) -> tuple
         dt = rng.uniform(-1.0, 1.0, (n, 3)) * m
     else:
         dt = np.clip(rng.normal(0.0, 1.0, (n, 3)) * (m / 2.0), -m, m)
+    if spec.near_fraction > 0:  # drawn only when asked, so the paper's hypotheses stay those of a fixed seed
+        dt[rng.uniform(size=n) < spec.near_fraction] *= spec.near_scale
     if spec.rot_dist == "uniform":
         angle = rng.uniform(0.0, spec.rot_max, n)
     else:
