@@ -69,3 +69,18 @@ def test_spec_validation():
         PerturbSpec(trans_dist="cauchy")
     with pytest.raises(ValueError, match="min_positive"):
         rank_hypotheses(np.eye(4), 2, PerturbSpec(), np.random.default_rng(0), min_positive=3)
+
+
+def test_near_fraction_scales_that_share_of_translation_offsets_and_leaves_rotations_alone():
+    paper = PerturbSpec()
+    near = PerturbSpec(near_fraction=0.5, near_scale=0.25)
+    dt0, rv0 = sample_offsets(paper, np.random.default_rng(3), 4000)
+    dt1, rv1 = sample_offsets(near, np.random.default_rng(3), 4000)
+    assert np.allclose(dt0, sample_offsets(PerturbSpec(near_fraction=0.0), np.random.default_rng(3), 4000)[0])
+    ratio = np.linalg.norm(dt1, axis=1) / np.linalg.norm(dt0, axis=1)
+    scaled = np.isclose(ratio, 0.25)
+    assert np.isclose(ratio[~scaled], 1.0).all()  # the others are the paper's offsets
+    assert 0.45 < scaled.mean() < 0.55
+    assert np.allclose(np.linalg.norm(rv1, axis=1).max(), np.linalg.norm(rv0, axis=1).max(), atol=0.05)
+    with pytest.raises(ValueError, match="near_fraction"):
+        PerturbSpec(near_fraction=1.5)
