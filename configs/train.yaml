@@ -1,7 +1,8 @@
 # Training entry config: `python pipelines/train.py stage=refine|rank|e2e [group=option ...] [key=value ...]`.
 # Groups by concern: data (the pipeline, configs/data), model (networks, configs/model), stage (what is trained
 # and how, configs/stage), trainer (devices, optimiser, schedule, logging, configs/trainer), debug (optional:
-# `debug=default` forces CPU, no workers, a few steps). Lengths in metres, angles in degrees.
+# `debug=default` forces CPU, no workers, a few steps), recipe (optional: `recipe=small`, the recipe measured to
+# learn on a CPU, docs/learning_result.md). Lengths in metres, angles in degrees.
 defaults:
   - data: default
   - model: paper
@@ -9,6 +10,7 @@ defaults:
   - trainer: default
   - debug: null
   - _self_
+  - recipe: null           # recipe=small: the CPU recipe (configs/recipe/small.yaml) over the groups above
 
 out: out/train/${stage.name}   # run folder: checkpoints/, metrics.jsonl, metrics.csv, tb/, panels/, hydra/
 resume: false                  # true: continue from the newest checkpoint in ${out}/checkpoints (fresh start if none)

@@ -1,0 +1,199 @@
+"""The learning benchmark: does a training recipe learn? Trains the refiner and ranker on synthetic data and measures
+them on unseen objects in a held-out domain (docs/learning_result.md is its report, made with this command).
+
+    python pipelines/learning_benchmark.py --out bench                     # the standard run (about 1 h of training)
+    python pipelines/learning_benchmark.py --out bench --refine-steps 3000 --rank-steps 1200 [key=value ...]
+
+Stages (each is reused when the command is run again with the same --out; a stage's output is its folder):
+
+1. ``library``: the built-in assets with one texture variant each; its val split re-drawn so that it holds
+   ``--val-asymmetric`` objects without symmetries and ``--val-symmetric`` with (``Library.balance_val_split``).
+2. ``train``: the training domain, ``fast`` preset scenes of the train objects, ``--train-cameras`` views each.
+3. ``heldout``: the held-out domain, ``heldout`` preset scenes of the val objects (configs/generate/heldout.yaml:
+   LM-O's camera, distances and image size, other lights, sensor depth, no texture variants).
+4. ``runs/refine``, ``runs/rank``: the two stages with ``recipe=small`` (``configs/recipe/small.yaml``; trailing
+   ``key=value`` arguments override it), validated on the held-out domain with the paper's perturbations.
+5. ``models/``: both networks exported, and an untrained pair as the baseline.
+6. ``eval_*``: registration (pose hypotheses, refinement, ranking) on held-out targets, for the trained networks,
+   the untrained ones and the trained ranker without refinement.
+7. ``report.md`` and ``learning_curves.png``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from pipelines import cli
+
+ROOT = Path(__file__).resolve().parents[1]
+TRAIN_DOMAIN = ["objects.size=[0.05,0.2]"]
+"""Overrides of the ``fast`` preset for the training domain (with ``cameras.count`` from ``--train-cameras``)."""
+PAPER_REFINE_VAL = "val.perturb.refine={trans_max:[0.02,0.02,0.05],rot_max_deg:20.0,trans_dist:uniform,rot_dist:uniform}"
+"""The paper's refiner perturbation, U(+-2, +-2, +-5) cm and U(0, 20) deg, for the refiner's validation."""
+
+
+VAL_BATCHES = 32
+"""Validation batches of 8 examples (256 held-out examples; fewer when the held-out domain has fewer)."""
+
+
+def banner(name: str) -> float:
+    """Print a stage's title; its start time."""
+    print(f"\n=== {name} ===", flush=True)
+    return time.time()
+
+
+def build_benchmark_library(out: Path, val_asymmetric: int, val_symmetric: int, variants: int,
+                            limit: int | None = None, workers: int | None = None) -> Path:
+    """``out`` as the benchmark's library (built-in assets, a balanced val split, texture variants); reused."""
+    from assets import Library, build_library
+    from textures import augment_library, load_config
+
+    print("\n".join(build_library("builtin", out, limit=limit, workers=workers).lines()))
+    lib = Library.open(out)
+    val = lib.balance_val_split(val_asymmetric, val_symmetric)
+    lib.save()
+    print(f"val split: {len(val['asymmetric'])} objects without symmetries, {len(val['symmetric'])} with")
+    if variants:
+        cfg = load_config([f"variants={variants}"] + ([f"workers={workers}"] if workers else []))
+        print(augment_library(out, cfg).format())
+    return out
+
+
+def generate_domains(out: Path, lib: Path, train_scenes: int, train_cameras: int, heldout_scenes: int,
+                     workers: int | None = None) -> tuple[Path, Path]:
+    """The training domain (``out/train``) and the held-out domain (``out/heldout``); resumed when present."""
+    from datagen.generate import generate_dataset
+
+    runs = (("train", train_scenes, "fast", TRAIN_DOMAIN + [f"cameras.count={train_cameras}"], 2, "train"),
+            ("heldout", heldout_scenes, "heldout", [], 3, "val"))
+    for name, n, preset, overrides, seed, split in runs:
+        s = generate_dataset(out / name, n, assets=lib, preset=preset, overrides=overrides, workers=workers,
+                             seed=seed, split=split)
+        print("\n".join(s.lines()))
+    return out / "train", out / "heldout"
+
+
+def train_stage(stage: str, train: Path, heldout: Path, run: Path, steps: int, extra: list[str]) -> Path:
+    """``pipelines/train.py stage=STAGE recipe=small`` into ``run`` (resumed when it stopped part-way); its last
+    checkpoint."""
+    last = run / "checkpoints" / "last.pt"
+    if last.is_file() and _finished(run, steps):
+        print(f"{run}: done ({steps} steps), reused")
+        return last
+    per_stage = ["data.batch_size=8"] if stage == "rank" else []  # 8 examples x K = 5 hypotheses
+    cmd = [sys.executable, str(ROOT / "pipelines" / "train.py"), f"stage={stage}", "recipe=small", *per_stage,
+           f"data.root={train}", f"val_root={heldout}", f"out={run}", f"trainer.max_steps={steps}",
+           f"trainer.val_every={max(steps // 3, 1)}", f"trainer.checkpoint_every={max(steps // 3, 1)}",
+           f"val.max_batches={VAL_BATCHES}", "trainer.progress=false", "resume=true", PAPER_REFINE_VAL, *extra]
+    print("$", " ".join(cmd), flush=True)
+    subprocess.run(cmd, check=True, cwd=ROOT)
+    return last
+
+
+def _finished(run: Path, steps: int) -> bool:
+    rows = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines() if x.strip()] \
+        if (run / "metrics.jsonl").is_file() else []
+    return any(r.get("split") == "val" and r.get("step") == steps for r in rows)
+
+
+def export_models(refine: Path, rank: Path, models: Path, train: Path) -> dict[str, tuple[Path, Path]]:
+    """Exported trained networks and an untrained pair of the same architecture: {name: (refiner, ranker)}."""
+    import torch
+
+    from posenet.export import export
+    from posenet.models import create_model
+    from training.checkpoint import read_checkpoint
+    from training.export import export_checkpoint
+    from training.train import data_manifest_hash
+
+    for ck, name in ((refine, "refiner"), (rank, "ranker")):
+        if not (models / "trained" / name / "config.json").is_file():
+            export_checkpoint(ck, models / "trained" / name)
+    torch.manual_seed(0)
+    for ck, name in ((refine, "refiner"), (rank, "ranker")):
+        folder = models / "untrained" / name
+        if not (folder / "config.json").is_file():
+            c = read_checkpoint(ck)
+            export(create_model(c["architecture"], **c["model_args"]), folder,
+                   {**c["extra"], "data_manifest_hash": data_manifest_hash(train)})
+    return {k: (models / k / "refiner", models / k / "ranker") for k in ("trained", "untrained")}
+
+
+def evaluate_registration(heldout: Path, models: dict[str, tuple[Path, Path]], out: Path, targets: int
+                          ) -> dict[str, dict]:
+    """Registration on ``targets`` held-out instances: trained, untrained, and trained without refinement."""
+    from inference.evaluate import evaluate
+
+    runs = {"trained": (*models["trained"], None), "untrained": (*models["untrained"], None),
+            "no refinement": (*models["trained"], 0)}
+    results = {}
+    for name, (refiner, ranker, iterations) in runs.items():
+        folder = out / f"eval_{name.replace(' ', '_')}"
+        if (folder / "metrics.json").is_file():
+            results[name] = json.loads((folder / "metrics.json").read_text())
+            continue
+        results[name] = evaluate(heldout, refiner, ranker, folder, max_targets=targets, iterations=iterations,
+                                 progress=True)
+    return results
+
+
+@cli.command
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--out", type=Path, default=Path("bench"))
+    p.add_argument("--train-scenes", type=cli.pos_int, default=50)
+    p.add_argument("--train-cameras", type=cli.pos_int, default=8, help="views per training scene")
+    p.add_argument("--heldout-scenes", type=cli.pos_int, default=8)
+    p.add_argument("--val-asymmetric", type=cli.pos_int, default=12)
+    p.add_argument("--val-symmetric", type=cli.pos_int, default=8)
+    p.add_argument("--variants", type=cli.nonneg_int, default=1, help="texture variants per asset")
+    p.add_argument("--refine-steps", type=cli.pos_int, default=None, help="default: the recipe's")
+    p.add_argument("--rank-steps", type=cli.pos_int, default=None, help="default: the recipe's")
+    p.add_argument("--eval-targets", type=cli.pos_int, default=40)
+    p.add_argument("--workers", type=cli.pos_int, default=None)
+    p.add_argument("overrides", nargs="*", help="training config overrides (key=value) on top of recipe=small")
+    cli.add_debug_flag(p)
+    a = p.parse_args(argv)
+    out = a.out.resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    timings: dict[str, float] = {}
+    t = banner("1/6 library")
+    lib = build_benchmark_library(out / "library", a.val_asymmetric, a.val_symmetric, a.variants, workers=a.workers)
+    timings["library"] = time.time() - t
+    t = banner("2/6 training and held-out domains (Blender)")
+    train, heldout = generate_domains(out, lib, a.train_scenes, a.train_cameras, a.heldout_scenes, a.workers)
+    timings["generate"] = time.time() - t
+    t = banner("3/6 refiner")
+    refine_steps = a.refine_steps or recipe_steps("refine")
+    refine = train_stage("refine", train, heldout, out / "runs" / "refine", refine_steps, a.overrides)
+    timings["refine"] = time.time() - t
+    t = banner("4/6 ranker")
+    rank_steps = a.rank_steps or recipe_steps("rank")
+    rank = train_stage("rank", train, heldout, out / "runs" / "rank", rank_steps,
+                       [f"init.ranker_encoder={refine}", *a.overrides])
+    timings["rank"] = time.time() - t
+    t = banner("5/6 export and registration on held-out targets")
+    models = export_models(refine, rank, out / "models", train)
+    results = evaluate_registration(heldout, models, out, a.eval_targets)
+    timings["evaluate"] = time.time() - t
+    banner("6/6 report")
+    from pipelines.learning_report import write_report
+
+    path = write_report(out, train, heldout, results, timings)
+    print(f"\nreport: {path}")
+    return 0
+
+
+def recipe_steps(stage: str) -> int:
+    """The recipe's step count of ``stage`` (``configs/recipe/small.yaml``: ``benchmark.steps.STAGE``)."""
+    from omegaconf import OmegaConf
+
+    return int(OmegaConf.load(ROOT / "configs" / "recipe" / "small.yaml").benchmark.steps[stage])
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
