@@ -105,7 +105,7 @@ def export_models(refine: Path, rank: Path, models: Path, train: Path) -> dict[s
     import torch
 
     from posenet.export import export
-    from posenet.models import create_model
+    from posenet.models import ARCHITECTURES
     from training.checkpoint import read_checkpoint
     from training.export import export_checkpoint
     from training.train import data_manifest_hash
@@ -118,14 +118,15 @@ def export_models(refine: Path, rank: Path, models: Path, train: Path) -> dict[s
         folder = models / "untrained" / name
         if not (folder / "config.json").is_file():
             c = read_checkpoint(ck)
-            export(create_model(c["architecture"], **c["model_args"]), folder,
+            export(ARCHITECTURES[c["model_name"]](**c["model_args"]), folder,
                    {**c["extra"], "data_manifest_hash": data_manifest_hash(train)})
     return {k: (models / k / "refiner", models / k / "ranker") for k in ("trained", "untrained")}
 
 
-def evaluate_registration(heldout: Path, models: dict[str, tuple[Path, Path]], out: Path, targets: int
-                          ) -> dict[str, dict]:
-    """Registration on ``targets`` held-out instances: trained, untrained, and trained without refinement."""
+def evaluate_registration(heldout: Path, models: dict[str, tuple[Path, Path]], out: Path, targets: int,
+                          n_views: int | None = None, n_inplane: int | None = None) -> dict[str, dict]:
+    """Registration on ``targets`` held-out instances: trained, untrained, and trained without refinement.
+    ``n_views`` x ``n_inplane``: the rotation grid of hypotheses (None: the networks' profile, the paper's 42 x 6)."""
     from inference.evaluate import evaluate
 
     runs = {"trained": (*models["trained"], None), "untrained": (*models["untrained"], None),
@@ -137,7 +138,7 @@ def evaluate_registration(heldout: Path, models: dict[str, tuple[Path, Path]], o
             results[name] = json.loads((folder / "metrics.json").read_text())
             continue
         results[name] = evaluate(heldout, refiner, ranker, folder, max_targets=targets, iterations=iterations,
-                                 progress=True)
+                                 n_views=n_views, n_inplane=n_inplane, progress=True)
     return results
 
 
@@ -153,7 +154,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--variants", type=cli.nonneg_int, default=1, help="texture variants per asset")
     p.add_argument("--refine-steps", type=cli.pos_int, default=None, help="default: the recipe's")
     p.add_argument("--rank-steps", type=cli.pos_int, default=None, help="default: the recipe's")
-    p.add_argument("--eval-targets", type=cli.pos_int, default=40)
+    p.add_argument("--eval-targets", type=cli.pos_int, default=12)
+    p.add_argument("--eval-views", type=cli.pos_int, default=None,
+                   help="viewpoints of the hypothesis grid (default: the profile's, 42)")
+    p.add_argument("--eval-inplane", type=cli.pos_int, default=None,
+                   help="in-plane rotations per viewpoint (default: the profile's, 6)")
     p.add_argument("--workers", type=cli.pos_int, default=None)
     p.add_argument("overrides", nargs="*", help="training config overrides (key=value) on top of recipe=small")
     cli.add_debug_flag(p)
@@ -178,7 +183,7 @@ def main(argv: list[str] | None = None) -> int:
     timings["rank"] = time.time() - t
     t = banner("5/6 export and registration on held-out targets")
     models = export_models(refine, rank, out / "models", train)
-    results = evaluate_registration(heldout, models, out, a.eval_targets)
+    results = evaluate_registration(heldout, models, out, a.eval_targets, a.eval_views, a.eval_inplane)
     timings["evaluate"] = time.time() - t
     banner("6/6 report")
     from pipelines.learning_report import write_report
