@@ -22,7 +22,11 @@ does when a node's Ray worker dies for any other reason. Exit statuses are those
 Failures: a scene whose worker dies or fails is reported as failed exactly as locally (its chunk goes on and
 its shard holds the other scenes); re-running the same command resumes. A task whose Ray worker itself dies
 (node lost, out of memory) is retried up to ``MAX_RETRIES`` times and keeps the scenes its earlier attempt
-finished; if it still fails, its unfinished scenes are reported failed and the driver writes the shard.
+finished. A node that dies abruptly (its raylet killed, the machine gone) can use those retries up at once:
+until the cluster has declared it dead, Ray may place the retries on it again. So the driver submits a chunk
+whose task failed for good again, ``RESUBMITS`` times, ``RESUBMIT_DELAY_S`` later; if it still fails, its
+unfinished scenes are reported failed and the driver writes the shard. Each scene's result records the Ray
+node that ran it (``ray_node``).
 
 Requirements: ``out`` and the asset library on a filesystem every node sees at the same path (tasks read
 and write there only: no node needs another node's temporary files), and this package installed on every
@@ -35,6 +39,7 @@ from __future__ import annotations
 import os
 import signal
 import threading
+import time
 import warnings
 from typing import Any
 
@@ -47,6 +52,11 @@ from dataset.layout import DatasetLayout
 
 RAY_EXTRA = "pip install -e '.[distributed]'"
 MAX_RETRIES = 3
+"""Ray's own retries of a chunk task whose worker died."""
+RESUBMITS = 2
+"""Times the driver submits a chunk again after its task failed for good (module docstring: a lost node)."""
+RESUBMIT_DELAY_S = 20.0
+"""How long the driver waits before that: longer than Ray takes to declare a silent node dead."""
 
 
 def import_ray():
@@ -90,15 +100,23 @@ def render_chunk(jobs: SceneJobs, n: int, todo: list[int], done: list[int]) -> d
     ``{"n": n, "results": {scene_id: result}, "shard": (name, index entry)}``.
     """
     results: dict[int, dict] = {}
+    node = import_ray().get_runtime_context().get_node_id()
     with WorkerSet() as running:  # cancelled (KeyboardInterrupt) or crashed: it leaves no Blender behind
         for sid in todo:
             if scene_done(jobs.out, sid):  # finished by an earlier attempt of this task
                 results[sid] = read_json(DatasetLayout(jobs.out).result(sid))
                 continue
-            results[sid] = jobs.run(sid, running)
+            results[sid] = _on_node(jobs, sid, jobs.run(sid, running), node)
     ok = set(done) | {s for s, r in results.items() if r.get("status") == "ok"}
     scenes = sorted(ok)
     return {"n": n, "results": results, "shard": write_chunk_shard(jobs.out, jobs.split, n, scenes)}
+
+
+def _on_node(jobs: SceneJobs, sid: int, result: dict[str, Any], node: str) -> dict[str, Any]:
+    """``result`` with the id of the Ray node that ran the scene (``ray_node``), saved with it."""
+    result = dict(result, ray_node=node)
+    write_json(DatasetLayout(jobs.out).result(sid), result)
+    return result
 
 
 # ------------------------------------------------------------------------------------------- the driver
@@ -114,19 +132,38 @@ def run_on_ray(address: str, jobs: SceneJobs, todo: list[int], state: RunState, 
             chunks.setdefault(sid // jobs.scenes_per_shard, []).append(sid)
         _warn_if_few_chunks(len(chunks), len(todo), ray.cluster_resources().get("CPU", 0), jobs.threads)
         jobs_ref = ray.put(jobs)
-        refs = {task.remote(jobs_ref, n, sids, sorted(set(shards.members[n]) & state.ok)): n
-                for n, sids in sorted(chunks.items())}
-        pending = list(refs)
+        refs: dict[Any, int] = {}  # task -> its chunk
+        pending: list[Any] = []
+
+        def submit(n: int) -> None:
+            ref = task.remote(jobs_ref, n, chunks[n], sorted(set(shards.members[n]) & state.ok))
+            refs[ref] = n
+            pending.append(ref)
+
+        for n in sorted(chunks):
+            submit(n)
+        resubmits, due = dict.fromkeys(chunks, 0), []  # due: (monotonic time, chunk) to submit again
         sigterm = _SigtermLatch()
         try:
-            while pending:
-                ready, pending = ray.wait(pending, num_returns=1)
+            while pending or due:
+                for item in [d for d in due if d[0] <= time.monotonic()]:
+                    due.remove(item)
+                    submit(item[1])
+                wait_s = max(0.1, min(due)[0] - time.monotonic()) if due else None
+                ready, rest = ray.wait(pending, num_returns=1, timeout=wait_s) if pending else ([], [])
+                if not pending:
+                    time.sleep(wait_s)
+                pending[:] = rest
                 for ref in ready:
                     n = refs[ref]
                     try:
                         out = ray.get(ref)
                     except ray.exceptions.RayError as exc:
-                        _chunk_failed(jobs, n, chunks[n], exc, state)
+                        if resubmits[n] < RESUBMITS and not isinstance(exc, ray.exceptions.TaskCancelledError):
+                            resubmits[n] += 1  # e.g. its node was lost (module docstring)
+                            due.append((time.monotonic() + RESUBMIT_DELAY_S, n))
+                        else:
+                            _chunk_failed(jobs, n, chunks[n], exc, state)
                         continue
                     for sid in sorted(out["results"]):
                         state.add(sid, out["results"][sid])

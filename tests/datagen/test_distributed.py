@@ -112,6 +112,7 @@ def test_a_task_that_keeps_crashing_reports_its_scenes(ray_local, dataset, tiny_
     shutil.copytree(dataset, out)
     (out / ".work" / "results" / "000002.json").unlink()  # scene 2 is to do again
     monkeypatch.setattr(distributed, "MAX_RETRIES", 0)
+    monkeypatch.setattr(distributed, "RESUBMITS", 0)
     ray_local.cloudpickle.register_pickle_by_value(faults)
     monkeypatch.setattr(distributed, "render_chunk", faults.dying_once(tmp_path / "markers"))
     summary = generate_dataset(out, 3, assets=tiny_library, preset="fast", overrides=TINY, seed=5, split=None,

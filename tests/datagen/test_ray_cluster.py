@@ -1,0 +1,91 @@
+"""Generation on a real two-node Ray cluster (``ray start --head`` and ``ray start --address``), one node lost
+mid-run.
+
+``pipelines/generate.py --ray ADDRESS`` runs 4 tiny scenes (2 per shard: two chunk tasks, one per 1-CPU node)
+while the test waits for the second node to finish a scene and then SIGKILLs every process of that node. Its
+chunk task is retried on the head, which keeps the scene the lost node finished and renders the rest: the run
+completes with nothing lost, scenes ran on both nodes, and the dataset equals a local run's file for file,
+byte for byte.
+"""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from tests.conftest import TINY
+from tests.datagen.ray_cluster import ROOT, RayCluster, ray_env
+
+pytest.importorskip("ray")
+pytestmark = [pytest.mark.blender, pytest.mark.slow, pytest.mark.timeout(1200)]
+SCENES = 4
+
+
+def _generate_args(out: Path, library: Path, *extra: str) -> list[str]:
+    return [sys.executable, str(ROOT / "pipelines" / "generate.py"), "--scenes", str(SCENES), "--dataset", str(out),
+            "--assets", str(library), "--preset", "fast", "--seed", "5", "--split", "all", *extra, *TINY]
+
+
+def dataset_files(root: Path) -> dict[str, bytes]:
+    """Every file of a dataset except the generator's own (``.work/``) and the manifest (times, counts)."""
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*"))
+            if p.is_file() and p.parts[len(root.parts)] != ".work" and p.name != "dataset.json"}
+
+
+@pytest.fixture
+def cluster(tmp_path):
+    c = RayCluster(nodes=2, cpus=1, log_dir=tmp_path)
+    try:
+        yield c
+    finally:
+        c.close()  # whatever happened in the test: no Ray process of ours outlives it
+
+
+def _results(out: Path) -> list[dict]:
+    found = []
+    for p in sorted((out / ".work" / "results").glob("*.json")):
+        try:
+            found.append(json.loads(p.read_text()))
+        except ValueError:  # being replaced right now
+            continue
+    return found
+
+
+def test_two_nodes_one_lost_mid_run(cluster, tiny_library, tmp_path):
+    local = tmp_path / "local"
+    done = subprocess.run(_generate_args(local, tiny_library, "--workers", "2"), capture_output=True, text=True,
+                          env=ray_env(), cwd=ROOT, timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+
+    out = tmp_path / "ray"
+    head, second = cluster.node_ids
+    run = subprocess.Popen(_generate_args(out, tiny_library, "--ray", cluster.address), stdout=subprocess.PIPE,
+                           stderr=subprocess.STDOUT, text=True, env=ray_env(), cwd=ROOT)
+    try:
+        deadline = time.monotonic() + 300
+        while not any(r.get("ray_node") == second and r.get("status") == "ok" for r in _results(out)):
+            assert run.poll() is None, run.stdout.read()[-3000:]
+            assert time.monotonic() < deadline, "the second node finished no scene in 300 s"
+            time.sleep(0.5)
+        cluster.stop_node(1)  # mid-run: the second node's chunk has its other scene still to do
+        output, _ = run.communicate(timeout=600)
+    finally:
+        if run.poll() is None:
+            run.kill()
+            run.wait()
+    assert run.returncode == 0, output[-3000:]
+    assert f"{SCENES} scenes requested: 0 already done, {SCENES} generated now, 0 failed" in output
+
+    results = {r["scene_id"]: r for r in _results(out)}
+    assert sorted(results) == list(range(SCENES)) and all(r["status"] == "ok" for r in results.values())
+    nodes = {r["ray_node"] for r in results.values()}
+    assert nodes == {head, second}, nodes  # scenes ran on both nodes; the lost node's last one on the head
+    assert json.loads((out / "failures.json").read_text()) == {}
+
+    ray_files, local_files = dataset_files(out), dataset_files(local)
+    assert sorted(ray_files) == sorted(local_files)
+    assert [name for name in ray_files if ray_files[name] != local_files[name]] == []
