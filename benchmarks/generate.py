@@ -11,8 +11,9 @@ its first scene carries), the share of the
 scene's wall time that is not path tracing, the share of the worker's CPU time that is not (what matters when
 several workers share the cores: one worker's single-threaded physics then overlaps another's rendering),
 physics CPU-seconds per simulated second, hulls per scene, the share of scenes that reached the rest
-thresholds, scenes that failed, and images per hour; then how many scenes a worker process rendered and its
-peak memory; then the ratios of this code's row to the baseline's.
+thresholds, scenes that failed, and images per hour, with the CPU-seconds per scene outside path tracing
+(``cpu_total - render_cpu``: what a GPU node's cores still do) and in all; then how many scenes a worker
+process rendered and its peak memory; then the ratios of this code's row to the baseline's.
 
 The baseline row is this code with the ``--baseline`` overrides unless ``--baseline-code DIR`` names another
 source tree (e.g. ``git archive <commit> | tar -x -C DIR``: the code as it was), which then runs the baseline
@@ -109,7 +110,8 @@ def run_row(name: str, code_root: Path, assets: Path, preset: str, scenes: int, 
                        objects=float(np.mean([x["n_objects"] for x in ok])),
                        hulls=float(np.mean([x["physics"].get("hulls", float("nan")) for x in ok])),
                        not_path_tracing=1.0 - st["render"] / scene_wall,
-                       cpu_not_path_tracing=_cpu_share(ok),
+                       cpu_not_path_tracing=_cpu_share(ok), cpu_s_not_path_tracing=_cpu_outside(ok),
+                       cpu_s_total=float(np.mean([x["timing"].get("cpu_total", float("nan")) for x in ok])),
                        images_per_hour=sum(len(x["instances_per_view"]) for x in ok) / r["wall"] * 3600,
                        devices=sorted({x.get("render_device", "CPU") for x in ok}),
                        peak_rss_mb=max((x["timing"].get("max_rss_mb", 0.0) for x in ok), default=0.0) or None,
@@ -119,6 +121,16 @@ def run_row(name: str, code_root: Path, assets: Path, preset: str, scenes: int, 
         return row
     finally:
         shutil.rmtree(out.parent, ignore_errors=True)
+
+
+def _cpu_outside(results: list[dict]) -> float | None:
+    """Mean CPU-seconds of a scene's worker not spent path tracing (``cpu_total - render_cpu``: physics, labels,
+    build, write, the rest of rendering, a worker's start in its first scene); None for code that does not
+    record them."""
+    cpu = [(x["timing"].get("render_cpu"), x["timing"].get("cpu_total")) for x in results]
+    if any(r is None or t is None for r, t in cpu):
+        return None
+    return float(np.mean([t - r for r, t in cpu]))
 
 
 def _cpu_share(results: list[dict]) -> float | None:
@@ -182,6 +194,10 @@ def _pct(x: float | None) -> str:
     return "-" if x is None else f"{x:.1%}"
 
 
+def _num(x: float | None) -> str:
+    return "-" if x is None else f"{x:.2f}"
+
+
 def _load() -> str:
     try:
         return "load average %.2f %.2f %.2f" % os.getloadavg()
@@ -193,8 +209,8 @@ def print_rows(rows: list[dict], args) -> None:
     print(f"\nmachine: {platform.node()}, {os.cpu_count()} cores, {platform.processor() or platform.machine()}; "
           f"{_load()}; preset {args.preset}, {args.scenes} scenes per row, {args.workers} worker(s), seed {args.seed}")
     head = ("| row | scenes ok | failed | objects | hulls | scene wall s | " + " | ".join(STAGES) +
-            " | other | not path tracing | CPU not path tracing | physics CPU-s / simulated s | simulated s |"
-            " settled | images/hour |")
+            " | other | not path tracing | CPU not path tracing | CPU-s not path tracing | CPU-s total |"
+            " physics CPU-s / simulated s | simulated s | settled | images/hour |")
     print(head)
     print("|" + "---|" * (head.count("|") - 1))
     for r in rows:
@@ -206,7 +222,7 @@ def print_rows(rows: list[dict], args) -> None:
         print(f"| {r['name']} | {r['scenes_ok']} | {len(r['failed'])} | {r['objects']:.0f} | {r['hulls']:.0f} | "
               f"{r['scene_wall_s']:.1f} | " + " | ".join(f"{st[k]:.2f}" for k in STAGES) +
               f" | {st['other']:.2f} | {r['not_path_tracing']:.1%} | {_pct(r['cpu_not_path_tracing'])} | "
-              f"{r['cpu_per_simulated_s']:.2f}{star} | "
+              f"{_num(r['cpu_s_not_path_tracing'])} | {r['cpu_s_total']:.2f} | {r['cpu_per_simulated_s']:.2f}{star} | "
               f"{r['simulated_s']:.2f} | {r['settled']:.0%} | {r['images_per_hour']:.0f} |")
     for r in rows:
         rss = r.get("peak_rss_mb")
@@ -238,6 +254,10 @@ def print_rows(rows: list[dict], args) -> None:
               f"{this['images_per_hour'] / base['images_per_hour']:.2f}x; not path tracing "
               f"{base['not_path_tracing']:.1%} -> {this['not_path_tracing']:.1%} of the wall time, "
               f"{_pct(base['cpu_not_path_tracing'])} -> {_pct(this['cpu_not_path_tracing'])} of the CPU time")
+        a, b = this["cpu_s_not_path_tracing"], base["cpu_s_not_path_tracing"]
+        if a is not None and b is not None:
+            print(f"CPU-seconds per scene not path tracing: {b:.2f} -> {a:.2f} ({a / b:.2f} of the baseline's; "
+                  f"goal: at most 0.50)")
 
 
 def main() -> None:

@@ -43,12 +43,15 @@ from datagen.catalogue import variants_map
 from datagen.config import config_to_dict, format_value, load_generate_config
 from datagen.runs import manifest as manifests
 from datagen.runs.distributed import run_on_ray
-from datagen.runs.jobs import SceneJobs, backfill_usd, scene_done
+from datagen.runs.jobs import SceneJobs, backfill_usd
 from datagen.runs.local import run_local
 from datagen.runs.models import USD_MISSING, ModelWriter
 from datagen.runs.processes import WORKER
 from datagen.runs.shards import ShardScheduler
+from datagen.runs.library_cache import LibraryCache
 from datagen.runs.state import GenerateSummary, RunState
+from datagen.runs.storage import RunStorage
+from dataset import storage
 from dataset.io import read_json, write_json
 from dataset.layout import DEFAULT_DATASET, SCENE_USD, DatasetLayout
 from geometry.errors import ConfigError
@@ -93,8 +96,9 @@ def generate_dataset(out: str | Path, n_scenes: int, assets: str | Path | None =
 
     ``ray``: None runs scenes in a local pool of ``workers`` processes; ``"local"`` starts Ray on this machine
     (or uses the Ray instance this process already started), ``"auto"`` joins the running cluster, any other
-    string is a cluster address (``ray://host:10001`` or ``host:6379``). With Ray, ``out`` must be a path
-    every node sees (a shared filesystem); ``workers`` is unused (the cluster's CPUs decide) and each scene
+    string is a cluster address (``ray://host:10001`` or ``host:6379``). ``out`` and ``assets`` may be URLs
+    (``s3://bucket/prefix``, :mod:`datagen.runs.storage`); with Ray, a local ``out`` must be a path every node
+    sees (a shared filesystem). With Ray ``workers`` is unused (the cluster's CPUs decide) and each scene
     renders with ``render.threads`` threads (1 when 0) on as many CPUs; locally, ``render.threads: 0`` gives each
     worker :func:`local_render_threads`. The dataset is the same either way.
     ``worker``: the scene worker program, ``python`` arguments before its options (default
@@ -102,31 +106,51 @@ def generate_dataset(out: str | Path, n_scenes: int, assets: str | Path | None =
     """
     t0 = time.time()
     _check_arguments(n_scenes, start, workers, seed, split, ray)
-    out = Path(out).resolve()
+    wanted = list(range(start, start + n_scenes))
+    store = RunStorage.open(out)  # a dataset URL: a node-local staging folder (datagen.runs.storage)
+    try:
+        return _generate(store, wanted, assets, preset, overrides, workers, seed, split, progress, ray, worker, t0)
+    finally:
+        store.close()
+
+
+def _generate(store: RunStorage, wanted: list[int], assets: str | Path | None, preset: str,
+              overrides: list[str] | None, workers: int | None, seed: int, split: str | None, progress: bool,
+              ray: str | None, worker: Sequence[str], t0: float) -> GenerateSummary:
+    """:func:`generate_dataset` once its arguments are checked, with the dataset's files in ``store``."""
+    out = store.local
     layout = DatasetLayout(out)
     cfg = load_generate_config(preset, overrides)
     hdr_files = _hdr_files(cfg)
-    lib = _open_library(Path(assets) if assets else ensure_builtin_library(progress=progress))
+    lib_url = str(assets) if storage.is_url(assets) else None
+    library = LibraryCache(lib_url) if lib_url else None
+    lib = (_open_remote_library(library) if library else
+           _open_library(Path(assets) if assets else ensure_builtin_library(progress=progress)))
     _warn_outdated_hulls(lib, builtin=not assets)
+    store.pull_driver_files(wanted)
     existing = manifests.open_existing(out, cfg, lib, seed, split)
     catalogue = None if existing else manifests.new_catalogue(cfg, lib, seed, split)
     # everything above only reads: a refused command leaves no folder and no file behind
     out.mkdir(parents=True, exist_ok=True)
     for d in layout.work_dirs():
         d.mkdir(parents=True, exist_ok=True)
-    manifest, catalogue = existing or manifests.create(out, cfg, lib, seed, split, preset, catalogue)
-    wanted = list(range(start, start + n_scenes))
-    summary = GenerateSummary(requested=n_scenes, out=out)
-    done = {s for s in wanted if scene_done(out, s)}
+    if not existing:
+        manifest, catalogue = manifests.create(out, cfg, lib, seed, split, preset, catalogue, library=lib_url)
+        store.push(p for p in (layout.objects, layout.camera, layout.manifest) if p.exists())
+    else:
+        manifest, catalogue = existing
+    summary = GenerateSummary(requested=len(wanted), out=store.url or out)
+    done = {s for s in wanted if store.scene_done(s)}
     summary.done_before = len(done)
     todo = [s for s in wanted if s not in done]
-    models = ModelWriter(out, lib, catalogue)
+    models = ModelWriter(out, lib, catalogue, publish=store.push if store.remote else None,
+                         fetch=library.ensure if library else None)
     if not models.usd:
-        warnings.warn(USD_MISSING, stacklevel=2)
-    shards = ShardScheduler(out, split or "all", int(cfg.writer.scenes_per_shard), wanted)
+        warnings.warn(USD_MISSING, stacklevel=3)
+    shards = ShardScheduler(out, split or "all", int(cfg.writer.scenes_per_shard), wanted, storage=store)
     for s in done:
         models.ensure(read_json(layout.result(s)).get("obj_ids", []))
-        if models.usd and not (layout.scene(s) / SCENE_USD).exists():
+        if models.usd and not store.remote and not (layout.scene(s) / SCENE_USD).exists():
             backfill_usd(out, s)
     shards.flush(set(done), set(done))
 
@@ -139,7 +163,8 @@ def generate_dataset(out: str | Path, n_scenes: int, assets: str | Path | None =
     jobs = SceneJobs(out=out, lib_root=lib.root, config=config_to_dict(cfg), seed=seed, catalogue=tuple(catalogue),
                      variants=variants_map(catalogue), hdr_files=tuple(hdr_files),
                      timeout=float(cfg.writer.scene_timeout_s), threads=threads, split=split or "all",
-                     scenes_per_shard=int(cfg.writer.scenes_per_shard), worker=tuple(worker))
+                     scenes_per_shard=int(cfg.writer.scenes_per_shard), worker=tuple(worker), remote=store.url,
+                     lib_url=lib_url)
     state = RunState(summary, models, wanted, done, progress, t0)
     try:
         if ray is None:
@@ -151,7 +176,8 @@ def generate_dataset(out: str | Path, n_scenes: int, assets: str | Path | None =
     summary.images = state.images
     summary.shards_written = shards.written
     summary.seconds = time.time() - t0
-    manifests.finish(out, manifest, state.ok, summary.failed)
+    manifests.finish(out, manifest, state.ok, summary.failed, scenes=store.scene_count() if store.remote else None)
+    store.push([layout.failures, layout.manifest])
     return summary
 
 
@@ -180,12 +206,19 @@ def _warn_outdated_hulls(lib: Library, builtin: bool) -> None:
                "build the library again into a new folder (python pipelines/prepare_assets.py --assets NEW ...)")
         warnings.warn(f"{len(old)} of {len(lib)} assets in {lib.root} collide as hulls of an older convex "
                       f"decomposition, which lay inside the surface (objects can rest a few mm deep in the "
-                      f"platform); {fix}", stacklevel=3)
+                      f"platform); {fix}", stacklevel=4)
 
 
 def _open_library(root: Path) -> Library:
     try:
         return Library.open(root.resolve())
+    except FileNotFoundError as exc:
+        raise ConfigError(f"--assets: {exc}") from None
+
+
+def _open_remote_library(cache: LibraryCache) -> Library:
+    try:
+        return cache.open()
     except FileNotFoundError as exc:
         raise ConfigError(f"--assets: {exc}") from None
 

@@ -17,13 +17,14 @@ The check reads tar headers only (about 4 per sample), in parallel threads for m
 from __future__ import annotations
 
 import fnmatch
-import tarfile
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
+from dataset import remote
 from dataset.layout import MANIFEST, MODELS, SHARDS
 from dataset.layout import SHARD_INDEX as INDEX_FILE
+from dataset.shard_check import sample_fields, shard_problem  # noqa: F401  (sample_fields: re-exported)
 from dataset.shards import ShardIndex
 from geometry.errors import DataError
 
@@ -35,10 +36,11 @@ class DatasetSummary:
     root: Path
     shards: tuple[str, ...]
     views: int
+    url: str | None = None          # a dataset URL, when ``root`` is its node-local mirror
 
     def describe(self) -> str:
         """``/data/ds (2 shards, 1000 views)``."""
-        return f"{self.root} ({len(self.shards)} shard{'s' * (len(self.shards) != 1)}, {self.views} views)"
+        return f"{self.url or self.root} ({len(self.shards)} shard{'s' * (len(self.shards) != 1)}, {self.views} views)"
 
 
 def check_dataset(root: str | Path, pattern: str = "*.tar", key: str = "data.root", verify_shards: bool = True,
@@ -59,90 +61,73 @@ def check_dataset(root: str | Path, pattern: str = "*.tar", key: str = "data.roo
         raise DataError(f"{where}: the folder is empty (expected a dataset written by pipelines/generate.py)",
                         hint=make)
     shards_dir = root / SHARDS
+    mirror = remote.source(root)  # a node-local mirror of a dataset URL (dataset.remote): its shards are there
+    if mirror:
+        where = f"{key}={mirror['url']}"
+    shards_at = f"{mirror['url']}/{SHARDS}" if mirror else str(shards_dir)
     if not (root / MANIFEST).is_file():
         raise DataError(f"{where}: not a dataset: {MANIFEST} not found (expected a folder written by "
                         "pipelines/generate.py: dataset.json, models/, scenes/, shards/)", hint=make)
     if not (root / MODELS).is_dir():
         raise DataError(f"{where}: {root / MODELS} not found (the object models training renders)",
                         hint="re-run the same pipelines/generate.py command: it resumes and completes the dataset")
-    tars = sorted(p.name for p in shards_dir.glob("*.tar") if not p.name.startswith(".")) if shards_dir.is_dir() else []
+    if mirror:
+        sizes = remote.remote_shard_sizes(root)  # None: the location cannot list (https://, pipe:)
+        tars = sorted(sizes) if sizes is not None else []
+    else:
+        sizes = None
+        tars = sorted(p.name for p in shards_dir.glob("*.tar") if not p.name.startswith(".")) \
+            if shards_dir.is_dir() else []
     if not (shards_dir / INDEX_FILE).is_file():
         if tars:
-            raise DataError(f"{where}: {shards_dir / INDEX_FILE} not found ({len(tars)} shard file(s) without "
+            raise DataError(f"{where}: {shards_at}/{INDEX_FILE} not found ({len(tars)} shard file(s) without "
                             "an index)", hint=f"rebuild it: python pipelines/dataset_tools.py reindex --dataset {root}")
-        raise DataError(f"{where}: no shards: {shards_dir / INDEX_FILE} not found (generation writes shards once "
+        raise DataError(f"{where}: no shards: {shards_at}/{INDEX_FILE} not found (generation writes shards once "
                         "every scene of a shard is done: writer.scenes_per_shard)",
                         hint="let pipelines/generate.py finish (re-running it resumes)")
     index = ShardIndex.load(shards_dir)
     listed = sorted(n for n in index.shards if fnmatch.fnmatch(n, pattern))
-    found = [n for n in tars if fnmatch.fnmatch(n, pattern)]
+    found = [n for n in tars if fnmatch.fnmatch(n, pattern)] if not (mirror and sizes is None) else listed
     if not listed and not found:
         have = ", ".join(sorted(index.shards)[:3]) + (", ..." if len(index.shards) > 3 else "")
-        raise DataError(f"{where}: no shards match {shards_dir / pattern} (data.shards.pattern={pattern!r}); "
+        raise DataError(f"{where}: no shards match {shards_at}/{pattern} (data.shards.pattern={pattern!r}); "
                         f"{INDEX_FILE} lists {len(index.shards)}" + (f": {have}" if have else ""))
     unlisted = sorted(set(found) - set(listed))
     if unlisted:
-        raise DataError(f"{shards_dir / unlisted[0]}: not in {shards_dir / INDEX_FILE} ({len(unlisted)} shard(s) "
+        raise DataError(f"{shards_at}/{unlisted[0]}: not in {shards_at}/{INDEX_FILE} ({len(unlisted)} shard(s) "
                         "the index does not know)",
                         hint=f"rebuild the index: python pipelines/dataset_tools.py reindex --dataset {root}")
     gone = sorted(set(listed) - set(found))
     if gone:
-        raise DataError(f"{shards_dir / gone[0]}: listed in {INDEX_FILE} ({index.shards[gone[0]]['count']} samples) "
+        raise DataError(f"{shards_at}/{gone[0]}: listed in {INDEX_FILE} ({index.shards[gone[0]]['count']} samples) "
                         f"but the file is missing ({len(gone)} missing shard(s))",
                         hint=f"re-run pipelines/generate.py into {root}, or rebuild the index: "
                              f"python pipelines/dataset_tools.py reindex --dataset {root}")
-    if verify_shards:
+    if verify_shards and mirror:
+        _check_remote_sizes(index, listed, sizes or {}, shards_at, root)
+    elif verify_shards:
         paths = [shards_dir / n for n in listed]
         if len(paths) > 4 and workers > 1:
             with ThreadPoolExecutor(max_workers=min(workers, len(paths))) as pool:
-                problems = list(pool.map(lambda p: _shard_problem(p, index.shards[p.name]), paths))
+                problems = list(pool.map(lambda p: shard_problem(p, index.shards[p.name]), paths))
         else:
-            problems = [_shard_problem(p, index.shards[p.name]) for p in paths]
+            problems = [shard_problem(p, index.shards[p.name]) for p in paths]
         bad = [p for p in problems if p]
         if bad:
             more = f" ({len(bad)} shards disagree with the index)" if len(bad) > 1 else ""
             raise DataError(bad[0] + more, hint=f"re-generate the dataset's damaged shards (delete them and re-run "
                                                 f"pipelines/generate.py into {root}: it resumes), or set "
                                                 "data.errors=skip to train on without them")
-    return DatasetSummary(root, tuple(listed), sum(int(index.shards[n]["count"]) for n in listed))
+    return DatasetSummary(root, tuple(listed), sum(int(index.shards[n]["count"]) for n in listed),
+                          mirror["url"] if mirror else None)
 
 
-def sample_fields(path: str | Path) -> tuple[dict[str, list[str]], str | None]:
-    """{sample key: its fields (``rgb.jpg``, ...)} of a tar shard in file order, from the member names only (no
-    data read), and the read error (None when the tar reads to its end)."""
-    samples: dict[str, list[str]] = {}
-    try:
-        with tarfile.open(path, "r") as tar:
-            for member in tar:
-                if member.isfile():
-                    key, _, name = Path(member.name).name.partition(".")
-                    samples.setdefault(key, []).append(name)
-    except (tarfile.TarError, OSError, EOFError) as exc:
-        return samples, str(exc) or type(exc).__name__
-    return samples, None
-
-
-def _shard_problem(path: Path, entry: dict) -> str | None:
-    """One line describing how shard ``path`` disagrees with its index ``entry``, or None."""
-    want_n, want_size = int(entry["count"]), entry.get("size")
-    size = path.stat().st_size
-    samples, error = sample_fields(path)
-    keys = list(samples)
-    says = f"{INDEX_FILE} says {want_n} samples" + (f", {want_size} bytes" if want_size is not None else "")
-    if error is not None:
-        return (f"{path}: {says}; the file has {size} bytes and is unreadable after {len(keys)} sample(s) "
-                f"({error}): truncated or corrupted")
-    if want_size is not None and int(want_size) != size:
-        return f"{path}: {says}; the file has {size} bytes and {len(keys)} samples: truncated or replaced"
-    if len(keys) != want_n:
-        return f"{path}: {says}; the file holds {len(keys)} samples: truncated or replaced"
-    if keys != list(entry["keys"]):
-        first = next(i for i, (a, b) in enumerate(zip(keys, entry["keys"])) if a != b)
-        return (f"{path}: sample {first} is {keys[first]!r}, {INDEX_FILE} says {entry['keys'][first]!r}: the file "
-                "was replaced")
-    fields = sorted(samples[keys[0]]) if keys else []
-    for key in keys:
-        if sorted(samples[key]) != fields:
-            return (f"{path}: sample {key!r} has fields {sorted(samples[key])}, the first sample {fields}: "
-                    "truncated or corrupted")
-    return None
+def _check_remote_sizes(index: ShardIndex, listed: list[str], sizes: dict[str, int], shards_at: str, root: Path) -> None:
+    """The shards at a dataset URL against their index entries, by size (from the listing; the samples are
+    checked as each shard is fetched into a node-local cache, ``dataset.remote``)."""
+    for name in listed:
+        want = index.shards[name].get("size")
+        if name in sizes and want is not None and int(want) != sizes[name]:
+            raise DataError(f"{shards_at}/{name}: {INDEX_FILE} says {want} bytes; the object has {sizes[name]}: "
+                            "truncated or replaced", hint=f"re-generate the dataset's damaged shards, or set "
+                                                          "data.errors=skip to train on without them")

@@ -5,6 +5,7 @@
     python pipelines/generate.py --scenes N --dataset DIR [--assets LIB] [--preset fast|paper] [--workers K]
                                  [--seed S] [--split train|val|all] [--ray local|auto|ADDRESS] [key=value ...]
     python pipelines/generate.py --scenes 600000 --dataset /shared/ds --ray auto    # on a Ray cluster
+    python pipelines/generate.py --scenes 600000 --dataset s3://bucket/ds --assets s3://bucket/lib --ray auto
     python pipelines/generate.py --scenes 1 --sequence 60 --moving-object --preset fast --dataset out/seq
 
 Re-running into the same --dataset resumes (finished scenes are kept). key=value overrides any config entry,
@@ -28,6 +29,7 @@ from pathlib import Path
 
 from datagen.generate import generate_dataset
 from dataset.layout import DEFAULT_DATASET
+from dataset.storage import is_url
 from pipelines import cli
 
 
@@ -35,9 +37,10 @@ from pipelines import cli
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--scenes", type=cli.pos_int, required=True, help="number of scenes (>= 1)")
-    cli.add_renamed(p, "--dataset", "--out", type=Path, default=None,
-                    help="dataset folder (default: out/dataset; --out is the old spelling)")
-    p.add_argument("--assets", type=Path, default=None, help="asset library (default: built-in, built on first use)")
+    cli.add_renamed(p, "--dataset", "--out", type=_location, default=None,
+                    help="dataset folder or URL (s3://bucket/prefix; default: out/dataset; --out is the old spelling)")
+    p.add_argument("--assets", type=_location, default=None,
+                   help="asset library, a folder or URL (default: built-in, built on first use)")
     p.add_argument("--preset", default="paper", help="paper (default, 640x480, 70-90 objects) or fast")
     p.add_argument("--workers", type=cli.pos_int, default=None, help="parallel scene workers (default: cores)")
     p.add_argument("--seed", type=cli.nonneg_int, default=0)
@@ -49,7 +52,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--moving-object", action="store_true", help="with --sequence: one object also moves")
     p.add_argument("--ray", default=None, metavar="local|auto|ADDRESS",
                    help="run scenes as Ray tasks: 'local' starts Ray here, 'auto' joins the running cluster, or a "
-                        "cluster address; --dataset must then be on a filesystem every node sees")
+                        "cluster address; --dataset must then be a URL or on a filesystem every node sees")
     cli.add_debug_flag(p)
     p.add_argument("overrides", nargs="*", help="config overrides key=value")
     a = cli.resolve_renamed(p.parse_args(argv))
@@ -60,11 +63,16 @@ def main(argv: list[str] | None = None) -> int:
                                workers=a.workers, seed=a.seed, split=None if a.split == "all" else a.split,
                                start=a.start, ray=a.ray)
     print("\n".join(summary.lines()))
-    print(f"dataset: {dataset.resolve()}")
+    print(f"dataset: {dataset if is_url(dataset) else Path(dataset).resolve()}")
     if not summary.complete:
         print(summary.incomplete_line(), file=sys.stderr)
         return cli.EXIT_INCOMPLETE
     return cli.EXIT_OK
+
+
+def _location(text: str) -> str | Path:
+    """A URL as it is (``Path`` would fold its ``//``), anything else a path."""
+    return text if is_url(text) else Path(text)
 
 
 if __name__ == "__main__":

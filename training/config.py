@@ -14,6 +14,9 @@ it is not given, :func:`resolve_data_root` uses ``out/dataset``, where ``python 
 without ``--dataset``, relative to the current directory, if that folder exists, and otherwise says how to
 make a dataset. The default lives in code rather than in the config so that a data group option can still
 set its own root. The path is made absolute (so checkpoints and ``config.yaml`` record where the data was).
+A URL (``s3://bucket/ds``, ``https://...``, ``pipe:...``) for ``data.root`` or ``val_root`` is replaced by its
+node-local mirror (``dataset.remote``: the small files copied, the shards streamed from the URL, or cached on
+the node with ``data.shards.cache``).
 """
 from __future__ import annotations
 
@@ -26,6 +29,8 @@ from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 from dataset.layout import DEFAULT_DATASET
+from dataset.remote import mirror_dataset
+from dataset.storage import is_url
 from geometry.errors import ConfigError
 from posenet.profiles import PROFILES
 from posenet.render import BACKENDS
@@ -116,6 +121,7 @@ RULES: dict[str, tuple[str, Callable[[Any], bool]]] = {
     "data.errors": _choice("raise", "warn", "skip"),
     "data.shards.resample": _bool(),
     "data.shards.epochs": _int(1, nullable=True),
+    "data.shards.cache": _bool(),
     "data.shuffle.views": _int(0),
     "data.shuffle.examples": _int(0),
     "data.loader.num_workers": _int(0),
@@ -166,7 +172,13 @@ def resolve_data_root(cfg: DictConfig) -> Path:
             raise ConfigError(f"no dataset: data.root is not set and the default {DEFAULT_DATA_ROOT} (pipelines/"
                               f"generate.py's output folder) does not exist in {Path.cwd()}", hint=GENERATE_HINT)
         root = DEFAULT_DATA_ROOT
-    path = Path(str(root)).expanduser().resolve()
+    cache = bool(OmegaConf.select(cfg, "data.shards.cache", default=False))
+    if cfg.get("val_root") and is_url(str(cfg.val_root)):
+        cfg.val_root = str(mirror_dataset(str(cfg.val_root), cache_shards=cache, key="val_root"))
+    if is_url(str(root)):  # a dataset URL: its node-local mirror stands for it (dataset.remote)
+        path = mirror_dataset(str(root), cache_shards=cache)
+    else:
+        path = Path(str(root)).expanduser().resolve()
     cfg.data.root = str(path)
     return path
 

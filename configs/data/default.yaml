@@ -2,7 +2,7 @@
 # Lengths in metres, angles in degrees, crop sizes in pixels. Paper values unless noted.
 # Build a loader with training.data.build_loader(cfg.data); see training/data/batch.py for the batch schema.
 
-root: ???              # dataset folder from pipelines/generate.py (holds shards/, models/, objects.json);
+root: ???              # dataset folder or URL from pipelines/generate.py (holds shards/, models/, objects.json);
                        # pipelines/train.py without data.root reads out/dataset (generate.py's default output,
                        # relative to the current directory) when it exists (training.config.resolve_data_root)
 mode: refine           # refine | rank: which batches to build (a stage config sets this)
@@ -21,6 +21,9 @@ shards:
   resample: true       # true: each (rank, worker) draws shards with replacement, endless (MegaPose-style);
                        # false: epochs; each shard is read exactly once per epoch across all ranks x workers
   epochs: null         # resample=false only: number of epochs, null = endless
+  cache: false         # data.root / val_root a URL (s3://bucket/ds, https://..., pipe:CMD {path}): keep each shard
+                       # read on this node (the dataset's mirror in ~/.cache/fpsynth/remote), fetched once, checked
+                       # against shards/index.json; false: stream every read from the URL
 
 shuffle:
   views: 32            # buffer of encoded views (about 0.1-0.5 MB each) before decoding

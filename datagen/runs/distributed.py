@@ -28,11 +28,13 @@ whose task failed for good again, ``RESUBMITS`` times, ``RESUBMIT_DELAY_S`` late
 unfinished scenes are reported failed and the driver writes the shard. Each scene's result records the Ray
 node that ran it (``ray_node``).
 
-Requirements: ``out`` and the asset library on a filesystem every node sees at the same path (tasks read
-and write there only: no node needs another node's temporary files), and this package installed on every
-node. Progress is reported per finished chunk. Everything a task needs travels in its arguments (the
-:class:`~datagen.runs.jobs.SceneJobs`, render threads and worker program included), not in environment
-variables.
+Requirements: this package installed on every node; ``out`` and the asset library either on a filesystem
+every node sees at the same path (tasks read and write there only: no node needs another node's temporary
+files) or behind URLs (``s3://bucket/prefix``: tasks fetch library folders into a node-local cache, render
+into node-local scratch and send finished scenes and shards to the bucket; the driver writes the manifest
+and the index; ``datagen.runs.storage``). Progress is reported per finished chunk. Everything a task needs
+travels in its arguments (the :class:`~datagen.runs.jobs.SceneJobs`, render threads and worker program
+included), not in environment variables.
 """
 from __future__ import annotations
 
@@ -41,12 +43,15 @@ import signal
 import threading
 import time
 import warnings
+from dataclasses import replace
 from typing import Any
 
 from datagen.runs.jobs import SceneJobs, scene_done
+from datagen.runs.library_cache import LibraryCache
 from datagen.runs.processes import WorkerSet
 from datagen.runs.shards import ShardScheduler, write_chunk_shard
 from datagen.runs.state import RunState
+from datagen.runs.storage import RunStorage
 from dataset.io import read_json, write_json
 from dataset.layout import DatasetLayout
 
@@ -97,26 +102,38 @@ def render_chunk(jobs: SceneJobs, n: int, todo: list[int], done: list[int]) -> d
     """Body of one Ray task: render the ``todo`` scenes of shard ``n``, then write the shard.
 
     ``done``: the shard's scenes that had succeeded before (they are not rendered again). Returns
-    ``{"n": n, "results": {scene_id: result}, "shard": (name, index entry)}``.
+    ``{"n": n, "results": {scene_id: result}, "shard": (name, index entry)}``. For a dataset URL the task works in
+    a node-local scratch folder and sends each finished scene and the shard there (``datagen.runs.storage``);
+    for a library URL it uses this node's library cache (``datagen.runs.library_cache``).
     """
+    jobs = replace(jobs, node=import_ray().get_runtime_context().get_node_id())
+    if jobs.lib_url:
+        jobs = replace(jobs, lib_root=LibraryCache(jobs.lib_url).root)
+    if jobs.remote is None:
+        return _render_chunk_in(jobs, RunStorage(jobs.out), n, todo, done)
+    scratch = RunStorage.open(jobs.remote)
+    try:
+        for d in DatasetLayout(scratch.local).work_dirs():
+            d.mkdir(parents=True, exist_ok=True)
+        return _render_chunk_in(replace(jobs, out=scratch.local), scratch, n, todo, done)
+    finally:
+        scratch.close()
+
+
+def _render_chunk_in(jobs: SceneJobs, store: RunStorage, n: int, todo: list[int], done: list[int]) -> dict[str, Any]:
+    """:func:`render_chunk` with the run's files in ``store`` (``jobs.out`` is its local folder)."""
     results: dict[int, dict] = {}
-    node = import_ray().get_runtime_context().get_node_id()
     with WorkerSet() as running:  # cancelled (KeyboardInterrupt) or crashed: it leaves no Blender behind
         for sid in todo:
-            if scene_done(jobs.out, sid):  # finished by an earlier attempt of this task
-                results[sid] = read_json(DatasetLayout(jobs.out).result(sid))
+            if store.scene_done_remote(sid) if store.remote else scene_done(jobs.out, sid):
+                results[sid] = read_json(DatasetLayout(jobs.out).result(sid))  # done by an earlier attempt
                 continue
-            results[sid] = _on_node(jobs, sid, jobs.run(sid, running), node)
-    ok = set(done) | {s for s, r in results.items() if r.get("status") == "ok"}
-    scenes = sorted(ok)
-    return {"n": n, "results": results, "shard": write_chunk_shard(jobs.out, jobs.split, n, scenes)}
-
-
-def _on_node(jobs: SceneJobs, sid: int, result: dict[str, Any], node: str) -> dict[str, Any]:
-    """``result`` with the id of the Ray node that ran the scene (``ray_node``), saved with it."""
-    result = dict(result, ray_node=node)
-    write_json(DatasetLayout(jobs.out).result(sid), result)
-    return result
+            results[sid] = jobs.run(sid, running)
+    scenes = sorted(set(done) | {s for s, r in results.items() if r.get("status") == "ok"})
+    store.pull_scenes(scenes)
+    shard = write_chunk_shard(jobs.out, jobs.split, n, scenes)
+    store.push_shard(shard[0])
+    return {"n": n, "results": results, "shard": shard}
 
 
 # ------------------------------------------------------------------------------------------- the driver
@@ -159,13 +176,16 @@ def run_on_ray(address: str, jobs: SceneJobs, todo: list[int], state: RunState, 
                     try:
                         out = ray.get(ref)
                     except ray.exceptions.RayError as exc:
-                        if resubmits[n] < RESUBMITS and not isinstance(exc, ray.exceptions.TaskCancelledError):
+                        lost = not isinstance(exc, (ray.exceptions.RayTaskError, ray.exceptions.TaskCancelledError))
+                        if lost and resubmits[n] < RESUBMITS:
                             resubmits[n] += 1  # e.g. its node was lost (module docstring)
                             due.append((time.monotonic() + RESUBMIT_DELAY_S, n))
                         else:
                             _chunk_failed(jobs, n, chunks[n], exc, state)
                         continue
                     for sid in sorted(out["results"]):
+                        if jobs.remote:  # the driver's copy (at the URL already)
+                            write_json(DatasetLayout(jobs.out).result(sid), out["results"][sid])
                         state.add(sid, out["results"][sid])
                     shards.record(*out["shard"])
                 shards.flush(state.ok, state.finished)  # only writes shards whose task failed
@@ -214,9 +234,10 @@ class _SigtermLatch:
 def _chunk_failed(jobs: SceneJobs, n: int, sids: list[int], exc: Exception, state: RunState) -> None:
     """A chunk task failed for good: keep the scenes it finished, report the others failed."""
     first_line = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+    store = RunStorage(jobs.out, jobs.remote)
     for sid in sids:
         path = DatasetLayout(jobs.out).result(sid)
-        if scene_done(jobs.out, sid):
+        if store.scene_done_remote(sid) if store.remote else scene_done(jobs.out, sid):
             state.add(sid, read_json(path))
             continue
         result = {"scene_id": sid, "status": "failed",

@@ -3,7 +3,9 @@
 :class:`SceneJobs` holds what every scene job of a run needs, plain and picklable, so it travels to Ray tasks as
 it is; a scene's spec is drawn from (seed, scene id, config, catalogue) by :meth:`SceneJobs.spec_json`, so it is
 the same bytes wherever the job runs. :func:`run_scene_job` runs one scene's worker process
-(:func:`datagen.runs.processes.run_worker`) and then writes its ``scene.usda``.
+(:func:`datagen.runs.processes.run_worker`) and then writes its ``scene.usda``. For a dataset URL
+(``remote``) a finished scene is then sent there (:meth:`datagen.runs.storage.RunStorage.push_scene`); for a
+library URL (``lib_url``) the folders of the scene's assets are fetched into the node's library cache first.
 """
 from __future__ import annotations
 
@@ -15,9 +17,11 @@ from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 
+from datagen.runs.library_cache import LibraryCache
 from datagen.runs.models import usd_available
 from datagen.runs.processes import WORKER, WorkerSet, run_worker
-from datagen.scene_spec import CatalogueEntry, sample_scene
+from datagen.runs.storage import RunStorage
+from datagen.scene_spec import CatalogueEntry, SceneSpec, sample_scene
 from dataset.io import read_json, write_json
 from dataset.layout import SCENE_GT_INFO, DatasetLayout
 
@@ -38,19 +42,37 @@ class SceneJobs:
     split: str                      # shard name prefix
     scenes_per_shard: int
     worker: tuple[str, ...] = WORKER  # the worker program (datagen.runs.processes.WORKER)
+    remote: str | None = None       # the dataset URL (None: ``out`` is the dataset)
+    lib_url: str | None = None      # the library URL (None: ``lib_root`` is the library)
+    node: str | None = None         # the Ray node running the jobs (recorded in results as ``ray_node``)
 
     @functools.cached_property
     def _cfg(self) -> DictConfig:
         return OmegaConf.create(self.config)
+
+    @functools.cached_property
+    def _library(self) -> LibraryCache:
+        cache = LibraryCache(self.lib_url)
+        cache.open()
+        return cache
 
     def spec_json(self, sid: int) -> str:
         return sample_scene(self._cfg, self.seed, sid, list(self.catalogue), self.variants,
                             list(self.hdr_files)).to_json()
 
     def run(self, sid: int, workers: WorkerSet) -> dict[str, Any]:
-        """:func:`run_scene_job` of scene ``sid``."""
-        return run_scene_job(self.out, self.lib_root, self.spec_json(sid), sid, self.timeout, self.threads, workers,
-                             self.worker)
+        """:func:`run_scene_job` of scene ``sid`` (module docstring: library and dataset URLs)."""
+        spec_json = self.spec_json(sid)
+        if self.lib_url:
+            self._library.ensure(o.asset_key for o in SceneSpec.from_json(spec_json).objects)
+        result = run_scene_job(self.out, self.lib_root, spec_json, sid, self.timeout, self.threads, workers,
+                               self.worker)
+        if self.node is not None:
+            result = dict(result, ray_node=self.node)
+            write_json(DatasetLayout(self.out).result(sid), result)
+        if self.remote and result.get("status") == "ok":
+            RunStorage(self.out, self.remote).push_scene(sid)
+        return result
 
 
 def scene_done(out: Path, sid: int) -> bool:

@@ -88,15 +88,15 @@ def new_catalogue(cfg: DictConfig, lib: Library, seed: int, split: str | None) -
 
 
 def create(out: Path, cfg: DictConfig, lib: Library, seed: int, split: str | None, preset: str,
-           catalogue: list[CatalogueEntry]) -> tuple[dict, list[CatalogueEntry]]:
+           catalogue: list[CatalogueEntry], library: str | None = None) -> tuple[dict, list[CatalogueEntry]]:
     """Write the catalogue (``objects.json``, from :func:`new_catalogue`) and the manifest (``dataset.json``) of a
-    new dataset."""
+    new dataset. ``library``: where the manifest says the library is (default: its folder; a library URL)."""
     layout = DatasetLayout(out)
     objects = {"catalogue": catalogue_to_json(catalogue),
                "objects": {str(e.obj_id): object_record(lib, e) for e in catalogue}}
     write_json(layout.objects, objects, indent=1)
     manifest = {"format_version": DATASET_VERSION, "preset": preset, "seed": seed, "split": split,
-                "library": str(lib.root.resolve()), "config": config_to_dict(cfg), "versions": package_versions(),
+                "library": library or str(lib.root.resolve()), "config": config_to_dict(cfg), "versions": package_versions(),
                 "created": time.strftime("%Y-%m-%dT%H:%M:%S"), "counts": {}}
     write_json(layout.manifest, manifest)
     K = shared_intrinsics(cfg)
@@ -130,9 +130,10 @@ def object_record(lib: Library, e: CatalogueEntry) -> dict[str, Any]:
     return rec
 
 
-def finish(out: Path, manifest: dict, ok: set[int], failed: dict[int, str]) -> None:
+def finish(out: Path, manifest: dict, ok: set[int], failed: dict[int, str], scenes: int | None = None) -> None:
     """Update ``failures.json`` (drop the scenes that succeeded, add ``failed``), the manifest's counts and the
-    devices that rendered the scenes of ``ok`` (``render_devices``)."""
+    devices that rendered the scenes of ``ok`` (``render_devices``). ``scenes``: the dataset's scene count (default:
+    the scene folders in ``out``)."""
     layout = DatasetLayout(out)
     failures = read_json(layout.failures) if layout.failures.exists() else {}
     for sid in ok:
@@ -140,7 +141,8 @@ def finish(out: Path, manifest: dict, ok: set[int], failed: dict[int, str]) -> N
     failures.update({f"{sid:06d}": reason for sid, reason in failed.items()})
     write_json(layout.failures, dict(sorted(failures.items())))
     index = ShardIndex.load(layout.shards)
-    manifest["counts"] = {"scenes": len(layout.scene_ids()), "images": index.count, "failed_scenes": len(failures),
+    manifest["counts"] = {"scenes": len(layout.scene_ids()) if scenes is None else scenes, "images": index.count,
+                          "failed_scenes": len(failures),
                           "obj_ids_used": len(read_json(layout.models_info)) if layout.models_info.exists() else 0}
     manifest["render_devices"] = render_devices(out, ok)
     manifest["updated"] = time.strftime("%Y-%m-%dT%H:%M:%S")

@@ -9,7 +9,7 @@ from __future__ import annotations
 import os
 import shutil
 from pathlib import Path
-from typing import Iterable
+from typing import Callable, Iterable
 
 import numpy as np
 import trimesh
@@ -19,7 +19,7 @@ from assets.normalize import NormalizeOptions
 from datagen.runs.manifest import read_catalogue
 from datagen.scene_spec import CatalogueEntry
 from dataset.io import read_json
-from dataset.layout import DatasetLayout, model_file_name
+from dataset.layout import MODELS_INFO, DatasetLayout, model_file_name
 from dataset.models import models_info_entry, read_models_info, scale_symmetries, write_models_info, write_ply_model
 
 USD_MISSING = "usd-core is not installed: scene.usda files are skipped (pip install -e '.[datagen]')"
@@ -36,9 +36,16 @@ def usd_available() -> bool:
 
 
 class ModelWriter:
-    """Writes BOP models (mm) for obj_ids as scenes start using them, and keeps models_info.json current."""
+    """Writes BOP models (mm) for obj_ids as scenes start using them, and keeps models_info.json current.
 
-    def __init__(self, out: Path, lib: Library, catalogue: list[CatalogueEntry], usd: bool | None = None):
+    ``publish(paths)``: called with the files each :meth:`ensure` wrote (a dataset URL's uploads); the models
+    ``models_info.json`` already lists are then taken as complete where they were published (their files are not
+    in ``out``). ``fetch(asset_keys)``: called before the assets' files are read (a library URL's cache).
+    """
+
+    def __init__(self, out: Path, lib: Library, catalogue: list[CatalogueEntry], usd: bool | None = None,
+                 publish: Callable[[list[Path]], None] | None = None,
+                 fetch: Callable[[list[str]], None] | None = None):
         layout = DatasetLayout(out)
         self.dir = layout.models
         self.dir.mkdir(parents=True, exist_ok=True)
@@ -46,12 +53,16 @@ class ModelWriter:
         self.by_id = {e.obj_id: e for e in catalogue}
         self.info = read_models_info(self.dir) if layout.models_info.exists() else {}
         self.usd = usd_available() if usd is None else usd
-        self._usd_done: set[int] = set()
+        self.publish, self.fetch = publish, fetch
+        self._usd_done: set[int] = set(self.info) if publish is not None else set()
 
     def ensure(self, obj_ids: Iterable[int]) -> None:
         """Write the models of ``obj_ids`` that are not written yet (and their USD twins)."""
         obj_ids = list(obj_ids)
         new = [i for i in obj_ids if i not in self.info]
+        if new and self.fetch is not None:
+            self.fetch(sorted({self.by_id[i].asset_key for i in new}))
+        written: list[Path] = []
         for obj_id in new:
             e = self.by_id[obj_id]
             entry = self.lib.assets[e.asset_key]
@@ -63,16 +74,21 @@ class ModelWriter:
             if tex_src is not None and tex_src.exists() and uv is not None:
                 tex_name = model_file_name(obj_id).replace(".ply", tex_src.suffix)
                 shutil.copyfile(tex_src, self.dir / tex_name)
+                written.append(self.dir / tex_name)
             write_ply_model(self.dir / model_file_name(obj_id), v, np.asarray(mesh.faces),
                             uv=np.asarray(uv) if tex_name else None, texture_png_name=tex_name)
+            written.append(self.dir / model_file_name(obj_id))
             sym = scale_symmetries(entry.get("symmetries") or {}, e.diameter, np.zeros(3))
             self.info[obj_id] = models_info_entry(v, sym, {"asset_key": e.asset_key, "category": e.category,
                                                            "variant": e.asset_key != e.original_key,
                                                            "source": entry.get("source")})
+        if self.usd:
+            written += self._ensure_usd(obj_ids)
         if new:
             write_models_info(self.dir, self.info)
-        if self.usd:
-            self._ensure_usd(obj_ids)
+            written.append(self.dir / MODELS_INFO)  # last: what it lists is there
+        if written and self.publish is not None:
+            self.publish(written)
 
     def _model_mesh(self, key: str, entry: dict) -> trimesh.Trimesh:
         """The mesh a model PLY is written from: the asset's decimated copy (``collision``, at most the
@@ -89,16 +105,19 @@ class ModelWriter:
                 return textured
         return mesh
 
-    def _ensure_usd(self, obj_ids: Iterable[int]) -> None:
-        """``obj_XXXXXX.usda`` beside each PLY (the mesh that ``scene.usda`` files reference)."""
+    def _ensure_usd(self, obj_ids: Iterable[int]) -> list[Path]:
+        """``obj_XXXXXX.usda`` beside each PLY (the mesh that ``scene.usda`` files reference); the files written."""
         from datagen.writers.usd import model_usd_name, write_model_usd  # usd-core: optional
 
+        written = []
         for obj_id in obj_ids:
             if obj_id in self._usd_done:
                 continue
             if not (self.dir / model_usd_name(obj_id)).exists():
                 write_model_usd(self.dir / model_file_name(obj_id), self.dir / model_usd_name(obj_id))
+                written.append(self.dir / model_usd_name(obj_id))
             self._usd_done.add(obj_id)
+        return written
 
 
 def rewrite_models(out: str | os.PathLike) -> list[int]:

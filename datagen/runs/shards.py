@@ -5,12 +5,14 @@ written as soon as every one of those scenes is finished (``S`` = ``writer.scene
 tasks alike, so a shard's bytes depend only on its scenes) and saves its index entry to
 ``.work/shard_index/{name}.json``, so that the entry survives a driver that dies before merging it into
 ``shards/index.json``; :class:`ShardScheduler` decides which shards are due, merges the entries and saves
-the index.
+the index. For a dataset URL the scheduler fetches the scenes it needs, and sends each shard and the index
+there (``datagen.runs.storage``).
 """
 from __future__ import annotations
 
 from pathlib import Path
 
+from datagen.runs.storage import RunStorage
 from dataset.io import read_json, write_json
 from dataset.layout import DatasetLayout, shard_name
 from dataset.shards import ShardIndex, read_scene_samples, write_shard
@@ -34,9 +36,12 @@ def write_chunk_shard(out: Path, split: str, n: int, scenes: list[int]) -> tuple
 class ShardScheduler:
     """Writes shard n (scenes [n*S, (n+1)*S) that succeeded, in order) once every scene in it is finished."""
 
-    def __init__(self, out: Path, split: str, scenes_per_shard: int, wanted: list[int]):
+    def __init__(self, out: Path, split: str, scenes_per_shard: int, wanted: list[int],
+                 storage: RunStorage | None = None):
         self.layout = DatasetLayout(out)
         self.out, self.split, self.S = out, split, scenes_per_shard
+        self.storage = storage or RunStorage(out)
+        self._present: set[str] = set()  # shards seen where they belong (asked once each)
         self.dir = self.layout.shards
         self.dir.mkdir(parents=True, exist_ok=True)
         self.index = ShardIndex.load(self.dir)
@@ -55,7 +60,7 @@ class ShardScheduler:
         """Take index entries that chunk writers saved but no driver merged (their shard file must exist)."""
         merged = 0
         for _, part in self._parts():
-            if (self.dir / part["name"]).exists():
+            if self._exists(part["name"]):
                 self.index.shards[part["name"]] = part["entry"]
                 merged += 1
         return merged
@@ -65,17 +70,24 @@ class ShardScheduler:
         self.index.shards[name] = entry
         self.written += 1
 
+    def _exists(self, name: str) -> bool:
+        if name not in self._present and self.storage.has(self.layout.shard(name)):
+            self._present.add(name)
+        return name in self._present
+
     def save(self) -> None:
         """Write ``shards/index.json`` and drop the per-shard parts it now holds."""
         self.index.save(self.dir)
+        self.storage.push([self.layout.shard_index])
         for p, part in self._parts():
             if self.index.shards.get(part["name"]) == part["entry"]:
+                self.storage.remove([p])
                 p.unlink(missing_ok=True)
 
     def up_to_date(self, n: int, scenes: list[int]) -> bool:
         name = shard_name(self.split, n)
         have = self.index.shards.get(name)
-        return have is not None and have.get("scenes") == scenes and (self.dir / name).exists()
+        return have is not None and have.get("scenes") == scenes and self._exists(name)
 
     def flush(self, ok: set[int], finished: set[int]) -> None:
         """Write every shard whose scenes are all ``finished`` and that is not up to date (``ok`` ones in it)."""
@@ -85,7 +97,11 @@ class ShardScheduler:
             scenes = [s for s in sids if s in ok]
             if self.up_to_date(n, scenes):
                 continue
+            self.storage.pull_scenes(scenes)
             name, entry = write_chunk_shard(self.out, self.split, n, scenes)
+            self.storage.push_shard(name)
+            self.storage.drop_scenes(sids)
+            self._present.add(name)
             self.index.shards[name] = entry
             self.written += 1
             self.save()

@@ -10,7 +10,7 @@ from typing import Any
 from tqdm import tqdm
 
 from datagen.runs.models import ModelWriter
-from dataset.layout import DatasetLayout
+from dataset.layout import FAILURES, DatasetLayout
 
 
 @dataclass
@@ -22,7 +22,7 @@ class GenerateSummary:
     images: int = 0
     seconds: float = 0.0
     shards_written: int = 0
-    out: Path | None = None         # the dataset folder
+    out: Path | str | None = None   # the dataset folder, or its URL
 
     @property
     def complete(self) -> bool:
@@ -32,7 +32,8 @@ class GenerateSummary:
     def incomplete_line(self) -> str:
         """What a run that left scenes missing says (with exit status 1 in ``pipelines/generate.py``)."""
         missing = self.requested - self.done_before - self.done_now
-        where = f" (reasons in {DatasetLayout(self.out).failures})" if self.out is not None else ""
+        failures = (f"{self.out}/{FAILURES}" if isinstance(self.out, str) else DatasetLayout(self.out).failures)
+        where = f" (reasons in {failures})" if self.out is not None else ""
         return (f"{missing} of {self.requested} requested scenes failed{where}; run the same command again to "
                 f"retry them")
 

@@ -1,11 +1,11 @@
-"""Generation on a real two-node Ray cluster (``ray start --head`` and ``ray start --address``), one node lost
-mid-run.
+"""Generation on a real two-node Ray cluster (``ray start --head`` and ``ray start --address``) with no shared
+folder, one node lost mid-run.
 
 ``pipelines/generate.py --ray ADDRESS`` runs 4 tiny scenes (2 per shard: two chunk tasks, one per 1-CPU node)
-while the test waits for the second node to finish a scene and then SIGKILLs every process of that node. Its
-chunk task is retried on the head, which keeps the scene the lost node finished and renders the rest: the run
-completes with nothing lost, scenes ran on both nodes, and the dataset equals a local run's file for file,
-byte for byte.
+into a bucket of a local S3 server, from a library in that server, while the test waits for the second node
+to finish a scene and then SIGKILLs every process of that node. Its chunk is run again on the head, which
+keeps the scene the lost node finished and renders the rest: the run completes with nothing lost, scenes ran
+on both nodes, and the bucket holds a local run's dataset file for file, byte for byte.
 """
 from __future__ import annotations
 
@@ -19,13 +19,14 @@ import pytest
 
 from tests.conftest import TINY
 from tests.datagen.ray_cluster import ROOT, RayCluster, ray_env
+from tests.s3 import s3_server  # noqa: F401  (fixture)
 
 pytest.importorskip("ray")
 pytestmark = [pytest.mark.blender, pytest.mark.slow, pytest.mark.timeout(1200)]
 SCENES = 4
 
 
-def _generate_args(out: Path, library: Path, *extra: str) -> list[str]:
+def _generate_args(out: Path | str, library: Path | str, *extra: str) -> list[str]:
     return [sys.executable, str(ROOT / "pipelines" / "generate.py"), "--scenes", str(SCENES), "--dataset", str(out),
             "--assets", str(library), "--preset", "fast", "--seed", "5", "--split", "all", *extra, *TINY]
 
@@ -37,7 +38,7 @@ def dataset_files(root: Path) -> dict[str, bytes]:
 
 
 @pytest.fixture
-def cluster(tmp_path):
+def cluster(s3_server, tmp_path):  # after the S3 server: the nodes' tasks inherit its address
     c = RayCluster(nodes=2, cpus=1, log_dir=tmp_path)
     try:
         yield c
@@ -45,25 +46,29 @@ def cluster(tmp_path):
         c.close()  # whatever happened in the test: no Ray process of ours outlives it
 
 
-def _results(out: Path) -> list[dict]:
+def _results(out: str) -> list[dict]:
+    """The scene results in the bucket so far."""
+    import s3fs
+
+    fs = s3fs.S3FileSystem(use_listings_cache=False)
     found = []
-    for p in sorted((out / ".work" / "results").glob("*.json")):
-        try:
-            found.append(json.loads(p.read_text()))
-        except ValueError:  # being replaced right now
-            continue
+    for key in sorted(fs.find(f"{out[len('s3://'):]}/.work/results")):
+        if not key.rsplit("/", 1)[-1].startswith("."):
+            found.append(json.loads(fs.cat_file(key)))
     return found
 
 
-def test_two_nodes_one_lost_mid_run(cluster, tiny_library, tmp_path):
+def test_two_nodes_no_shared_folder_one_lost_mid_run(cluster, s3_server, tiny_library, tmp_path):
     local = tmp_path / "local"
     done = subprocess.run(_generate_args(local, tiny_library, "--workers", "2"), capture_output=True, text=True,
                           env=ray_env(), cwd=ROOT, timeout=600)
     assert done.returncode == 0, done.stderr[-3000:]
 
-    out = tmp_path / "ray"
+    lib = s3_server.bucket("lib")
+    s3_server.upload_folder(tiny_library, lib)
+    out = s3_server.bucket("ds") + "/d"
     head, second = cluster.node_ids
-    run = subprocess.Popen(_generate_args(out, tiny_library, "--ray", cluster.address), stdout=subprocess.PIPE,
+    run = subprocess.Popen(_generate_args(out, lib, "--ray", cluster.address), stdout=subprocess.PIPE,
                            stderr=subprocess.STDOUT, text=True, env=ray_env(), cwd=ROOT)
     try:
         deadline = time.monotonic() + 300
@@ -84,8 +89,9 @@ def test_two_nodes_one_lost_mid_run(cluster, tiny_library, tmp_path):
     assert sorted(results) == list(range(SCENES)) and all(r["status"] == "ok" for r in results.values())
     nodes = {r["ray_node"] for r in results.values()}
     assert nodes == {head, second}, nodes  # scenes ran on both nodes; the lost node's last one on the head
-    assert json.loads((out / "failures.json").read_text()) == {}
-
-    ray_files, local_files = dataset_files(out), dataset_files(local)
+    got = tmp_path / "got"
+    s3_server.download_folder(out, got)
+    assert json.loads((got / "failures.json").read_text()) == {}
+    ray_files, local_files = dataset_files(got), dataset_files(local)
     assert sorted(ray_files) == sorted(local_files)
     assert [name for name in ray_files if ray_files[name] != local_files[name]] == []

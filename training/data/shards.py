@@ -15,12 +15,14 @@ Shard assignment, for the consumer ``c = rank * num_workers + worker`` of
 * :func:`resampled_shards` (``resample: true``, MegaPose-style): each consumer draws shards with
   replacement from its own generator seeded by (seed, rank, worker); an endless stream.
 
-Tar files are read by ``webdataset.tarfile_to_samples``; samples are dicts of bytes as
+Tar files are opened by ``dataset.remote.open_shard`` (local paths, and the URLs of a dataset that is read
+from object storage or HTTP) and read by webdataset's tar iterators; samples are dicts of bytes as
 ``dataset.shards`` writes them (``__key__``, ``rgb.jpg``, ``depth.png``, ``inst.png``,
 ``meta.json``) and are decoded by :func:`dataset.shards.decode_sample`.
 """
 from __future__ import annotations
 
+import fnmatch
 import glob
 import itertools
 import logging
@@ -31,7 +33,8 @@ from typing import Any, Callable, Iterable, Iterator, Literal, Sequence
 
 import numpy as np
 
-from dataset.shards import decode_sample
+from dataset import remote
+from dataset.shards import ShardIndex, decode_sample
 
 log = logging.getLogger(__name__)
 
@@ -86,8 +89,15 @@ def current_consumer(rank: int | None = None, world_size: int | None = None) -> 
 
 
 def list_shards(shards_dir: str | os.PathLike, pattern: str = "*.tar") -> list[str]:
-    """Sorted shard paths ``shards_dir/pattern`` (hidden temporary files skipped); error when none."""
-    paths = sorted(p for p in glob.glob(str(Path(shards_dir) / pattern)) if not Path(p).name.startswith("."))
+    """Sorted shard paths ``shards_dir/pattern`` (hidden temporary files skipped); error when none. The
+    ``shards/`` of a dataset URL's mirror gives the shards its index lists, where they are read
+    (``dataset.remote.shard_locations``)."""
+    if remote.source(Path(shards_dir).parent) is not None:
+        index = ShardIndex.load(shards_dir)
+        paths = remote.shard_locations(Path(shards_dir).parent, sorted(n for n in index.shards
+                                                                       if fnmatch.fnmatch(n, pattern)))
+    else:
+        paths = sorted(p for p in glob.glob(str(Path(shards_dir) / pattern)) if not Path(p).name.startswith("."))
     if not paths:
         raise FileNotFoundError(f"no shards match {Path(shards_dir) / pattern} (data.shards.pattern)")
     return paths
@@ -144,12 +154,14 @@ def read_tasks(tasks: Iterable[ShardTask], errors: ErrorPolicy = "raise") -> Ite
         if task.epoch != epoch:
             epoch, index = task.epoch, 0
         try:
-            for sample in wds.tarfile_to_samples()(iter([{"url": task.url}])):
-                keep = index % task.sample_stride == task.sample_slot
-                index += 1
-                if keep:
-                    sample["__epoch__"] = task.epoch
-                    yield sample
+            with remote.open_shard(task.url) as stream:  # a path or a URL (dataset.remote)
+                files = wds.tariterators.tar_file_expander([{"url": task.url, "stream": stream}])
+                for sample in wds.tariterators.group_by_keys(files):
+                    keep = index % task.sample_stride == task.sample_slot
+                    index += 1
+                    if keep:
+                        sample["__epoch__"] = task.epoch
+                        yield sample
         except Exception as exc:  # a corrupt or missing shard
             _handle(errors, exc, f"shard {task.url}")
 
