@@ -5,9 +5,9 @@
     open_shard("s3://bucket/ds/shards/train-000000.tar")
 
 Training reads a dataset's small files from a folder (``dataset.json``, ``objects.json``, ``models/``,
-``shards/index.json`` and, for the epoch estimate, the labels of a few scenes), so :func:`mirror_dataset` copies
-them into a node-local folder laid out like the dataset, with a ``source.json`` naming the URL; every later
-reader takes the mirror for the dataset. The shards stay where they are: webdataset reads them through the
+``shards/index.json`` and, for the epoch estimate, the labels and RGB files of a few scenes), so
+:func:`mirror_dataset` copies them into a node-local folder laid out like the dataset, with a ``source.json``
+naming the URL; every later reader takes the mirror for the dataset. The shards stay where they are: webdataset reads them through the
 URL (s3://, gs://, https://, ``pipe:``, see ``dataset.storage``), each DataLoader worker of each rank
 streaming its own share. The files are named by the dataset's own indexes (``models_info.json``, the PLYs'
 ``TextureFile``, ``shards/index.json``), so a location that cannot list (``https://``, ``pipe:``) works too.
@@ -27,6 +27,7 @@ from typing import IO
 
 from dataset import storage
 from dataset.io import read_json, write_json
+from dataset.layers import Encoding, codec, file_name, layer
 from dataset.layout import (MANIFEST, MODELS, MODELS_INFO, OBJECTS, SCENE_CAMERA, SCENE_GT, SCENE_GT_INFO, SCENES,
                             SHARD_INDEX, SHARDS, model_file_name, scene_dir_name)
 from dataset.shard_check import shard_problem
@@ -36,6 +37,9 @@ SOURCE = "source.json"
 """The file of a mirror that names its URL: ``{"url": ..., "cache_shards": bool}``."""
 ESTIMATE_SCENES = 50
 """Scenes whose labels a mirror holds (what ``training.trainer.dataset_stats`` reads for the epoch estimate)."""
+ESTIMATE_VIEWS = 200
+"""... and at most about this many views of them: the estimate reads each view's RGB header for the image size,
+so the mirror holds those RGB files too (100 for 50 paper scenes, about 6 MB; a few scenes of a sequence)."""
 
 
 def mirror_root(url: str, cache_dir: str | os.PathLike | None = None) -> Path:
@@ -55,7 +59,7 @@ def mirror_dataset(url: str, cache_dir: str | os.PathLike | None = None, cache_s
     """Copy the small files of the dataset at ``url`` into its node-local mirror (module docstring); its path.
 
     The manifest, objects, models info and shard index are fetched every time (a dataset that is still being
-    generated grows); model files and scene labels only when the mirror lacks them (they never change).
+    generated grows); model files, scene labels and RGB files only when the mirror lacks them (they never change).
     A location with no ``dataset.json`` is a ``DataError`` naming ``key``.
     """
     url = url.rstrip("/")
@@ -76,11 +80,11 @@ def mirror_dataset(url: str, cache_dir: str | os.PathLike | None = None, cache_s
         for obj_id in read_json(root / MODELS / MODELS_INFO, "models info"):
             _fetch_model(url, root, int(obj_id))
     if (root / SHARDS / SHARD_INDEX).is_file():
+        views = 0
         for sid in _first_scenes(root, ESTIMATE_SCENES):
-            for name in (SCENE_CAMERA, SCENE_GT, SCENE_GT_INFO):
-                rel = f"{SCENES}/{scene_dir_name(sid)}/{name}"
-                if not (root / rel).is_file():
-                    storage.download(storage.join(url, rel), root / rel)
+            if views >= ESTIMATE_VIEWS:
+                break
+            views += _fetch_scene_labels(url, root, sid)
     write_json(root / SOURCE, {"url": url, "cache_shards": bool(cache_shards)})
     return root
 
@@ -97,6 +101,33 @@ def _fetch_model(url: str, root: Path, obj_id: int) -> None:
             tex = root / MODELS / line.split(" ", 2)[2].strip()
             if not tex.is_file():
                 storage.download(storage.join(url, MODELS, tex.name), tex)
+
+
+def _fetch_scene_labels(url: str, root: Path, sid: int) -> int:
+    """The label files of scene ``sid`` and its views' RGB files (the estimate reads their image size), unless
+    present; the number of views."""
+    scene = f"{SCENES}/{scene_dir_name(sid)}"
+    for name in (SCENE_CAMERA, SCENE_GT, SCENE_GT_INFO):
+        if not (root / scene / name).is_file():
+            storage.download(storage.join(url, scene, name), root / scene / name)
+    rgb = layer("rgb")
+    try:  # the dataset's own format first, then the others the reader takes
+        first = read_json(root / MANIFEST, "dataset manifest")["config"]["render"]["rgb_format"]
+    except (KeyError, TypeError):
+        first = None
+    exts = sorted(codec(rgb).exts, key=lambda e: e != first)
+    view_ids = [int(v) for v in read_json(root / scene / SCENE_CAMERA, SCENE_CAMERA)]
+    for vid in view_ids:
+        names = [file_name(rgb, vid, Encoding(rgb_format=e)) for e in exts]
+        if any((root / scene / rgb.bop_folder / n).is_file() for n in names):
+            continue
+        for n in names:
+            try:
+                storage.download(storage.join(url, scene, rgb.bop_folder, n), root / scene / rgb.bop_folder / n)
+                break
+            except FileNotFoundError:
+                pass
+    return len(view_ids)
 
 
 def _first_scenes(root: Path, n: int) -> list[int]:

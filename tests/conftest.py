@@ -35,6 +35,13 @@ TINY = ["image.width=128", "image.height=96", "objects.count=[6,7]", "render.sam
 CATEGORIES = ["can", "box", "mug", "bowl", "ball", "block", "bottle", "cup"]
 
 
+def dataset_files(root: Path) -> dict[str, bytes]:
+    """Every file of a dataset except the generator's own (``.work/``) and the manifest (times, counts): what two
+    runs that made the same dataset agree on byte for byte."""
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*"))
+            if p.is_file() and p.parts[len(root.parts)] != ".work" and p.name != "dataset.json"}
+
+
 @pytest.fixture
 def one_torch_thread():
     """One torch thread for the test (as debug=default and DataLoader workers use): on 2 busy cores more

@@ -66,8 +66,8 @@ class S3Server:
 
 @pytest.fixture(scope="session")
 def s3_server(tmp_path_factory):
-    pytest.importorskip("s3fs")
-    pytest.importorskip("moto")
+    pytest.importorskip("s3fs", reason="s3fs not installed (pip install -e '.[cloud]')")
+    pytest.importorskip("moto", reason="moto not installed, the tests' local S3 server (pip install -e '.[dev]')")
     port = free_port(HOST)
     log = open(tmp_path_factory.mktemp("moto") / "moto.log", "w")
     proc = subprocess.Popen([sys.executable, "-m", "moto.server", "-H", HOST, "-p", str(port)], stdout=log,

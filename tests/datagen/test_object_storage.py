@@ -12,8 +12,7 @@ import json
 import pytest
 
 from datagen.generate import generate_dataset
-from tests.conftest import TINY
-from tests.datagen.test_ray_cluster import dataset_files
+from tests.conftest import TINY, dataset_files
 from tests.s3 import s3_server  # noqa: F401  (fixture)
 
 pytestmark = pytest.mark.blender

@@ -17,24 +17,21 @@ from pathlib import Path
 
 import pytest
 
-from tests.conftest import TINY
+from tests.conftest import TINY, dataset_files
 from tests.datagen.ray_cluster import ROOT, RayCluster, ray_env
 from tests.s3 import s3_server  # noqa: F401  (fixture)
 
-pytest.importorskip("ray")
-pytestmark = [pytest.mark.blender, pytest.mark.slow, pytest.mark.timeout(1200)]
+pytest.importorskip("ray", reason="ray not installed (pip install -e '.[distributed]')")
+pytestmark = [pytest.mark.blender, pytest.mark.slow, pytest.mark.timeout(2400)]
 SCENES = 4
+WAIT_S = 900.0
+"""How long the second node may take to finish its first scene (about a minute on an idle 2-core machine; far
+longer when other jobs hold the cores)."""
 
 
 def _generate_args(out: Path | str, library: Path | str, *extra: str) -> list[str]:
     return [sys.executable, str(ROOT / "pipelines" / "generate.py"), "--scenes", str(SCENES), "--dataset", str(out),
             "--assets", str(library), "--preset", "fast", "--seed", "5", "--split", "all", *extra, *TINY]
-
-
-def dataset_files(root: Path) -> dict[str, bytes]:
-    """Every file of a dataset except the generator's own (``.work/``) and the manifest (times, counts)."""
-    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*"))
-            if p.is_file() and p.parts[len(root.parts)] != ".work" and p.name != "dataset.json"}
 
 
 @pytest.fixture
@@ -68,20 +65,26 @@ def test_two_nodes_no_shared_folder_one_lost_mid_run(cluster, s3_server, tiny_li
     s3_server.upload_folder(tiny_library, lib)
     out = s3_server.bucket("ds") + "/d"
     head, second = cluster.node_ids
-    run = subprocess.Popen(_generate_args(out, lib, "--ray", cluster.address), stdout=subprocess.PIPE,
-                           stderr=subprocess.STDOUT, text=True, env=ray_env(), cwd=ROOT)
+    log = tmp_path / "driver.log"  # a file, not a pipe: the driver's output (Ray forwards the tasks') never blocks it
+    with open(log, "w") as f:
+        run = subprocess.Popen(_generate_args(out, lib, "--ray", cluster.address), stdout=f,
+                               stderr=subprocess.STDOUT, text=True, env=ray_env(), cwd=ROOT)
     try:
-        deadline = time.monotonic() + 300
-        while not any(r.get("ray_node") == second and r.get("status") == "ok" for r in _results(out)):
-            assert run.poll() is None, run.stdout.read()[-3000:]
-            assert time.monotonic() < deadline, "the second node finished no scene in 300 s"
+        deadline, found = time.monotonic() + WAIT_S, []
+        while not any(r.get("ray_node") == second and r.get("status") == "ok" for r in found):
+            assert run.poll() is None, log.read_text()[-3000:]
+            assert time.monotonic() < deadline, (
+                f"the second node finished no scene in {WAIT_S:.0f} s; results so far: "
+                f"{[(r['scene_id'], r.get('status'), r.get('ray_node') == second) for r in found]}")
             time.sleep(0.5)
+            found = _results(out)
         cluster.stop_node(1)  # mid-run: the second node's chunk has its other scene still to do
-        output, _ = run.communicate(timeout=600)
+        run.wait(timeout=600)
     finally:
         if run.poll() is None:
             run.kill()
             run.wait()
+    output = log.read_text()
     assert run.returncode == 0, output[-3000:]
     assert f"{SCENES} scenes requested: 0 already done, {SCENES} generated now, 0 failed" in output
 

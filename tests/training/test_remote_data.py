@@ -137,5 +137,5 @@ def test_two_torchrun_nodes_stream_their_shares_from_the_bucket(bucket, tmp_path
         torch.testing.assert_close(v, ranks[1]["refiner"][k], rtol=0, atol=0)
     ck = read_checkpoint(out / "checkpoints" / "last.pt")
     assert ck["step"] == 3 and ck["extra"]["config"]["data"]["root"] == str(remote.mirror_root(bucket))
-    moved = [k for k, v in ck["model"].items() if v.is_floating_point() and not torch.equal(v, ranks[0]["refiner"][k])]
-    assert moved == []  # rank 0's checkpoint is the weights both ranks hold
+    moved = [k for k, v in ranks[0]["refiner"].items() if not torch.equal(v, ck["model"][k])]
+    assert moved == []  # rank 0's checkpoint holds the parameters both ranks hold
