@@ -23,6 +23,7 @@ from tests.s3 import free_port, s3_server  # noqa: F401  (fixture)
 from training.config import resolve_data_root
 from training.checkpoint import read_checkpoint
 from training.data import build_loader
+from training.trainer.dataset_stats import estimate_steps_per_epoch
 
 ROOT = Path(__file__).resolve().parents[2]
 SHRINK = ["debug=default", "model=small", "model.refiner.args.input_size=64", "model.ranker.args.input_size=64",
@@ -56,7 +57,9 @@ def test_a_bucket_gives_the_batches_of_the_folder(bucket, dataset, tmp_path):
     summary = check_dataset(cfg.data.root)
     assert summary.describe().startswith(f"{bucket} (2 shards, 6 views)")
     assert remote.source(cfg.data.root)["url"] == bucket
-    got, want = _batches(cfg), _batches(_cfg(str(dataset), tmp_path))
+    folder = _cfg(str(dataset), tmp_path)
+    assert estimate_steps_per_epoch(cfg.data, 4) == estimate_steps_per_epoch(folder.data, 4)  # the mirror's labels
+    got, want = _batches(cfg), _batches(folder)
     assert len(got) == len(want) > 0
     for a, b in zip(got, want):
         assert a.keys() == b.keys()
