@@ -132,9 +132,7 @@ def _cpu_share(results: list[dict]) -> float | None:
 
 def check_quality(out: Path, results: list[dict], per_object: int = 400) -> dict:
     """Containment and pairwise interpenetration of the settled objects, with the full models (see module)."""
-    import trimesh
-
-    from datagen.pile_check import closed_models, settled_pile
+    from datagen.pile_check import closed_models, depth_into, settled_pile
 
     rng = np.random.default_rng(0)
     models = closed_models(out)
@@ -153,8 +151,7 @@ def check_quality(out: Path, results: list[dict], per_object: int = 400) -> dict
                 inside_box = np.all((sample >= lo) & (sample <= hi), axis=1)
                 if not inside_box.any():
                     continue
-                d = trimesh.proximity.signed_distance(b, sample[inside_box])  # > 0 inside b
-                depths.append(max(0.0, float(d.max())))
+                depths.append(max(0.0, depth_into(b, sample[inside_box])))
     d = np.asarray(depths) * 1000
     return {"below": below, "outside": outside, "pairs": len(d),
             "penetration_p99_mm": float(np.percentile(d, 99)) if len(d) else 0.0,

@@ -14,7 +14,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from assets import Library
+from assets import Library, build_library
+from assets.sources import SourceAsset
 from datagen.generate import generate_dataset
 from datagen.pile_check import closed_models, settled_pile
 from dataset import read_bop_scene
@@ -27,6 +28,7 @@ from geometry.se3 import invert_T, transform_points
 
 from tests.conftest import TINY
 from tests.datagen import faults
+from tests.datagen.contacts import assert_contacts
 
 pytestmark = pytest.mark.blender
 
@@ -155,10 +157,11 @@ def test_scene_gt_lists_every_object_in_the_frustum(dataset):
             assert all(pixels[k] > 0 or view["instances"][n]["mask"].sum() < 5 for n, k in enumerate(listed))
 
 
-def test_physics_settled_contained_without_interpenetration(dataset):
+def test_physics_settled_and_contained(dataset):
+    """Every tiny scene at rest, nothing below the platform or outside the walls, and none of the pairs that
+    happen to touch interpenetrate (which pairs touch is Bullet's chance: the next test arranges contact)."""
     models = closed_models(dataset)  # the PLY splits vertices along texture seams: merged, they are closed again
     manifest = json.loads((dataset / "dataset.json").read_text())
-    pairs = 0
     for sid in range(3):
         res = _results(dataset, sid)
         assert res["physics"]["settled"], res["physics"]
@@ -170,17 +173,47 @@ def test_physics_settled_contained_without_interpenetration(dataset):
             assert m.vertices[:, 2].min() > -2e-3, f"scene {sid}: object {o['index']} below the platform"
             assert np.abs(m.vertices[:, :2]).max() < half + 0.02, f"scene {sid}: object outside the walls"
         assert sum(m.is_watertight for m in world) >= len(world) - 1
-        for i in range(len(world)):
-            for j in range(len(world)):
-                a, b = world[i], world[j]
-                if i == j or not b.is_watertight:
-                    continue
-                if np.any(a.bounds[0] > b.bounds[1]) or np.any(b.bounds[0] > a.bounds[1]):
-                    continue
-                depth = trimesh.proximity.signed_distance(b, a.vertices)  # > 0 inside b
-                assert depth.max() < 3e-3, f"scene {sid}: objects {i} and {j} interpenetrate by {depth.max():.4f} m"
-                pairs += 1
-    assert pairs >= 3  # touching pairs were measured, not skipped
+        assert_contacts(world)
+
+
+BALL_WELL = ["objects.count=[4,4]", "objects.size=[0.06,0.06]", "objects.sizes_per_asset=1",
+             "platform.size=[0.09,0.09]", "drop.area_fraction=1.0", "physics.stage_seconds=0.0"]
+"""Four 6 cm balls dropped into a well of 9 cm: too narrow for two side by side, so they settle in a column."""
+
+
+def test_physics_settled_contained_without_interpenetration(tmp_path_factory):
+    """Contact by construction: balls of diameter d in a square well of side s < (1 + 1/sqrt 2) d cannot lie side
+    by side (their centres, kept (s - d) / 2 from the walls, come at most (s - d) sqrt 2 < d apart across it), so
+    at rest every ball but the lowest lies on the one under it, whatever the CPU: n balls, n - 1 touching pairs,
+    none sunk into another. One bake: the staged settling freezes what rests, and a frozen ball can be left
+    above one that settled further after it (``datagen.blender.physics.simulate``).
+
+    The check fails on this very pile once one ball is grown by a fifth after settling (6 mm more radius)."""
+    root = tmp_path_factory.mktemp("well")
+    build_library([SourceAsset("builtin", "procedural/ball/0000", "ball", "MIT", procedural=("ball", 0))],
+                  root / "lib", workers=1, progress=False)
+    out = root / "d"
+    summary = generate_dataset(out, 1, assets=root / "lib", preset="fast", overrides=TINY + BALL_WELL, workers=1,
+                               seed=5, split=None, progress=False)
+    assert summary.done_now == 1, summary.lines()
+    res = _results(out, 0)
+    assert res["physics"]["settled"], res["physics"]
+    world, half = settled_pile(out, res, closed_models(out))
+    d = min(m.extents.min() for m in world)
+    assert len(world) == 4 and 2 * half < (1 + 1 / np.sqrt(2)) * d  # the construction holds
+    assert all(m.is_watertight for m in world)
+    for m in world:
+        assert m.vertices[:, 2].min() > -2e-3 and np.abs(m.vertices[:, :2]).max() < half + 2e-3
+    assert_contacts(world, min_touching=len(world) - 1)
+
+    lowest = int(np.argmin([m.centroid[2] for m in world]))
+    grown = [m.copy() for m in world]
+    centre = grown[lowest].centroid.copy()
+    grown[lowest].apply_translation(-centre)
+    grown[lowest].apply_scale(1.2)
+    grown[lowest].apply_translation(centre)
+    with pytest.raises(AssertionError, match=rf"objects ({lowest} and \d|\d and {lowest}) interpenetrate by"):
+        assert_contacts(grown, min_touching=len(world) - 1)
 
 
 def test_same_seed_and_index_give_identical_labels(dataset, tiny_library, tmp_path):
