@@ -231,14 +231,16 @@ def _fork_group_reaper(scratch: Path | None = None) -> None:
     the process group.
 
     Called before anything heavy is imported, so the fork is cheap and the process has a single thread. The
-    reaper is in the group too and goes with it. (A one-scene worker's inherited scene lock is held by the
-    reaper too, so it is released only when the last process of the group is gone; a serving worker receives
-    each scene's lock after the fork and holds it alone.)
+    reaper is in the group too and goes with it. It closes every descriptor it inherited but its output, so
+    that it holds nothing of the worker's: not the job socket of a serving worker, which may carry a scene's
+    lock on its way (sent, not yet received), nor any lock a worker was started with. A scene's lock is then
+    free once its worker is gone.
     """
     worker = os.getpid()
     if os.fork() != 0:
         return
     try:
+        os.closerange(3, os.sysconf("SC_OPEN_MAX"))
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         signal.signal(signal.SIGTERM, signal.SIG_DFL)
         while os.getppid() == worker:

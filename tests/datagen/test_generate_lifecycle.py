@@ -22,14 +22,20 @@ import pytest
 from omegaconf import OmegaConf
 
 from datagen.config import CONFIG_DIR, _BOUNDS, _base_leaves, load_generate_config, validate_generate_config
+from dataset.layout import DatasetLayout
 from geometry.errors import ConfigError
 
 from tests.conftest import TINY
 
 ROOT = Path(__file__).resolve().parents[2]
 LABEL_FILES = ("scene_gt.json", "scene_camera.json", "scene_gt_info.json")
-SLOW_RENDER = ["image.width=640", "image.height=480", "render.samples=512"]
+SLOW_RENDER = ["image.width=640", "image.height=480", "render.samples=1000000", "render.adaptive_threshold=0"]
+"""For the tests that stop a run mid-scene: a render no machine finishes before the test stops it (6e11 samples,
+hours of a CPU core; about 35 CPU-s took 512 adaptive samples on this VM), so its scene cannot be done first."""
 linux_only = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc to find workers")
+several_runs = pytest.mark.timeout(1800)
+"""For the tests that start Blender runs one after another: a minute or two on idle cores, far longer on a
+shared machine (their waits are bounded one by one, more generously than the suite's 600 s a test)."""
 
 
 # ------------------------------------------------------------------------------------------- helpers
@@ -77,6 +83,40 @@ def _workers(out: Path, sid: int | None = None) -> list[int]:
         holder = (out / ".work" / "locks" / f"{sid:06d}.lock")
         words = holder.read_text().split() if holder.exists() else []
         pids = [p for p in pids if len(words) == 2 and words[1] == str(p) and not _lock_is_free(out, sid)]
+    return pids
+
+
+def _children(pid: int) -> list[int]:
+    """Pids of the live processes whose parent is ``pid``."""
+    kids = []
+    for d in Path("/proc").iterdir():
+        try:
+            if d.name.isdigit() and int((d / "stat").read_text().rsplit(")", 1)[1].split()[1]) == pid:
+                kids.append(int(d.name))
+        except OSError:  # gone meanwhile
+            pass
+    return kids
+
+
+def _exiting_in_groups(pgids: list[int]) -> list[int]:
+    """Pids of the processes in the process groups ``pgids`` (a worker leads its own: the worker, its reaper, what
+    Blender started) that have a thread yet to finish exiting.
+
+    Only once every thread of a process has finished are its files closed, its locks with them. A killed worker
+    leaves the list of :func:`_workers` sooner (its command line is gone with its memory, which is freed first),
+    and a busy machine may keep its threads exiting for a while after that."""
+    pids = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            stat = (d / "stat").read_text()
+            tasks = [(t / "stat").read_text() for t in (d / "task").iterdir()]
+        except OSError:  # gone meanwhile
+            continue
+        if int(stat.rsplit(")", 1)[1].split()[2]) in pgids \
+                and any(t.rsplit(")", 1)[1].split()[0] not in ("Z", "X") for t in tasks):
+            pids.append(int(d.name))
     return pids
 
 
@@ -285,21 +325,63 @@ def test_bad_options_write_nothing_and_the_corrected_command_works(tiny_library,
     assert (out / "dataset.json").read_bytes() == manifest
 
 
+_LOCK_HOLDER = """
+import fcntl, os, socket, sys, time
+from datagen.worker import _fork_group_reaper
+fd = os.open(sys.argv[1], os.O_RDWR | os.O_CREAT)
+fcntl.flock(fd, fcntl.LOCK_EX)  # a scene's lock, as a one-scene worker is started with
+ours, theirs = socket.socketpair()  # a job socket
+_fork_group_reaper()
+print("ready", flush=True)
+time.sleep(3600)
+"""
+
+
+@linux_only
+def test_a_workers_reaper_holds_none_of_its_descriptors_so_its_lock_is_free_once_it_is_gone(tmp_path, reap):
+    """The reaper a worker forks closes what it inherited (a scene's lock, the job socket that may carry one on
+    its way): the lock is free as soon as the worker is gone, not once the reaper has noticed and ended too."""
+    lock = tmp_path / "000000.lock"
+    worker = subprocess.Popen([sys.executable, "-c", _LOCK_HOLDER, str(lock)], stdout=subprocess.PIPE, text=True,
+                              env=_env(), cwd=str(ROOT), start_new_session=True)
+    reap.append(worker)
+    assert worker.stdout.readline() == "ready\n"
+    reaper = _children(worker.pid)
+    assert len(reaper) == 1, reaper
+    fds = Path(f"/proc/{reaper[0]}/fd")
+    _wait_for(lambda: sorted(os.listdir(fds)) == ["0", "1", "2"], 300,
+              f"the reaper to close what it inherited (it holds {sorted(os.listdir(fds))})")
+    worker.kill()
+    worker.wait()  # reaped: its own descriptors are closed
+    fd = os.open(lock, os.O_RDWR)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)  # raises BlockingIOError while anyone holds it
+    finally:
+        os.close(fd)
+    _wait_for(lambda: not _exiting_in_groups([worker.pid]), 300, "the reaper to end with its worker")
+
+
 @linux_only
 @pytest.mark.blender
+@several_runs
 def test_a_killed_parent_leaves_no_worker_and_no_scratch_folder(tiny_library, tmp_path, reap):
     out, tmp = tmp_path / "ds", tmp_path / "tmp"
     tmp.mkdir()
     parent = _start(_cli_args(out, tiny_library, 2, "--workers", "2", *TINY, *SLOW_RENDER), TMPDIR=str(tmp))
     reap.append(parent)
-    _wait_for(lambda: _rendering(out, 0) and len(_workers(out)) >= 2, 60, "two rendering workers", parent)
+    _wait_for(lambda: _rendering(out, 0) and len(_workers(out)) >= 2, 300, "two rendering workers", parent)
     time.sleep(1.0)
-    assert _workers(out) and len(list(tmp.glob("fpsynth_worker_*"))) == 2  # each worker's own TMPDIR
+    workers = _workers(out)  # each worker and its reaper
+    assert workers and len(list(tmp.glob("fpsynth_worker_*"))) == 2  # each worker's own TMPDIR
     parent.kill()
     parent.communicate()
-    _wait_for(lambda: not _workers(out), 5, f"the workers {_workers(out)} to die with their parent")
+    _wait_for(lambda: not _exiting_in_groups(workers), 300,
+              f"the workers' process groups {_exiting_in_groups(workers)} to end with their parent")
+    assert _workers(out) == []
+    results = DatasetLayout(out).result
+    assert not results(0).exists() and not results(1).exists()  # killed mid-scene (a survivor would finish it)
     assert _lock_is_free(out, 0) and _lock_is_free(out, 1)  # a re-run may start these scenes again
-    _wait_for(lambda: not list(tmp.iterdir()), 5, f"the workers' reapers to remove {list(tmp.iterdir())}")
+    assert not list(tmp.iterdir())  # each reaper removed its worker's scratch folder before it ended
 
 
 @linux_only
