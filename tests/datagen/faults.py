@@ -7,7 +7,7 @@
 
 * ``pipelines/generate.py`` with that worker (for the command-line tests)::
 
-      python -m tests.datagen.faults generate --kill-scenes 2 -- --scenes 3 --dataset DIR ...
+      python -m tests.datagen.faults generate --kill-scenes 2 -- --scenes 3 --dataset DIR ...   # or --hang-scenes 1
 
 * :func:`dying_once`: a Ray chunk task (``datagen.runs.distributed.render_chunk``) whose Ray worker kills
   itself the first time it runs each chunk (a marker file per chunk in ``marker_dir``), so Ray retries it.
@@ -69,26 +69,27 @@ def _worker(kill: set[int], argv: list[str], hang: bool = False) -> int:
     return main(argv, before_scene=before_scene)
 
 
-def _generate(kill: set[int], argv: list[str]) -> int:
+def _generate(scenes: set[int], argv: list[str], hang: bool = False) -> int:
     import pipelines.generate as command
 
     # the command as it is, its run given the failing worker program (test code patching a test process)
-    command.generate_dataset = functools.partial(command.generate_dataset, worker=kill_scenes_worker(*sorted(kill)))
+    worker = (hang_scenes_worker if hang else kill_scenes_worker)(*sorted(scenes))
+    command.generate_dataset = functools.partial(command.generate_dataset, worker=worker)
     return command.main(argv)
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``worker --kill-scenes|--hang-scenes IDS -- ARGS...`` or ``generate --kill-scenes IDS -- ARGS...``
-    (module docstring)."""
+    """``worker|generate --kill-scenes|--hang-scenes IDS -- ARGS...`` (module docstring)."""
     argv = list(sys.argv[1:] if argv is None else argv)
     if (len(argv) < 4 or argv[0] not in ("worker", "generate") or argv[3] != "--"
-            or argv[1] not in ("--kill-scenes", "--hang-scenes") or (argv[0], argv[1]) == ("generate", "--hang-scenes")):
-        raise SystemExit("usage: python -m tests.datagen.faults worker --kill-scenes|--hang-scenes 1,2 -- ARGS | "
-                         f"generate --kill-scenes 1,2 -- ARGS; got {argv}")
+            or argv[1] not in ("--kill-scenes", "--hang-scenes")):
+        raise SystemExit("usage: python -m tests.datagen.faults worker|generate --kill-scenes|--hang-scenes 1,2 -- "
+                         f"ARGS; got {argv}")
     scenes = {int(s) for s in argv[2].split(",") if s.strip()}
+    hang = argv[1] == "--hang-scenes"
     if argv[0] == "generate":
-        return _generate(scenes, argv[4:])
-    return _worker(scenes, argv[4:], hang=argv[1] == "--hang-scenes")
+        return _generate(scenes, argv[4:], hang)
+    return _worker(scenes, argv[4:], hang)
 
 
 if __name__ == "__main__":

@@ -44,10 +44,12 @@ def _cli_args(out: Path, library: Path, scenes: int, *extra: str) -> list[str]:
             "--assets", str(library), "--preset", "fast", "--split", "all", "--seed", "5", *extra]
 
 
-def _failing_cli_args(kill_scene: int, out: Path, library: Path, scenes: int, *extra: str) -> list[str]:
-    """``pipelines/generate.py`` whose run's worker of scene ``kill_scene`` dies by SIGKILL (tests/datagen/faults.py)."""
+def _failing_cli_args(kill_scene: int, out: Path, library: Path, scenes: int, *extra: str,
+                      fault: str = "--kill-scenes") -> list[str]:
+    """``pipelines/generate.py`` whose run's worker of scene ``kill_scene`` dies by SIGKILL (tests/datagen/faults.py;
+    with ``fault="--hang-scenes"`` it hangs at the scene's start instead)."""
     cli = _cli_args(out, library, scenes, *extra)
-    return [sys.executable, "-m", "tests.datagen.faults", "generate", "--kill-scenes", str(kill_scene), "--", *cli[2:]]
+    return [sys.executable, "-m", "tests.datagen.faults", "generate", fault, str(kill_scene), "--", *cli[2:]]
 
 
 def _env(**extra: str) -> dict[str, str]:
@@ -56,7 +58,7 @@ def _env(**extra: str) -> dict[str, str]:
     return env | extra
 
 
-def _run(args: list[str], timeout: float = 240, **env: str) -> subprocess.CompletedProcess:
+def _run(args: list[str], timeout: float = 480, **env: str) -> subprocess.CompletedProcess:
     return subprocess.run(args, capture_output=True, text=True, timeout=timeout, env=_env(**env), cwd=str(ROOT))
 
 
@@ -66,8 +68,9 @@ def _start(args: list[str], **env: str) -> subprocess.Popen:
 
 
 def _workers(out: Path, sid: int | None = None) -> list[int]:
-    """Pids of live scene worker processes serving ``out`` (only the one that holds scene ``sid``'s lock, if
-    given: the worker rendering it); zombies have an empty cmdline, so they do not count."""
+    """Pids of live scene worker processes serving ``out`` (``datagen.worker`` or the faulty one of
+    tests/datagen/faults.py; only the one that holds scene ``sid``'s lock, if given: the worker rendering it);
+    zombies have an empty cmdline, so they do not count."""
     where = str(out).encode()
     pids = []
     for d in Path("/proc").iterdir():
@@ -77,13 +80,26 @@ def _workers(out: Path, sid: int | None = None) -> list[int]:
             cmd = (d / "cmdline").read_bytes().split(b"\0")
         except OSError:
             continue
-        if b"datagen.worker" in cmd and any(where == c for c in cmd):
+        if (b"datagen.worker" in cmd or b"tests.datagen.faults" in cmd) and any(where == c for c in cmd):
             pids.append(int(d.name))
     if sid is not None:
         holder = (out / ".work" / "locks" / f"{sid:06d}.lock")
         words = holder.read_text().split() if holder.exists() else []
         pids = [p for p in pids if len(words) == 2 and words[1] == str(p) and not _lock_is_free(out, sid)]
     return pids
+
+
+def _group_leaders(pids: list[int]) -> list[int]:
+    """Those of ``pids`` that lead their process group: the workers themselves, not their reapers (a worker's
+    reaper, forked from it, has its command line; it ends by the SIGKILL to the group, a moment after)."""
+    leaders = []
+    for p in pids:
+        try:
+            if int(Path(f"/proc/{p}/stat").read_text().rsplit(")", 1)[1].split()[2]) == p:
+                leaders.append(p)
+        except OSError:  # gone meanwhile
+            pass
+    return leaders
 
 
 def _children(pid: int) -> list[int]:
@@ -302,6 +318,7 @@ def test_a_library_with_hulls_of_an_older_decomposition_is_used_with_a_warning_t
 
 # ------------------------------------------------------------------------------ the command line (Blender)
 @pytest.mark.blender
+@several_runs
 def test_bad_options_write_nothing_and_the_corrected_command_works(tiny_library, tmp_path):
     out = tmp_path / "ds"
     cases = [(["render.samples=abc"], "error: render.samples: expected an integer >= 1, got 'abc'"),
@@ -386,18 +403,23 @@ def test_a_killed_parent_leaves_no_worker_and_no_scratch_folder(tiny_library, tm
 
 @linux_only
 @pytest.mark.blender
+@several_runs
 def test_sigterm_stops_the_run_and_the_same_command_resumes_it(tiny_library, dataset, tmp_path, reap):
     """SIGTERM while scene 1's worker runs (scene 0 finished): exit 143, no worker left; the re-run renders
-    scene 1 only, and both scenes' labels are byte for byte those of the uninterrupted ``dataset`` run."""
+    scene 1 only, and both scenes' labels are byte for byte those of the uninterrupted ``dataset`` run.
+
+    The stopped run is this command with a worker that hangs as scene 1 starts (tests/datagen/faults.py): a
+    tiny scene is done in a moment on a fast machine, maybe before the signal; this one is never done first."""
     out = tmp_path / "ds"
     args = _cli_args(out, tiny_library, 2, "--workers", "1", *TINY)
-    run = _start(args)
+    run = _start(_failing_cli_args(1, out, tiny_library, 2, "--workers", "1", *TINY, fault="--hang-scenes"))
     reap.append(run)
-    _wait_for(lambda: _result_ok(out, 0) and _workers(out, 1), 120, "scene 0 done and scene 1 started", run)
+    _wait_for(lambda: _result_ok(out, 0) and _workers(out, 1), 400, "scene 0 done and scene 1 started", run)
     run.send_signal(signal.SIGTERM)
-    _, stderr = run.communicate(timeout=60)
+    _, stderr = run.communicate(timeout=300)
     assert run.returncode == 143 and "stopped by SIGTERM" in stderr, stderr
-    assert _workers(out) == []  # stopped before the run exited
+    assert _group_leaders(_workers(out)) == []  # stopped (and reaped) before the run exited
+    _wait_for(lambda: not _workers(out), 300, f"the workers' reapers {_workers(out)} to end")
     assert not _result_ok(out, 1)
 
     again = _run(args)
@@ -436,16 +458,18 @@ def test_a_scene_whose_old_worker_still_runs_is_not_started_again(tiny_library, 
 
 @linux_only
 @pytest.mark.blender
+@several_runs
 def test_sigterm_stops_a_ray_run(tiny_library, tmp_path, reap):
     pytest.importorskip("ray")
     out = tmp_path / "ds"
     run = _start(_cli_args(out, tiny_library, 1, "--ray", "local", *TINY, *SLOW_RENDER))
     reap.append(run)
-    _wait_for(lambda: _rendering(out, 0), 120, "the Ray task's worker rendering", run)
+    _wait_for(lambda: _rendering(out, 0), 400, "the Ray task's worker rendering", run)
     run.send_signal(signal.SIGTERM)
-    _, stderr = run.communicate(timeout=120)
+    _, stderr = run.communicate(timeout=300)
     assert run.returncode == 143 and "stopped by SIGTERM" in stderr, stderr
-    _wait_for(lambda: not _workers(out), 5, "no worker left")
+    _wait_for(lambda: not _workers(out), 300, "no worker left")
+    assert not _result_ok(out, 0)  # stopped mid-scene (a worker that outlived the run would finish it)
 
 
 
