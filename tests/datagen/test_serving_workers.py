@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from datagen.generate import generate_dataset
-from datagen.runs import processes
+from datagen.runs import jobs, processes
 from dataset.bop import read_bop_scene
 from tests.conftest import TINY
 from tests.datagen import faults
@@ -61,13 +61,23 @@ def test_a_worker_serves_its_share_of_scenes_and_each_scene_is_the_one_a_fresh_w
 
 
 def test_a_scene_that_hangs_times_out_and_a_fresh_worker_renders_the_next(tiny_library, tmp_path, monkeypatch):
+    """Scene 1's worker hangs. Every scene is given the configured time-out, and the hung one is then cut to
+    20 s: a time-out short enough for the suite would also cut the other scenes on a busy machine."""
     machine_tmp = tmp_path / "machine_tmp"
     machine_tmp.mkdir()
     monkeypatch.setattr(tempfile, "tempdir", str(machine_tmp))
     monkeypatch.setenv("TMPDIR", str(machine_tmp))
+    given = {}
+
+    def run_worker(out, lib_root, spec_json, sid, timeout, *args):
+        given[sid] = timeout
+        return processes.run_worker(out, lib_root, spec_json, sid, 20.0 if sid == 1 else timeout, *args)
+
+    monkeypatch.setattr(jobs, "run_worker", run_worker)
     out = tmp_path / "d"
-    s = generate_dataset(out, 3, assets=tiny_library, preset="fast", overrides=TINY + ["writer.scene_timeout_s=20"],
+    s = generate_dataset(out, 3, assets=tiny_library, preset="fast", overrides=TINY + ["writer.scene_timeout_s=900"],
                          workers=1, seed=5, split=None, progress=False, worker=faults.hang_scenes_worker(1))
+    assert given == {0: 900.0, 1: 900.0, 2: 900.0}
     assert s.done_now == 2 and list(s.failed) == [1] and "timed out after 20 s" in s.failed[1]
     ok = {r["scene_id"]: r["worker"] for r in _results(out) if r["status"] == "ok"}
     assert ok[0]["pid"] != ok[2]["pid"] and ok[2]["scene"] == 1  # the hung worker was replaced
