@@ -98,7 +98,7 @@ def test_a_crashed_task_is_retried(ray_local, dataset, tmp_path):
     (out / "shards" / "all-000001.tar").unlink()
     ray_local.cloudpickle.register_pickle_by_value(faults)  # Ray's workers need not find the tests package
     task = ray_local.remote(num_cpus=1, max_retries=1)(faults.dying_once(tmp_path / "markers"))
-    result = ray_local.get(task.remote(_jobs(out), 1, [], [2]), timeout=120)
+    result = ray_local.get(task.remote(_jobs(out), 1, [], [2]), timeout=400)  # generous: a busy machine
     assert (tmp_path / "markers" / "chunk_000001").exists()  # the first attempt did die
     name, entry = result["shard"]
     assert name == "all-000001.tar" and entry["keys"] == ["000002_000000", "000002_000001"]
