@@ -307,6 +307,12 @@ def test_tiny_sphere_lands_where_K_projects_it(tmp_path):
 
 
 def test_sequence_with_moving_object_has_exact_labels_per_frame(tiny_library, tmp_path):
+    """The moving object is where its motion puts it in every frame's labels (its centre is in view in every
+    frame, so every frame lists it, hidden or not), and wherever Blender shows it, its pixels lie on the labels'
+    silhouette. Which frames show it is Bullet's (what lies in front of it); that it is in view is the spec's:
+    the cameras aim at its settled centre, and where its lift takes it from there follows from the seed."""
+    from datagen.scene_spec import SceneSpec, object_motion
+
     out = tmp_path / "seq"
     s = generate_dataset(out, 1, assets=tiny_library, preset="fast", split=None, progress=False, workers=1,
                          overrides=TINY + ["sequence.frames=4", "sequence.moving_object=true"])
@@ -316,23 +322,31 @@ def test_sequence_with_moving_object_has_exact_labels_per_frame(tiny_library, tm
     centres = np.array([v["T_world_cam"][:3, 3] for v in views])
     steps = np.linalg.norm(np.diff(centres, axis=0), axis=1)
     assert steps.max() < 0.5 and steps.min() > 0  # a smooth path, not jumps
-    spec = json.loads((out / ".work" / "specs" / "000000.json").read_text())
-    mover = spec["sequence"]["moving_object"]
-    res = _results(out, 0)
-    mover_obj = next(o for o in res["objects"] if o["index"] == mover)
+    spec = SceneSpec.from_json((out / ".work" / "specs" / "000000.json").read_text())
+    mover = spec.sequence.moving_object
+    assert spec.cameras[0].target_object == mover
+    mover_obj = next(o for o in _results(out, 0)["objects"] if o["index"] == mover)
+    T_settled = np.asarray(mover_obj["T_world_obj"])
     meshes = _models(out)
     renderer = MeshRenderer("cpu")
     m = meshes[mover_obj["obj_id"]]
     renderer.add_mesh(0, m.vertices, m.faces)
     heights = []
     for v in views:
-        ins = [i for i in v["instances"] if i["obj_id"] == mover_obj["obj_id"]]
-        if not ins or ins[0]["visib_fract"] < 0.9:
-            continue
-        T_world_obj = v["T_world_cam"] @ ins[0]["T_cam_obj"]
-        heights.append(T_world_obj[2, 3])
-        mask = renderer.render([0], ins[0]["T_cam_obj"][None], v["K"], v["width"], v["height"],
-                               outputs=("mask",))["mask"][0]
-        assert (mask & ins[0]["mask_visib"]).sum() / (mask | ins[0]["mask_visib"]).sum() >= 0.95
-    if len(heights) >= 2:
-        assert max(heights) - min(heights) > 0.01  # the object really moved between frames
+        M = object_motion(spec.sequence, v["view_id"])
+        expected = T_settled.copy()
+        expected[:3, :3] = M[:3, :3] @ T_settled[:3, :3]
+        expected[:3, 3] += M[:3, 3]
+        centre = invert_T(v["T_world_cam"]) @ expected[:, 3]
+        u, w = (v["K"] @ centre[:3])[:2] / centre[2]
+        assert centre[2] > 0 and 0 <= u < v["width"] and 0 <= w < v["height"], (v["view_id"], u, w)  # in view
+        same = [i for i in v["instances"] if i["obj_id"] == mover_obj["obj_id"]]
+        errs = [np.abs(v["T_world_cam"] @ i["T_cam_obj"] - expected).max() for i in same]
+        assert errs and min(errs) < 1e-5, (v["view_id"], errs)
+        ins = same[int(np.argmin(errs))]
+        heights.append((v["T_world_cam"] @ ins["T_cam_obj"])[2, 3])
+        if ins["px_count_visib"] >= 30:
+            mask = renderer.render([0], ins["T_cam_obj"][None], v["K"], v["width"], v["height"],
+                                   outputs=("mask",))["mask"][0]
+            assert (mask & ins["mask_visib"]).sum() / ins["mask_visib"].sum() >= 0.95, v["view_id"]
+    assert max(heights) - min(heights) > 0.5 * spec.sequence.lift  # it really moved between frames
