@@ -63,12 +63,18 @@ def tiny_library(tmp_path_factory) -> Path:
 @pytest.fixture(scope="session")
 def dataset(tiny_library, tmp_path_factory) -> Path:
     """3 generated scenes (seed 5, all splits, 2 views each) with BOP folders and 2 shards."""
+    return generate_three(tiny_library, tmp_path_factory.mktemp("ds"), TINY)
+
+
+def generate_three(library: Path, parent: Path, overrides: list[str]) -> Path:
+    """``parent/d``: 3 scenes of the ``fast`` preset with ``overrides`` (seed 5, all splits, 2 workers); skips the
+    test without bpy."""
     if not _has_bpy():
         pytest.skip("bpy not installed (pip install -e '.[datagen]')")
     from datagen.generate import generate_dataset
 
-    out = tmp_path_factory.mktemp("ds") / "d"
-    summary = generate_dataset(out, 3, assets=tiny_library, preset="fast", overrides=TINY, workers=2, seed=5,
+    out = parent / "d"
+    summary = generate_dataset(out, 3, assets=library, preset="fast", overrides=overrides, workers=2, seed=5,
                                split=None, progress=False)
     assert summary.done_now == 3, summary.lines()
     return out

@@ -1,6 +1,8 @@
 """Hypothesis rendering against Blender's labels on a generated scene, mesh caching, CPU vs GPU."""
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -11,61 +13,83 @@ from posenet.render import MeshSet, make_backend
 from training.data.meshes import ObjectModels
 from training.data.render import HypothesisRenderer
 
+from tests.conftest import TINY, generate_three
+
+LONE = TINY + ["objects.count=[1,1]", "objects.size=[0.1,0.1]", "cameras.radius=[0.35,0.4]",
+               "cameras.target_jitter=0.0"]
+"""One 10 cm object per scene (its bounding sphere at most 8.7 cm in radius), each camera aimed at its centre from
+0.35-0.4 m (fx 90-110 px at 128x96): the sphere reaches at most 29 px from the principal point, which is 47.5 px
+from the nearest border, and nothing can stand in front of the object: every view shows all of it, none hidden,
+none beyond the border, by construction, whichever way Bullet settles it."""
+
+
+@pytest.fixture(scope="module")
+def lone_objects(tiny_library, tmp_path_factory) -> Path:
+    """3 scenes of :data:`LONE`, 2 views each: 6 views of one whole, unoccluded object, and their shards."""
+    return generate_three(tiny_library, tmp_path_factory.mktemp("lone"), LONE)
+
 
 def _views(dataset):
     return [decode_sample(s) for p in shard_files(dataset / "shards") for s in read_shard(p)]
 
 
-def _unoccluded(view):
-    return [(i, ins) for i, ins in enumerate(view["meta"]["instances"])
-            if ins["visib_fract"] >= 0.99 and ins["px_count_visib"] >= 30]
+def _lone(view) -> dict:
+    """The view's one instance, asserted whole: none of it hidden or beyond the border (the labels' count), and
+    Blender's index pass showing it (all of its silhouette but a pixel or two where the rays graze an edge)."""
+    (ins,) = view["meta"]["instances"]
+    assert ins["px_count_visib"] == ins["px_count_all"] >= 30, ins
+    assert abs(int((view["inst"] == 1).sum()) - ins["px_count_all"]) <= 2, ins
+    return ins
 
 
-def test_gt_render_reproduces_blender_mask_and_depth(dataset):
-    hr = HypothesisRenderer(dataset / "models")
+def test_gt_render_reproduces_blender_mask_and_depth(lone_objects):
+    """Rendered into the whole image, the object's silhouette is Blender's and so is its depth. Both sample the
+    pixel centres, so they may differ only where a ray grazes an edge: none measured here (one pixel for 2 of
+    the shared pile's 31 unoccluded instances), at most 2 or 2 % of the silhouette allowed (a render 1 px off
+    differs along the whole outline)."""
+    hr = HypothesisRenderer(lone_objects / "models")
     backend = hr.backend
-    checked = 0
-    for view in _views(dataset):
+    views = _views(lone_objects)
+    assert len(views) == 6
+    for view in views:
         meta = view["meta"]
         K, W, H = np.asarray(meta["K"]), meta["width"], meta["height"]
-        for i, ins in _unoccluded(view):
-            hr.meshes.ensure([ins["obj_id"]])
-            out = backend.render([ins["obj_id"]], np.asarray(ins["T_cam_obj"])[None], K, W, H,
-                                  outputs=("mask", "depth"))
-            mask, depth = out["mask"][0], out["depth"][0]
-            blender = view["inst"] == i + 1
-            iou = (mask & blender).sum() / (mask | blender).sum()
-            assert iou >= 0.95, (view["__key__"], ins["obj_id"], iou)
-            both = mask & blender & (view["depth"] > 0)
-            assert np.median(np.abs(depth[both] - view["depth"][both])) < 1e-3
-            checked += 1
-    assert checked >= 3
+        ins = _lone(view)
+        hr.meshes.ensure([ins["obj_id"]])
+        out = backend.render([ins["obj_id"]], np.asarray(ins["T_cam_obj"])[None], K, W, H, outputs=("mask", "depth"))
+        mask, depth = out["mask"][0], out["depth"][0]
+        blender = view["inst"] == 1
+        differ = int((mask ^ blender).sum())
+        assert differ <= max(2, 0.02 * blender.sum()), (view["__key__"], differ, int(blender.sum()))
+        both = mask & blender & (view["depth"] > 0)
+        assert np.median(np.abs(depth[both] - view["depth"][both])) < 1e-3
 
 
-def test_crop_window_render_aligns_with_blender_crop(dataset):
-    """Rendered straight into its window (K_crop), the GT silhouette matches the cropped Blender mask."""
-    hr = HypothesisRenderer(dataset / "models", size=64)
-    ious = []
-    for view in _views(dataset):
+def test_crop_window_render_aligns_with_blender_crop(lone_objects):
+    """Rendered straight into its window (K_crop), the GT silhouette matches the cropped Blender mask: they differ
+    only within one image pixel of the mask's edge, where the window's nearest-neighbour upsampling of Blender's
+    pixels cannot match a render sampled at the window's own pixels (2.3-4.5 window pixels an image pixel here; a
+    window 2 px off fails every view, 1.5 px all but one, 1 px two of them)."""
+    SIZE = 128
+    hr = HypothesisRenderer(lone_objects / "models", size=SIZE)
+    views = _views(lone_objects)
+    assert len(views) == 6
+    for view in views:
         K = np.asarray(view["meta"]["K"])
-        for i, ins in _unoccluded(view):
-            T = np.asarray(ins["T_cam_obj"])[None]
-            box, K_crop = crop_windows(T[:, :3, 3], K, [hr.models.diameter(ins["obj_id"])], 1.2, 64)
-            mask = hr.render([ins["obj_id"]], T, K_crop)["mask"][0, 0]
-            blender = torch.as_tensor(view["inst"] == i + 1, dtype=torch.float32)[None]
-            crop = warp_crops(blender, box, 64, "nearest")[0, 0] > 0
-            inside = warp_crops(torch.ones_like(blender), box, 64, "nearest")[0, 0] > 0  # window part in the image
-            mask = mask & inside
-            ious.append(float((mask & crop).sum() / (mask | crop).sum()))
-            # Not equal: the Blender mask is upsampled with nearest (3-8x here), the render is exact per pixel.
-            # So they may differ only within one image pixel of the mask's edge (a shifted window differs more).
-            r = int(np.ceil(64 / float(box[0, 2] - box[0, 0])))
-            c = crop.float()[None, None]
-            grown = torch.nn.functional.max_pool2d(c, 2 * r + 1, 1, r)[0, 0] > 0
-            shrunk = -torch.nn.functional.max_pool2d(-c, 2 * r + 1, 1, r)[0, 0] > 0
-            off_edge = (mask ^ crop) & inside & ~(grown & ~shrunk)
-            assert int(off_edge.sum()) <= 2, (ins["obj_id"], int(off_edge.sum()), r)
-    assert len(ious) >= 3 and np.median(ious) > 0.9
+        ins = _lone(view)
+        T = np.asarray(ins["T_cam_obj"])[None]
+        box, K_crop = crop_windows(T[:, :3, 3], K, [hr.models.diameter(ins["obj_id"])], 1.2, SIZE)
+        mask = hr.render([ins["obj_id"]], T, K_crop)["mask"][0, 0]
+        blender = torch.as_tensor(view["inst"] == 1, dtype=torch.float32)[None]
+        crop = warp_crops(blender, box, SIZE, "nearest")[0, 0] > 0
+        inside = warp_crops(torch.ones_like(blender), box, SIZE, "nearest")[0, 0] > 0  # window part in the image
+        mask = mask & inside
+        r = int(np.ceil(SIZE / float(box[0, 2] - box[0, 0])))  # one image pixel, in window pixels
+        c = crop.float()[None, None]
+        grown = torch.nn.functional.max_pool2d(c, 2 * r + 1, 1, r)[0, 0] > 0
+        shrunk = -torch.nn.functional.max_pool2d(-c, 2 * r + 1, 1, r)[0, 0] > 0
+        off_edge = (mask ^ crop) & inside & ~(grown & ~shrunk)
+        assert int(off_edge.sum()) <= 2, (view["__key__"], ins["obj_id"], int(off_edge.sum()), r)
 
 
 def test_meshes_load_once_and_lru_evicts(dataset):
@@ -96,9 +120,9 @@ def _cuda_available() -> bool:
 
 @pytest.mark.skipif(not _cuda_available(), reason="needs a CUDA GPU (torch and warp)")
 def test_cpu_and_gpu_renders_agree(dataset):
-    view = next(v for v in _views(dataset) if _unoccluded(v))
+    view = _views(dataset)[0]  # lists at least its camera's target (it aims at that object's centre)
     K = np.asarray(view["meta"]["K"])
-    inst = [ins for _, ins in _unoccluded(view)]
+    inst = view["meta"]["instances"]  # each rendered alone: hidden or not, CPU and GPU must agree
     T = np.stack([np.asarray(ins["T_cam_obj"]) for ins in inst])
     obj = [ins["obj_id"] for ins in inst]
     models = ObjectModels(dataset / "models")
