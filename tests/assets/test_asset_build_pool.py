@@ -67,7 +67,7 @@ def test_more_assets_than_workers_times_recycling_finishes(tmp_path, monkeypatch
     t0 = time.monotonic()
     summary = build_library(f"folder:{_boxes(tmp_path / 'src', n)}", tmp_path / "lib", workers=2,
                             recycle_after=recycle, progress=False, save_every=3)
-    assert time.monotonic() - t0 < 30
+    assert time.monotonic() - t0 < 120  # no stall (3.6 s on this VM's 2 busy cores)
     assert summary.added == n and not summary.rejected, summary.lines()
     lib = Library.open(tmp_path / "lib")
     pids = {note for e in lib for note in e["notes"] if note.startswith("pid ")}
@@ -108,6 +108,8 @@ def test_a_crash_that_does_not_repeat_costs_nothing(tmp_path, monkeypatch):
 
 
 def test_a_hanging_worker_is_killed_after_the_time_limit(tmp_path, monkeypatch):
+    """The limit applies to every asset: 10 s, where a box takes at most 0.5 s on this VM's 2 busy cores (with
+    1.5 s a healthy asset could be cut on a busier machine); the hung one sleeps 600 s."""
     log, note = _attempt_log(tmp_path)
 
     def fault(asset, key, root):
@@ -119,13 +121,13 @@ def test_a_hanging_worker_is_killed_after_the_time_limit(tmp_path, monkeypatch):
     _patch(monkeypatch, fault)
     src, lib_dir = _boxes(tmp_path / "src", 5), tmp_path / "lib"
     t0 = time.monotonic()
-    summary = build_library(f"folder:{src}", lib_dir, workers=2, progress=False, asset_timeout_s=1.5)
-    assert time.monotonic() - t0 < 20
+    summary = build_library(f"folder:{src}", lib_dir, workers=2, progress=False, asset_timeout_s=10)
+    assert time.monotonic() - t0 < 300  # killed at the limit, not waited for
     assert summary.added == 4
-    assert summary.rejected == {"box/b002.obj": "timed out after 1.5 s"}
+    assert summary.rejected == {"box/b002.obj": "timed out after 10 s"}
     assert log.read_text().split().count("box/b002.obj") == 1  # a time-out is not retried in the same run
     assert not _hidden(lib_dir)
-    again = build_library(f"folder:{src}", lib_dir, workers=2, progress=False, asset_timeout_s=1.5)
+    again = build_library(f"folder:{src}", lib_dir, workers=2, progress=False, asset_timeout_s=10)
     assert again.skipped_rejected == 1 and again.skipped_existing == 4 and again.added == 0
 
 
@@ -152,8 +154,8 @@ def test_a_second_build_of_the_same_library_waits_for_the_first(tmp_path, capfd)
         time.sleep(1.0)
         assert t.is_alive() and not (lib_dir / "library.json").exists()
         fcntl.flock(held, fcntl.LOCK_UN)
-    t.join(30)
-    assert result["s"].added == 2
+    t.join(300)
+    assert not t.is_alive() and result["s"].added == 2
     assert "another build of the asset library" in capfd.readouterr().err
 
 
@@ -206,7 +208,7 @@ def _start_build(tmp_path: Path) -> tuple[subprocess.Popen, Path, Path]:
     script = tmp_path / "build.py"
     script.write_text(textwrap.dedent(_SCRIPT).format(root=str(ROOT), pids=str(pids), src=str(src), lib=str(lib_dir)))
     proc = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
-    deadline = time.monotonic() + 40
+    deadline = time.monotonic() + 300  # a moment on idle cores
     while time.monotonic() < deadline:  # two hanging workers and two finished assets
         lib_file = lib_dir / "library.json"
         finished = len(json.loads(lib_file.read_text())["assets"]) if lib_file.exists() else 0
@@ -240,9 +242,9 @@ def test_killing_the_build_kills_its_workers(tmp_path):
     workers = [int(p.name) for p in pid_dir.iterdir()]
     assert all(_running(p) for p in workers)
     proc.send_signal(signal.SIGKILL)
-    proc.wait(10)
+    proc.wait(60)
     try:
-        assert _all_gone(workers, within_s=5)
+        assert _all_gone(workers, within_s=120)  # they die with the build (they would sleep 600 s)
     finally:
         for p in workers:  # never leave a sleeper behind, even when the test fails
             if _running(p):
@@ -258,11 +260,11 @@ def test_an_interrupted_build_stops_its_workers_and_keeps_what_finished(tmp_path
     workers = [int(p.name) for p in pid_dir.iterdir()]
     t0 = time.monotonic()
     proc.send_signal(signal.SIGTERM)
-    out = proc.communicate(timeout=20)[0].decode()
+    out = proc.communicate(timeout=300)[0].decode()
     try:
         assert proc.returncode == 130, out
-        assert time.monotonic() - t0 < 10
-        assert _all_gone(workers, within_s=2)
+        assert time.monotonic() - t0 < 120  # it stopped its workers: it did not wait for their 600 s
+        assert _all_gone(workers, within_s=120)
     finally:
         for p in workers:
             if _running(p):
