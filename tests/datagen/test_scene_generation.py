@@ -57,8 +57,17 @@ def test_dataset_layout(dataset):
     assert [index["shards"][n]["scenes"] for n in sorted(index["shards"])] == [[0, 1], [2]]
 
 
+def _few(n_pixels) -> float:
+    """How many pixels two pixel-centre samplings of one silhouette may disagree on, where a ray grazes an edge:
+    2, or 2 % of the mask's pixels (none to one measured on the tiny dataset; a mask 1 px off differs along its
+    whole outline)."""
+    return max(2.0, 0.02 * float(n_pixels))
+
+
 def test_visible_masks_match_our_renderer(dataset):
-    """The BOP model rendered by our renderer at T_cam_obj with K matches the instance's masks."""
+    """The BOP model rendered by our renderer at T_cam_obj with K is each instance's amodal mask, and its visible
+    pixels lie on it: every instance of every view, hidden, occluded or truncated, not only those Bullet happened
+    to leave in the open."""
     meshes = _models(dataset)
     renderer = MeshRenderer("cpu")
     for obj_id, m in meshes.items():
@@ -66,46 +75,44 @@ def test_visible_masks_match_our_renderer(dataset):
     checked = 0
     for sid in range(3):
         for view in read_bop_scene(dataset / "scenes" / f"{sid:06d}"):
+            assert view["instances"]  # at least its camera's target: it aims at that object's centre
             for ins in view["instances"]:
-                if ins["visib_fract"] <= 0.9 or ins["px_count_visib"] < 30:
-                    continue
                 mask = renderer.render([ins["obj_id"]], ins["T_cam_obj"][None], view["K"], view["width"],
                                        view["height"], outputs=("mask",))["mask"][0]
-                # an instance up to 10 % occluded: its visible pixels lie on the silhouette, and the silhouette is
-                # its amodal mask (an IoU of mask_visib with the silhouette could not exceed visib_fract)
-                on = (mask & ins["mask_visib"]).sum() / ins["mask_visib"].sum()
-                iou = (mask & ins["mask"]).sum() / (mask | ins["mask"]).sum()
-                assert on >= 0.95 and iou >= 0.95, (sid, view["view_id"], ins["obj_id"], on, iou)
+                differ, off = int((mask ^ ins["mask"]).sum()), int((ins["mask_visib"] & ~mask).sum())
+                where = (sid, view["view_id"], ins["obj_id"], int(ins["mask"].sum()))
+                assert differ <= _few(ins["mask"].sum()) and off <= _few(ins["mask_visib"].sum()), (where, differ, off)
                 checked += 1
-    assert checked >= 5
+    assert checked >= 6
 
 
 def test_depth_lands_on_the_mesh_surface(dataset):
-    """Blender's depth back-projected through K and T_cam_obj lies on the model surface (median < 1 mm)."""
+    """Blender's depth back-projected through K and T_cam_obj lies on the model surface (median < 1 mm), on the
+    pixels Blender shows each object at (its index pass: there the depth is that object's), one pixel in from
+    their edge (edge pixels mix surfaces at different depths); every object that shows a 3x3 block is checked."""
     meshes = _models(dataset)
     checked = 0
     for sid in range(3):
         for view in read_bop_scene(dataset / "scenes" / f"{sid:06d}"):
             xyz = depth_to_xyz(view["depth"], view["K"])
-            for ins in view["instances"]:
-                if ins["px_count_visib"] < 50:
-                    continue
-                # erode by one pixel: edge pixels mix surfaces at different depths
-                m = ins["mask_visib"]
-                core = m.copy()
+            for k, ins in enumerate(view["instances"]):
+                m = view["inst"] == k + 1
+                core = np.zeros_like(m)
                 core[1:-1, 1:-1] = m[1:-1, 1:-1] & m[:-2, 1:-1] & m[2:, 1:-1] & m[1:-1, :-2] & m[1:-1, 2:]
-                pts_cam = xyz[core]
-                pts_obj = transform_points(invert_T(ins["T_cam_obj"]), pts_cam)
+                if not core.any():
+                    continue
+                pts_obj = transform_points(invert_T(ins["T_cam_obj"]), xyz[core])
                 _, dist, _ = trimesh.proximity.closest_point(meshes[ins["obj_id"]], pts_obj)
                 assert np.median(dist) < 1e-3, (sid, ins["obj_id"], np.median(dist))
                 checked += 1
-    assert checked >= 5
+    assert checked >= 6  # each view shows an object where its camera aims (5-16 cm objects, 6 px across or more)
 
 
 def test_labels_are_consistent(dataset):
     """BOP's invariants on every instance: visible within amodal within the whole silhouette, visib_fract the
-    ratio, boxes by calc_2d_bbox's rule on the masks; inst.png agrees with the visibility test; shard meta carries
-    the very numbers of scene_gt_info.json."""
+    ratio, boxes by calc_2d_bbox's rule on the masks; inst.png agrees with the visibility test (what Blender shows
+    of an object passes it; the test may also claim pixels of another object touching it within 15 mm in front,
+    never background); shard meta carries the very numbers of scene_gt_info.json."""
     checked = 0
     for sid in range(3):
         scene = dataset / "scenes" / f"{sid:06d}"
@@ -119,9 +126,12 @@ def test_labels_are_consistent(dataset):
                 if not hidden and ins["mask"].sum() == ins["px_count_all"]:  # not truncated: the box is the mask's
                     assert ins["bbox_obj"] == mask_bbox(ins["mask"])
                 seen = view["inst"] == k + 1
-                if seen.sum() >= 30:
-                    assert (seen & ins["mask_visib"]).sum() / (seen | ins["mask_visib"]).sum() >= 0.9
-                    checked += 1
+                background = view["inst"] == 0
+                not_visible, on_background = int((seen & ~ins["mask_visib"]).sum()), \
+                    int((ins["mask_visib"] & background).sum())
+                assert not_visible <= _few(seen.sum()) and on_background <= _few(ins["mask_visib"].sum()), \
+                    (sid, view["view_id"], k, int(seen.sum()), not_visible, on_background)
+                checked += int(seen.any())
                 R = ins["T_cam_obj"][:3, :3]
                 np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-6)
         info = json.loads((scene / "scene_gt_info.json").read_text())
@@ -130,7 +140,7 @@ def test_labels_are_consistent(dataset):
             for m, i in zip(meta["instances"], info[str(meta["view_id"])], strict=True):
                 assert {k: m[k] for k in ("bbox_obj", "bbox_visib", "px_count_all", "px_count_visib",
                                           "visib_fract")} == {k: i[k] for k in m if k in i}
-    assert checked >= 5
+    assert checked >= 6  # each view shows at least one object (where its camera aims)
 
 
 def test_scene_gt_lists_every_object_in_the_frustum(dataset):
