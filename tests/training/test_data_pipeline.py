@@ -74,9 +74,10 @@ def _sym_err(dataset, obj_ids, T_gt, T_hyp):
                      for i, o in enumerate(obj_ids)])
 
 
-def test_ground_truth_render_matches_observed_crop(dataset):
-    """At the GT pose, rendered and observed normalised xyz agree up to the full image's pixel size."""
-    cfg = _cfg(dataset, *EXACT, "instances.min_visib_fract=0.99", "batch_size=8")
+def test_ground_truth_render_matches_observed_crop(lone_objects):
+    """At the GT pose, rendered and observed normalised xyz agree up to the full image's pixel size, on the 6
+    views of one whole object each (``lone_objects``: unoccluded by construction, not by Bullet's chance)."""
+    cfg = _cfg(lone_objects, *EXACT, "instances.min_visib_fract=0.99", "batch_size=2")
     n = 0
     for b in build_loader(cfg, num_workers=0):
         obs, ren = b["observed"][:, 3:], b["rendered"][:, 3:]
@@ -91,7 +92,7 @@ def test_ground_truth_render_matches_observed_crop(dataset):
             # misalignment between crop and render would give more than 1.
             assert float(err.median()) < 0.75 * float(pixel), b["key"][i]
             n += 1
-    assert n >= 5
+    assert n == 6
 
 
 def _count_instances(dataset, min_px, min_visib, obj_ids=None):

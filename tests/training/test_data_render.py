@@ -1,8 +1,6 @@
 """Hypothesis rendering against Blender's labels on a generated scene, mesh caching, CPU vs GPU."""
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 import torch
@@ -12,21 +10,6 @@ from posenet.crops import crop_windows, warp_crops
 from posenet.render import MeshSet, make_backend
 from training.data.meshes import ObjectModels
 from training.data.render import HypothesisRenderer
-
-from tests.conftest import TINY, generate_three
-
-LONE = TINY + ["objects.count=[1,1]", "objects.size=[0.1,0.1]", "cameras.radius=[0.35,0.4]",
-               "cameras.target_jitter=0.0"]
-"""One 10 cm object per scene (its bounding sphere at most 8.7 cm in radius), each camera aimed at its centre from
-0.35-0.4 m (fx 90-110 px at 128x96): the sphere reaches at most 29 px from the principal point, which is 47.5 px
-from the nearest border, and nothing can stand in front of the object: every view shows all of it, none hidden,
-none beyond the border, by construction, whichever way Bullet settles it."""
-
-
-@pytest.fixture(scope="module")
-def lone_objects(tiny_library, tmp_path_factory) -> Path:
-    """3 scenes of :data:`LONE`, 2 views each: 6 views of one whole, unoccluded object, and their shards."""
-    return generate_three(tiny_library, tmp_path_factory.mktemp("lone"), LONE)
 
 
 def _views(dataset):
