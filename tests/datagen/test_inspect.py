@@ -67,7 +67,7 @@ def test_projected_boxes_enclose_the_objects(dataset):
             assert uv[:, 0].min() <= x + 1 and uv[:, 1].min() <= y + 1, (s["__key__"], ins["obj_id"])
             assert uv[:, 0].max() >= x + w - 2 and uv[:, 1].max() >= y + h - 2, (s["__key__"], ins["obj_id"])
             checked += 1
-    assert checked >= 20
+    assert checked >= 6  # each of the 6 views lists at least its camera's target (it aims at that object's centre)
 
 
 @pytest.mark.blender

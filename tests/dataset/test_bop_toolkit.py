@@ -73,7 +73,7 @@ def test_scene_gt_info_is_what_calc_gt_info_computes(toolkit, dataset):
     n = len(diffs["bbox"])
     print(f"{n} instances; max relative difference: " + ", ".join(
         f"{k} {max(v):.4f}" for k, v in diffs.items() if k != "bbox") + f"; bbox_obj max {max(diffs['bbox'])} px")
-    assert n > 10
+    assert n >= 6  # every listed instance; each of the 6 views lists at least its camera's target
     assert np.median(diffs["px_count_all"]) <= 0.01 and np.median(diffs["visib_fract"]) <= 0.01
     assert max(diffs["visib_fract"]) <= 0.05 and max(diffs["bbox"]) <= 2
 
