@@ -17,7 +17,7 @@ from omegaconf import DictConfig
 
 from assets.library import Library
 from datagen.catalogue import build_catalogue, catalogue_from_json, catalogue_to_json, entries_by_obj_id
-from datagen.config import config_to_dict, format_value
+from datagen.config import config_to_dict, format_value, load_generate_config
 from datagen.scene_spec import CatalogueEntry, shared_intrinsics
 from dataset.bop import camera_json
 from dataset.io import read_json, write_json
@@ -60,12 +60,13 @@ def open_existing(out: Path, cfg: DictConfig, lib: Library, seed: int,
         return None
     manifest = read_json(layout.manifest, "dataset manifest")
     resolved = config_to_dict(cfg)
+    stored = with_new_defaults(manifest.get("config") or {}, resolved, str(manifest.get("preset") or "paper"))
     differences = [f"{name} ({format_value(want)} here, {format_value(have)} in the dataset)"
                    for name, have, want in (("seed", manifest.get("seed"), seed),
                                             ("split", manifest.get("split"), split))
                    if have != want]
-    if manifest.get("config") != resolved:
-        keys = config_differences(manifest.get("config") or {}, resolved)
+    if stored != resolved:
+        keys = config_differences(stored, resolved)
         shown = "; ".join(keys[:3]) + ("; ..." if len(keys) > 3 else "")
         differences.append(f"config ({shown})" if keys else "config")
     if differences:
@@ -79,6 +80,29 @@ def open_existing(out: Path, cfg: DictConfig, lib: Library, seed: int,
         raise ConfigError(f"{layout.objects} uses assets missing from library {lib.root}: {missing[:5]}",
                           hint="resume with the --assets library the dataset was made from")
     return manifest, catalogue
+
+
+def with_new_defaults(stored: dict, resolved: dict, preset: str) -> dict:
+    """``stored`` (a dataset's recorded config) with the settings that a later version added filled in, where this
+    run leaves them at their defaults (those of ``preset``): a dataset made before a setting existed was made as
+    its default makes it, so it resumes; a run that changes the new setting is still refused."""
+    try:
+        defaults = config_to_dict(load_generate_config(preset))
+    except ConfigError:  # a preset this version no longer has: compare as recorded
+        return stored
+
+    def fill(have: dict, want: dict, default: dict) -> dict:
+        out = dict(have)
+        for key, value in want.items():
+            if key not in have:
+                if isinstance(default, dict) and key in default and default[key] == value:
+                    out[key] = value
+            elif isinstance(have[key], dict) and isinstance(value, dict) and isinstance(default, dict) \
+                    and isinstance(default.get(key), dict):
+                out[key] = fill(have[key], value, default[key])
+        return out
+
+    return fill(stored, resolved, defaults)
 
 
 def new_catalogue(cfg: DictConfig, lib: Library, seed: int, split: str | None) -> list[CatalogueEntry]:
