@@ -25,9 +25,14 @@ from pathlib import Path
 from typing import Any
 
 from dataset.io import atomic_path
-from geometry.errors import DataError
+from geometry.errors import DataError, UserError
 
 CLOUD_EXTRA = "pip install -e '.[cloud]'"
+
+
+class MissingBackend(UserError, ImportError):
+    """A URL whose protocol needs a package that is not installed (a user error: one line and what to install)."""
+
 _SCHEME = re.compile(r"^[A-Za-z][A-Za-z0-9+.-]*://")
 
 
@@ -66,16 +71,16 @@ def _pipe_command(url: str) -> str:
 
 
 def filesystem(url: str):
-    """``(fsspec filesystem, path inside it)`` of ``url``; an ImportError naming what to install when its
-    protocol needs a package that is missing."""
+    """``(fsspec filesystem, path inside it)`` of ``url``; a :class:`MissingBackend` naming what to install when
+    its protocol needs a package that is missing."""
     try:
         import fsspec
     except ImportError as exc:
-        raise ImportError(f"URLs as dataset or library locations need fsspec: {CLOUD_EXTRA}") from exc
+        raise MissingBackend(f"{url}: URLs as dataset or library locations need fsspec", hint=CLOUD_EXTRA) from exc
     try:
         return fsspec.core.url_to_fs(url, use_listings_cache=False)
     except ImportError as exc:
-        raise ImportError(f"{url}: {exc} ({CLOUD_EXTRA} installs s3fs for s3:// URLs)") from exc
+        raise MissingBackend(f"{url}: {exc}", hint=f"{CLOUD_EXTRA} (installs s3fs, for s3:// URLs)") from exc
 
 
 def read_bytes(url: str) -> bytes:

@@ -8,7 +8,8 @@ Each node is one ``ray start --block`` process in a session of its own, so that 
 cluster, whatever happened in the test) is a signal to that process group and touches no other Ray on the
 machine (``ray stop`` would stop every Ray instance of the user). Loopback only: node ``i`` has the IP
 ``127.0.0.{2 + i}`` (Ray turns ``127.0.0.1`` into the machine's outward address), every port is a free one
-picked here, no dashboard, no usage statistics.
+picked here, no dashboard, no usage statistics. (Ray 2.49's raylets, GCS and workers still listen on every
+interface for a node IP other than 127.0.0.1; every connection they make is to these loopback addresses.)
 
 Ray 2.49 keeps every node's session files in the head's ``--temp-dir`` (``temp_dir is only configurable from
 a head node``), so that is the one temporary folder given, and there each ``ray start`` records its node's IP
