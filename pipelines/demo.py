@@ -19,8 +19,9 @@ from pipelines import cli
 from pipelines.learning_benchmark import (banner, build_benchmark_library, evaluate_registration, export_models,
                                           generate_domains, train_stage)
 
-DEMO = dict(train_scenes=8, heldout_scenes=3, refine_steps=300, rank_steps=150, eval_targets=6)
-"""The demo's sizes: about 15 minutes on an idle 2-core machine (docs/learning_result.md, "demo")."""
+DEMO = dict(train_scenes=6, heldout_scenes=3, refine_steps=400, rank_steps=100, eval_targets=12)
+"""The demo's sizes, chosen for about 15 minutes on an idle 2-core machine (estimated from the stages' measured
+speeds, docs/learning_result.md). Registration uses a coarse grid of 12 x 4 hypotheses (the paper: 42 x 6)."""
 
 
 @cli.command
@@ -38,7 +39,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--refine-steps", type=cli.pos_int, default=DEMO["refine_steps"])
     p.add_argument("--rank-steps", type=cli.pos_int, default=DEMO["rank_steps"])
     p.add_argument("--eval-targets", type=cli.pos_int, default=DEMO["eval_targets"],
-                   help="held-out targets of the registration (each: 252 hypotheses x 5 iterations)")
+                   help="held-out targets of the registration (each: 48 hypotheses x 5 iterations)")
     p.add_argument("overrides", nargs="*", help="training config overrides (key=value) on top of recipe=small")
     cli.add_debug_flag(p)
     a = p.parse_args(argv)
@@ -72,7 +73,8 @@ def main(argv: list[str] | None = None) -> int:
     timings["rank"] = time.time() - t
 
     t = banner("5/6 export and registration on held-out targets (trained, untrained, no refinement)")
-    results = evaluate_registration(heldout, export_models(refine, rank, out / "models", train), out, a.eval_targets)
+    results = evaluate_registration(heldout, export_models(refine, rank, out / "models", train), out, a.eval_targets,
+                                    n_views=12, n_inplane=4)
     timings["evaluate"] = time.time() - t
 
     banner("6/6 report")
