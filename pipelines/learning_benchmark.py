@@ -154,7 +154,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--variants", type=cli.nonneg_int, default=1, help="texture variants per asset")
     p.add_argument("--refine-steps", type=cli.pos_int, default=None, help="default: the recipe's")
     p.add_argument("--rank-steps", type=cli.pos_int, default=None, help="default: the recipe's")
-    p.add_argument("--eval-targets", type=cli.pos_int, default=12)
+    p.add_argument("--eval-targets", type=cli.pos_int, default=40)
     p.add_argument("--eval-views", type=cli.pos_int, default=None,
                    help="viewpoints of the hypothesis grid (default: the profile's, 42)")
     p.add_argument("--eval-inplane", type=cli.pos_int, default=None,
