@@ -81,8 +81,11 @@ class RayCluster:
             args = ["--address", self.address]
         log = open(self.log_dir / f"ray_node{i}.log", "w")
         ray_cli = Path(sys.executable).with_name("ray")
+        tmp = self.temp_dir / f"tmp{i}"  # the node's TMPDIR: the scratch of a task lost with its node goes with close()
+        tmp.mkdir()
         self.procs.append(subprocess.Popen([str(ray_cli), "start", *args, *common], stdout=log,
-                                           stderr=subprocess.STDOUT, env=ray_env(), start_new_session=True))
+                                           stderr=subprocess.STDOUT, env=dict(ray_env(), TMPDIR=str(tmp)),
+                                           start_new_session=True))
         log.close()
         self.node_ids.append(self._wait_for_nodes(i + 1))
         if i > 0:  # drivers on this machine attach to the head (module docstring)
@@ -124,7 +127,8 @@ class RayCluster:
         proc.wait()
 
     def close(self) -> None:
-        """Stop every node (SIGTERM to each node's group, then SIGKILL) and remove the temporary folder."""
+        """Stop every node (SIGTERM to each node's group, then SIGKILL) and remove the temporary folder (the
+        nodes' TMPDIRs with it: their tasks' scratch folders, and those of scene workers that outlived them)."""
         for proc in reversed(self.procs):
             try:
                 os.killpg(proc.pid, signal.SIGTERM)

@@ -66,9 +66,12 @@ def test_two_nodes_no_shared_folder_one_lost_mid_run(cluster, s3_server, tiny_li
     out = s3_server.bucket("ds") + "/d"
     head, second = cluster.node_ids
     log = tmp_path / "driver.log"  # a file, not a pipe: the driver's output (Ray forwards the tasks') never blocks it
+    staging = tmp_path / "driver_tmp"  # the driver's staging folder, here even if the test has to kill it
+    staging.mkdir()
     with open(log, "w") as f:
         run = subprocess.Popen(_generate_args(out, lib, "--ray", cluster.address), stdout=f,
-                               stderr=subprocess.STDOUT, text=True, env=ray_env(), cwd=ROOT)
+                               stderr=subprocess.STDOUT, text=True, env=dict(ray_env(), TMPDIR=str(staging)),
+                               cwd=ROOT)
     try:
         deadline, found = time.monotonic() + WAIT_S, []
         while not any(r.get("ray_node") == second and r.get("status") == "ok" for r in found):
