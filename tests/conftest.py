@@ -6,6 +6,9 @@ from pathlib import Path
 
 import pytest
 
+from tests.s3 import s3_server  # noqa: F401  (one local S3 server for the whole session: a second one imported
+#                                 into another module would leave fsspec's cached filesystems on the first)
+
 ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))

@@ -1,6 +1,6 @@
 """A local S3 server for tests: moto in server mode on loopback, started by a fixture and stopped after.
 
-    from tests.s3 import s3_server  # noqa: F401  (the fixture)
+    (the fixture is tests/conftest.py's: one server for the session)
 
     def test_x(s3_server):
         url = s3_server.bucket("ds")          # a fresh bucket: "s3://ds-<n>"

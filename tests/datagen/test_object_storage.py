@@ -13,7 +13,6 @@ import pytest
 
 from datagen.generate import generate_dataset
 from tests.conftest import TINY, dataset_files
-from tests.s3 import s3_server  # noqa: F401  (fixture)
 
 pytestmark = pytest.mark.blender
 

@@ -19,7 +19,6 @@ import pytest
 
 from tests.conftest import TINY, dataset_files
 from tests.datagen.ray_cluster import ROOT, RayCluster, ray_env
-from tests.s3 import s3_server  # noqa: F401  (fixture)
 
 pytest.importorskip("ray", reason="ray not installed (pip install -e '.[distributed]')")
 pytestmark = [pytest.mark.blender, pytest.mark.slow, pytest.mark.timeout(2400)]

@@ -19,7 +19,7 @@ from hydra import compose, initialize_config_dir
 from dataset import remote
 from dataset.integrity import check_dataset
 from geometry.errors import DataError
-from tests.s3 import free_port, s3_server  # noqa: F401  (fixture)
+from tests.s3 import free_port
 from training.config import resolve_data_root
 from training.checkpoint import read_checkpoint
 from training.data import build_loader
