@@ -23,6 +23,7 @@ import json
 import logging
 import os
 import sys
+from pathlib import Path
 
 import hydra
 from omegaconf import DictConfig
@@ -31,7 +32,12 @@ from pipelines import cli
 from training.train import train
 
 
-@hydra.main(version_base="1.3", config_path="../configs", config_name="train")
+CONFIGS = str(Path(__file__).resolve().parents[1] / "configs")
+"""Absolute, so that the ``fpsynth-train`` console script (which imports this module) finds the configs as
+``python pipelines/train.py`` does."""
+
+
+@hydra.main(version_base="1.3", config_path=CONFIGS, config_name="train")
 def main(cfg: DictConfig) -> None:
     try:
         result = train(cfg)
