@@ -22,31 +22,46 @@ does when a node's Ray worker dies for any other reason. Exit statuses are those
 Failures: a scene whose worker dies or fails is reported as failed exactly as locally (its chunk goes on and
 its shard holds the other scenes); re-running the same command resumes. A task whose Ray worker itself dies
 (node lost, out of memory) is retried up to ``MAX_RETRIES`` times and keeps the scenes its earlier attempt
-finished; if it still fails, its unfinished scenes are reported failed and the driver writes the shard.
+finished. A node that dies abruptly (its raylet killed, the machine gone) can use those retries up at once:
+until the cluster has declared it dead, Ray may place the retries on it again. So the driver submits a chunk
+whose task failed for good again, ``RESUBMITS`` times, ``RESUBMIT_DELAY_S`` later; if it still fails, its
+unfinished scenes are reported failed and the driver writes the shard. Each scene's result records the Ray
+node that ran it (``ray_node``).
 
-Requirements: ``out`` and the asset library on a filesystem every node sees at the same path (tasks read
-and write there only: no node needs another node's temporary files), and this package installed on every
-node. Progress is reported per finished chunk. Everything a task needs travels in its arguments (the
-:class:`~datagen.runs.jobs.SceneJobs`, render threads and worker program included), not in environment
-variables.
+Requirements: this package installed on every node; ``out`` and the asset library either on a filesystem
+every node sees at the same path (tasks read and write there only: no node needs another node's temporary
+files) or behind URLs (``s3://bucket/prefix``: tasks fetch library folders into a node-local cache, render
+into node-local scratch and send finished scenes and shards to the bucket; the driver writes the manifest
+and the index; ``datagen.runs.storage``). Progress is reported per finished chunk. Everything a task needs
+travels in its arguments (the :class:`~datagen.runs.jobs.SceneJobs`, render threads and worker program
+included), not in environment variables.
 """
 from __future__ import annotations
 
 import os
 import signal
 import threading
+import time
 import warnings
+from dataclasses import replace
 from typing import Any
 
 from datagen.runs.jobs import SceneJobs, scene_done
+from datagen.runs.library_cache import LibraryCache
 from datagen.runs.processes import WorkerSet
 from datagen.runs.shards import ShardScheduler, write_chunk_shard
 from datagen.runs.state import RunState
+from datagen.runs.storage import RunStorage
 from dataset.io import read_json, write_json
 from dataset.layout import DatasetLayout
 
 RAY_EXTRA = "pip install -e '.[distributed]'"
 MAX_RETRIES = 3
+"""Ray's own retries of a chunk task whose worker died."""
+RESUBMITS = 2
+"""Times the driver submits a chunk again after its task failed for good (module docstring: a lost node)."""
+RESUBMIT_DELAY_S = 20.0
+"""How long the driver waits before that: longer than Ray takes to declare a silent node dead."""
 
 
 def import_ray():
@@ -87,18 +102,38 @@ def render_chunk(jobs: SceneJobs, n: int, todo: list[int], done: list[int]) -> d
     """Body of one Ray task: render the ``todo`` scenes of shard ``n``, then write the shard.
 
     ``done``: the shard's scenes that had succeeded before (they are not rendered again). Returns
-    ``{"n": n, "results": {scene_id: result}, "shard": (name, index entry)}``.
+    ``{"n": n, "results": {scene_id: result}, "shard": (name, index entry)}``. For a dataset URL the task works in
+    a node-local scratch folder and sends each finished scene and the shard there (``datagen.runs.storage``);
+    for a library URL it uses this node's library cache (``datagen.runs.library_cache``).
     """
+    jobs = replace(jobs, node=import_ray().get_runtime_context().get_node_id())
+    if jobs.lib_url:
+        jobs = replace(jobs, lib_root=LibraryCache(jobs.lib_url).root)
+    if jobs.remote is None:
+        return _render_chunk_in(jobs, RunStorage(jobs.out), n, todo, done)
+    scratch = RunStorage.open(jobs.remote)
+    try:
+        for d in DatasetLayout(scratch.local).work_dirs():
+            d.mkdir(parents=True, exist_ok=True)
+        return _render_chunk_in(replace(jobs, out=scratch.local), scratch, n, todo, done)
+    finally:
+        scratch.close()
+
+
+def _render_chunk_in(jobs: SceneJobs, store: RunStorage, n: int, todo: list[int], done: list[int]) -> dict[str, Any]:
+    """:func:`render_chunk` with the run's files in ``store`` (``jobs.out`` is its local folder)."""
     results: dict[int, dict] = {}
     with WorkerSet() as running:  # cancelled (KeyboardInterrupt) or crashed: it leaves no Blender behind
         for sid in todo:
-            if scene_done(jobs.out, sid):  # finished by an earlier attempt of this task
-                results[sid] = read_json(DatasetLayout(jobs.out).result(sid))
+            if store.scene_done_remote(sid) if store.remote else scene_done(jobs.out, sid):
+                results[sid] = read_json(DatasetLayout(jobs.out).result(sid))  # done by an earlier attempt
                 continue
             results[sid] = jobs.run(sid, running)
-    ok = set(done) | {s for s, r in results.items() if r.get("status") == "ok"}
-    scenes = sorted(ok)
-    return {"n": n, "results": results, "shard": write_chunk_shard(jobs.out, jobs.split, n, scenes)}
+    scenes = sorted(set(done) | {s for s, r in results.items() if r.get("status") == "ok"})
+    store.pull_scenes(scenes)
+    shard = write_chunk_shard(jobs.out, jobs.split, n, scenes)
+    store.push_shard(shard[0])
+    return {"n": n, "results": results, "shard": shard}
 
 
 # ------------------------------------------------------------------------------------------- the driver
@@ -114,21 +149,43 @@ def run_on_ray(address: str, jobs: SceneJobs, todo: list[int], state: RunState, 
             chunks.setdefault(sid // jobs.scenes_per_shard, []).append(sid)
         _warn_if_few_chunks(len(chunks), len(todo), ray.cluster_resources().get("CPU", 0), jobs.threads)
         jobs_ref = ray.put(jobs)
-        refs = {task.remote(jobs_ref, n, sids, sorted(set(shards.members[n]) & state.ok)): n
-                for n, sids in sorted(chunks.items())}
-        pending = list(refs)
+        refs: dict[Any, int] = {}  # task -> its chunk
+        pending: list[Any] = []
+
+        def submit(n: int) -> None:
+            ref = task.remote(jobs_ref, n, chunks[n], sorted(set(shards.members[n]) & state.ok))
+            refs[ref] = n
+            pending.append(ref)
+
+        for n in sorted(chunks):
+            submit(n)
+        resubmits, due = dict.fromkeys(chunks, 0), []  # due: (monotonic time, chunk) to submit again
         sigterm = _SigtermLatch()
         try:
-            while pending:
-                ready, pending = ray.wait(pending, num_returns=1)
+            while pending or due:
+                for item in [d for d in due if d[0] <= time.monotonic()]:
+                    due.remove(item)
+                    submit(item[1])
+                wait_s = max(0.1, min(due)[0] - time.monotonic()) if due else None
+                ready, rest = ray.wait(pending, num_returns=1, timeout=wait_s) if pending else ([], [])
+                if not pending:
+                    time.sleep(wait_s)
+                pending[:] = rest
                 for ref in ready:
                     n = refs[ref]
                     try:
                         out = ray.get(ref)
                     except ray.exceptions.RayError as exc:
-                        _chunk_failed(jobs, n, chunks[n], exc, state)
+                        lost = not isinstance(exc, (ray.exceptions.RayTaskError, ray.exceptions.TaskCancelledError))
+                        if lost and resubmits[n] < RESUBMITS:
+                            resubmits[n] += 1  # e.g. its node was lost (module docstring)
+                            due.append((time.monotonic() + RESUBMIT_DELAY_S, n))
+                        else:
+                            _chunk_failed(jobs, n, chunks[n], exc, state)
                         continue
                     for sid in sorted(out["results"]):
+                        if jobs.remote:  # the driver's copy (at the URL already)
+                            write_json(DatasetLayout(jobs.out).result(sid), out["results"][sid])
                         state.add(sid, out["results"][sid])
                     shards.record(*out["shard"])
                 shards.flush(state.ok, state.finished)  # only writes shards whose task failed
@@ -177,9 +234,10 @@ class _SigtermLatch:
 def _chunk_failed(jobs: SceneJobs, n: int, sids: list[int], exc: Exception, state: RunState) -> None:
     """A chunk task failed for good: keep the scenes it finished, report the others failed."""
     first_line = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+    store = RunStorage(jobs.out, jobs.remote)
     for sid in sids:
         path = DatasetLayout(jobs.out).result(sid)
-        if scene_done(jobs.out, sid):
+        if store.scene_done_remote(sid) if store.remote else scene_done(jobs.out, sid):
             state.add(sid, read_json(path))
             continue
         result = {"scene_id": sid, "status": "failed",

@@ -17,7 +17,7 @@ from omegaconf import DictConfig
 
 from assets.library import Library
 from datagen.catalogue import build_catalogue, catalogue_from_json, catalogue_to_json, entries_by_obj_id
-from datagen.config import config_to_dict, format_value
+from datagen.config import config_to_dict, format_value, load_generate_config
 from datagen.scene_spec import CatalogueEntry, shared_intrinsics
 from dataset.bop import camera_json
 from dataset.io import read_json, write_json
@@ -60,12 +60,13 @@ def open_existing(out: Path, cfg: DictConfig, lib: Library, seed: int,
         return None
     manifest = read_json(layout.manifest, "dataset manifest")
     resolved = config_to_dict(cfg)
+    stored = with_new_defaults(manifest.get("config") or {}, resolved, str(manifest.get("preset") or "paper"))
     differences = [f"{name} ({format_value(want)} here, {format_value(have)} in the dataset)"
                    for name, have, want in (("seed", manifest.get("seed"), seed),
                                             ("split", manifest.get("split"), split))
                    if have != want]
-    if manifest.get("config") != resolved:
-        keys = config_differences(manifest.get("config") or {}, resolved)
+    if stored != resolved:
+        keys = config_differences(stored, resolved)
         shown = "; ".join(keys[:3]) + ("; ..." if len(keys) > 3 else "")
         differences.append(f"config ({shown})" if keys else "config")
     if differences:
@@ -81,6 +82,29 @@ def open_existing(out: Path, cfg: DictConfig, lib: Library, seed: int,
     return manifest, catalogue
 
 
+def with_new_defaults(stored: dict, resolved: dict, preset: str) -> dict:
+    """``stored`` (a dataset's recorded config) with the settings that a later version added filled in, where this
+    run leaves them at their defaults (those of ``preset``): a dataset made before a setting existed was made as
+    its default makes it, so it resumes; a run that changes the new setting is still refused."""
+    try:
+        defaults = config_to_dict(load_generate_config(preset))
+    except ConfigError:  # a preset this version no longer has: compare as recorded
+        return stored
+
+    def fill(have: dict, want: dict, default: dict) -> dict:
+        out = dict(have)
+        for key, value in want.items():
+            if key not in have:
+                if isinstance(default, dict) and key in default and default[key] == value:
+                    out[key] = value
+            elif isinstance(have[key], dict) and isinstance(value, dict) and isinstance(default, dict) \
+                    and isinstance(default.get(key), dict):
+                out[key] = fill(have[key], value, default[key])
+        return out
+
+    return fill(stored, resolved, defaults)
+
+
 def new_catalogue(cfg: DictConfig, lib: Library, seed: int, split: str | None) -> list[CatalogueEntry]:
     """The obj_ids of a new dataset; only reads (a ``ConfigError`` when the split has no asset)."""
     return build_catalogue(lib, split, seed, int(cfg.objects.sizes_per_asset), tuple(cfg.objects.size),
@@ -88,16 +112,19 @@ def new_catalogue(cfg: DictConfig, lib: Library, seed: int, split: str | None) -
 
 
 def create(out: Path, cfg: DictConfig, lib: Library, seed: int, split: str | None, preset: str,
-           catalogue: list[CatalogueEntry], record: dict[str, Any] | None = None) -> tuple[dict, list[CatalogueEntry]]:
+           catalogue: list[CatalogueEntry], record: dict[str, Any] | None = None,
+           library: str | None = None) -> tuple[dict, list[CatalogueEntry]]:
     """Write the catalogue (``objects.json``, from :func:`new_catalogue`) and the manifest (``dataset.json``) of a
-    new dataset; ``record``: more fields of the manifest (where targets, the camera or its distances came from)."""
+    new dataset; ``record``: more fields of the manifest (where targets, the camera or its distances came from);
+    ``library``: where the manifest says the library is (default: its folder; a library URL)."""
     layout = DatasetLayout(out)
     objects = {"catalogue": catalogue_to_json(catalogue),
                "objects": {str(i): object_record(lib, e) for i, e in entries_by_obj_id(catalogue).items()}}
     write_json(layout.objects, objects, indent=1)
     manifest = {"format_version": DATASET_VERSION, "preset": preset, "seed": seed, "split": split,
-                "library": str(lib.root.resolve()), "config": config_to_dict(cfg), "versions": package_versions(),
-                "created": time.strftime("%Y-%m-%dT%H:%M:%S"), "counts": {}, **(record or {})}
+                "library": library or str(lib.root.resolve()), "config": config_to_dict(cfg),
+                "versions": package_versions(), "created": time.strftime("%Y-%m-%dT%H:%M:%S"), "counts": {},
+                **(record or {})}
     write_json(layout.manifest, manifest)
     K = shared_intrinsics(cfg)
     if K is not None:  # BOP's root camera.json only where it is true of every view
@@ -132,9 +159,10 @@ def object_record(lib: Library, e: CatalogueEntry) -> dict[str, Any]:
     return rec
 
 
-def finish(out: Path, manifest: dict, ok: set[int], failed: dict[int, str]) -> None:
+def finish(out: Path, manifest: dict, ok: set[int], failed: dict[int, str], scenes: int | None = None) -> None:
     """Update ``failures.json`` (drop the scenes that succeeded, add ``failed``), the manifest's counts and the
-    devices that rendered the scenes of ``ok`` (``render_devices``)."""
+    devices that rendered the scenes of ``ok`` (``render_devices``). ``scenes``: the dataset's scene count (default:
+    the scene folders in ``out``)."""
     layout = DatasetLayout(out)
     failures = read_json(layout.failures) if layout.failures.exists() else {}
     for sid in ok:
@@ -142,7 +170,8 @@ def finish(out: Path, manifest: dict, ok: set[int], failed: dict[int, str]) -> N
     failures.update({f"{sid:06d}": reason for sid, reason in failed.items()})
     write_json(layout.failures, dict(sorted(failures.items())))
     index = ShardIndex.load(layout.shards)
-    manifest["counts"] = {"scenes": len(layout.scene_ids()), "images": index.count, "failed_scenes": len(failures),
+    manifest["counts"] = {"scenes": len(layout.scene_ids()) if scenes is None else scenes, "images": index.count,
+                          "failed_scenes": len(failures),
                           "obj_ids_used": len(read_json(layout.models_info)) if layout.models_info.exists() else 0}
     manifest["render_devices"] = render_devices(out, ok)
     manifest["updated"] = time.strftime("%Y-%m-%dT%H:%M:%S")

@@ -14,7 +14,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from assets import Library
+from assets import Library, build_library
+from assets.sources import SourceAsset
 from datagen.generate import generate_dataset
 from datagen.pile_check import closed_models, settled_pile
 from dataset import read_bop_scene
@@ -27,6 +28,7 @@ from geometry.se3 import invert_T, transform_points
 
 from tests.conftest import TINY
 from tests.datagen import faults
+from tests.datagen.contacts import assert_contacts
 
 pytestmark = pytest.mark.blender
 
@@ -55,8 +57,17 @@ def test_dataset_layout(dataset):
     assert [index["shards"][n]["scenes"] for n in sorted(index["shards"])] == [[0, 1], [2]]
 
 
+def _few(n_pixels) -> float:
+    """How many pixels two pixel-centre samplings of one silhouette may disagree on, where a ray grazes an edge:
+    2, or 2 % of the mask's pixels (none to one measured on the tiny dataset; a mask 1 px off differs along its
+    whole outline)."""
+    return max(2.0, 0.02 * float(n_pixels))
+
+
 def test_visible_masks_match_our_renderer(dataset):
-    """The BOP model rendered by our renderer at T_cam_obj with K matches the instance's masks."""
+    """The BOP model rendered by our renderer at T_cam_obj with K is each instance's amodal mask, and its visible
+    pixels lie on it: every instance of every view, hidden, occluded or truncated, not only those Bullet happened
+    to leave in the open."""
     meshes = _models(dataset)
     renderer = MeshRenderer("cpu")
     for obj_id, m in meshes.items():
@@ -64,46 +75,44 @@ def test_visible_masks_match_our_renderer(dataset):
     checked = 0
     for sid in range(3):
         for view in read_bop_scene(dataset / "scenes" / f"{sid:06d}"):
+            assert view["instances"]  # at least its camera's target: it aims at that object's centre
             for ins in view["instances"]:
-                if ins["visib_fract"] <= 0.9 or ins["px_count_visib"] < 30:
-                    continue
                 mask = renderer.render([ins["obj_id"]], ins["T_cam_obj"][None], view["K"], view["width"],
                                        view["height"], outputs=("mask",))["mask"][0]
-                # an instance up to 10 % occluded: its visible pixels lie on the silhouette, and the silhouette is
-                # its amodal mask (an IoU of mask_visib with the silhouette could not exceed visib_fract)
-                on = (mask & ins["mask_visib"]).sum() / ins["mask_visib"].sum()
-                iou = (mask & ins["mask"]).sum() / (mask | ins["mask"]).sum()
-                assert on >= 0.95 and iou >= 0.95, (sid, view["view_id"], ins["obj_id"], on, iou)
+                differ, off = int((mask ^ ins["mask"]).sum()), int((ins["mask_visib"] & ~mask).sum())
+                where = (sid, view["view_id"], ins["obj_id"], int(ins["mask"].sum()))
+                assert differ <= _few(ins["mask"].sum()) and off <= _few(ins["mask_visib"].sum()), (where, differ, off)
                 checked += 1
-    assert checked >= 5
+    assert checked >= 6
 
 
 def test_depth_lands_on_the_mesh_surface(dataset):
-    """Blender's depth back-projected through K and T_cam_obj lies on the model surface (median < 1 mm)."""
+    """Blender's depth back-projected through K and T_cam_obj lies on the model surface (median < 1 mm), on the
+    pixels Blender shows each object at (its index pass: there the depth is that object's), one pixel in from
+    their edge (edge pixels mix surfaces at different depths); every object that shows a 3x3 block is checked."""
     meshes = _models(dataset)
     checked = 0
     for sid in range(3):
         for view in read_bop_scene(dataset / "scenes" / f"{sid:06d}"):
             xyz = depth_to_xyz(view["depth"], view["K"])
-            for ins in view["instances"]:
-                if ins["px_count_visib"] < 50:
-                    continue
-                # erode by one pixel: edge pixels mix surfaces at different depths
-                m = ins["mask_visib"]
-                core = m.copy()
+            for k, ins in enumerate(view["instances"]):
+                m = view["inst"] == k + 1
+                core = np.zeros_like(m)
                 core[1:-1, 1:-1] = m[1:-1, 1:-1] & m[:-2, 1:-1] & m[2:, 1:-1] & m[1:-1, :-2] & m[1:-1, 2:]
-                pts_cam = xyz[core]
-                pts_obj = transform_points(invert_T(ins["T_cam_obj"]), pts_cam)
+                if not core.any():
+                    continue
+                pts_obj = transform_points(invert_T(ins["T_cam_obj"]), xyz[core])
                 _, dist, _ = trimesh.proximity.closest_point(meshes[ins["obj_id"]], pts_obj)
                 assert np.median(dist) < 1e-3, (sid, ins["obj_id"], np.median(dist))
                 checked += 1
-    assert checked >= 5
+    assert checked >= 6  # each view shows an object where its camera aims (5-16 cm objects, 6 px across or more)
 
 
 def test_labels_are_consistent(dataset):
     """BOP's invariants on every instance: visible within amodal within the whole silhouette, visib_fract the
-    ratio, boxes by calc_2d_bbox's rule on the masks; inst.png agrees with the visibility test; shard meta carries
-    the very numbers of scene_gt_info.json."""
+    ratio, boxes by calc_2d_bbox's rule on the masks; inst.png agrees with the visibility test (what Blender shows
+    of an object passes it; the test may also claim pixels of another object touching it within 15 mm in front,
+    never background); shard meta carries the very numbers of scene_gt_info.json."""
     checked = 0
     for sid in range(3):
         scene = dataset / "scenes" / f"{sid:06d}"
@@ -117,9 +126,12 @@ def test_labels_are_consistent(dataset):
                 if not hidden and ins["mask"].sum() == ins["px_count_all"]:  # not truncated: the box is the mask's
                     assert ins["bbox_obj"] == mask_bbox(ins["mask"])
                 seen = view["inst"] == k + 1
-                if seen.sum() >= 30:
-                    assert (seen & ins["mask_visib"]).sum() / (seen | ins["mask_visib"]).sum() >= 0.9
-                    checked += 1
+                background = view["inst"] == 0
+                not_visible, on_background = int((seen & ~ins["mask_visib"]).sum()), \
+                    int((ins["mask_visib"] & background).sum())
+                assert not_visible <= _few(seen.sum()) and on_background <= _few(ins["mask_visib"].sum()), \
+                    (sid, view["view_id"], k, int(seen.sum()), not_visible, on_background)
+                checked += int(seen.any())
                 R = ins["T_cam_obj"][:3, :3]
                 np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-6)
         info = json.loads((scene / "scene_gt_info.json").read_text())
@@ -128,7 +140,7 @@ def test_labels_are_consistent(dataset):
             for m, i in zip(meta["instances"], info[str(meta["view_id"])], strict=True):
                 assert {k: m[k] for k in ("bbox_obj", "bbox_visib", "px_count_all", "px_count_visib",
                                           "visib_fract")} == {k: i[k] for k in m if k in i}
-    assert checked >= 5
+    assert checked >= 6  # each view shows at least one object (where its camera aims)
 
 
 def test_scene_gt_lists_every_object_in_the_frustum(dataset):
@@ -155,10 +167,11 @@ def test_scene_gt_lists_every_object_in_the_frustum(dataset):
             assert all(pixels[k] > 0 or view["instances"][n]["mask"].sum() < 5 for n, k in enumerate(listed))
 
 
-def test_physics_settled_contained_without_interpenetration(dataset):
+def test_physics_settled_and_contained(dataset):
+    """Every tiny scene at rest, nothing below the platform or outside the walls, and none of the pairs that
+    happen to touch interpenetrate (which pairs touch is Bullet's chance: the next test arranges contact)."""
     models = closed_models(dataset)  # the PLY splits vertices along texture seams: merged, they are closed again
     manifest = json.loads((dataset / "dataset.json").read_text())
-    pairs = 0
     for sid in range(3):
         res = _results(dataset, sid)
         assert res["physics"]["settled"], res["physics"]
@@ -170,17 +183,47 @@ def test_physics_settled_contained_without_interpenetration(dataset):
             assert m.vertices[:, 2].min() > -2e-3, f"scene {sid}: object {o['index']} below the platform"
             assert np.abs(m.vertices[:, :2]).max() < half + 0.02, f"scene {sid}: object outside the walls"
         assert sum(m.is_watertight for m in world) >= len(world) - 1
-        for i in range(len(world)):
-            for j in range(len(world)):
-                a, b = world[i], world[j]
-                if i == j or not b.is_watertight:
-                    continue
-                if np.any(a.bounds[0] > b.bounds[1]) or np.any(b.bounds[0] > a.bounds[1]):
-                    continue
-                depth = trimesh.proximity.signed_distance(b, a.vertices)  # > 0 inside b
-                assert depth.max() < 3e-3, f"scene {sid}: objects {i} and {j} interpenetrate by {depth.max():.4f} m"
-                pairs += 1
-    assert pairs >= 3  # touching pairs were measured, not skipped
+        assert_contacts(world)
+
+
+BALL_WELL = ["objects.count=[4,4]", "objects.size=[0.06,0.06]", "objects.sizes_per_asset=1",
+             "platform.size=[0.09,0.09]", "drop.area_fraction=1.0", "physics.stage_seconds=0.0"]
+"""Four 6 cm balls dropped into a well of 9 cm: too narrow for two side by side, so they settle in a column."""
+
+
+def test_physics_settled_contained_without_interpenetration(tmp_path_factory):
+    """Contact by construction: balls of diameter d in a square well of side s < (1 + 1/sqrt 2) d cannot lie side
+    by side (their centres, kept (s - d) / 2 from the walls, come at most (s - d) sqrt 2 < d apart across it), so
+    at rest every ball but the lowest lies on the one under it, whatever the CPU: n balls, n - 1 touching pairs,
+    none sunk into another. One bake: the staged settling freezes what rests, and a frozen ball can be left
+    above one that settled further after it (``datagen.blender.physics.simulate``).
+
+    The check fails on this very pile once one ball is grown by a fifth after settling (6 mm more radius)."""
+    root = tmp_path_factory.mktemp("well")
+    build_library([SourceAsset("builtin", "procedural/ball/0000", "ball", "MIT", procedural=("ball", 0))],
+                  root / "lib", workers=1, progress=False)
+    out = root / "d"
+    summary = generate_dataset(out, 1, assets=root / "lib", preset="fast", overrides=TINY + BALL_WELL, workers=1,
+                               seed=5, split=None, progress=False)
+    assert summary.done_now == 1, summary.lines()
+    res = _results(out, 0)
+    assert res["physics"]["settled"], res["physics"]
+    world, half = settled_pile(out, res, closed_models(out))
+    d = min(m.extents.min() for m in world)
+    assert len(world) == 4 and 2 * half < (1 + 1 / np.sqrt(2)) * d  # the construction holds
+    assert all(m.is_watertight for m in world)
+    for m in world:
+        assert m.vertices[:, 2].min() > -2e-3 and np.abs(m.vertices[:, :2]).max() < half + 2e-3
+    assert_contacts(world, min_touching=len(world) - 1)
+
+    lowest = int(np.argmin([m.centroid[2] for m in world]))
+    grown = [m.copy() for m in world]
+    centre = grown[lowest].centroid.copy()
+    grown[lowest].apply_translation(-centre)
+    grown[lowest].apply_scale(1.2)
+    grown[lowest].apply_translation(centre)
+    with pytest.raises(AssertionError, match=rf"objects ({lowest} and \d|\d and {lowest}) interpenetrate by"):
+        assert_contacts(grown, min_touching=len(world) - 1)
 
 
 def test_same_seed_and_index_give_identical_labels(dataset, tiny_library, tmp_path):
@@ -274,6 +317,12 @@ def test_tiny_sphere_lands_where_K_projects_it(tmp_path):
 
 
 def test_sequence_with_moving_object_has_exact_labels_per_frame(tiny_library, tmp_path):
+    """The moving object is where its motion puts it in every frame's labels (its centre is in view in every
+    frame, so every frame lists it, hidden or not), and wherever Blender shows it, its pixels lie on the labels'
+    silhouette. Which frames show it is Bullet's (what lies in front of it); that it is in view is the spec's:
+    the cameras aim at its settled centre, and where its lift takes it from there follows from the seed."""
+    from datagen.scene_spec import SceneSpec, object_motion
+
     out = tmp_path / "seq"
     s = generate_dataset(out, 1, assets=tiny_library, preset="fast", split=None, progress=False, workers=1,
                          overrides=TINY + ["sequence.frames=4", "sequence.moving_object=true"])
@@ -283,23 +332,31 @@ def test_sequence_with_moving_object_has_exact_labels_per_frame(tiny_library, tm
     centres = np.array([v["T_world_cam"][:3, 3] for v in views])
     steps = np.linalg.norm(np.diff(centres, axis=0), axis=1)
     assert steps.max() < 0.5 and steps.min() > 0  # a smooth path, not jumps
-    spec = json.loads((out / ".work" / "specs" / "000000.json").read_text())
-    mover = spec["sequence"]["moving_object"]
-    res = _results(out, 0)
-    mover_obj = next(o for o in res["objects"] if o["index"] == mover)
+    spec = SceneSpec.from_json((out / ".work" / "specs" / "000000.json").read_text())
+    mover = spec.sequence.moving_object
+    assert spec.cameras[0].target_object == mover
+    mover_obj = next(o for o in _results(out, 0)["objects"] if o["index"] == mover)
+    T_settled = np.asarray(mover_obj["T_world_obj"])
     meshes = _models(out)
     renderer = MeshRenderer("cpu")
     m = meshes[mover_obj["obj_id"]]
     renderer.add_mesh(0, m.vertices, m.faces)
     heights = []
     for v in views:
-        ins = [i for i in v["instances"] if i["obj_id"] == mover_obj["obj_id"]]
-        if not ins or ins[0]["visib_fract"] < 0.9:
-            continue
-        T_world_obj = v["T_world_cam"] @ ins[0]["T_cam_obj"]
-        heights.append(T_world_obj[2, 3])
-        mask = renderer.render([0], ins[0]["T_cam_obj"][None], v["K"], v["width"], v["height"],
-                               outputs=("mask",))["mask"][0]
-        assert (mask & ins[0]["mask_visib"]).sum() / (mask | ins[0]["mask_visib"]).sum() >= 0.95
-    if len(heights) >= 2:
-        assert max(heights) - min(heights) > 0.01  # the object really moved between frames
+        M = object_motion(spec.sequence, v["view_id"])
+        expected = T_settled.copy()
+        expected[:3, :3] = M[:3, :3] @ T_settled[:3, :3]
+        expected[:3, 3] += M[:3, 3]
+        centre = invert_T(v["T_world_cam"]) @ expected[:, 3]
+        u, w = (v["K"] @ centre[:3])[:2] / centre[2]
+        assert centre[2] > 0 and 0 <= u < v["width"] and 0 <= w < v["height"], (v["view_id"], u, w)  # in view
+        same = [i for i in v["instances"] if i["obj_id"] == mover_obj["obj_id"]]
+        errs = [np.abs(v["T_world_cam"] @ i["T_cam_obj"] - expected).max() for i in same]
+        assert errs and min(errs) < 1e-5, (v["view_id"], errs)
+        ins = same[int(np.argmin(errs))]
+        heights.append((v["T_world_cam"] @ ins["T_cam_obj"])[2, 3])
+        if ins["px_count_visib"] >= 30:
+            mask = renderer.render([0], ins["T_cam_obj"][None], v["K"], v["width"], v["height"],
+                                   outputs=("mask",))["mask"][0]
+            assert (mask & ins["mask_visib"]).sum() / ins["mask_visib"].sum() >= 0.95, v["view_id"]
+    assert max(heights) - min(heights) > 0.5 * spec.sequence.lift  # it really moved between frames
