@@ -26,6 +26,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Callable
 
 from pipelines import cli
 
@@ -142,55 +143,78 @@ def evaluate_registration(heldout: Path, models: dict[str, tuple[Path, Path]], o
     return results
 
 
-@cli.command
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--out", type=Path, default=Path("bench"))
-    p.add_argument("--train-scenes", type=cli.pos_int, default=50)
-    p.add_argument("--train-cameras", type=cli.pos_int, default=8, help="views per training scene")
-    p.add_argument("--heldout-scenes", type=cli.pos_int, default=8)
-    p.add_argument("--val-asymmetric", type=cli.pos_int, default=12)
-    p.add_argument("--val-symmetric", type=cli.pos_int, default=8)
-    p.add_argument("--variants", type=cli.nonneg_int, default=1, help="texture variants per asset")
-    p.add_argument("--refine-steps", type=cli.pos_int, default=None, help="default: the recipe's")
-    p.add_argument("--rank-steps", type=cli.pos_int, default=None, help="default: the recipe's")
-    p.add_argument("--eval-targets", type=cli.pos_int, default=40)
-    p.add_argument("--eval-views", type=cli.pos_int, default=None,
-                   help="viewpoints of the hypothesis grid (default: the profile's, 42)")
-    p.add_argument("--eval-inplane", type=cli.pos_int, default=None,
-                   help="in-plane rotations per viewpoint (default: the profile's, 6)")
+BENCHMARK = dict(out=Path("bench"), assets_limit=None, variants=1, val_asymmetric=12, val_symmetric=8,
+                 train_scenes=50, train_cameras=8, heldout_scenes=8, refine_steps=None, rank_steps=None,
+                 eval_targets=40, eval_views=None, eval_inplane=None)
+"""The standard run's sizes (``pipelines/demo.py`` runs the same stages with its own)."""
+
+
+def parser(description: str, defaults: dict) -> argparse.ArgumentParser:
+    """The options of the benchmark's stages, with ``defaults`` (the keys of :data:`BENCHMARK`)."""
+    d = defaults
+    p = argparse.ArgumentParser(description=description, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--out", type=Path, default=d["out"])
+    p.add_argument("--assets-limit", type=cli.pos_int, default=d["assets_limit"],
+                   help="built-in assets to prepare (None: all 272)")
+    p.add_argument("--variants", type=cli.nonneg_int, default=d["variants"], help="texture variants per asset")
+    p.add_argument("--val-asymmetric", type=cli.pos_int, default=d["val_asymmetric"],
+                   help="held-out objects without symmetries")
+    p.add_argument("--val-symmetric", type=cli.pos_int, default=d["val_symmetric"], help="held-out objects with symmetries")
+    p.add_argument("--train-scenes", type=cli.pos_int, default=d["train_scenes"])
+    p.add_argument("--train-cameras", type=cli.pos_int, default=d["train_cameras"], help="views per training scene")
+    p.add_argument("--heldout-scenes", type=cli.pos_int, default=d["heldout_scenes"])
+    p.add_argument("--refine-steps", type=cli.pos_int, default=d["refine_steps"], help="default: the recipe's")
+    p.add_argument("--rank-steps", type=cli.pos_int, default=d["rank_steps"], help="default: the recipe's")
+    p.add_argument("--eval-targets", type=cli.pos_int, default=d["eval_targets"],
+                   help="held-out targets of the registration")
+    p.add_argument("--eval-views", type=cli.pos_int, default=d["eval_views"],
+                   help="viewpoints of the hypothesis grid (None: the profile's, 42)")
+    p.add_argument("--eval-inplane", type=cli.pos_int, default=d["eval_inplane"],
+                   help="in-plane rotations per viewpoint (None: the profile's, 6)")
     p.add_argument("--workers", type=cli.pos_int, default=None)
     p.add_argument("overrides", nargs="*", help="training config overrides (key=value) on top of recipe=small")
     cli.add_debug_flag(p)
-    a = p.parse_args(argv)
+    return p
+
+
+def run(a: argparse.Namespace, title: str, after_library: Callable[[Path], None] | None = None) -> int:
+    """Every stage with the options ``a`` of :func:`parser`; ``after_library(library_dir)``: more output once the
+    library is there (the demo's contact sheets). Writes ``a.out/report.md``."""
     out = a.out.resolve()
     out.mkdir(parents=True, exist_ok=True)
     timings: dict[str, float] = {}
-    t = banner("1/6 library")
-    lib = build_benchmark_library(out / "library", a.val_asymmetric, a.val_symmetric, a.variants, workers=a.workers)
+    t = banner("1/6 asset library and texture variants")
+    lib = build_benchmark_library(out / "library", a.val_asymmetric, a.val_symmetric, a.variants,
+                                  limit=a.assets_limit, workers=a.workers)
+    if after_library is not None:
+        after_library(lib)
     timings["library"] = time.time() - t
     t = banner("2/6 training and held-out domains (Blender)")
     train, heldout = generate_domains(out, lib, a.train_scenes, a.train_cameras, a.heldout_scenes, a.workers)
     timings["generate"] = time.time() - t
-    t = banner("3/6 refiner")
-    refine_steps = a.refine_steps or recipe_steps("refine")
-    refine = train_stage("refine", train, heldout, out / "runs" / "refine", refine_steps, a.overrides)
+    t = banner("3/6 refiner (recipe=small)")
+    refine = train_stage("refine", train, heldout, out / "runs" / "refine", a.refine_steps or recipe_steps("refine"),
+                         a.overrides)
     timings["refine"] = time.time() - t
-    t = banner("4/6 ranker")
-    rank_steps = a.rank_steps or recipe_steps("rank")
-    rank = train_stage("rank", train, heldout, out / "runs" / "rank", rank_steps,
+    t = banner("4/6 ranker (recipe=small, encoder from the refiner)")
+    rank = train_stage("rank", train, heldout, out / "runs" / "rank", a.rank_steps or recipe_steps("rank"),
                        [f"init.ranker_encoder={refine}", *a.overrides])
     timings["rank"] = time.time() - t
-    t = banner("5/6 export and registration on held-out targets")
+    t = banner("5/6 export and registration on held-out targets (trained, untrained, no refinement)")
     models = export_models(refine, rank, out / "models", train)
     results = evaluate_registration(heldout, models, out, a.eval_targets, a.eval_views, a.eval_inplane)
     timings["evaluate"] = time.time() - t
     banner("6/6 report")
     from pipelines.learning_report import write_report
 
-    path = write_report(out, train, heldout, results, timings)
+    path = write_report(out, train, heldout, results, timings, title=title)
     print(f"\nreport: {path}")
     return 0
+
+
+@cli.command
+def main(argv: list[str] | None = None) -> int:
+    return run(parser(__doc__, BENCHMARK).parse_args(argv), "Learning benchmark")
 
 
 def recipe_steps(stage: str) -> int:
