@@ -28,19 +28,18 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import _root  # noqa: F401  (the project root on the import path: benchmarks/_root.py)
 
-from assets import Library, build_library  # noqa: E402
-from assets.sources import builtin_assets  # noqa: E402
-from datagen.generate import generate_dataset  # noqa: E402
-from dataset.io import write_json  # noqa: E402
-from dataset.models import models_info_entry, scale_symmetries, write_models_info, write_ply_model  # noqa: E402
+from assets import Library, build_library
+from assets.sources import builtin_assets
+from datagen.generate import generate_dataset
+from dataset.io import write_json
+from dataset.models import models_info_entry, scale_symmetries, write_models_info, write_ply_model
 
 LMO_IDS = (1, 5, 6, 8, 9, 10, 11, 12)
 LMO_K = (572.4114, 573.57043, 325.2611, 242.04899)

@@ -13,14 +13,13 @@ from __future__ import annotations
 import argparse
 import os
 import shutil
-import sys
 import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import _root  # noqa: F401  (the project root on the import path: benchmarks/_root.py)
 
-from datagen.generate import generate_dataset  # noqa: E402
+from datagen.generate import generate_dataset
 
 FIXED = ["writer.scenes_per_shard=1", "render.threads=1"]
 

@@ -27,18 +27,17 @@ import json
 import os
 import platform
 import shutil
-import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import _root  # noqa: F401  (the project root on the import path: benchmarks/_root.py)
 
-from datagen.generate import generate_dataset  # noqa: E402
-from dataset.bop import read_bop_scene  # noqa: E402
-from dataset.layout import DatasetLayout  # noqa: E402
+from datagen.generate import generate_dataset
+from dataset.bop import read_bop_scene
+from dataset.layout import DatasetLayout
 
 BEFORE = {
     "paper": ["render.tone_mapping=standard", "render.auto_exposure=false", "render.exposure=[-0.7,0.7]"],

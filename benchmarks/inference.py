@@ -36,7 +36,6 @@ from __future__ import annotations
 import argparse
 import os
 import statistics
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -45,14 +44,14 @@ import numpy as np
 import torch
 import trimesh
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import _root  # noqa: F401  (the project root on the import path: benchmarks/_root.py)
 
-from geometry.render import MeshRenderer  # noqa: E402
-from geometry.se3 import make_T, rotation_about_axis  # noqa: E402
-from inference import PoseEstimator, PoseTracker  # noqa: E402
-from posenet.export import export  # noqa: E402
-from posenet.models import create_model  # noqa: E402
-from posenet.released import import_foundationpose, write_run  # noqa: E402
+from geometry.render import MeshRenderer
+from geometry.se3 import make_T, rotation_about_axis
+from inference import PoseEstimator, PoseTracker
+from posenet.export import export
+from posenet.models import create_model
+from posenet.released import import_foundationpose, write_run
 
 K = np.array([[600.0, 0.0, 319.5], [0.0, 600.0, 239.5], [0.0, 0.0, 1.0]])
 W, H = 640, 480

@@ -20,18 +20,16 @@ import sys
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
+import _root  # noqa: F401  (the project root on the import path: benchmarks/_root.py)
 
-import numpy as np  # noqa: E402
-import torch  # noqa: E402
+import numpy as np
+import torch
 
-from benchmarks.reconstruct import machine  # noqa: E402
-from dataset.models import mesh_diameter  # noqa: E402
-from dataset.reader import BopDataset  # noqa: E402
-from geometry.metrics import adds  # noqa: E402
-from inference import ModelFreeObject, PoseEstimator  # noqa: E402
+from benchmarks.reconstruct import machine
+from dataset.models import mesh_diameter
+from dataset.reader import BopDataset
+from geometry.metrics import adds
+from inference import ModelFreeObject, PoseEstimator
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -19,6 +19,8 @@ import time
 
 import torch
 
+import _root  # noqa: F401  (the project root on the import path: benchmarks/_root.py)
+
 from posenet.models import create_model, list_models
 
 

@@ -21,21 +21,18 @@ from __future__ import annotations
 import argparse
 import os
 import platform
-import sys
 import tempfile
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
+import _root  # noqa: F401  (the project root on the import path: benchmarks/_root.py)
 
-import numpy as np  # noqa: E402
-import torch  # noqa: E402
-import trimesh  # noqa: E402
+import numpy as np
+import torch
+import trimesh
 
-from dataset.models import mesh_diameter  # noqa: E402
-from posenet.modelfree import (MAX_VIEWS, FieldSettings, Reconstruction, chamfer, color_error, color_vertices,  # noqa: E402
+from dataset.models import mesh_diameter
+from posenet.modelfree import (MAX_VIEWS, FieldSettings, Reconstruction, chamfer, color_error, color_vertices,
                                extract_mesh, fit_field, fused_points, new_field, normaliser, read_references,
                                select_views)
 

@@ -21,6 +21,8 @@ import trimesh
 import warp as wp
 from scipy.spatial.transform import Rotation
 
+import _root  # noqa: F401  (the project root on the import path: benchmarks/_root.py)
+
 from geometry.embree_depth import EmbreeDepth
 from geometry.render import OUTPUTS, MeshRenderer, crop_window_K
 

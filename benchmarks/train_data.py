@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import sys
 import time
 from pathlib import Path
 
@@ -29,12 +28,12 @@ import numpy as np
 import torch
 import trimesh
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import _root  # noqa: F401  (the project root on the import path: benchmarks/_root.py)
 
-from geometry.se3 import make_T, random_rotation  # noqa: E402
-from training.data import build_loader, load_data_config  # noqa: E402
-from posenet.crops import crop_windows  # noqa: E402
-from posenet.render import make_backend  # noqa: E402
+from geometry.se3 import make_T, random_rotation
+from training.data import build_loader, load_data_config
+from posenet.crops import crop_windows
+from posenet.render import make_backend
 
 FULL_K = np.array([[600.0, 0.0, 319.5], [0.0, 600.0, 239.5], [0.0, 0.0, 1.0]])
 

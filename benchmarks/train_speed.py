@@ -21,22 +21,21 @@ from __future__ import annotations
 
 import argparse
 import platform
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import _root  # noqa: F401  (the project root on the import path: benchmarks/_root.py)
 
-from hydra import compose, initialize_config_dir  # noqa: E402
+from hydra import compose, initialize_config_dir
 
-from training.data import build_loader  # noqa: E402
-from training.data.pipeline import hypothesis_renderer  # noqa: E402
-from training.networks import build_networks  # noqa: E402
-from training.stages import build_stage, stage_iterations  # noqa: E402
-from training.trainer.optim import make_optimizer  # noqa: E402
+from training.data import build_loader
+from training.data.pipeline import hypothesis_renderer
+from training.networks import build_networks
+from training.stages import build_stage, stage_iterations
+from training.trainer.optim import make_optimizer
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 PHASES = ("data", "render", "forward", "backward")
