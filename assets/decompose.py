@@ -56,8 +56,8 @@ DECOMPOSITION_VERSION = 2
 class HullBudget:
     """What a decomposition may cost and how long it may take. Lengths are of the unit-diameter mesh."""
 
-    max_hulls: int = 8               # hulls per asset (the scene's total is at most objects x this); 20 seed-7
-                                     # paper piles: 3.68 CPU-s each with 8, 4.42 with 16, all at rest, none sunk
+    max_hulls: int = 8               # hulls per asset (the scene's total is at most objects x this); 16 cost
+                                     # more physics time and settled no better (docs/performance.md)
     max_vertices: int = 128          # vertices per hull at most (Bullet's cost grows with them)
     vertex_budget: int = 512         # vertices per asset, shared among its hulls (8 hulls: 64 each)
     merge_volume: float = 0.0005     # merge hulls while the merged hull adds less than this x bbox volume

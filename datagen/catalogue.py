@@ -67,5 +67,5 @@ def catalogue_to_json(catalogue: list[CatalogueEntry]) -> list[dict]:
 
 
 def catalogue_from_json(items: list[dict]) -> list[CatalogueEntry]:
-    """Inverse of :func:`catalogue_to_json`; also reads catalogues written before ``scale`` became ``diameter``."""
+    """Inverse of :func:`catalogue_to_json`; a ``scale`` key is read as ``diameter`` (its name in scene spec v1)."""
     return [CatalogueEntry(**{("diameter" if k == "scale" else k): v for k, v in d.items()}) for d in items]

@@ -84,8 +84,7 @@ def ensure_builtin_library(path: Path | None = None, limit: int | None = None, p
 def local_render_threads(cores: int, workers: int) -> int:
     """Cycles threads of each of ``workers`` local workers on ``cores`` cores: twice a worker's share of the cores
     (at most all), so that while one worker simulates, labels or writes on one core, another's Cycles uses the
-    cores it leaves idle. Measured on 2 cores, 2 workers, 10 paper scenes: 349 images/hour with 2 threads each,
-    276 with 1 each (and 306 with one worker of 2 threads)."""
+    cores it leaves idle (images per hour for 1 and 2 threads each: docs/performance.md)."""
     return max(1, min(cores, 2 * cores // max(1, workers)))
 
 

@@ -40,8 +40,9 @@ from PIL import Image
 
 RgbFormat = Literal["jpg", "png"]
 UINT16_MAX = np.iinfo(np.uint16).max
-# zlib level 3: a 640x480 mask encodes in ~0.7 ms against ~5 ms at PIL's default 6, for a few hundred bytes
-# more; a scene writes one amodal and one visible mask per instance, so this is most of the write time.
+# zlib level 3, not PIL's default 6: several times faster for a few hundred bytes more per mask
+# (docs/performance.md); a scene writes one amodal and one visible mask per instance, so this is most of the
+# write time.
 PNG_COMPRESS_LEVEL = 3
 
 

@@ -2,7 +2,7 @@
 
 Scene generation renders every object alone over its silhouette window (``datagen.labels``): millions of rays
 per view, on the CPU of a scene worker. Embree's kernels (Intel's ray tracer, through ``embreex``) cast them
-in about half the time of warp's CPU kernel (a paper scene's labels: 0.80 instead of 1.50 CPU-s), with the same
+in about half the time of warp's CPU kernel (docs/performance.md), with the same
 answers. The rays are those of :class:`geometry.render.MeshRenderer` (:mod:`geometry.pixel_rays`: OpenCV
 camera, pixel (u, v) centred at (u, v), ``T_cam_obj`` orthonormal, depth 0 where the ray misses), and the scene
 is built in Embree's robust mode (watertight: no ray slips between two triangles that share an edge).

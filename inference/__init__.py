@@ -16,7 +16,7 @@ are ``posenet``'s, the same functions training uses, so inference pre-processing
 
 The dataset reader (``BopDataset``, ``Target``, ``DatasetError``), the BOP results and detections files and the
 mesh type (``MeshModel``, ``load_mesh``, ``mesh_model``) belong to the ``dataset`` layer (``dataset.reader``,
-``dataset.results``, ``dataset.mesh``) and are re-exported here under their old names.
+``dataset.results``, ``dataset.mesh``) and are re-exported here, beside the estimator that takes them.
 
 Layer rule (tests/test_layers.py): ``inference`` imports ``posenet``, ``dataset`` and ``geometry``; never
 ``training`` (both stand on ``posenet``), ``datagen`` or ``textures``.

@@ -174,8 +174,7 @@ def read_checkpoint(path: str | Path, map_location: str | torch.device = "cpu", 
         raise CheckpointError(f"{path}: 'model' must be a state dict, got {type(ckpt['model']).__name__}")
     expected = ckpt.get("model_sha256")
     if expected is None:
-        log.warning("%s: no weights checksum (written before checkpoints carried one): corruption cannot be detected",
-                    path)
+        log.warning("%s: no weights checksum (no model_sha256 key): corruption cannot be detected", path)
     elif state_dict_sha256(clean_state_dict(ckpt["model"])) != expected:  # wrapper prefixes do not count
         raise CheckpointError(f"{path}: model weights do not match their checksum: the file is corrupted",
                               hint="use another checkpoint of the run (checkpoints/step_*.pt) or train again")
