@@ -1,8 +1,7 @@
 """A dataset's views as MegaPose / happypose webdataset shards (``dataset_tools.py export-megapose``).
 
 The layout and key names of MegaPose's training shards (``megapose.datasets.web_scene_dataset``, kept in
-happypose's ``toolbox/datasets/web_scene_dataset.py``; its ``IterableWebSceneDataset`` streams every ``*.tar``
-of the folder, ``WebSceneDataset(load_frame_index=True)`` reads single samples through the frame index)::
+happypose's ``happypose/toolbox/datasets/web_scene_dataset.py``)::
 
     OUT/
       shard-{n:06d}.tar     one per shard of the source dataset, the same views in the same order
@@ -28,6 +27,20 @@ min) as ``[x, y, x + w, y + h]``: inclusive pixel coordinates. ``object_datas`` 
 least one visible pixel (those a segmentation can show); their ``unique_id`` keeps the source's instance
 number, so the ids of hidden instances are simply absent. Labels name the BOP models of the source
 (``models/obj_{obj_id:06d}.ply``, mm).
+
+What reads it today (happypose at ef4deb6 with its locked webdataset 0.2.86): ``IterableWebSceneDataset``
+streams every ``*.tar`` of the folder and gives back the poses, ``K``, boxes, labels and segmentation exactly,
+once the caller sets ``depth_scale`` (happypose no longer reads ``infos.json``; without it the constructor fails
+with ``AttributeError: ... no attribute 'depth_scale'``)::
+
+    ds = WebSceneDataset(Path(OUT)); ds.depth_scale = json.loads((Path(OUT) / "infos.json").read_text())["depth_scale"]
+    samples = IterableWebSceneDataset(ds)
+
+Depth comes back in whole millimetres (at most 0.5 mm off; our own shards keep 0.1 mm). Its
+``group_by_keys`` fails with webdataset 0.2.111 and 1.0.2 (``KeyError: 'fname'``): pin ``webdataset==0.2.86``.
+``WebSceneDataset(load_frame_index=True)`` reads a BOP-webdataset ``key_to_shard.json`` since happypose's
+"new format" (3b4036c, May 2023) and fails on this export; ``frame_index.feather`` is the frame index of
+MegaPose's released datasets, which only happypose before 3b4036c reads.
 """
 from __future__ import annotations
 
