@@ -15,7 +15,7 @@ Modules (one job each):
 * ``integrity``: the checks of a dataset against its shard index before training; ``io``: atomic writes with
   the user's umask.
 
-The folder layout and every file's schema are documented in the modules and in the README (Dataset layout).
+The folder layout and every file's schema are documented in the modules and in docs/dataset_format.md.
 
 Layer rule (tests/test_layers.py): ``dataset`` imports only ``geometry``; everything above may import it.
 """

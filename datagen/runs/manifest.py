@@ -4,7 +4,7 @@
 another seed, split or config; :func:`create` writes both files of a new dataset (and BOP's root ``camera.json``
 when every view will share one K: ``cameras.fx`` fixed; with the paper's focal-length range each camera has its
 own, so there is none and ``scene_camera.json`` holds each view's); :func:`finish` records the failed scenes and
-the counts at the end of a run. Schemas: README "Dataset layout" and ``dataset.layout``.
+the counts at the end of a run. Schemas: docs/dataset_format.md and ``dataset.layout``.
 """
 from __future__ import annotations
 

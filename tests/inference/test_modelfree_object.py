@@ -3,7 +3,7 @@
 The references are synthetic (our renderer, no Blender): the asymmetric block of the estimator tests seen from 16
 cameras. Registration uses the stand-in networks of ``standins.py`` with the reconstruction and with the true mesh,
 on the same frame: the reconstruction must do about as well (the end-to-end comparison with trained networks is a
-measurement, not a test: see the README's "Model-free objects").
+measurement, not a test: ``benchmarks/modelfree_register.py``, docs/modelfree.md).
 """
 from __future__ import annotations
 
