@@ -13,8 +13,11 @@ metres (:class:`ModelInfo`), :func:`models_info_entry` writes one in mm.
 
 One diameter (:func:`mesh_diameter`, the largest vertex distance) serves the asset normalizer's unit
 diameter, ``models_info.json`` and :class:`dataset.mesh.MeshModel`; one function expands symmetries into
-rotations (:func:`symmetry_rotations`, one density parameter ``continuous_steps``) for training, evaluation
-and the estimator, on top of :func:`geometry.metrics.symmetry_transforms` (BOP's expansion).
+rotations (:func:`symmetry_rotations`, one density parameter ``continuous_steps``) for training and the
+estimator, on top of :func:`geometry.metrics.symmetry_transforms` (BOP's expansion, which the evaluation's
+metrics use as they are). Each use samples a continuous symmetry at its own named density:
+:data:`TARGET_SYMMETRY_STEPS`, :data:`HYPOTHESIS_SYMMETRY_STEPS`, :data:`CLUSTER_SYMMETRY_STEPS` (BOP's
+metrics: ``geometry.metrics.BOP_MAX_SYM_DISC_STEP``, 315 angles).
 """
 from __future__ import annotations
 
@@ -31,10 +34,10 @@ from dataset.layout import MODELS_INFO, model_file_name
 from geometry.errors import DataError
 from geometry.metrics import symmetry_transforms
 
-__all__ = ["BOP_INFO_KEYS", "MODELS_INFO", "ModelInfo", "mesh_diameter", "model_file_name", "model_info",
-           "models_info_entry", "ply_model_arrays", "read_model_infos", "read_models_info", "read_ply",
-           "read_ply_model", "scale_symmetries", "symmetry_rotations", "vertex_normals", "write_models_info",
-           "write_ply_model"]
+__all__ = ["BOP_INFO_KEYS", "CLUSTER_SYMMETRY_STEPS", "HYPOTHESIS_SYMMETRY_STEPS", "MODELS_INFO", "ModelInfo",
+           "TARGET_SYMMETRY_STEPS", "mesh_diameter", "model_file_name", "model_info", "models_info_entry",
+           "ply_model_arrays", "read_model_infos", "read_models_info", "read_ply", "read_ply_model",
+           "scale_symmetries", "symmetry_rotations", "vertex_normals", "write_models_info", "write_ply_model"]
 
 BOP_INFO_KEYS = ("diameter", "min_x", "min_y", "min_z", "size_x", "size_y", "size_z",
                  "symmetries_continuous", "symmetries_discrete")
@@ -393,10 +396,6 @@ class ModelInfo:
         bits = np.array([[(i >> k) & 1 for k in range(3)] for i in range(8)], dtype=np.float64)
         return self.box_min + bits * self.box_size
 
-    def symmetries(self, continuous_steps: int) -> np.ndarray:
-        """:func:`symmetry_rotations` of this entry."""
-        return symmetry_rotations(self.entry, continuous_steps)
-
 
 def read_model_infos(models_dir: str | os.PathLike) -> dict[int, ModelInfo]:
     """``models_info.json`` of ``models_dir`` read as metres, keyed by int obj id."""
@@ -404,6 +403,18 @@ def read_model_infos(models_dir: str | os.PathLike) -> dict[int, ModelInfo]:
 
 
 # ---------------------------------------------------------------- symmetries
+
+# How densely each use samples a continuous symmetry: ``continuous_steps`` angles, 360 / steps degrees apart.
+TARGET_SYMMETRY_STEPS = 360
+"""Training's symmetry-aware refiner targets and validation's rotation errors (``training.stages.Symmetries``):
+every degree, so the symmetric equivalent chosen as a target is within half a degree of the closest one."""
+HYPOTHESIS_SYMMETRY_STEPS = 72
+"""Training's rotation errors of the hypotheses it draws around each ground truth (``training.data.meshes``):
+every 5 degrees, fine enough for the ranker's 10-degree positive threshold."""
+CLUSTER_SYMMETRY_STEPS = 36
+"""The estimator's removal of symmetric duplicates from its rotation grid (``inference.inputs.check_symmetries``):
+every 10 degrees, finer than its 15-degree cluster radius."""
+
 
 def symmetry_rotations(entry: Mapping[str, Any], continuous_steps: int) -> np.ndarray:
     """Object-frame symmetry rotations (S, 3, 3) of a BOP ``models_info.json`` entry, the identity first.

@@ -25,8 +25,8 @@ from dataset.reader import BopDataset, DatasetError, Target
 from dataset.results import read_bop_csv, read_detections, write_bop_csv
 from inference.estimator import EstimateResult, PoseEstimator
 from inference.evaluate import evaluate, pose_errors, summarise
-from inference.inputs import (MAX_DIAMETER_M, MIN_DIAMETER_M, InputError, MeshModel, detection_mask, load_mesh,
-                              mesh_model, symmetry_rotations)
+from inference.inputs import (MAX_DIAMETER_M, MIN_DIAMETER_M, InputError, MeshModel, check_symmetries,
+                              detection_mask, load_mesh, mesh_model)
 from inference.modelfree import ModelFreeObject
 from inference.models import load_network, rank_all
 from inference.observation import Observation, observe
@@ -37,7 +37,7 @@ from posenet.export import NetInput
 __all__ = [
     "BopDataset", "CropRenderer", "DatasetError", "EstimateResult", "InputError", "MAX_DIAMETER_M", "MIN_DIAMETER_M",
     "MeshModel", "ModelFreeObject", "NetInput", "Observation", "PoseEstimator", "PoseTracker", "Target", "TrackState",
-    "detection_mask",
+    "check_symmetries", "detection_mask",
     "evaluate", "load_mesh", "load_network", "mesh_model", "observe", "pose_errors", "rank_all", "read_bop_csv",
-    "read_detections", "summarise", "symmetry_rotations", "write_bop_csv",
+    "read_detections", "summarise", "write_bop_csv",
 ]

@@ -47,8 +47,8 @@ from torch import nn
 
 from geometry.camera import backproject
 from geometry.rotations import cluster_rotations, viewpoint_rotations
-from inference.inputs import (BoxFormat, InputError, MeshModel, check_device, check_int, detection_mask, load_mesh,
-                              mask_box, mesh_model, symmetry_rotations)
+from inference.inputs import (BoxFormat, InputError, MeshModel, check_device, check_int, check_symmetries,
+                              detection_mask, load_mesh, mask_box, mesh_model)
 from inference.models import auto_batch_size, check_ranker, load_network, score_group
 from inference.observation import Observation, observe
 from inference.render import CropRenderer
@@ -255,7 +255,7 @@ class PoseEstimator:
         The object's (re-centred, with ``recenter_mesh``) origin is put at ``t_init``; ``T`` is in the mesh's frame.
         """
         t = self.initial_translation(obs, mask)
-        R = self._rotations(symmetry_rotations(symmetries, mesh.diameter))
+        R = self._rotations(check_symmetries(symmetries))
         T = np.tile(np.eye(4), (len(R), 1, 1))
         T[:, :3, :3] = R
         T[:, :3, 3] = t

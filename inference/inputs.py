@@ -18,17 +18,16 @@ from typing import Any, Literal, Mapping
 import numpy as np
 from numpy.typing import ArrayLike
 
-from dataset.bop import m_to_mm
 from dataset.mesh import (MAX_DIAMETER_M, MIN_DIAMETER_M, MeshModel, check_diameter, check_mesh_read, load_mesh,
                           mesh_model, reading_mesh_file)
-from dataset.models import symmetry_rotations as expand_symmetries
+from dataset.models import CLUSTER_SYMMETRY_STEPS, symmetry_rotations
 from geometry.errors import InputError
 
 __all__ = ["BoxFormat", "InputError", "MAX_DIAMETER_M", "MAX_FIELD_OF_VIEW_DEG", "MAX_PLAUSIBLE_DEPTH_M",
            "MIN_DIAMETER_M", "MeshModel", "ROTATION_TOL", "box_to_xyxy", "check_K", "check_K_fits",
            "check_detection", "check_device", "check_diameter", "check_frame", "check_int", "check_mesh_read",
-           "check_pose", "detection_mask", "load_mesh", "mask_box", "mesh_model", "reading_mesh_file",
-           "symmetry_rotations"]
+           "check_pose", "check_symmetries", "detection_mask", "load_mesh", "mask_box", "mesh_model",
+           "reading_mesh_file"]
 
 BoxFormat = Literal["xywh", "xyxy"]
 
@@ -305,24 +304,23 @@ def check_pose(T: ArrayLike, where: str = "pose", max_tz: float | None = MAX_PLA
 # -------------------------------------------------------------------------------------- symmetries
 
 
-def symmetry_rotations(symmetries: Any, diameter: float, continuous_steps: int = 36) -> np.ndarray | None:
+def check_symmetries(symmetries: Any, continuous_steps: int = CLUSTER_SYMMETRY_STEPS) -> np.ndarray | None:
     """Object-frame symmetry rotations (S, 3, 3), identity included, or None when there are none.
 
     ``symmetries`` is a BOP ``models_info.json`` entry (or any mapping with its
     ``symmetries_discrete`` / ``symmetries_continuous`` keys, translations and offsets in mm), expanded by
     :func:`dataset.models.symmetry_rotations` (continuous symmetries every ``360 / continuous_steps``
-    degrees), or an array of rotations (S, 3, 3) or rigid transforms (S, 4, 4). Only rotations matter for
-    clustering hypotheses (offsets of a symmetry axis move points, not orientations).
+    degrees; the sampling needs no diameter), or an array of rotations (S, 3, 3) or rigid transforms (S, 4, 4).
+    Only rotations matter for clustering hypotheses (offsets of a symmetry axis move points, not orientations).
     """
     if symmetries is None:
         return None
     if isinstance(symmetries, Mapping):
         entry = dict(symmetries)
-        entry.setdefault("diameter", float(m_to_mm(diameter)))
         if not (entry.get("symmetries_discrete") or entry.get("symmetries_continuous")):
             return None
         try:
-            S = expand_symmetries(entry, continuous_steps)
+            S = symmetry_rotations(entry, continuous_steps)
         except ValueError as exc:
             raise InputError(f"symmetries: {exc}") from exc
     else:

@@ -38,7 +38,7 @@ from omegaconf import DictConfig, OmegaConf
 from torch import Tensor, nn
 
 from dataset.layout import MODELS
-from dataset.models import symmetry_rotations
+from dataset.models import TARGET_SYMMETRY_STEPS
 from geometry.errors import ConfigError
 from posenet.models import unwrap_model
 from posenet.pose_update import apply_update, bounded_rotation, compose_T, rotation_angle, targets
@@ -63,7 +63,7 @@ class Symmetries:
     """Object symmetries of a dataset (``ObjectModels.symmetries``, continuous ones sampled every
     ``360 / continuous_steps`` deg), cached per obj_id: symmetry-aware rotation errors and targets."""
 
-    def __init__(self, models: ObjectModels, continuous_steps: int = 360):
+    def __init__(self, models: ObjectModels, continuous_steps: int = TARGET_SYMMETRY_STEPS):
         self.models, self.continuous_steps = models, int(continuous_steps)
         self._sym: dict[int, np.ndarray] = {}
 
@@ -71,7 +71,7 @@ class Symmetries:
         """(S, 3, 3) object-frame symmetry rotations of ``obj_id``, identity included."""
         obj_id = int(obj_id)
         if obj_id not in self._sym:
-            self._sym[obj_id] = symmetry_rotations(self.models.entry(obj_id), self.continuous_steps)
+            self._sym[obj_id] = self.models.symmetries(obj_id, self.continuous_steps)
         return self._sym[obj_id]
 
     def error(self, obj_ids: Sequence[int], R_est: Tensor, R_gt: Tensor) -> Tensor:

@@ -112,9 +112,9 @@ def test_symmetric_duplicates_are_clustered_away(scene, mesh):
 
 
 def est_sym(info):
-    from inference import symmetry_rotations
+    from inference import check_symmetries
 
-    return symmetry_rotations(info, diameter=0.1)
+    return check_symmetries(info)
 
 
 def test_rank_all_scores_every_hypothesis_in_one_group():

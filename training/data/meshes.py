@@ -17,10 +17,7 @@ import numpy as np
 
 from dataset.layout import MODELS_INFO
 from dataset.mesh import MeshModel, load_bop_model
-from dataset.models import ModelInfo, model_info, read_models_info, symmetry_rotations
-
-SYMMETRY_STEPS = 72
-"""Samples of a continuous symmetry (every 5 degrees) for the hypotheses' rotation errors."""
+from dataset.models import HYPOTHESIS_SYMMETRY_STEPS, ModelInfo, model_info, read_models_info, symmetry_rotations
 
 
 class ObjectModels:
@@ -60,9 +57,10 @@ class ObjectModels:
         """(N,) float64 radii, metres."""
         return np.array([self.radius(i) for i in obj_ids], dtype=np.float64)
 
-    def symmetries(self, obj_id: int, continuous_steps: int = SYMMETRY_STEPS) -> np.ndarray:
+    def symmetries(self, obj_id: int, continuous_steps: int = HYPOTHESIS_SYMMETRY_STEPS) -> np.ndarray:
         """Object-frame symmetry rotations (S, 3, 3), identity included: :func:`dataset.models.symmetry_rotations`
-        of the object's entry (a continuous symmetry sampled every ``360 / continuous_steps`` degrees)."""
+        of the object's entry (a continuous symmetry sampled every ``360 / continuous_steps`` degrees; the
+        default is the density of the hypotheses' rotation errors)."""
         return symmetry_rotations(self.entry(obj_id), continuous_steps)
 
     def load(self, obj_id: int) -> MeshModel:
