@@ -33,11 +33,12 @@ from dataset.io import atomic_path, read_json, write_json
 from dataset.layout import MODELS_INFO, model_file_name
 from geometry.errors import DataError
 from geometry.metrics import symmetry_transforms
+from geometry.normals import vertex_normals
 
 __all__ = ["BOP_INFO_KEYS", "CLUSTER_SYMMETRY_STEPS", "HYPOTHESIS_SYMMETRY_STEPS", "MODELS_INFO", "ModelInfo",
            "TARGET_SYMMETRY_STEPS", "mesh_diameter", "model_file_name", "model_info", "models_info_entry",
            "ply_model_arrays", "read_model_infos", "read_models_info", "read_ply", "read_ply_model",
-           "scale_symmetries", "symmetry_rotations", "vertex_normals", "write_models_info", "write_ply_model"]
+           "scale_symmetries", "symmetry_rotations", "write_models_info", "write_ply_model"]
 
 BOP_INFO_KEYS = ("diameter", "min_x", "min_y", "min_z", "size_x", "size_y", "size_z",
                  "symmetries_continuous", "symmetries_discrete")
@@ -48,21 +49,6 @@ _PLY_TYPES = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short":
 
 
 # ---------------------------------------------------------------- PLY
-
-def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """(V, 3) unit normals: area-weighted sum of the incident faces' normals (counter-clockwise = outward).
-
-    A vertex touched by no face (or only degenerate ones) gets (0, 0, 0).
-    """
-    v = np.asarray(vertices, dtype=np.float64)
-    f = np.asarray(faces, dtype=np.int64)
-    face_n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])  # length = 2 * area
-    n = np.zeros_like(v)
-    for k in range(3):
-        np.add.at(n, f[:, k], face_n)
-    norm = np.linalg.norm(n, axis=1, keepdims=True)
-    return np.divide(n, norm, out=np.zeros_like(n), where=norm > 0)
-
 
 def write_ply_model(path: str | os.PathLike, vertices_m: np.ndarray, faces: np.ndarray,
                     uv: np.ndarray | None = None, texture_png_name: str | None = None,

@@ -71,6 +71,7 @@ import numpy as np
 import warp as wp
 from numpy.typing import ArrayLike
 
+from geometry.normals import vertex_normals
 from geometry.pixel_rays import _check_intrinsics, _check_poses, ray_frames
 
 OUTPUTS: tuple[str, ...] = ("depth", "mask", "xyz", "rgb", "normal")
@@ -314,7 +315,7 @@ class MeshRenderer:
 
         points = wp.array(v.astype(np.float32), dtype=wp.vec3, device=dev)
         indices = wp.array(f.astype(np.int32).reshape(-1), dtype=wp.int32, device=dev)
-        face_normal = wp.array(_vertex_normals(v, f)[f].astype(np.float32), dtype=wp.vec3, device=dev)
+        face_normal = wp.array(vertex_normals(v, f)[f].astype(np.float32), dtype=wp.vec3, device=dev)
         record = _MeshRecord(wp.Mesh(points=points, indices=indices), points, indices, face_uv, face_rgb, tex, shading,
                              face_normal)
         if key in self._records and dev.is_cuda:
@@ -507,17 +508,6 @@ def crop_window_K(K: ArrayLike, boxes: ArrayLike, out_w: int, out_h: int) -> np.
 
 
 # ---------------------------------------------------------------------- validation helpers
-
-
-def _vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """(V, 3) unit vertex normals: area-weighted sums of the adjacent faces' normals (0 for unused vertices)."""
-    v = vertices[faces]  # (F, 3, 3)
-    face_n = np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0])  # length = 2 * area
-    out = np.zeros_like(vertices)
-    for corner in range(3):
-        np.add.at(out, faces[:, corner], face_n)
-    norm = np.linalg.norm(out, axis=1, keepdims=True)
-    return np.divide(out, norm, out=np.zeros_like(out), where=norm > 0)
 
 
 def _corner_values(

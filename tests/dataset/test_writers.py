@@ -15,8 +15,7 @@ from scipy.spatial.transform import Rotation
 from dataset import (BopFormatError, ShardIndex, decode_sample, depth_to_uint16, mesh_diameter,
                              models_info_entry, parse_key, read_bop_scene, read_models_info, read_ply_model,
                              read_scene_samples, recompute_index, sample_key, shard_name, uint16_to_depth,
-                             vertex_normals, view_to_sample, write_bop_scene, write_models_info,
-                             write_ply_model, write_shard)
+                             view_to_sample, write_bop_scene, write_models_info, write_ply_model, write_shard)
 from dataset.models import read_ply
 
 H, W = 24, 32
@@ -397,13 +396,6 @@ def test_ply_round_trip_and_trimesh(tmp_path):
         write_ply_model(tmp_path / "x.ply", v, f, texture_png_name="t.png")
     with pytest.raises(ValueError, match="face indices"):
         write_ply_model(tmp_path / "x.ply", v, f + 3)
-
-
-def test_vertex_normals_flat_quad():
-    v = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [5, 5, 5]], float)
-    n = vertex_normals(v, np.array([[0, 1, 2], [0, 2, 3]]))
-    np.testing.assert_allclose(n[:4], np.tile([0, 0, 1.0], (4, 1)))
-    np.testing.assert_array_equal(n[4], 0.0)  # unreferenced vertex
 
 
 def test_models_info_entry_and_file(tmp_path):
