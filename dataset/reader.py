@@ -35,12 +35,14 @@ import numpy as np
 from PIL import Image
 
 from dataset.bop import DatasetError, layer_file, pose_from_mm, read_image, uint16_to_depth
+from dataset.io import read_json
 from dataset.layout import MODELS, MODELS_INFO, OBJECTS, SCENE_CAMERA, SCENE_GT, SCENE_GT_INFO, SCENES, scene_dir_name
 from dataset.mesh import MeshModel, load_bop_model
 from dataset.models import ModelInfo, model_info, read_models_info
 from geometry.se3 import invert_T, orthonormalize
 
-__all__ = ["BopDataset", "DatasetError", "InstanceLabel", "SCENE_DIR_CANDIDATES", "Target", "ViewLabels"]
+__all__ = ["BopDataset", "DatasetError", "InstanceLabel", "SCENE_DIR_CANDIDATES", "Target", "ViewLabels",
+           "split_object_ids"]
 
 SCENE_DIR_CANDIDATES = (SCENES, "test", "val", "test_primesense", "train_pbr")
 """Folders searched (in this order) for scene folders when none is named."""
@@ -88,6 +90,22 @@ class ViewLabels:
     height: int
     instances: tuple[InstanceLabel, ...]
     T_world_cam: np.ndarray | None = None
+
+
+def split_object_ids(root: str | os.PathLike, split: str, option: str = "split") -> frozenset[int]:
+    """obj ids whose ``objects.json`` entry in dataset ``root`` has ``split == split`` (our datasets only: a real
+    BOP dataset has no object split). ``option`` names what asked for the split in the errors (a command-line
+    flag or a config key); both errors are :class:`~dataset.bop.DatasetError`."""
+    path = Path(root) / OBJECTS
+    if not path.is_file():
+        raise DatasetError(f"{path} not found: {option} needs our {OBJECTS} (a real BOP dataset has no object "
+                           "split)")
+    objects = read_json(path, OBJECTS).get("objects", {})
+    ids = frozenset(int(k) for k, v in objects.items() if v.get("split") == split)
+    if not ids:
+        splits = sorted({str(v.get("split")) for v in objects.values()})
+        raise DatasetError(f"{option}={split!r}: {path}: no object has split {split!r} (splits present: {splits})")
+    return ids
 
 
 class BopDataset:
@@ -142,18 +160,9 @@ class BopDataset:
         """Image (view) ids of a scene, ascending."""
         return sorted(int(k) for k in self._scene_json(scene_id)[0])
 
-    def split_objects(self, split: str) -> set[int]:
-        """obj ids whose ``objects.json`` entry has ``split == split`` (our datasets only)."""
-        path = self.root / OBJECTS
-        if not path.is_file():
-            raise DatasetError(f"{path} not found: --split needs our {OBJECTS} (a real BOP dataset has no object "
-                               "split)")
-        objects = json.loads(path.read_text()).get("objects", {})
-        ids = {int(k) for k, v in objects.items() if v.get("split") == split}
-        if not ids:
-            splits = sorted({str(v.get("split")) for v in objects.values()})
-            raise DatasetError(f"{path}: no object has split {split!r} (splits present: {splits})")
-        return ids
+    def split_objects(self, split: str) -> frozenset[int]:
+        """obj ids whose ``objects.json`` entry has ``split == split`` (our datasets only): :func:`split_object_ids`."""
+        return split_object_ids(self.root, split, "--split")
 
     def view_labels(self, scene_ids: Iterable[int] | None = None, max_scenes: int | None = None
                     ) -> Iterator[ViewLabels]:

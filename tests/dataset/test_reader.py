@@ -10,7 +10,7 @@ from PIL import Image
 
 from dataset.layout import DatasetLayout
 from dataset.models import models_info_entry, write_models_info, write_ply_model
-from dataset.reader import BopDataset, DatasetError
+from dataset.reader import BopDataset, DatasetError, split_object_ids
 
 from tests.dataset.test_writers import H, SCALE, W, _view
 
@@ -143,3 +143,13 @@ def test_rotations_off_so3_are_read_as_their_nearest_rotation(root, recwarn):
     np.testing.assert_allclose(R, orthonormalize(clean[1][0][:3, :3] * 1.01), atol=1e-12)
     np.testing.assert_allclose(got[1][0], clean[1][0], atol=1e-9)  # a uniform scale projects back to R itself
     np.testing.assert_allclose(ds.image(3, 1)["instances"][0]["T_cam_obj"], got[1][0])
+
+
+def test_split_object_ids_read_objects_json_and_name_the_option(tmp_path):
+    with pytest.raises(DatasetError, match="data.instances.object_split needs our objects.json"):
+        split_object_ids(tmp_path, "val", "data.instances.object_split")
+    (tmp_path / "objects.json").write_text(json.dumps({"objects": {"1": {"split": "train"}, "2": {"split": "val"},
+                                                                   "3": {"split": "val"}}}))
+    assert split_object_ids(tmp_path, "val") == {2, 3}
+    with pytest.raises(DatasetError, match=r"--split='test': .*no object has split 'test' .*\['train', 'val'\]"):
+        split_object_ids(tmp_path, "test", "--split")

@@ -23,8 +23,8 @@ import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-from dataset.io import read_json
 from dataset.layout import DatasetLayout
+from dataset.reader import split_object_ids
 from geometry.errors import ConfigError
 from training.data.augment import AugmentSpec
 from training.data.batch import collate, to_device
@@ -46,16 +46,6 @@ def load_data_config(overrides: Sequence[str] = (), path: str | Path = CONFIG_PA
     return OmegaConf.merge(cfg, OmegaConf.from_dotlist(list(overrides)))
 
 
-def split_object_ids(root: str | Path, split: str) -> frozenset[int]:
-    """obj ids whose ``objects.json`` entry has ``split == split``."""
-    path = DatasetLayout(root).objects
-    objects = read_json(path, "objects file").get("objects", {})
-    ids = frozenset(int(k) for k, v in objects.items() if v.get("split") == split)
-    if not ids:
-        raise ConfigError(f"data.instances.object_split={split!r}: {path} has no objects of that split")
-    return ids
-
-
 def instance_filter(cfg: DictConfig, root: str | Path | None = None) -> InstanceFilter:
     """The :class:`InstanceFilter` of a ``data`` config (``data.instances``; ``root`` overrides ``cfg.root``): the
     one selection both the examples and the epoch estimate (``training.trainer.dataset_stats``) apply."""
@@ -63,7 +53,8 @@ def instance_filter(cfg: DictConfig, root: str | Path | None = None) -> Instance
     root = Path(root or cfg.root)
     return InstanceFilter(min_visib_fract=float(ic.min_visib_fract), min_px_count_visib=int(ic.min_px_count_visib),
                           min_depth=float(ic.min_depth),
-                          obj_ids=split_object_ids(root, ic.object_split) if ic.object_split else None,
+                          obj_ids=(split_object_ids(root, ic.object_split, "data.instances.object_split")
+                                   if ic.object_split else None),
                           max_per_view=ic.max_per_view, min_in_image_fract=float(ic.min_in_image_fract))
 
 
