@@ -47,7 +47,7 @@ from assets.decompose import decompose, default_cache_dir
 from assets.normalize import MeshRejected, NormalizeOptions, decimate, load_asset_mesh, normalize_mesh
 from assets.sources import SourceAsset, list_source
 from assets.procutil import die_with_parent, reset_signals_in_worker
-from dataset.io import make_temp_dir
+from dataset.io import make_temp_dir, replace_dir
 from dataset.models import scale_symmetries
 from geometry.errors import ConfigError
 
@@ -188,9 +188,7 @@ def process_asset(asset: SourceAsset, lib_root: str, opts: NormalizeOptions, key
             decomposition = decompose(coarse, tmp / "convex_parts.obj", opts.hull_budget,
                                       Path(hull_cache) if hull_cache else None)
             convex_parts = "convex_parts.obj"
-        if final.exists():
-            shutil.rmtree(final)
-        os.replace(tmp, final)
+        replace_dir(tmp, final)
     finally:
         if tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)

@@ -43,7 +43,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from dataset.coco import scene_coco
-from dataset.io import make_temp_dir
+from dataset.io import make_temp_dir, replace_dir
 from dataset.layers import (Encoding, Layer, RgbFormat, bop_layers, check_array, codec,
                             decode_image, depth_to_uint16, encode_png, encode_rgb, file_name, layer,
                             uint16_to_depth)
@@ -246,7 +246,7 @@ def write_bop_scene(scene_dir: str | os.PathLike, views: Sequence[dict], depth_s
         (tmp / SCENE_GT_COCO).write_text(json.dumps(coco, separators=(",", ":")) + "\n")
         for name, data in zip(SCENE_FILES, (cams, gts, infos)):
             (tmp / name).write_text(json.dumps(data, indent=2) + "\n")
-        _replace_dir(tmp, scene_dir)
+        replace_dir(tmp, scene_dir)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
@@ -285,22 +285,6 @@ def _checked(lay: Layer, array: Any, h: int, w: int, where: str) -> np.ndarray:
 def _view_size(view: dict) -> tuple[int, int]:
     vid = view.get("view_id", "?")
     return int(_get(view, "height", f"view {vid}")), int(_get(view, "width", f"view {vid}"))
-
-
-def _replace_dir(src: Path, dst: Path) -> None:
-    """Rename ``src`` onto ``dst``; an existing ``dst`` is moved aside first and deleted after."""
-    if not dst.exists():
-        os.replace(src, dst)
-        return
-    old = make_temp_dir(dst.parent, prefix=f".{dst.name}.", suffix=".old")
-    os.replace(dst, old / dst.name)
-    try:
-        os.replace(src, dst)
-    except BaseException:
-        os.replace(old / dst.name, dst)
-        raise
-    finally:
-        shutil.rmtree(old, ignore_errors=True)
 
 
 # ---------------------------------------------------------------- read

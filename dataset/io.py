@@ -1,7 +1,7 @@
 """Atomic file writes: a crash or Ctrl-C never leaves a half-written file under its final name.
 
 The one implementation of atomic writes in the project (datasets, libraries, checkpoints and exports all
-write through :func:`atomic_path`); ``fsync=True`` also makes the new file and its name survive a power loss
+write through :func:`atomic_path`, and folders are put in place by :func:`replace_dir`); ``fsync=True`` also makes the new file and its name survive a power loss
 (for checkpoints: the data is flushed to disk before the rename, and the folder after it).
 
 Files and folders get the modes the user's umask gives (0644 / 0755 under umask 022), as ``open`` and
@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import tempfile
 from contextlib import contextmanager
 from pathlib import Path
@@ -44,6 +45,28 @@ def make_temp_dir(parent: str | os.PathLike, prefix: str, suffix: str = "") -> P
     tmp = Path(tempfile.mkdtemp(prefix=prefix, suffix=suffix, dir=parent))
     apply_umask(tmp)
     return tmp
+
+
+def replace_dir(src: str | os.PathLike, dst: str | os.PathLike) -> None:
+    """Rename the folder ``src`` onto ``dst`` (the one folder replacement: scene folders, library assets).
+
+    An existing ``dst`` is renamed aside first (into a hidden ``.{name}.*.old`` folder beside it), put back if
+    the rename of ``src`` fails, and deleted after: ``dst`` is always either the old folder or the new one,
+    never missing or half deleted.
+    """
+    src, dst = Path(src), Path(dst)
+    if not dst.exists():
+        os.replace(src, dst)
+        return
+    old = make_temp_dir(dst.parent, prefix=f".{dst.name}.", suffix=".old")
+    os.replace(dst, old / dst.name)
+    try:
+        os.replace(src, dst)
+    except BaseException:
+        os.replace(old / dst.name, dst)
+        raise
+    finally:
+        shutil.rmtree(old, ignore_errors=True)
 
 
 @contextmanager

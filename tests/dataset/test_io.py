@@ -34,3 +34,28 @@ def test_a_failed_block_leaves_the_old_file(tmp_path):
             tmp.write_text("half")
             raise RuntimeError("crash")
     assert dio.read_json(target) == {"v": 1} and sorted(p.name for p in tmp_path.iterdir()) == ["a.json"]
+
+
+def test_replace_dir_swaps_a_folder_whole_and_puts_the_old_one_back_on_failure(tmp_path, monkeypatch):
+    dst = tmp_path / "scene"
+    for name, text in (("new", "1"), ("newer", "2")):
+        src = tmp_path / name
+        src.mkdir()
+        (src / "a.txt").write_text(text)
+        dio.replace_dir(src, dst)
+        assert (dst / "a.txt").read_text() == text and not src.exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["scene"]  # the old folder went with its hidden holder
+
+    src = tmp_path / "failing"
+    src.mkdir()
+    real = os.replace
+
+    def refuse_src(a, b):
+        if os.fspath(a) == os.fspath(src):
+            raise OSError("disk full")
+        real(a, b)
+
+    monkeypatch.setattr(dio.os, "replace", refuse_src)
+    with pytest.raises(OSError, match="disk full"):
+        dio.replace_dir(src, dst)
+    assert (dst / "a.txt").read_text() == "2" and sorted(p.name for p in tmp_path.iterdir()) == ["failing", "scene"]
