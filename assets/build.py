@@ -47,6 +47,7 @@ from assets.decompose import decompose, default_cache_dir
 from assets.normalize import MeshRejected, NormalizeOptions, decimate, load_asset_mesh, normalize_mesh
 from assets.sources import SourceAsset, list_source
 from assets.procutil import die_with_parent, reset_signals_in_worker
+from dataset.host import usable_cores
 from dataset.io import make_temp_dir, replace_dir
 from dataset.models import scale_symmetries
 from geometry.errors import ConfigError
@@ -276,7 +277,7 @@ def build_library(source: str | list[SourceAsset], out: str | Path, limit: int |
                 summary.skipped_rejected += 1
             else:
                 todo.append((key, asset))
-        workers = max(1, min(workers or _usable_cores(), len(todo) or 1))
+        workers = max(1, min(workers or usable_cores(), len(todo) or 1))
         if progress and todo:
             print(_announcement(source, lib.root, len(todo), workers, asset_timeout_s), file=sys.stderr, flush=True)
         try:
@@ -294,13 +295,6 @@ def _check_int(name: str, value: Any, minimum: int, expected: str, allow_none: b
         return
     if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
         raise ConfigError(f"{name} is {value!r}; expected {expected}")
-
-
-def _usable_cores() -> int:
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # not Linux
-        return os.cpu_count() or 1
 
 
 def _announcement(source: Any, root: Path, n_todo: int, workers: int, timeout_s: float | None) -> str:

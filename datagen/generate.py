@@ -53,6 +53,7 @@ from datagen.runs.state import GenerateSummary, RunState
 from datagen.targets import scene_library, target_catalogue, write_scene_library
 from datagen.runs.storage import RunStorage
 from dataset import storage
+from dataset.host import usable_cores
 from dataset.io import read_json, write_json
 from dataset.layout import DEFAULT_DATASET, SCENE_USD, DatasetLayout
 from geometry.errors import ConfigError
@@ -173,7 +174,7 @@ def _generate(store: RunStorage, wanted: list[int], assets: str | Path | None, p
             backfill_usd(out, s)
     shards.flush(set(done), set(done))
 
-    cores = os.cpu_count() or 1
+    cores = usable_cores()
     workers = max(1, min(workers or cores, len(todo) or 1))
     if ray is None:
         threads = local_render_threads(cores, workers) if int(cfg.render.threads) == 0 else int(cfg.render.threads)

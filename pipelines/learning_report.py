@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from dataset.host import usable_cores
 from dataset.layout import DatasetLayout
 
 REGISTRATION = [("ADD-S_AUC", "ADD-S AUC %", 100), ("ADD-S_0.1d", "ADD-S < 0.1d %", 100), ("AR", "BOP AR %", 100),
@@ -81,7 +82,7 @@ def write_report(out: Path, train: Path, heldout: Path, results: dict[str, dict]
     curves = plot_learning_curve([runs / "refine" / "metrics.jsonl", runs / "rank" / "metrics.jsonl"],
                                  out / "learning_curves.png", ["refiner", "ranker"])
     lines = [f"# {title}", "",
-             f"{time.strftime('%Y-%m-%d')}, {platform.node()} ({platform.machine()}, {_cpus()} CPUs).", "",
+             f"{time.strftime('%Y-%m-%d')}, {platform.node()} ({platform.machine()}, {usable_cores()} CPUs).", "",
              "## Data", ""]
     lines += [f"- {name}: {c.get('scenes')} scenes, {c.get('images')} views (`{d}`)"
               for (name, c), d in zip(counts.items(), (train, heldout))]
@@ -103,9 +104,3 @@ def write_report(out: Path, train: Path, heldout: Path, results: dict[str, dict]
     path = out / "report.md"
     path.write_text("\n".join(lines) + "\n")
     return path
-
-
-def _cpus() -> int:
-    import os
-
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
