@@ -35,6 +35,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import ArrayLike
 
+from geometry._checks import check_last, check_size
 from geometry.se3 import make_T, rigid_problem, rotation_about_axis
 
 SensorFit = Literal["HORIZONTAL", "VERTICAL", "AUTO"]
@@ -51,7 +52,7 @@ def project(K: ArrayLike, pts_cam: ArrayLike) -> np.ndarray:
     """
     K = _as_K(K, "project")
     pts = np.asarray(pts_cam, dtype=np.float64)
-    _check_last(pts, 3, "project: pts_cam")
+    check_last(pts, (3,), "project: pts_cam")
     h = pts @ np.swapaxes(K, -1, -2)
     with np.errstate(divide="ignore", invalid="ignore"):
         return h[..., :2] / h[..., 2:3]
@@ -64,7 +65,7 @@ def backproject(K: ArrayLike, uv: ArrayLike, z: ArrayLike) -> np.ndarray:
     """
     K = _as_K(K, "backproject")
     uv = np.asarray(uv, dtype=np.float64)
-    _check_last(uv, 2, "backproject: uv")
+    check_last(uv, (2,), "backproject: uv")
     z = np.asarray(z, dtype=np.float64)
     uv1 = np.concatenate([uv, np.ones(uv.shape[:-1] + (1,))], axis=-1)
     rays = uv1 @ np.swapaxes(np.linalg.inv(K), -1, -2)  # rays with z == 1
@@ -104,8 +105,8 @@ def crop_affine(boxes: ArrayLike, out_size: tuple[int, int]) -> np.ndarray:
     (align_corners=True sampling) expect, so ``A[..., :2, :]`` can warp the image directly.
     """
     boxes = np.asarray(boxes, dtype=np.float64)
-    _check_last(boxes, 4, "crop_affine: boxes")
-    w, h = _check_size(out_size, "crop_affine: out_size")
+    check_last(boxes, (4,), "crop_affine: boxes")
+    w, h = check_size(out_size, "crop_affine: out_size")
     x0, y0, x1, y1 = np.moveaxis(boxes, -1, 0)
     if np.any(x1 <= x0) or np.any(y1 <= y0):
         raise ValueError("crop_affine: boxes must satisfy x1 > x0 and y1 > y0 (x0, y0, x1, y1 order)")
@@ -196,7 +197,7 @@ def intrinsics_to_blender(K: ArrayLike, width: int, height: int, sensor_width_mm
     (square pixels) and the skew is 0.
     """
     K = _as_K(K, "intrinsics_to_blender")
-    w, h = _check_size((width, height), "intrinsics_to_blender: (width, height)")
+    w, h = check_size((width, height), "intrinsics_to_blender: (width, height)")
     fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
     if not np.isclose(fx, fy, rtol=1e-9, atol=0.0):
         raise ValueError(f"intrinsics_to_blender: Blender needs square pixels, fx == fy; got fx={fx}, fy={fy}")
@@ -231,7 +232,7 @@ def blender_to_intrinsics(
     (required then) to the height. Shifts are Blender's ``shift_x``/``shift_y``
     (fractions of the fitted dimension). Assumes pixel aspect 1.
     """
-    w, h = _check_size((width, height), "blender_to_intrinsics: (width, height)")
+    w, h = check_size((width, height), "blender_to_intrinsics: (width, height)")
     if sensor_fit == "HORIZONTAL":
         sensor, viewfac = sensor_width_mm, float(w)
     elif sensor_fit == "AUTO":
@@ -265,18 +266,6 @@ def _as_K(K: ArrayLike, name: str) -> np.ndarray:
     if K.ndim < 2 or K.shape[-2:] != (3, 3):
         raise ValueError(f"{name}: K must have shape (..., 3, 3), got {K.shape}")
     return K
-
-
-def _check_last(a: np.ndarray, n: int, name: str) -> None:
-    if a.ndim < 1 or a.shape[-1] != n:
-        raise ValueError(f"{name} must have shape (..., {n}), got {a.shape}")
-
-
-def _check_size(size: tuple[int, int], name: str) -> tuple[int, int]:
-    w, h = (int(s) for s in size)
-    if w <= 0 or h <= 0 or (w, h) != tuple(size):
-        raise ValueError(f"{name} must be two positive integers (w, h), got {size}")
-    return w, h
 
 
 def _check_rigid(T: np.ndarray, name: str, tol: float = 1e-5) -> None:

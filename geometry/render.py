@@ -71,6 +71,7 @@ import numpy as np
 import warp as wp
 from numpy.typing import ArrayLike
 
+from geometry._checks import check_size
 from geometry.normals import vertex_normals
 from geometry.pixel_rays import _check_intrinsics, _check_poses, ray_frames
 
@@ -398,7 +399,7 @@ class MeshRenderer:
         """As :meth:`render`, returning the warp arrays on the renderer's device (launch not synchronised)."""
         keys = list(keys)
         n = len(keys)
-        width, height = _check_size(width, height)
+        width, height = check_size((width, height), "render: (width, height)")
         wanted = _check_outputs(outputs)
         if not 0.0 <= float(ambient) <= 1.0:
             raise ValueError(f"render: ambient must lie in [0, 1], got {ambient}")
@@ -496,7 +497,7 @@ def crop_window_K(K: ArrayLike, boxes: ArrayLike, out_w: int, out_h: int) -> np.
         b = b[None]
     if b.ndim != 2 or b.shape[1] != 4:
         raise ValueError(f"crop_window_K: boxes must be (N, 4) x0, y0, x1, y1, got shape {b.shape}")
-    out_w, out_h = _check_size(out_w, out_h)
+    out_w, out_h = check_size((out_w, out_h), "crop_window_K: (out_w, out_h)")
     if np.any(b[:, 2] <= b[:, 0]) or np.any(b[:, 3] <= b[:, 1]):
         raise ValueError("crop_window_K: every box needs x1 > x0 and y1 > y0")
     Ks = np.asarray(K, dtype=np.float64)
@@ -525,12 +526,6 @@ def _corner_values(
     if not np.all(np.isfinite(a)):
         raise ValueError(f"add_mesh({key!r}): {name} contain NaN or inf")
     return a
-
-
-def _check_size(width: int, height: int) -> tuple[int, int]:
-    if int(width) != width or int(height) != height or width < 1 or height < 1:
-        raise ValueError(f"image size must be positive integers, got width={width}, height={height}")
-    return int(width), int(height)
 
 
 def _check_outputs(outputs: Sequence[str]) -> set[str]:

@@ -12,6 +12,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike
 
+from geometry._checks import check_last
+
 # Below this angle (rad) the Rodrigues coefficients use Taylor series: the
 # closed forms lose digits to cancellation there.
 _SMALL_ANGLE = 1e-4
@@ -20,7 +22,7 @@ _SMALL_ANGLE = 1e-4
 def skew(v: ArrayLike) -> np.ndarray:
     """Cross-product matrix: ``skew(v) @ x == np.cross(v, x)``; (..., 3) -> (..., 3, 3)."""
     v = np.asarray(v, dtype=np.float64)
-    _check_last(v, (3,), "skew: v")
+    check_last(v, (3,), "skew: v")
     out = np.zeros(v.shape + (3,), dtype=np.float64)
     x, y, z = v[..., 0], v[..., 1], v[..., 2]
     out[..., 0, 1], out[..., 0, 2] = -z, y
@@ -35,7 +37,7 @@ def so3_exp(rotvec: ArrayLike) -> np.ndarray:
     Stable at and near zero angle (Taylor coefficients below 1e-4 rad).
     """
     w = np.asarray(rotvec, dtype=np.float64)
-    _check_last(w, (3,), "so3_exp: rotvec")
+    check_last(w, (3,), "so3_exp: rotvec")
     theta = np.linalg.norm(w, axis=-1)
     small = theta < _SMALL_ANGLE
     t = np.where(small, 1.0, theta)  # safe divisor; small angles use the series
@@ -54,7 +56,7 @@ def so3_log(R: ArrayLike) -> np.ndarray:
     pi the sign of the axis is arbitrary, as both signs give the same rotation.
     """
     R = np.asarray(R, dtype=np.float64)
-    _check_last(R, (3, 3), "so3_log: R")
+    check_last(R, (3, 3), "so3_log: R")
     # R = cos I + sin [a]x + (1 - cos) a a^T; w = sin(theta) * a.
     w = 0.5 * np.stack(
         [R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]],
@@ -95,8 +97,8 @@ def geodesic_distance(R1: ArrayLike, R2: ArrayLike) -> np.ndarray:
     """
     R1 = np.asarray(R1, dtype=np.float64)
     R2 = np.asarray(R2, dtype=np.float64)
-    _check_last(R1, (3, 3), "geodesic_distance: R1")
-    _check_last(R2, (3, 3), "geodesic_distance: R2")
+    check_last(R1, (3, 3), "geodesic_distance: R1")
+    check_last(R2, (3, 3), "geodesic_distance: R2")
     M = np.swapaxes(R1, -1, -2) @ R2
     w = np.stack(
         [M[..., 2, 1] - M[..., 1, 2], M[..., 0, 2] - M[..., 2, 0], M[..., 1, 0] - M[..., 0, 1]],
@@ -111,8 +113,8 @@ def make_T(R: ArrayLike, t: ArrayLike) -> np.ndarray:
     """4x4 pose from rotation (..., 3, 3) and translation (..., 3) in metres -> (..., 4, 4)."""
     R = np.asarray(R, dtype=np.float64)
     t = np.asarray(t, dtype=np.float64)
-    _check_last(R, (3, 3), "make_T: R")
-    _check_last(t, (3,), "make_T: t")
+    check_last(R, (3, 3), "make_T: R")
+    check_last(t, (3,), "make_T: t")
     batch = np.broadcast_shapes(R.shape[:-2], t.shape[:-1])
     T = np.zeros(batch + (4, 4), dtype=np.float64)
     T[..., :3, :3] = R
@@ -124,7 +126,7 @@ def make_T(R: ArrayLike, t: ArrayLike) -> np.ndarray:
 def invert_T(T: ArrayLike) -> np.ndarray:
     """Inverse of rigid poses (..., 4, 4): ``T_b_a`` from ``T_a_b`` using R^T (no general inverse)."""
     T = np.asarray(T, dtype=np.float64)
-    _check_last(T, (4, 4), "invert_T: T")
+    check_last(T, (4, 4), "invert_T: T")
     Rt = np.swapaxes(T[..., :3, :3], -1, -2)
     return make_T(Rt, -(Rt @ T[..., :3, 3, None])[..., 0])
 
@@ -151,8 +153,8 @@ def transform_points(T: ArrayLike, pts: ArrayLike) -> np.ndarray:
     """
     T = np.asarray(T, dtype=np.float64)
     pts = np.asarray(pts, dtype=np.float64)
-    _check_last(T, (4, 4), "transform_points: T")
-    _check_last(pts, (3,), "transform_points: pts")
+    check_last(T, (4, 4), "transform_points: T")
+    check_last(pts, (3,), "transform_points: pts")
     R = T[..., :3, :3]
     t = T[..., :3, 3]
     if pts.ndim == 1:
@@ -166,7 +168,7 @@ def rotation_about_axis(axis: ArrayLike, angle: ArrayLike) -> np.ndarray:
     The axis need not be unit length but must be non-zero.
     """
     axis = np.asarray(axis, dtype=np.float64)
-    _check_last(axis, (3,), "rotation_about_axis: axis")
+    check_last(axis, (3,), "rotation_about_axis: axis")
     norm = np.linalg.norm(axis, axis=-1, keepdims=True)
     if np.any(norm < 1e-12):
         raise ValueError("rotation_about_axis: axis must be non-zero (got a zero-length axis)")
@@ -199,7 +201,7 @@ def perturb_rotation(R: ArrayLike, max_angle: float, rng: np.random.Generator) -
     refiner's pose update does.
     """
     R = np.asarray(R, dtype=np.float64)
-    _check_last(R, (3, 3), "perturb_rotation: R")
+    check_last(R, (3, 3), "perturb_rotation: R")
     if max_angle < 0:
         raise ValueError(f"perturb_rotation: max_angle must be >= 0 rad, got {max_angle}")
     batch = R.shape[:-2]
@@ -211,7 +213,7 @@ def perturb_rotation(R: ArrayLike, max_angle: float, rng: np.random.Generator) -
 def orthonormalize(R: ArrayLike) -> np.ndarray:
     """Nearest rotation (Frobenius norm, det +1) to each matrix (..., 3, 3), via SVD."""
     R = np.asarray(R, dtype=np.float64)
-    _check_last(R, (3, 3), "orthonormalize: R")
+    check_last(R, (3, 3), "orthonormalize: R")
     U, _, Vt = np.linalg.svd(R)
     d = np.sign(np.linalg.det(U @ Vt))
     d = np.where(d == 0.0, 1.0, d)
@@ -241,10 +243,3 @@ def _shape(size: int | tuple[int, ...] | None) -> tuple[int, ...]:
     if size is None:
         return ()
     return tuple(int(s) for s in np.atleast_1d(size))
-
-
-def _check_last(a: np.ndarray, shape: tuple[int, ...], name: str) -> None:
-    """Raise ValueError unless the trailing dims of ``a`` equal ``shape``."""
-    if a.ndim < len(shape) or a.shape[len(a.shape) - len(shape):] != shape:
-        want = "(..., " + ", ".join(str(s) for s in shape) + ")"
-        raise ValueError(f"{name} must have shape {want}, got {a.shape}")
