@@ -42,8 +42,8 @@ principal point shift is exactly representable (e.g. integer box offsets).
 Mesh and texture table: each :meth:`MeshRenderer.add_mesh` builds, once, on the renderer's device:
 the ``wp.Mesh`` (BVH), per-face-corner UVs ``(F, 3)`` vec2 and/or per-face-corner colours ``(F, 3)``
 vec3, and the texture as its own ``(H, W)`` vec3ub array at its native size. The render kernel
-receives one ``wp.array`` of :class:`_MeshEntry` structs (mesh id, shading mode, and the array
-handles above); an item names its entry by slot. So textures of different sizes need no atlas (no
+(``geometry/_render_kernel.py``) receives one ``wp.array`` of ``MeshEntry`` structs (mesh id, shading mode,
+and the array handles above); an item names its entry by slot. So textures of different sizes need no atlas (no
 packing, no bleeding between neighbours, no size limit beyond one array per texture), adding a mesh
 never copies any other mesh's data, and only the small struct table is rebuilt (lazily, at the
 next render) when the set of meshes changes.
@@ -72,6 +72,7 @@ import warp as wp
 from numpy.typing import ArrayLike
 
 from geometry._checks import check_size
+from geometry._render_kernel import SHADE_GREY, SHADE_TEXTURE, SHADE_VERTEX, Item, MeshEntry, render_kernel
 from geometry.normals import vertex_normals
 from geometry.pixel_rays import _check_intrinsics, _check_poses, ray_frames
 
@@ -83,130 +84,6 @@ DEFAULT_OUTPUTS: tuple[str, ...] = ("depth", "mask", "xyz", "rgb")
 
 DEFAULT_GREY: float = 0.8
 """Albedo (all three channels) of a mesh with neither texture nor vertex colours."""
-
-_MAX_T = wp.constant(1.0e6)  # metres; farther hits are reported as misses
-
-_SHADE_GREY = wp.constant(0)
-_SHADE_VERTEX = wp.constant(1)
-_SHADE_TEXTURE = wp.constant(2)
-
-
-@wp.struct
-class _MeshEntry:
-    """One mesh in the renderer's table (device-side handles; unused arrays stay empty)."""
-
-    mesh: wp.uint64
-    shading: wp.int32  # _SHADE_GREY, _SHADE_VERTEX or _SHADE_TEXTURE
-    grey: wp.float32
-    face_uv: wp.array(dtype=wp.vec2, ndim=2)  # (F, 3) per face corner
-    face_rgb: wp.array(dtype=wp.vec3, ndim=2)  # (F, 3) per face corner, [0, 1]
-    texture: wp.array(dtype=wp.vec3ub, ndim=2)  # (H, W) row 0 = top of the image (v = 1)
-    face_normal: wp.array(dtype=wp.vec3, ndim=2)  # (F, 3) smooth vertex normals per face corner, object frame
-
-
-@wp.struct
-class _Item:
-    """Per batch item: camera and pose, precomputed on the host in float64."""
-
-    dir_obj: wp.mat33  # R^T K_lin^-1: (u - cx, v - cy, 1) -> object-frame ray direction
-    dir_cam: wp.mat33  # K_lin^-1: (u - cx, v - cy, 1) -> camera-frame ray direction, z = 1
-    rot: wp.mat33  # R of T_cam_obj, for normals
-    origin: wp.vec3  # -R^T t: the camera centre in the object frame
-    pp: wp.vec2  # principal point (cx, cy), pixels
-    slot: wp.int32  # index into the mesh table
-
-
-@wp.func
-def _texel(tex: wp.array(dtype=wp.vec3ub, ndim=2), row: int, col: int) -> wp.vec3:
-    c = tex[row, col]
-    return wp.vec3(float(c[0]), float(c[1]), float(c[2])) * (1.0 / 255.0)
-
-
-@wp.func
-def _sample_bilinear(tex: wp.array(dtype=wp.vec3ub, ndim=2), uv: wp.vec2) -> wp.vec3:
-    h = tex.shape[0]
-    w = tex.shape[1]
-    x = wp.clamp(uv[0], 0.0, 1.0) * float(w - 1)
-    y = (1.0 - wp.clamp(uv[1], 0.0, 1.0)) * float(h - 1)
-    c0 = wp.min(int(wp.floor(x)), w - 1)
-    r0 = wp.min(int(wp.floor(y)), h - 1)
-    c1 = wp.min(c0 + 1, w - 1)
-    r1 = wp.min(r0 + 1, h - 1)
-    fx = x - float(c0)
-    fy = y - float(r0)
-    top = _texel(tex, r0, c0) * (1.0 - fx) + _texel(tex, r0, c1) * fx
-    bottom = _texel(tex, r1, c0) * (1.0 - fx) + _texel(tex, r1, c1) * fx
-    return top * (1.0 - fy) + bottom * fy
-
-
-@wp.kernel
-def _render_kernel(
-    table: wp.array(dtype=_MeshEntry),
-    items: wp.array(dtype=_Item),
-    light_dir: wp.vec3,
-    headlight: int,
-    ambient: float,
-    write_depth: int,
-    write_mask: int,
-    write_xyz: int,
-    write_rgb: int,
-    write_normal: int,
-    depth: wp.array(dtype=wp.float32, ndim=3),
-    mask: wp.array(dtype=wp.bool, ndim=3),
-    xyz: wp.array(dtype=wp.vec3, ndim=3),
-    rgb: wp.array(dtype=wp.vec3, ndim=3),
-    normal: wp.array(dtype=wp.vec3, ndim=3),
-):
-    i, y, x = wp.tid()
-    item = items[i]
-    p = wp.vec3(float(x) - item.pp[0], float(y) - item.pp[1], 1.0)
-    entry = table[item.slot]
-    q = wp.mesh_query_ray(entry.mesh, item.origin, item.dir_obj * p, _MAX_T)
-
-    if not q.result:
-        if write_depth != 0:
-            depth[i, y, x] = 0.0
-        if write_mask != 0:
-            mask[i, y, x] = False
-        if write_xyz != 0:
-            xyz[i, y, x] = wp.vec3(0.0)
-        if write_rgb != 0:
-            rgb[i, y, x] = wp.vec3(0.0)
-        if write_normal != 0:
-            normal[i, y, x] = wp.vec3(0.0)
-        return
-
-    d_cam = item.dir_cam * p
-    if write_depth != 0:
-        depth[i, y, x] = q.t
-    if write_mask != 0:
-        mask[i, y, x] = True
-    if write_xyz != 0:
-        xyz[i, y, x] = d_cam * q.t
-    if write_normal != 0:
-        fn = q.face
-        nw = 1.0 - q.u - q.v
-        ns = entry.face_normal[fn, 0] * q.u + entry.face_normal[fn, 1] * q.v + entry.face_normal[fn, 2] * nw
-        normal[i, y, x] = item.rot * ns
-    if write_rgb != 0:
-        n = item.rot * q.normal
-        if wp.dot(n, d_cam) > 0.0:
-            n = -n
-        l = light_dir
-        if headlight != 0:
-            l = -wp.normalize(d_cam)
-        shade = ambient + (1.0 - ambient) * wp.max(0.0, wp.dot(n, l))
-
-        f = q.face
-        bw = 1.0 - q.u - q.v
-        albedo = wp.vec3(entry.grey)
-        if entry.shading == _SHADE_TEXTURE:
-            uv = entry.face_uv[f, 0] * q.u + entry.face_uv[f, 1] * q.v + entry.face_uv[f, 2] * bw
-            albedo = _sample_bilinear(entry.texture, uv)
-        elif entry.shading == _SHADE_VERTEX:
-            albedo = entry.face_rgb[f, 0] * q.u + entry.face_rgb[f, 1] * q.v + entry.face_rgb[f, 2] * bw
-        rgb[i, y, x] = albedo * shade
-
 
 @dataclass
 class _MeshRecord:
@@ -287,7 +164,7 @@ class MeshRenderer:
 
         dev = self._device
         face_uv = face_rgb = tex = None
-        shading = _SHADE_GREY
+        shading = SHADE_GREY
         if texture is not None:
             if uv is None:
                 raise ValueError(f"add_mesh({key!r}): texture given without uv")
@@ -299,7 +176,7 @@ class MeshRenderer:
                 )
             face_uv = wp.array(corner_uv.astype(np.float32), dtype=wp.vec2, device=dev)
             tex = wp.array(np.ascontiguousarray(img[:, :, :3]), dtype=wp.vec3ub, device=dev)
-            shading = _SHADE_TEXTURE
+            shading = SHADE_TEXTURE
         elif vertex_colors is not None:
             col = np.asarray(vertex_colors)
             if col.ndim != 2 or col.shape[1] not in (3, 4):
@@ -312,7 +189,7 @@ class MeshRenderer:
                 )
             corner_rgb = _corner_values(col, f, len(v), 3, "vertex_colors", key)
             face_rgb = wp.array(corner_rgb.astype(np.float32), dtype=wp.vec3, device=dev)
-            shading = _SHADE_VERTEX
+            shading = SHADE_VERTEX
 
         points = wp.array(v.astype(np.float32), dtype=wp.vec3, device=dev)
         indices = wp.array(f.astype(np.int32).reshape(-1), dtype=wp.int32, device=dev)
@@ -424,10 +301,10 @@ class MeshRenderer:
         if n == 0:
             return result
         table = self._mesh_table()
-        items = wp.array(self._item_params(keys, T, Ks), dtype=_Item, device=dev)
+        items = wp.array(self._item_params(keys, T, Ks), dtype=Item, device=dev)
         args = [result.get(name, self._placeholder(name, dtype)) for name, (dtype, _) in arrays.items()]
         wp.launch(
-            _render_kernel,
+            render_kernel,
             dim=(n, height, width),
             inputs=[table, items, wp.vec3(*light), int(headlight), float(ambient)]
             + [int(name in wanted) for name in arrays]
@@ -444,7 +321,7 @@ class MeshRenderer:
             entries = []
             self._slots = {}
             for slot, (key, rec) in enumerate(self._records.items()):
-                e = _MeshEntry()
+                e = MeshEntry()
                 e.mesh = rec.mesh.id
                 e.shading = rec.shading
                 e.grey = DEFAULT_GREY
@@ -456,13 +333,13 @@ class MeshRenderer:
                 e.face_normal = rec.face_normal
                 entries.append(e)
                 self._slots[key] = slot
-            self._table = wp.array(entries, dtype=_MeshEntry, device=self._device)
+            self._table = wp.array(entries, dtype=MeshEntry, device=self._device)
         return self._table
 
     def _item_params(self, keys: list[Hashable], T: np.ndarray, Ks: np.ndarray) -> np.ndarray:
-        """Structured (N,) array of :class:`_Item` from float64 poses and intrinsics."""
+        """Structured (N,) array of :class:`Item` from float64 poses and intrinsics."""
         dir_obj, k_lin_inv, origin = ray_frames(T, Ks)
-        params = np.zeros(len(keys), dtype=_Item.numpy_dtype())
+        params = np.zeros(len(keys), dtype=Item.numpy_dtype())
         params["dir_obj"] = dir_obj
         params["dir_cam"] = k_lin_inv
         params["rot"] = T[:, :3, :3]
