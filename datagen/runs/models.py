@@ -15,7 +15,7 @@ from typing import Callable, Iterable
 import numpy as np
 import trimesh
 
-from assets.build import has_vertex_colors
+from assets.asset_folder import has_vertex_colors
 from assets.library import Library
 from assets.normalize import NormalizeOptions
 from datagen.catalogue import entries_by_obj_id

@@ -1,7 +1,8 @@
 """The asset build's worker pool: recycling, crashes, time limits, interruption, workers dying with the build.
 
 Stand-in assets are tiny boxes written by the tests (convex: no V-HACD, a few ms each). Faults are injected by
-monkeypatching ``process_asset``: workers are forked, so they run the patched function.
+monkeypatching ``process_asset`` where the worker pool calls it (``assets.build_pool``): workers are forked,
+so they run the patched function.
 """
 from __future__ import annotations
 
@@ -19,6 +20,7 @@ import trimesh
 
 from assets import Library, build_library
 from assets import build as build_mod
+from assets import build_pool as pool_mod
 from geometry.errors import ConfigError
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -36,7 +38,7 @@ def _boxes(folder: Path, n: int) -> Path:
 
 def _patch(monkeypatch, fault):
     """Run ``fault(asset, key)`` in the worker before the real ``process_asset``; the entry notes the worker pid."""
-    real = build_mod.process_asset
+    real = pool_mod.process_asset
 
     def patched(asset, lib_root, opts, key, val_fraction, split_seed, *rest):
         fault(asset, key, lib_root)
@@ -44,7 +46,7 @@ def _patch(monkeypatch, fault):
         entry["notes"] = entry["notes"] + [f"pid {os.getpid()}"]
         return entry
 
-    monkeypatch.setattr(build_mod, "process_asset", patched)
+    monkeypatch.setattr(pool_mod, "process_asset", patched)
 
 
 def _attempt_log(tmp_path: Path):
@@ -182,15 +184,16 @@ import os, sys, tempfile, time
 sys.path.insert(0, {root!r})
 from pathlib import Path
 from assets import build as build_mod
+from assets import build_pool as pool_mod
 
-real = build_mod.process_asset
+real = pool_mod.process_asset
 def process_asset(asset, lib_root, opts, key, val_fraction, split_seed, *rest):
     if asset.source_id >= "box/b002.obj":  # the first two finish, the others hang half-built
         Path(tempfile.mkdtemp(prefix=f".{{key}}.", dir=Path(lib_root) / "assets"))
         Path({pids!r}, str(os.getpid())).touch()
         time.sleep(600)
     return real(asset, lib_root, opts, key, val_fraction, split_seed, *rest)
-build_mod.process_asset = process_asset
+pool_mod.process_asset = process_asset
 
 def on_sigterm(signum, frame):  # what pipelines/cli.py does
     raise KeyboardInterrupt
