@@ -27,7 +27,6 @@ old worker is somehow still alive rather than run it twice.
 """
 from __future__ import annotations
 
-import os
 import time
 import warnings
 from pathlib import Path
@@ -66,9 +65,9 @@ BUILTIN_DONE = ".builtin_complete.json"
 
 
 def default_library_dir() -> Path:
-    """Where the built-in library is built on first use (override with FPSYNTH_LIBRARY)."""
-    env = os.environ.get("FPSYNTH_LIBRARY")
-    return Path(env) if env else Path.home() / ".cache" / "fpsynth" / "library-builtin"
+    """Where the built-in library is built on first use unless a caller names another folder
+    (``generate_dataset(builtin_library=...)``; the command line reads it from ``FPSYNTH_LIBRARY``)."""
+    return Path.home() / ".cache" / "fpsynth" / "library-builtin"
 
 
 def ensure_builtin_library(path: Path | None = None, limit: int | None = None, progress: bool = True) -> Path:
@@ -94,8 +93,12 @@ def generate_dataset(out: str | Path, n_scenes: int, assets: str | Path | None =
                      overrides: list[str] | None = None, workers: int | None = None, seed: int = 0,
                      split: str | None = "train", start: int = 0, progress: bool = True,
                      ray: str | None = None, worker: Sequence[str] = WORKER, targets: str | Path | None = None,
-                     record: dict[str, Any] | None = None) -> GenerateSummary:
+                     record: dict[str, Any] | None = None,
+                     builtin_library: str | Path | None = None) -> GenerateSummary:
     """Generate scenes ``start .. start+n_scenes-1`` into ``out`` (resuming whatever is already there).
+
+    ``assets``: the library the scenes' objects come from; None (without ``targets``) means the built-in
+    library, built on first use in ``builtin_library`` (None: :func:`default_library_dir`).
 
     ``targets``: a library of a BOP dataset's objects (:mod:`datagen.targets`): they go into every scene at their
     true size under their obj_ids, and ``assets`` is then the distractors' library (None: no distractors; the
@@ -118,7 +121,7 @@ def generate_dataset(out: str | Path, n_scenes: int, assets: str | Path | None =
     store = RunStorage.open(out)  # a dataset URL: a node-local staging folder (datagen.runs.storage)
     try:
         return _generate(store, wanted, assets, preset, overrides, workers, seed, split, progress, ray, worker, t0,
-                         targets, record)
+                         targets, record, builtin_library)
     finally:
         store.close()
 
@@ -126,7 +129,7 @@ def generate_dataset(out: str | Path, n_scenes: int, assets: str | Path | None =
 def _generate(store: RunStorage, wanted: list[int], assets: str | Path | None, preset: str,
               overrides: list[str] | None, workers: int | None, seed: int, split: str | None, progress: bool,
               ray: str | None, worker: Sequence[str], t0: float, targets: str | Path | None = None,
-              record: dict[str, Any] | None = None) -> GenerateSummary:
+              record: dict[str, Any] | None = None, builtin_library: str | Path | None = None) -> GenerateSummary:
     """:func:`generate_dataset` once its arguments are checked, with the dataset's files in ``store``."""
     out = store.local
     layout = DatasetLayout(out)
@@ -136,7 +139,9 @@ def _generate(store: RunStorage, wanted: list[int], assets: str | Path | None, p
     library = LibraryCache(lib_url) if lib_url else None
     if targets is None:
         lib = (_open_remote_library(library) if library else
-               _open_library(Path(assets) if assets else ensure_builtin_library(progress=progress)))
+               _open_library(Path(assets) if assets else
+                             ensure_builtin_library(Path(builtin_library) if builtin_library else None,
+                                                    progress=progress)))
     elif lib_url or storage.is_url(targets):
         raise ConfigError("--targets and --distractors: libraries at URLs are not supported with targets; give "
                           "local folders (the dataset itself may be a URL)")

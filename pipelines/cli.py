@@ -27,11 +27,14 @@ import os
 import signal
 import sys
 from collections.abc import Callable, Sequence
+from pathlib import Path
 
 from geometry.errors import UserError
 
 EXIT_OK, EXIT_INCOMPLETE, EXIT_USER_ERROR, EXIT_SIGINT, EXIT_SIGTERM = 0, 1, 2, 130, 143
 DEBUG_ENV = "FPSYNTH_DEBUG"
+LIBRARY_ENV = "FPSYNTH_LIBRARY"
+"""Where the built-in asset library is built on first use (default ``~/.cache/fpsynth/library-builtin``)."""
 _USER_OS_ERRORS = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM, errno.ENOENT,
                    errno.ENOTDIR, errno.EISDIR, errno.EEXIST}
 # raised by the project with a message and no errno ("dataset folder X does not exist"): user errors too
@@ -44,6 +47,13 @@ class Terminated(KeyboardInterrupt):
 
 def _on_sigterm(signum, frame):  # noqa: ARG001
     raise Terminated()
+
+
+def builtin_library_dir() -> Path | None:
+    """The built-in library's folder named by ``$FPSYNTH_LIBRARY`` (None: the library's default); read here, at
+    the entry points, and passed down (``generate_dataset(builtin_library=...)``)."""
+    value = os.environ.get(LIBRARY_ENV)
+    return Path(value) if value else None
 
 
 def debug_enabled(argv: Sequence[str] | None = None) -> bool:

@@ -10,7 +10,8 @@
     python pipelines/generate.py --scenes N --dataset DIR --targets LIB --distractors LIB2 --preset bop \
                                  [--camera BOP/camera.json] [--match-test BOP/test]     # a BOP dataset's objects
 
-Re-running into the same --dataset resumes (finished scenes are kept). key=value overrides any config entry,
+Without --assets (and --targets) the built-in library is used, built on first use in $FPSYNTH_LIBRARY (default
+~/.cache/fpsynth/library-builtin). Re-running into the same --dataset resumes (finished scenes are kept). key=value overrides any config entry,
 e.g. render.samples=32 objects.count=[20,30] (see configs/generate/paper.yaml). Options and overrides are
 checked before anything is written: a refused command leaves no folder behind.
 
@@ -79,7 +80,7 @@ def main(argv: list[str] | None = None) -> int:
     summary = generate_dataset(dataset, a.scenes, assets=a.distractors or a.assets, preset=a.preset,
                                overrides=camera + a.overrides, workers=a.workers, seed=a.seed,
                                split=None if a.split == "all" else a.split, start=a.start, ray=a.ray,
-                               targets=a.targets, record=record)
+                               targets=a.targets, record=record, builtin_library=cli.builtin_library_dir())
     print("\n".join(summary.lines()))
     print(f"dataset: {dataset if is_url(dataset) else Path(dataset).resolve()}")
     if not summary.complete:

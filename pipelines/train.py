@@ -30,6 +30,7 @@ from omegaconf import DictConfig
 
 from pipelines import cli
 from training.train import train
+from training.trainer.distributed import Launch
 
 
 CONFIGS = str(Path(__file__).resolve().parents[1] / "configs")
@@ -47,7 +48,7 @@ def main(cfg: DictConfig) -> None:
             raise
         print("\n".join(lines), file=sys.stderr)
         raise SystemExit(cli.EXIT_USER_ERROR) from None
-    if int(os.environ.get("RANK", 0)) == 0:
+    if Launch.from_environ(os.environ).rank == 0:
         logging.getLogger("train").info("done: %s", json.dumps({k: v for k, v in result.items() if k != "val"}))
         from training.validate import summary_lines
 

@@ -17,7 +17,7 @@ from posenet.models import model_from_config, unwrap_model
 from posenet.profiles import DEFAULT_PROFILE, PROFILES
 from training.recrop import recrop_observed, wide_data_config
 from training.stages import STAGES, RankStage, RefineStage, build_stage
-from training.trainer.distributed import resolve_threads
+from training.trainer.distributed import Launch, resolve_threads, setup_distributed
 from training.trainer.optim import make_optimizer, warmup_cosine
 from training.trainer.precision import resolve_precision
 from training.validate import spearman
@@ -179,3 +179,10 @@ def test_learning_curve_from_jsonl_and_csv(tmp_path):
 def test_radians_default_positive_threshold():
     cfg = compose_train("stage=rank", "data.root=/x")
     assert build_stage(cfg).positive_threshold == pytest.approx(math.radians(10.0))
+
+
+def test_the_launch_is_read_from_the_environment_the_entry_point_hands_over():
+    assert Launch.from_environ({}) == Launch(0, 1, 0)
+    assert Launch.from_environ({"RANK": "3", "WORLD_SIZE": "4", "LOCAL_RANK": "1"}) == Launch(3, 4, 1)
+    ctx = setup_distributed(OmegaConf.create({"device": "cpu", "dist_backend": "auto"}), Launch(0, 1, 0))
+    assert (ctx.rank, ctx.world_size, ctx.local_rank, ctx.device.type) == (0, 1, 0, "cpu")

@@ -99,7 +99,7 @@ class ShardStream(torch.utils.data.IterableDataset):
         epochs: epoch mode only; None = endless.
         shuffle_views, shuffle_examples: buffer sizes (0: no shuffling).
         renderer: when given, batches are rendered here (in the worker), on the renderer's device.
-        rank, world_size: DDP position; None: from torch.distributed / RANK, WORLD_SIZE.
+        rank, world_size: DDP position; None: from torch.distributed when initialised, else 0 of 1.
         errors: ``"raise"``, ``"warn"`` or ``"skip"`` for bad shards, samples and views.
         positive_angle: radians, ranker positives.
     """

@@ -70,15 +70,16 @@ class Consumer:
 
 
 def current_consumer(rank: int | None = None, world_size: int | None = None) -> Consumer:
-    """The calling process's consumer: rank/world from the arguments, else torch.distributed when
-    initialised, else ``RANK``/``WORLD_SIZE``; worker from ``torch.utils.data.get_worker_info()``."""
+    """The calling process's consumer: rank/world from the arguments (the trainer passes its ``DistContext``'s),
+    else torch.distributed when initialised, else a single process (0 of 1); worker from
+    ``torch.utils.data.get_worker_info()``."""
     if rank is None or world_size is None:
         import torch.distributed as dist
 
         if dist.is_available() and dist.is_initialized():
             rank, world_size = dist.get_rank(), dist.get_world_size()
         else:
-            rank, world_size = int(os.environ.get("RANK", 0)), int(os.environ.get("WORLD_SIZE", 1))
+            rank, world_size = 0, 1
     if not 0 <= rank < world_size:
         raise ValueError(f"rank must lie in [0, world_size={world_size}), got {rank}")
     import torch.utils.data

@@ -2,19 +2,36 @@
 
 One code path for every setup: a single CPU process, one GPU, or many GPUs / nodes under ``torchrun``
 (``WORLD_SIZE > 1`` initialises ``torch.distributed``, gloo on CPU and nccl on CUDA, per
-``trainer.dist_backend``). The environment variables torchrun sets (``WORLD_SIZE``, ``RANK``,
-``LOCAL_RANK``, ``LOCAL_WORLD_SIZE``) are read here and nowhere else.
+``trainer.dist_backend``). The variables torchrun sets are parsed in one place, :meth:`Launch.from_environ`,
+from the environment the entry point hands over (``pipelines/train.py``).
 """
 from __future__ import annotations
 
 import os
 from dataclasses import dataclass
+from typing import Mapping
 
 import torch
 import torch.distributed as dist
 from omegaconf import DictConfig
 
 from geometry.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class Launch:
+    """How this process was started: its ``rank`` of ``world_size`` processes, ``local_rank`` on its node
+    (one process, rank 0 of 1, unless torchrun started it)."""
+
+    rank: int = 0
+    world_size: int = 1
+    local_rank: int = 0
+
+    @classmethod
+    def from_environ(cls, environ: Mapping[str, str]) -> "Launch":
+        """The launch torchrun describes in ``RANK``, ``WORLD_SIZE`` and ``LOCAL_RANK`` of ``environ``."""
+        return cls(rank=int(environ.get("RANK", 0)), world_size=int(environ.get("WORLD_SIZE", 1)),
+                   local_rank=int(environ.get("LOCAL_RANK", 0)))
 
 
 @dataclass(frozen=True)
@@ -35,11 +52,11 @@ class DistContext:
         return self.world_size > 1
 
 
-def setup_distributed(trainer: DictConfig) -> DistContext:
-    """Resolve the device; with ``WORLD_SIZE > 1`` (torchrun) initialise the process group (gloo CPU, nccl CUDA)."""
-    world = int(os.environ.get("WORLD_SIZE", 1))
-    rank = int(os.environ.get("RANK", 0))
-    local = int(os.environ.get("LOCAL_RANK", 0))
+def setup_distributed(trainer: DictConfig, launch: Launch | None = None) -> DistContext:
+    """Resolve the device; with ``launch.world_size > 1`` (torchrun) initialise the process group (gloo CPU, nccl
+    CUDA). ``launch`` None: this process's environment (for callers that do not pass the entry point's)."""
+    launch = launch or Launch.from_environ(os.environ)
+    world, rank, local = launch.world_size, launch.rank, launch.local_rank
     want = str(trainer.device)
     if want == "auto":
         want = "cuda" if torch.cuda.is_available() else "cpu"
