@@ -89,7 +89,7 @@ class Library:
                 return cls(root=root)
             raise FileNotFoundError(
                 f"no asset library at {root} (missing {LIBRARY_FILE}); build one with "
-                f"`python pipelines/prepare_assets.py --source builtin --out {root}`")
+                f"`python pipelines/prepare_assets.py --source builtin --assets {root}`")
         data = read_json(path, "asset library")
         if data.get("version") != LIBRARY_VERSION:
             raise DataError(f"{path}: field 'version' is {data.get('version')!r}, expected {LIBRARY_VERSION}")

@@ -80,14 +80,14 @@ def make_references(out: str | Path, assets: str | Path, asset_key: str, n_views
 
     say = log or (lambda _m: None)
     out = Path(out)
+    if not 0.005 <= float(size) <= 3.0:
+        raise ConfigError(f"--size: the object's largest extent in metres, 0.005 .. 3; got {size!r}")
+    cfg = load_generate_config(preset, list(overrides or []) + ["objects.count=[1,1]", "sequence.frames=0"])
     lib = Library.open(assets)
     if asset_key not in lib.assets:
         keys = lib.keys()
         raise ConfigError(f"--asset: {asset_key!r} is not in the library {lib.root} ({len(keys)} assets, e.g. "
                           f"{', '.join(keys[:5])})")
-    if not 0.005 <= float(size) <= 3.0:
-        raise ConfigError(f"--size: the object's largest extent in metres, 0.005 .. 3; got {size!r}")
-    cfg = load_generate_config(preset, list(overrides or []) + ["objects.count=[1,1]", "sequence.frames=0"])
     a = lib.assets[asset_key]
     largest = float(max(a["extents"]))
     entry = CatalogueEntry(obj_id=1, asset_key=asset_key, original_key=a.get("variant_of") or asset_key,

@@ -19,7 +19,7 @@ from textures import augment_library, contact_sheet, load_config
 
 @cli.command
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = cli.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--assets", required=True, type=Path, help="asset library folder (with library.json)")
     ap.add_argument("--variants", type=cli.pos_int, help="texture variants per original asset (config: variants)")
     ap.add_argument("--llm", help="language-model backend: template | openai | transformers (config: llm.backend)")

@@ -28,7 +28,7 @@ from pipelines.recipes.bop import BopRecipe, run_bop_recipe
 
 @cli.command
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = cli.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--bop", type=Path, required=True, help="the BOP dataset folder")
     p.add_argument("--out", type=Path, required=True, help="output folder (re-running reuses finished stages)")
     p.add_argument("--scenes", type=cli.pos_int, default=20, help="training scenes (default 20)")

@@ -1,4 +1,4 @@
-"""What every entry point in ``pipelines/`` shares: one error path, signals, option types and old flag spellings.
+"""What every entry point in ``pipelines/`` shares: one error path and parser, signals, option types.
 
     @cli.command
     def main(argv=None) -> int: ...
@@ -29,10 +29,13 @@ import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-from geometry.errors import UserError
+from geometry.errors import ConfigError, UserError
 
 EXIT_OK, EXIT_INCOMPLETE, EXIT_USER_ERROR, EXIT_SIGINT, EXIT_SIGTERM = 0, 1, 2, 130, 143
 DEBUG_ENV = "FPSYNTH_DEBUG"
+CONFIG_HINT = ("--help lists the command's options; a key=value override names a key of its config under configs/ "
+               "and gives a value of that key's type")
+"""The hint of a bad option or override whose error brings none of its own."""
 LIBRARY_ENV = "FPSYNTH_LIBRARY"
 """Where the built-in asset library is built on first use (default ``~/.cache/fpsynth/library-builtin``)."""
 _USER_OS_ERRORS = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM, errno.ENOENT,
@@ -63,10 +66,8 @@ def debug_enabled(argv: Sequence[str] | None = None) -> bool:
 def user_error_lines(exc: BaseException) -> list[str] | None:
     """The one or two lines that describe a user error, or None when ``exc`` is an internal error."""
     if isinstance(exc, UserError):
-        lines = [f"error: {exc}"]
-        if exc.hint:
-            lines.append(f"hint: {exc.hint}")
-        return lines
+        hint = exc.hint or (CONFIG_HINT if isinstance(exc, ConfigError) else None)
+        return [f"error: {exc}"] + ([f"hint: {hint}"] if hint else [])
     if isinstance(exc, _USER_OS_TYPES) or (isinstance(exc, OSError) and exc.errno in _USER_OS_ERRORS):
         where = f": {exc.filename}" if exc.filename else ""
         lines = [f"error: {exc.strerror or exc}{where}"]
@@ -122,6 +123,16 @@ def _is_main_thread() -> bool:
     return threading.current_thread() is threading.main_thread()
 
 
+# ------------------------------------------------------------------------------------------- the parser
+class ArgumentParser(argparse.ArgumentParser):
+    """argparse's parser whose errors (an unknown option, a bad choice, a value of the wrong type, a missing
+    one) are :class:`~geometry.errors.ConfigError`: :func:`run` prints them as every user error is printed,
+    one line ``error: ...`` and a ``hint:``, and exits with status 2 (argparse's own would print its usage)."""
+
+    def error(self, message: str):
+        raise ConfigError(message, hint=f"{self.prog} --help lists the options and their values")
+
+
 # ------------------------------------------------------------------------------------------- option types
 def nonneg_int(text: str) -> int:
     """argparse type: an integer >= 0 (argparse names the option in its message)."""
@@ -154,44 +165,13 @@ def fraction(text: str) -> float:
     return value
 
 
-# ----------------------------------------------------------------------------------- old flag spellings
+# ----------------------------------------------------------------------------------- shared options
 def add_debug_flag(parser: argparse.ArgumentParser) -> None:
     """``--debug`` in ``--help`` (``run`` strips it from argv before parsing)."""
     parser.add_argument("--debug", action="store_true", help=f"show tracebacks of user errors too (or {DEBUG_ENV}=1)")
 
 
-def add_renamed(parser: argparse.ArgumentParser, new: str, old: str, **kwargs) -> None:
-    """Option ``new``, with its old spelling ``old`` still accepted (hidden from --help, a warning when used)."""
-    dest = kwargs.pop("dest", new.lstrip("-").replace("-", "_"))
-    parser.add_argument(new, dest=dest, **kwargs)
-    parser.add_argument(old, dest=f"_old_{dest}", default=None, help=argparse.SUPPRESS,
-                        type=kwargs.get("type"))
-    parser.set_defaults(**{f"_renamed_{dest}": (new, old)})
-
-
-def resolve_renamed(args: argparse.Namespace, positional: dict[str, str] | None = None) -> argparse.Namespace:
-    """Fold old spellings from :func:`add_renamed` (and old positional arguments: ``{positional_dest: dest}``)
-    into the new options, warning once per old spelling. A value given both ways must agree."""
-    for key, (new, old) in [(k[len("_renamed_"):], v) for k, v in vars(args).items() if k.startswith("_renamed_")]:
-        _fold(args, f"_old_{key}", key, f"{old} is renamed {new}; {old} will be removed in a later release")
-    for pos, dest in (positional or {}).items():
-        flag = "--" + dest.replace("_", "-")
-        _fold(args, pos, dest, f"the positional argument is now {flag} DIR; it will be removed in a later release")
-    return args
-
-
-def _fold(args: argparse.Namespace, src: str, dest: str, message: str) -> None:
-    value = getattr(args, src, None)
-    if value is None:
-        return
-    have = getattr(args, dest, None)
-    if have is not None and str(have) != str(value):
-        raise UserError(f"{dest.replace('_', '-')} given twice with different values: {have} and {value}")
-    print(f"warning: {message}", file=sys.stderr)
-    setattr(args, dest, value)
-
-
 def require(args: argparse.Namespace, dest: str, what: str) -> None:
-    """A user error unless ``args.dest`` is set (for options that became required after folding old spellings)."""
+    """A user error unless ``args.dest`` is set (for a value that may come from either of two arguments)."""
     if getattr(args, dest, None) is None:
         raise UserError(f"--{dest.replace('_', '-')} is required: {what}")

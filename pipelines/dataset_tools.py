@@ -7,7 +7,7 @@
     python pipelines/dataset_tools.py export-megapose DIR --out OUT      (or --dataset DIR)
 
 merge is the one tool that takes datasets as positional arguments (an output and several inputs); the others
-take --dataset DIR (the positional DIR of earlier releases still works, with a warning).
+take --dataset DIR.
 
 merge renumbers scenes and merges models by (asset, size); split writes DIR/splits.json (per split: sample
 key -> instance indices) and with --shards DIR/splits/{train,val}/*.tar; without --val-fraction it uses the
@@ -31,13 +31,12 @@ from pipelines import cli
 
 
 def _dataset_arg(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--dataset", type=Path, default=None, help="dataset folder")
-    parser.add_argument("old_dir", type=Path, nargs="?", default=None, help=argparse.SUPPRESS)
+    parser.add_argument("--dataset", type=Path, required=True, help="dataset folder")
 
 
 @cli.command
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = cli.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="command", required=True)
     m = sub.add_parser("merge", help="merge dataset folders into a new one")
     m.add_argument("out", type=Path)
@@ -70,8 +69,6 @@ def main(argv: list[str] | None = None) -> int:
         print("\n".join(summary.lines()))
         return 0
     if a.command != "merge":
-        cli.resolve_renamed(a, positional={"old_dir": "dataset"})
-        cli.require(a, "dataset", "the dataset folder")
         a.dir = a.dataset
     if a.command == "merge":
         print("\n".join(merge_datasets(a.out, a.inputs, link=a.link).lines()))

@@ -41,7 +41,7 @@ def _models(items: list[tuple[int, Path]]) -> dict:
 
 @cli.command
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = cli.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--dataset", required=True, type=Path, help="BOP-format dataset folder")
     p.add_argument("--refiner", required=True, type=Path, help="exported refiner folder")
     p.add_argument("--ranker", required=True, type=Path, help="exported ranker folder")

@@ -22,7 +22,7 @@ from training.export import export_checkpoint, export_run, run_checkpoints
 
 @cli.command
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = cli.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--checkpoint", required=True, type=Path, help="training checkpoint (.pt from training.checkpoint)")
     ap.add_argument("--out", required=True, type=Path, help="output folder")
     ap.add_argument("--onnx", action="store_true", help="also write model.onnx (needs the export extra)")

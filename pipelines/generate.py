@@ -40,10 +40,10 @@ from pipelines import cli
 
 @cli.command
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = cli.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--scenes", type=cli.pos_int, required=True, help="number of scenes (>= 1)")
-    cli.add_renamed(p, "--dataset", "--out", type=_location, default=None,
-                    help="dataset folder or URL (s3://bucket/prefix; default: out/dataset; --out is the old spelling)")
+    p.add_argument("--dataset", type=_location, default=None,
+                   help="dataset folder or URL (s3://bucket/prefix; default: out/dataset)")
     p.add_argument("--assets", type=_location, default=None,
                    help="asset library, a folder or URL (default: built-in, built on first use)")
     p.add_argument("--preset", default="paper",
@@ -70,7 +70,7 @@ def main(argv: list[str] | None = None) -> int:
                         "cluster address; --dataset must then be a URL or on a filesystem every node sees")
     cli.add_debug_flag(p)
     p.add_argument("overrides", nargs="*", help="config overrides key=value")
-    a = cli.resolve_renamed(p.parse_args(argv))
+    a = p.parse_args(argv)
     dataset = a.dataset if a.dataset is not None else DEFAULT_DATASET
     if a.sequence:
         a.overrides = [f"sequence.frames={a.sequence}", f"sequence.moving_object={a.moving_object}"] + a.overrides

@@ -28,7 +28,7 @@ from posenet.released import LICENCE, import_foundationpose
 
 @cli.command
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = cli.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--refiner", type=Path, default=None, help="released refiner run folder (RefineNet)")
     ap.add_argument("--scorer", type=Path, default=None, help="released scorer run folder (ScoreNetMultiPair)")
     ap.add_argument("--out", required=True, type=Path, help="output folder: OUT/refiner and OUT/ranker")

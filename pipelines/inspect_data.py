@@ -33,25 +33,20 @@ def _assets(a: argparse.Namespace) -> int:
 
 @cli.command
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = cli.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="command", required=True)
     d = sub.add_parser("dataset", help="contact sheet and summary of a generated dataset")
-    d.add_argument("--dataset", type=Path, default=None, help="dataset folder (with shards/ and models/)")
-    d.add_argument("old_dir", type=Path, nargs="?", default=None, help=argparse.SUPPRESS)
+    d.add_argument("--dataset", type=Path, required=True, help="dataset folder (with shards/ and models/)")
     d.add_argument("--out", type=Path, required=True, help="PNG to write")
     d.add_argument("--n", type=cli.pos_int, default=16, help="samples to draw (default 16)")
     d.add_argument("--seed", type=cli.nonneg_int, default=None, help="draw random samples (default: evenly spaced)")
     d.set_defaults(run=_dataset)
     s = sub.add_parser("assets", help="contact sheet of an asset library")
-    s.add_argument("--assets", type=Path, default=None, help="asset library folder")
-    s.add_argument("old_dir", type=Path, nargs="?", default=None, help=argparse.SUPPRESS)
+    s.add_argument("--assets", type=Path, required=True, help="asset library folder")
     s.add_argument("--out", type=Path, required=True, help="PNG to write")
     s.set_defaults(run=_assets)
     cli.add_debug_flag(p)
     a = p.parse_args(argv)
-    dest = "dataset" if a.command == "dataset" else "assets"
-    cli.resolve_renamed(a, positional={"old_dir": dest})
-    cli.require(a, dest, "the dataset folder" if dest == "dataset" else "the asset library folder")
     return a.run(a)
 
 

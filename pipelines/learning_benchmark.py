@@ -152,7 +152,7 @@ BENCHMARK = dict(out=Path("bench"), assets_limit=None, variants=1, val_asymmetri
 def parser(description: str, defaults: dict) -> argparse.ArgumentParser:
     """The options of the benchmark's stages, with ``defaults`` (the keys of :data:`BENCHMARK`)."""
     d = defaults
-    p = argparse.ArgumentParser(description=description, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = cli.ArgumentParser(description=description, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", type=Path, default=d["out"])
     p.add_argument("--assets-limit", type=cli.pos_int, default=d["assets_limit"],
                    help="built-in assets to prepare (None: all 272)")

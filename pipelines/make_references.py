@@ -27,7 +27,7 @@ def _metres(text: str) -> float:
 
 @cli.command
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = cli.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--assets", required=True, type=Path, help="asset library")
     p.add_argument("--asset", required=True, help="asset key in the library")
     p.add_argument("--views", type=cli.pos_int, default=16, help="reference views (default 16)")

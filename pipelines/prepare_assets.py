@@ -21,11 +21,10 @@ from pipelines import cli
 
 @cli.command
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = cli.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--source", default="builtin",
                    help="builtin | folder:DIR | gso:DIR | bop:DIR | objaverse[:CACHE_DIR]")
-    cli.add_renamed(p, "--assets", "--out", type=Path, default=None,
-                    help="library folder (created or extended; --out is the old spelling)")
+    p.add_argument("--assets", type=Path, required=True, help="library folder (created or extended)")
     p.add_argument("--limit", type=cli.pos_int, default=None, help="take only the first N assets of the source")
     p.add_argument("--workers", type=cli.pos_int, default=None, help="worker processes (default: all cores)")
     p.add_argument("--face-budget", type=cli.pos_int, default=20_000, help="faces of the decimated physics/render copy")
@@ -40,8 +39,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--models", default=None, choices=BOP_MODEL_FOLDERS,
                    help="bop: the models folder to read (default models; each keeps its obj_id and true size)")
     cli.add_debug_flag(p)
-    args = cli.resolve_renamed(p.parse_args(argv))
-    cli.require(args, "assets", "the library folder to create or extend")
+    args = p.parse_args(argv)
 
     kwargs = {}
     if args.source.startswith("objaverse"):

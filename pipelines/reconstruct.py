@@ -38,7 +38,7 @@ def _device(text: str) -> str:
 
 @cli.command
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = cli.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--refs", required=True, type=Path, help="reference folder (or a scene / dataset folder)")
     p.add_argument("--out", required=True, type=Path, help="output folder")
     p.add_argument("--steps", type=cli.pos_int, default=FieldSettings.steps,

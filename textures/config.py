@@ -28,7 +28,9 @@ def load_config(overrides: Sequence[str] | None = None, path: str | Path | None 
         try:
             cfg = OmegaConf.merge(cfg, OmegaConf.from_dotlist(list(overrides)))
         except Exception as exc:  # omegaconf raises ConfigKeyError and friends
-            raise ConfigError(f"bad override in {list(overrides)} for {path}: {exc}") from exc
+            first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__  # omegaconf adds full_key lines
+            raise ConfigError(f"bad override in {list(overrides)} for {path}: {first}",
+                              hint=f"the keys and their values: {path}") from exc
         OmegaConf.set_struct(cfg, False)
     return cfg
 

@@ -329,8 +329,8 @@ def test_bad_options_write_nothing_and_the_corrected_command_works(tiny_library,
              (["--start", "-1"], "argument --start: expected an integer >= 0, got -1")]
     for extra, line in cases:
         r = _run(_cli_args(out, tiny_library, 1, *TINY, *extra))
-        last = r.stderr.strip().splitlines()[-1]
-        assert r.returncode == 2 and line in last, (extra, r.stderr)
+        *_, last, hint = r.stderr.strip().splitlines()  # the error, then its hint
+        assert r.returncode == 2 and line in last and hint.startswith("hint: "), (extra, r.stderr)
         assert "Traceback" not in r.stderr
         assert not out.exists(), extra
     r = _run(_cli_args(out, tiny_library, 1, *TINY))

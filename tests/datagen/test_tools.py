@@ -187,7 +187,7 @@ def test_cli(dataset, tmp_path):
     work = tmp_path / "d"
     shutil.copytree(dataset, work)
     (work / "shards" / "index.json").unlink()
-    run = subprocess.run([sys.executable, str(root / "pipelines" / "dataset_tools.py"), "reindex", str(work)],
+    run = subprocess.run([sys.executable, str(root / "pipelines" / "dataset_tools.py"), "reindex", "--dataset", str(work)],
                          capture_output=True, text=True, timeout=120)
     assert run.returncode == 0, run.stderr
     assert "6 samples" in run.stdout and (work / "shards" / "index.json").is_file()
