@@ -17,13 +17,14 @@ from pathlib import Path
 
 from pipelines import cli
 from posenet.export import describe_export, read_export_config
-from training.export import export_checkpoint, export_run, run_checkpoints
+from training.checkpoint_export import export_checkpoint, export_run, run_checkpoints
 
 
 @cli.command
 def main(argv: list[str] | None = None) -> int:
     ap = cli.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--checkpoint", required=True, type=Path, help="training checkpoint (.pt from training.checkpoint)")
+    ap.add_argument("--checkpoint", required=True, type=Path,
+                    help="training checkpoint (.pt, written by training.checkpoint_file)")
     ap.add_argument("--out", required=True, type=Path, help="output folder")
     ap.add_argument("--onnx", action="store_true", help="also write model.onnx (needs the export extra)")
     ap.add_argument("--all", action="store_true",

@@ -107,8 +107,8 @@ def export_models(refine: Path, rank: Path, models: Path, train: Path) -> dict[s
 
     from posenet.export import export
     from posenet.models import ARCHITECTURES
-    from training.checkpoint import read_checkpoint
-    from training.export import export_checkpoint
+    from training.checkpoint_file import read_checkpoint
+    from training.checkpoint_export import export_checkpoint
     from training.train import data_manifest_hash
 
     for ck, name in ((refine, "refiner"), (rank, "ranker")):

@@ -1,7 +1,7 @@
 """The exported-model folder: its ``config.json`` contract, writing it and reading it back.
 
 This module is the one owner of the format. Training writes folders through :func:`export`
-(``training.export`` adds only what needs a training checkpoint); inference and ``init.*`` read them
+(``training.checkpoint_export`` adds only what needs a training checkpoint); inference and ``init.*`` read them
 with :func:`load_exported` and :meth:`NetInput.from_export_config`, with no training code::
 
     DIR/model.safetensors   the state dict (float tensors, no pickle)

@@ -1,6 +1,5 @@
-"""Learning curves from a run's ``metrics.jsonl`` (or ``metrics.csv``), without TensorBoard.
-
-    python -m training.curves RUN/metrics.jsonl [RUN2/metrics.jsonl ...] --out curve.png
+"""Learning curves from a run's ``metrics.jsonl`` (or ``metrics.csv``), without TensorBoard
+(the command line: ``pipelines/plot_curves.py``).
 
 One column per metrics file (e.g. the refine and the rank stage): the training loss per logged step
 (light) with an exponential moving average (dark) on top, and below it the validation metrics of
@@ -9,10 +8,8 @@ chance) when there are any.
 """
 from __future__ import annotations
 
-import argparse
 import csv
 import json
-import sys
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -111,17 +108,3 @@ def _plot_val(ax, val: list[dict], title: str) -> None:
         tw.legend(fontsize=8, loc="upper right")
     if its:
         ax.legend(fontsize=7, loc="upper left" if any("ranker_top1" in r for r in val) else "best")
-
-
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("metrics", nargs="+", type=Path, help="metrics.jsonl or metrics.csv files")
-    ap.add_argument("--out", required=True, type=Path, help="output PNG")
-    ap.add_argument("--titles", nargs="*", default=None, help="one title per file (default: the run folder's name)")
-    args = ap.parse_args(argv)
-    print(plot_learning_curve(args.metrics, args.out, args.titles))
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -18,7 +18,7 @@ from torch import nn
 from geometry.errors import ConfigError
 from posenet.export import ExportedModelError, load_exported, read_export_config
 from posenet.models import architecture_role, model_from_config, model_spec, unwrap_model
-from training.checkpoint import CheckpointError, load_checkpoint, model_from_checkpoint, read_checkpoint
+from training.checkpoint_file import CheckpointError, load_checkpoint, model_from_checkpoint, read_checkpoint
 
 
 def build_networks(cfg: DictConfig, names: Sequence[str],

@@ -28,7 +28,7 @@ from omegaconf import DictConfig, OmegaConf, open_dict
 from geometry.errors import ConfigError
 from posenet.crops import WindowRule, XyzRule
 from posenet.export import ExportedModelError, read_export_config
-from training.checkpoint import CheckpointError, read_checkpoint
+from training.checkpoint_file import CheckpointError, read_checkpoint
 from posenet.models import architecture_role
 from posenet.profiles import DEFAULT_PROFILE, get_profile
 from posenet.render.shading import Shading

@@ -229,7 +229,7 @@ def _export(refine: dict[str, Any], rank: dict[str, Any], out: Path) -> dict[str
     """The exported folders and their weights' sha256: the folders keep their paths when training continued, so
     the digests are what tells the evaluation's key that the networks changed."""
     from posenet.export import read_export_config
-    from training.export import export_checkpoint
+    from training.checkpoint_export import export_checkpoint
 
     folders = {"refiner": export_checkpoint(refine["checkpoint"], out / "refiner"),
                "ranker": export_checkpoint(rank["checkpoint"], out / "ranker")}

@@ -57,8 +57,8 @@ def test_bop_scene_and_shard_follow_the_umask(tmp_path, umask):
 def test_checkpoint_and_export_follow_the_umask(tmp_path, umask):
     import torch
 
-    from training.checkpoint import save_checkpoint
-    from training.export import export
+    from training.checkpoint_file import save_checkpoint
+    from training.checkpoint_export import export
     from posenet.models import create_model
 
     torch.manual_seed(0)

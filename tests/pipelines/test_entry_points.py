@@ -51,6 +51,8 @@ CASES = [
      "--preset: unknown preset 'bogus'"),
     ("make_references", "key", ["--assets", D, "--asset", "a", "--out", D, "render.bogus=1"], "unknown key render.bogus"),
     ("make_references", "type", ["--assets", D, "--asset", "a", "--out", D, "--views", "abc"], "argument --views"),
+    ("plot_curves", "option", [D + "/metrics.jsonl", "--out", D + "/c.png", "--bogus"], "unrecognized arguments"),
+    ("plot_curves", "option", [D + "/metrics.jsonl"], "the following arguments are required: --out"),
     ("prepare_assets", "choice", ["--models", "bogus"], "argument --models: invalid choice"),
     ("prepare_assets", "choice", ["--source", "bogus:x", "--assets", D], "unknown asset source 'bogus:x'"),
     ("prepare_assets", "option", ["--assets", D, "--bogus"], "unrecognized arguments: --bogus"),

@@ -60,8 +60,8 @@ def test_v1_refiner_bound_comes_from_its_arguments():
 
 
 def test_v1_checkpoint_loads_and_exports(tmp_path, expected, caplog):
-    from training.checkpoint import model_from_checkpoint, read_checkpoint
-    from training.export import export_checkpoint, run_checkpoints
+    from training.checkpoint_file import model_from_checkpoint, read_checkpoint
+    from training.checkpoint_export import export_checkpoint, run_checkpoints
 
     with caplog.at_level(logging.WARNING):
         ckpt = read_checkpoint(DATA / "refiner_step_00000003.pt")

@@ -11,7 +11,7 @@ import pytest
 import torch
 from safetensors.torch import load_file, save_file
 
-from training.checkpoint import (
+from training.checkpoint_file import (
     CheckpointError,
     checkpoint_path,
     latest_checkpoint,

@@ -12,9 +12,9 @@ from posenet.export import NetInput, load_exported, read_export_config
 from posenet.models import create_model
 from posenet.profiles import PROFILES
 from posenet.released import import_foundationpose, write_run
-from training.checkpoint import read_checkpoint
+from training.checkpoint_file import read_checkpoint
 from training.data import build_loader
-from training.export import export_run
+from training.checkpoint_export import export_run
 from training.profile import adopt_init_exports, apply_profile
 from training.train import train
 from tests.training.test_train import ROOT, SHRINK

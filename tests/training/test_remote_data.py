@@ -21,7 +21,7 @@ from dataset.integrity import check_dataset
 from geometry.errors import DataError
 from tests.s3 import free_port
 from training.config import resolve_data_root
-from training.checkpoint import read_checkpoint
+from training.checkpoint_file import read_checkpoint
 from training.data import build_loader
 from training.trainer.dataset_stats import estimate_steps_per_epoch
 

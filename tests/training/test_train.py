@@ -15,11 +15,11 @@ import pytest
 import torch
 from hydra import compose, initialize_config_dir
 
-from training.checkpoint import read_checkpoint
+from training.checkpoint_file import read_checkpoint
 from training.data import build_loader
 from posenet.export import load_exported
 from posenet.models import create_model
-from training.export import export_checkpoint
+from training.checkpoint_export import export_checkpoint
 from training.networks import build_networks
 from training.recrop import PairBuilder, wide_data_config
 from training.train import data_manifest_hash, train

@@ -16,12 +16,12 @@ import torch
 from dataset.shards import ShardIndex, write_shard
 from geometry.errors import ConfigError, DataError, UserError
 from tests.training.test_train import SHRINK, cfg_for
-from training.checkpoint import CheckpointError, read_checkpoint, save_checkpoint
+from training.checkpoint_file import CheckpointError, read_checkpoint, save_checkpoint
 from training.config import DEFAULT_DATA_ROOT
 from dataset.integrity import check_dataset
 from posenet.export import ExportError, export, load_exported
 from posenet.models import create_model
-from training.export import export_checkpoint
+from training.checkpoint_export import export_checkpoint
 from training.train import train
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -238,7 +238,7 @@ def test_old_checkpoints_without_a_checksum_load_with_a_warning(tmp_path, caplog
     ckpt = torch.load(path, weights_only=True)
     del ckpt["model_sha256"]
     torch.save(ckpt, path)
-    with caplog.at_level(logging.WARNING, logger="training.checkpoint"):
+    with caplog.at_level(logging.WARNING, logger="training.checkpoint_file"):
         assert read_checkpoint(path)["step"] == 1
     assert "no weights checksum" in caplog.text
     export_checkpoint(path, tmp_path / "out")
@@ -277,7 +277,7 @@ def test_export_of_an_e2e_run_names_the_ranker_and_all_exports_both(tmp_path, ca
     assert {load_exported(tmp_path / "both" / n).architecture for n in ("refiner", "ranker")} == {"refiner", "ranker"}
     # From the ranker's file, --all finds the refiner too; a missing partner is named.
     (ck / "step_00000002.pt").unlink()
-    from training.export import export_run
+    from training.checkpoint_export import export_run
 
     with pytest.raises(ExportError, match=r"step_00000002\.pt: the refiner checkpoint of this run is missing"):
         export_run(ck / "ranker" / "step_00000002.pt", tmp_path / "three")

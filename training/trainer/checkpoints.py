@@ -9,7 +9,7 @@ Run folder layout (``cfg.out``)::
 
 ``last.pt`` is a hard link to (else a copy of) the newest ``step_*.pt``, replaced atomically; only the
 newest ``trainer.keep_checkpoints`` step files of each folder are kept. The file format is
-``training.checkpoint``'s.
+``training.checkpoint_file``'s.
 """
 from __future__ import annotations
 
@@ -24,8 +24,8 @@ import torch
 from torch import nn
 
 from geometry.errors import ConfigError, UserError
-from training.checkpoint import (checkpoint_path, latest_checkpoint, load_checkpoint, restore_rng_state, rng_state,
-                                 save_checkpoint)
+from training.checkpoint_file import (checkpoint_path, latest_checkpoint, load_checkpoint, restore_rng_state,
+                                      rng_state, save_checkpoint)
 from training.trainer.distributed import DistContext
 
 log = logging.getLogger(__name__)

@@ -9,7 +9,7 @@ A checkpoint is a dict of plain containers and tensors, loadable with ``torch.lo
       "model": state_dict,          no DDP "module." / torch.compile "_orig_mod." prefixes
       "step": int,                  optimiser steps taken
       "extra": dict,                caller's plain data; for export it must hold "crop_ratio", "normalisers",
-                                    "data_manifest_hash" (see training.export)
+                                    "data_manifest_hash" (see training.checkpoint_export)
       "optimizer": state_dict | None, "scheduler": state_dict | None, "scaler": state_dict | None,
       "rng": {"python": random.getstate(), "numpy": legacy global state, "torch": ByteTensor,
               "cuda": [ByteTensor per device] | None, "generators": {name: numpy bit_generator.state}},

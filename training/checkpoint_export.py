@@ -2,7 +2,7 @@
 
 The folder format and its writer are :mod:`posenet.export` (``posenet.export.export``; read back with
 ``posenet.export.load_exported``, no training code). What lives here needs a training checkpoint
-(``training.checkpoint``): its ``extra`` gives the export's extra config (crop ratio, normalisers,
+(``training.checkpoint_file``): its ``extra`` gives the export's extra config (crop ratio, normalisers,
 manifest hash, render backend, profile: written by the trainer), and a checkpoint whose weights are not
 finite is refused before anything is written.
 
@@ -18,11 +18,12 @@ from collections.abc import Mapping
 from pathlib import Path
 
 from posenet.export import ExportError, check_finite, export
-from training.checkpoint import model_from_checkpoint, read_checkpoint
+from training.checkpoint_file import model_from_checkpoint, read_checkpoint
 
 
 def export_checkpoint(checkpoint: str | Path, out_dir: str | Path, onnx: bool = False) -> Path:
-    """Export the network of a training checkpoint (``training.checkpoint``); its ``extra`` gives the extra config."""
+    """Export the network of a training checkpoint (``training.checkpoint_file``); its ``extra`` gives the extra
+    config."""
     ckpt = read_checkpoint(checkpoint)
     check_finite(ckpt["model"], str(checkpoint))
     model = model_from_checkpoint(ckpt)
