@@ -29,7 +29,7 @@ camera-axis light, per-component xyz zeroing with the scorer's 0.1 m near limit,
 neighbour rule, the max-focal integer-edged window, 42 x 6 = 252 hypotheses and 2 tracking iterations.
 The training data config (``configs/data/default.yaml``) states the same crop ratios, clip and depth filters as
 ``fpsynth`` (a test keeps them equal) and records ``data.profile`` in every export; with another
-``data.profile`` training takes these settings from the profile (``training.profile``).
+``data.profile`` training takes these settings from the profile (``training.profile_config``).
 """
 from __future__ import annotations
 

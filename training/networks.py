@@ -2,7 +2,7 @@
 
 ``init.NAME`` is a training checkpoint (``.pt``) or an exported folder (for instance FoundationPose's released
 weights, imported by ``pipelines/import_foundationpose.py``); an exported folder defines its network, which the
-trainer has written into ``model.NAME`` before this runs (``training.profile.adopt_init_exports``), so their
+trainer has written into ``model.NAME`` before this runs (``training.profile_config.adopt_init_exports``), so their
 architecture and arguments agree. ``init.ranker_encoder`` starts the ranker's pair encoder from a refiner. The
 data config's crop size must equal the networks' input size (:func:`check_compatible`). The refiner's rotation bound is its
 own argument (``model.refiner.args.max_rotation_deg``); nothing in the data config repeats it.

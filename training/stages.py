@@ -46,7 +46,7 @@ from training.data.batch import flatten_hypotheses
 from training.data.meshes import ObjectModels
 from training.data.render import HypothesisRenderer
 from training.losses import REFINER_LOSSES, point_matching_loss, ranking_loss, refiner_loss
-from training.profile import input_rules
+from training.profile_config import input_rules
 from training.recrop import PairBuilder, wide_data_config
 
 Amp = Callable[[], ContextManager]

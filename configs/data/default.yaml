@@ -13,7 +13,7 @@ errors: raise          # raise | warn | skip: what a corrupt shard, sample or vi
 crop_size: 160         # side of the square crops fed to the networks
 profile: fpsynth       # preprocessing profile recorded in exports (posenet.profiles); crop ratios, xyz clip and
                        # depth filters below are its values (a test keeps them equal). foundationpose: the released
-                       # FoundationPose inputs, whose settings then replace those keys (training.profile); init.*
+                       # FoundationPose inputs, whose settings then replace those keys (training.profile_config); init.*
                        # exported folders set it (pipelines/import_foundationpose.py)
 
 shards:

@@ -15,7 +15,7 @@ from posenet.released import import_foundationpose, write_run
 from training.checkpoint_file import read_checkpoint
 from training.data import build_loader
 from training.checkpoint_export import export_run
-from training.profile import adopt_init_exports, apply_profile
+from training.profile_config import adopt_init_exports, apply_profile
 from training.train import train
 from tests.training.test_train import ROOT, SHRINK
 

@@ -33,7 +33,7 @@ from training.data.examples import ExampleMaker, HypothesisSpec, InstanceFilter
 from training.data.meshes import ObjectModels
 from training.data.perturb import PerturbSpec
 from training.data.render import HypothesisRenderer
-from training.profile import MODE_ROLE, input_rules
+from training.profile_config import MODE_ROLE, input_rules
 from training.data.shards import (ErrorPolicy, batched, current_consumer, decode, epoch_shards, expand, list_shards,
                                   read_tasks, resampled_shards, shuffle)
 

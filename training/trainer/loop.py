@@ -37,7 +37,7 @@ from posenet.export import input_extra
 from training.config import GENERATE_HINT, check_train_config, resolve_data_root
 from training.data.pipeline import hypothesis_renderer
 from training.networks import build_networks
-from training.profile import adopt_init_exports, apply_profile, inherited_extra, input_rules
+from training.profile_config import adopt_init_exports, apply_profile, inherited_extra, input_rules
 from training.stages import STAGES, build_stage, stage_iterations
 from training.trainer.checkpoints import RunCheckpoints
 from training.trainer.dataset_stats import data_manifest_hash, estimate_steps_per_epoch
@@ -86,7 +86,7 @@ class Trainer:
                               hint=GENERATE_HINT)
         self.cfg, self.ctx, self.tcfg = cfg, ctx, cfg.trainer
         self.batch_source = batches
-        # init.* exported folders define their networks and the preprocessing profile (training.profile).
+        # init.* exported folders define their networks and the preprocessing profile (training.profile_config).
         report = log.info if ctx.is_main else None
         stage_networks = STAGES[cfg.stage.name].networks if cfg.stage.name in STAGES else ()
         self.init_sources = adopt_init_exports(cfg, stage_networks, report)
@@ -173,7 +173,7 @@ class Trainer:
     def extra(self, name: str) -> dict[str, Any]:
         """Checkpoint ``extra`` of network ``name``: what export needs (crop ratio, normalisers, manifest hash,
         render backend, profile, window and shading: ``posenet.export``), the licence and source carried on from an
-        ``init.*`` folder (``training.profile.inherited_extra``), the stage and the resolved config."""
+        ``init.*`` folder (``training.profile_config.inherited_extra``), the stage and the resolved config."""
         d = self.cfg.data
         crop_ratio = float(d.refine.crop_ratio if name == "refiner" else d.rank.crop_ratio)
         rules = input_rules(d, name)

@@ -1,4 +1,5 @@
-"""Preprocessing profiles in training: the data config follows ``data.profile``, and ``init.*`` folders set both.
+"""The run's config from its preprocessing profile (``posenet.profiles``) and its ``init.*`` sources: the data config
+follows ``data.profile``, and ``init.*`` folders set both the profile and the networks.
 
 * :func:`adopt_init_exports`: an ``init.NAME`` that is an exported folder (say ``DIR/refiner`` from
   ``pipelines/import_foundationpose.py``) defines the network: its architecture and arguments replace
