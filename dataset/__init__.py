@@ -24,7 +24,7 @@ from dataset.bop import (BopFormatError, DatasetError, m_to_mm, mm_to_m, pose_fr
 from dataset.layers import (LAYERS, Encoding, Layer, decode_image, depth_to_uint16, encode_png, encode_rgb,
                             uint16_to_depth)
 from dataset.layout import DEFAULT_DATASET, DatasetLayout
-from dataset.mesh import MeshModel, load_bop_model, load_mesh, mesh_model
+from dataset.mesh import load_bop_model, load_mesh, mesh_model
 from dataset.models import (ModelInfo, mesh_diameter, model_file_name, model_info, models_info_entry,
                             read_model_infos, read_models_info, read_ply_model, symmetry_rotations, write_models_info,
                             write_ply_model)
@@ -36,7 +36,7 @@ __all__ = [
     "BopFormatError", "DatasetError", "m_to_mm", "mm_to_m", "pose_from_mm", "read_bop_scene", "write_bop_scene",
     "LAYERS", "Encoding", "Layer", "decode_image", "depth_to_uint16", "encode_png", "encode_rgb", "uint16_to_depth",
     "DEFAULT_DATASET", "DatasetLayout",
-    "MeshModel", "load_bop_model", "load_mesh", "mesh_model",
+    "load_bop_model", "load_mesh", "mesh_model",
     "ModelInfo", "mesh_diameter", "model_file_name", "model_info", "models_info_entry", "read_model_infos",
     "read_models_info", "read_ply_model", "symmetry_rotations", "write_models_info", "write_ply_model",
     "BopDataset", "InstanceLabel", "Target", "ViewLabels",

@@ -172,7 +172,7 @@ def load_mesh(mesh: Any, check_scale: bool = True) -> MeshModel:
             arrays = _trimesh_arrays(mesh)
         return mesh_model(*arrays, check_scale=check_scale, where=where)
     if not isinstance(mesh, trimesh.Trimesh):
-        raise InputError(f"mesh must be a trimesh.Trimesh (metres), a file path or an inference.MeshModel, "
+        raise InputError(f"mesh must be a trimesh.Trimesh (metres), a file path or a dataset.mesh.MeshModel, "
                          f"got {type(mesh).__name__}")
     return mesh_model(*_trimesh_arrays(mesh), check_scale=check_scale, where=where)
 

@@ -15,8 +15,9 @@ depth filters, render backend, preprocessing profile). Crops, depth filters, ren
 are ``posenet``'s, the same functions training uses, so inference pre-processing is exactly training's.
 
 The dataset reader (``BopDataset``, ``Target``, ``DatasetError``), the BOP results and detections files and the
-mesh type (``MeshModel``, ``load_mesh``, ``mesh_model``) belong to the ``dataset`` layer (``dataset.reader``,
-``dataset.results``, ``dataset.mesh``) and are re-exported here under their old names.
+mesh loaders (``load_mesh``, ``mesh_model``) belong to the ``dataset`` layer (``dataset.reader``,
+``dataset.results``, ``dataset.mesh``) and are re-exported here. The mesh type they return is imported from its
+one home, ``dataset.mesh.MeshModel``.
 
 Layer rule (tests/test_layers.py): ``inference`` imports ``posenet``, ``dataset`` and ``geometry``; never
 ``training`` (both stand on ``posenet``), ``datagen`` or ``textures``.
@@ -25,8 +26,8 @@ from dataset.reader import BopDataset, DatasetError, Target
 from dataset.results import read_bop_csv, read_detections, write_bop_csv
 from inference.estimator import EstimateResult, PoseEstimator
 from inference.evaluate import evaluate, pose_errors, summarise
-from inference.inputs import (MAX_DIAMETER_M, MIN_DIAMETER_M, InputError, MeshModel, check_symmetries,
-                              detection_mask, load_mesh, mesh_model)
+from inference.inputs import (MAX_DIAMETER_M, MIN_DIAMETER_M, InputError, check_symmetries, detection_mask,
+                              load_mesh, mesh_model)
 from inference.modelfree import ModelFreeObject
 from inference.models import load_network, rank_all
 from inference.observation import Observation, observe
@@ -36,7 +37,7 @@ from posenet.export import NetInput
 
 __all__ = [
     "BopDataset", "CropRenderer", "DatasetError", "EstimateResult", "InputError", "MAX_DIAMETER_M", "MIN_DIAMETER_M",
-    "MeshModel", "ModelFreeObject", "NetInput", "Observation", "PoseEstimator", "PoseTracker", "Target", "TrackState",
+    "ModelFreeObject", "NetInput", "Observation", "PoseEstimator", "PoseTracker", "Target", "TrackState",
     "check_symmetries", "detection_mask",
     "evaluate", "load_mesh", "load_network", "mesh_model", "observe", "pose_errors", "rank_all", "read_bop_csv",
     "read_detections", "summarise", "write_bop_csv",

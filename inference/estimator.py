@@ -45,10 +45,11 @@ import torch
 from numpy.typing import ArrayLike
 from torch import nn
 
+from dataset.mesh import MeshModel
 from geometry.camera import backproject
 from geometry.rotations import cluster_rotations, viewpoint_rotations
-from inference.inputs import (BoxFormat, InputError, MeshModel, check_device, check_int, check_symmetries,
-                              detection_mask, load_mesh, mask_box, mesh_model)
+from inference.inputs import (BoxFormat, InputError, check_device, check_int, check_symmetries, detection_mask,
+                              load_mesh, mask_box, mesh_model)
 from inference.models import auto_batch_size, check_ranker, load_network, score_group
 from inference.observation import Observation, observe
 from inference.render import CropRenderer
@@ -216,7 +217,7 @@ class PoseEstimator:
                 0/1 or 0/255; floats only 0.0 and 1.0: threshold a soft mask first, ``mask > 0.5``;
                 see :func:`inference.inputs.check_detection`), or a box of 4 numbers in
                 ``box_format`` (``[x, y, w, h]`` by default).
-            mesh: ``trimesh.Trimesh`` in metres, a mesh file path, or an :class:`inference.MeshModel`.
+            mesh: ``trimesh.Trimesh`` in metres, a mesh file path, or a :class:`dataset.mesh.MeshModel`.
             symmetries: optional BOP ``models_info`` entry (``symmetries_discrete`` /
                 ``symmetries_continuous``, mm) or an (S, 3, 3) / (S, 4, 4) array; symmetric
                 duplicate hypotheses are then removed.

@@ -56,10 +56,11 @@ from scipy.spatial import cKDTree
 from geometry.metrics import (BOP19_VSD_TAUS, add, add_recall, adds, auc, bop19_average_recall, mspd, mssd,
                               symmetry_transforms, vsd)
 from geometry.rotations import symmetric_distance
+from dataset.mesh import MeshModel
 from dataset.reader import BopDataset, Target
 from dataset.results import box_iou, detection_to_mask_or_box, read_detections, write_bop_csv
 from inference.estimator import PoseEstimator
-from inference.inputs import InputError, MeshModel, load_mesh
+from inference.inputs import InputError, load_mesh
 from inference.overlay import ESTIMATE_COLOR, GT_COLOR, draw_contours
 from inference.tracker import PoseTracker
 

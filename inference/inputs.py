@@ -18,13 +18,13 @@ from typing import Any, Literal, Mapping
 import numpy as np
 from numpy.typing import ArrayLike
 
-from dataset.mesh import (MAX_DIAMETER_M, MIN_DIAMETER_M, MeshModel, check_diameter, check_mesh_read, load_mesh,
-                          mesh_model, reading_mesh_file)
+from dataset.mesh import (MAX_DIAMETER_M, MIN_DIAMETER_M, check_diameter, check_mesh_read, load_mesh, mesh_model,
+                          reading_mesh_file)
 from dataset.models import CLUSTER_SYMMETRY_STEPS, symmetry_rotations
 from geometry.errors import InputError
 
 __all__ = ["BoxFormat", "InputError", "MAX_DIAMETER_M", "MAX_FIELD_OF_VIEW_DEG", "MAX_PLAUSIBLE_DEPTH_M",
-           "MIN_DIAMETER_M", "MeshModel", "ROTATION_TOL", "box_to_xyxy", "check_K", "check_K_fits",
+           "MIN_DIAMETER_M", "ROTATION_TOL", "box_to_xyxy", "check_K", "check_K_fits",
            "check_detection", "check_device", "check_diameter", "check_frame", "check_int", "check_mesh_read",
            "check_pose", "check_symmetries", "detection_mask", "load_mesh", "mask_box", "mesh_model",
            "reading_mesh_file"]

@@ -13,14 +13,14 @@ from typing import Sequence
 import numpy as np
 import torch
 
-from inference.inputs import MeshModel
+from dataset.mesh import MeshModel
 from posenet.crops import XYZ_CLIP, XyzRule
 from posenet.render import DEFAULT_BACKEND, MeshSet, RenderBackend, make_backend, render_inputs
 from posenet.render.shading import Shading
 
 
 class CropRenderer:
-    """Renders :class:`inference.inputs.MeshModel` hypotheses into crop windows on ``device``.
+    """Renders :class:`dataset.mesh.MeshModel` hypotheses into crop windows on ``device``.
 
     Args:
         device: ``"cpu"``, ``"cuda"`` or ``"cuda:N"``.

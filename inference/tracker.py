@@ -33,8 +33,9 @@ from typing import Any, Callable, Hashable, Mapping
 import numpy as np
 from numpy.typing import ArrayLike
 
+from dataset.mesh import MeshModel
 from inference.estimator import PoseEstimator
-from inference.inputs import InputError, MeshModel, check_detection, check_pose, detection_mask
+from inference.inputs import InputError, check_detection, check_pose, detection_mask
 
 Detector = Callable[[np.ndarray, np.ndarray, np.ndarray, Hashable], Any]
 """``detector(rgb, depth, K, obj_id) -> mask_or_bbox or None`` (None: not found in this frame)."""

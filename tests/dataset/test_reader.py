@@ -118,7 +118,9 @@ def test_inference_re_exports_the_dataset_reader():
 
     assert inference.BopDataset is dataset.reader.BopDataset and inference.Target is dataset.reader.Target
     assert inference.read_bop_csv is dataset.results.read_bop_csv
-    assert inference.MeshModel is dataset.mesh.MeshModel and inference.load_mesh is dataset.mesh.load_mesh
+    assert inference.load_mesh is dataset.mesh.load_mesh
+    # The mesh type has one import path, its home module.
+    assert not hasattr(inference, "MeshModel") and not hasattr(dataset, "MeshModel")
 
 
 def test_rotations_off_so3_are_read_as_their_nearest_rotation(root, recwarn):
