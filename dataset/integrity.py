@@ -13,16 +13,20 @@ raises ``DataError`` with one line naming the folder or file, what is expected a
   a cut inside a member with "unexpected end of data", and a cut between members loses samples or fields.
 
 The check reads tar headers only (about 4 per sample), in parallel threads for many shards.
+
+:func:`data_manifest_hash` is the dataset's identity: what checkpoints and exports record as the data they were
+trained on.
 """
 from __future__ import annotations
 
 import fnmatch
+import hashlib
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
 from dataset import remote
-from dataset.layout import MANIFEST, MODELS, SHARDS
+from dataset.layout import MANIFEST, MODELS, SHARDS, DatasetLayout
 from dataset.layout import SHARD_INDEX as INDEX_FILE
 from dataset.shard_check import sample_fields, shard_problem  # noqa: F401  (sample_fields: re-exported)
 from dataset.shards import ShardIndex
@@ -41,6 +45,19 @@ class DatasetSummary:
     def describe(self) -> str:
         """``/data/ds (2 shards, 1000 views)``."""
         return f"{self.url or self.root} ({len(self.shards)} shard{'s' * (len(self.shards) != 1)}, {self.views} views)"
+
+
+def data_manifest_hash(root: str | Path) -> str:
+    """Hex SHA-256 of a dataset's ``dataset.json`` and ``shards/index.json`` bytes (in that order, each followed by a
+    NUL byte): a dataset regenerated or reindexed gets another hash."""
+    layout = DatasetLayout(root)
+    h = hashlib.sha256()
+    for p in (layout.manifest, layout.shard_index):
+        if not p.is_file():
+            raise DataError(f"{p} not found: data.root must be a dataset written by pipelines/generate.py")
+        h.update(p.read_bytes())
+        h.update(b"\0")
+    return h.hexdigest()
 
 
 def check_dataset(root: str | Path, pattern: str = "*.tar", key: str = "data.root", verify_shards: bool = True,

@@ -105,11 +105,11 @@ def export_models(refine: Path, rank: Path, models: Path, train: Path) -> dict[s
     """Exported trained networks and an untrained pair of the same architecture: {name: (refiner, ranker)}."""
     import torch
 
+    from dataset.integrity import data_manifest_hash
     from posenet.export import export
     from posenet.models import ARCHITECTURES
     from training.checkpoint_file import read_checkpoint
     from training.checkpoint_export import export_checkpoint
-    from training.train import data_manifest_hash
 
     for ck, name in ((refine, "refiner"), (rank, "ranker")):
         if not (models / "trained" / name / "config.json").is_file():

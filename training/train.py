@@ -49,7 +49,7 @@ scenes) over the global batch (``data.batch_size`` x world size).
 from __future__ import annotations
 
 from training.trainer.checkpoints import RunExistsError
-from training.trainer.dataset_stats import data_manifest_hash, estimate_steps_per_epoch
+from training.trainer.dataset_stats import estimate_steps_per_epoch
 from training.trainer.loop import Trainer, train
 
-__all__ = ["RunExistsError", "Trainer", "data_manifest_hash", "estimate_steps_per_epoch", "train"]
+__all__ = ["RunExistsError", "Trainer", "estimate_steps_per_epoch", "train"]

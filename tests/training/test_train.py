@@ -15,6 +15,7 @@ import pytest
 import torch
 from hydra import compose, initialize_config_dir
 
+from dataset.integrity import data_manifest_hash
 from training.checkpoint_file import read_checkpoint
 from training.data import build_loader
 from posenet.export import load_exported
@@ -22,7 +23,7 @@ from posenet.models import create_model
 from training.checkpoint_export import export_checkpoint
 from training.networks import build_networks
 from training.recrop import PairBuilder, wide_data_config
-from training.train import data_manifest_hash, train
+from training.train import train
 from training.validate import Validator
 
 ROOT = Path(__file__).resolve().parents[2]

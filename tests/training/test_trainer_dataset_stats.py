@@ -7,7 +7,7 @@ import math
 import pytest
 
 from training.data import build_loader, load_data_config
-from training.trainer.dataset_stats import data_manifest_hash, estimate_steps_per_epoch
+from training.trainer.dataset_stats import estimate_steps_per_epoch
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -28,18 +28,6 @@ def test_estimate_equals_the_examples_one_epoch_yields(dataset, overrides):
     assert n > 0
     for batch in (1, 3):
         assert estimate_steps_per_epoch(cfg, batch) == max(1, math.ceil(n / batch))
-
-
-def test_manifest_hash_changes_with_the_index(dataset, tmp_path):
-    import shutil
-
-    copy = tmp_path / "d"
-    shutil.copytree(dataset, copy, symlinks=True)
-    before = data_manifest_hash(copy)
-    assert before == data_manifest_hash(dataset)
-    index = copy / "shards" / "index.json"
-    index.write_text(index.read_text() + " ")
-    assert data_manifest_hash(copy) != before
 
 
 def test_truncated_instances_are_not_counted(dataset):

@@ -3,7 +3,8 @@
 * ``distributed``: rank, world size, device and CPU threads of this process (``torchrun``), metric all-reduce;
 * ``precision``: ``trainer.precision`` resolved for the device, autocast and the grad scaler;
 * ``optim``: the optimiser and the warmup-cosine schedule (``trainer.optimizer``, ``trainer.schedule``);
-* ``dataset_stats``: the dataset's manifest hash and the estimated steps per epoch;
+* ``dataset_stats``: the estimated steps per epoch (the dataset's identity hash is
+  ``dataset.integrity.data_manifest_hash``);
 * ``stream``: the resumable, seeded batch stream (passes of ``trainer.checkpoint_every`` steps);
 * ``metrics_log``: ``metrics.jsonl``, ``metrics.csv`` and TensorBoard;
 * ``checkpoints``: each network's checkpoint files, resume, ``last.pt`` links and pruning;

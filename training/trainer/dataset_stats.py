@@ -1,7 +1,6 @@
-"""What a run records and derives from its dataset: the manifest hash and the length of an epoch.
+"""The length of an epoch, derived from the run's dataset.
 
-``data_manifest_hash`` identifies the training data in checkpoints and exports. ``estimate_steps_per_epoch``
-is used when ``trainer.steps_per_epoch`` is null: training examples over the global batch
+``estimate_steps_per_epoch`` is used when ``trainer.steps_per_epoch`` is null: training examples over the global batch
 (``data.batch_size`` x world size), where the examples are the views in the shards (``shards/index.json``,
 those matching ``data.shards.pattern``) times the mean number of instances per view that the training
 selection keeps. That mean is counted on the labels of up to 50 scenes, read with the dataset layer's
@@ -12,9 +11,7 @@ object split and ``min_in_image_fract``; ``max_per_view`` caps the count).
 from __future__ import annotations
 
 import fnmatch
-import hashlib
 import math
-from pathlib import Path
 
 import numpy as np
 from omegaconf import DictConfig
@@ -22,19 +19,6 @@ from omegaconf import DictConfig
 from dataset.layout import DatasetLayout
 from dataset.reader import BopDataset
 from dataset.shards import ShardIndex
-from geometry.errors import DataError
-
-
-def data_manifest_hash(root: str | Path) -> str:
-    """Hex SHA-256 of a dataset's ``dataset.json`` and ``shards/index.json`` bytes (in that order)."""
-    layout = DatasetLayout(root)
-    h = hashlib.sha256()
-    for p in (layout.manifest, layout.shard_index):
-        if not p.is_file():
-            raise DataError(f"{p} not found: data.root must be a dataset written by pipelines/generate.py")
-        h.update(p.read_bytes())
-        h.update(b"\0")
-    return h.hexdigest()
 
 
 def estimate_steps_per_epoch(data: DictConfig, global_batch: int, max_scenes: int = 50) -> int:

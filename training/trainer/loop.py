@@ -30,7 +30,7 @@ import torch.distributed as dist
 from omegaconf import DictConfig, OmegaConf
 from torch import nn
 
-from dataset.integrity import DatasetSummary, check_dataset
+from dataset.integrity import DatasetSummary, check_dataset, data_manifest_hash
 from geometry.errors import ConfigError
 from posenet.depth import DepthFilterSpec
 from posenet.export import input_extra
@@ -40,7 +40,7 @@ from training.networks import build_networks
 from training.profile_config import adopt_init_exports, apply_profile, inherited_extra, input_rules
 from training.stages import STAGES, build_stage, stage_iterations
 from training.trainer.checkpoints import RunCheckpoints
-from training.trainer.dataset_stats import data_manifest_hash, estimate_steps_per_epoch
+from training.trainer.dataset_stats import estimate_steps_per_epoch
 from training.trainer.distributed import (DistContext, mean_over_ranks, resolve_threads, setup_distributed,
                                           teardown_distributed)
 from training.trainer.metrics_log import MetricsLog
