@@ -13,8 +13,11 @@ metres (:class:`ModelInfo`), :func:`models_info_entry` writes one in mm.
 
 One diameter (:func:`mesh_diameter`, the largest vertex distance) serves the asset normalizer's unit
 diameter, ``models_info.json`` and :class:`dataset.mesh.MeshModel`; one function expands symmetries into
-rotations (:func:`symmetry_rotations`, one density parameter ``continuous_steps``) for training, evaluation
-and the estimator, on top of :func:`geometry.metrics.symmetry_transforms` (BOP's expansion).
+rotations (:func:`symmetry_rotations`, one density parameter ``continuous_steps``) for training and the
+estimator, on top of :func:`geometry.metrics.symmetry_transforms` (BOP's expansion, which the evaluation's
+metrics use as they are). Each use samples a continuous symmetry at its own named density:
+:data:`TARGET_SYMMETRY_STEPS`, :data:`HYPOTHESIS_SYMMETRY_STEPS`, :data:`CLUSTER_SYMMETRY_STEPS` (BOP's
+metrics: ``geometry.metrics.BOP_MAX_SYM_DISC_STEP``, 315 angles).
 """
 from __future__ import annotations
 
@@ -30,11 +33,12 @@ from dataset.io import atomic_path, read_json, write_json
 from dataset.layout import MODELS_INFO, model_file_name
 from geometry.errors import DataError
 from geometry.metrics import symmetry_transforms
+from geometry.normals import vertex_normals
 
-__all__ = ["BOP_INFO_KEYS", "MODELS_INFO", "ModelInfo", "mesh_diameter", "model_file_name", "model_info",
-           "models_info_entry", "ply_model_arrays", "read_model_infos", "read_models_info", "read_ply",
-           "read_ply_model", "scale_symmetries", "symmetry_rotations", "vertex_normals", "write_models_info",
-           "write_ply_model"]
+__all__ = ["BOP_INFO_KEYS", "CLUSTER_SYMMETRY_STEPS", "HYPOTHESIS_SYMMETRY_STEPS", "MODELS_INFO", "ModelInfo",
+           "TARGET_SYMMETRY_STEPS", "mesh_diameter", "model_file_name", "model_info", "models_info_entry",
+           "ply_model_arrays", "read_model_infos", "read_models_info", "read_ply", "read_ply_model",
+           "scale_symmetries", "symmetry_rotations", "write_models_info", "write_ply_model"]
 
 BOP_INFO_KEYS = ("diameter", "min_x", "min_y", "min_z", "size_x", "size_y", "size_z",
                  "symmetries_continuous", "symmetries_discrete")
@@ -45,21 +49,6 @@ _PLY_TYPES = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short":
 
 
 # ---------------------------------------------------------------- PLY
-
-def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """(V, 3) unit normals: area-weighted sum of the incident faces' normals (counter-clockwise = outward).
-
-    A vertex touched by no face (or only degenerate ones) gets (0, 0, 0).
-    """
-    v = np.asarray(vertices, dtype=np.float64)
-    f = np.asarray(faces, dtype=np.int64)
-    face_n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])  # length = 2 * area
-    n = np.zeros_like(v)
-    for k in range(3):
-        np.add.at(n, f[:, k], face_n)
-    norm = np.linalg.norm(n, axis=1, keepdims=True)
-    return np.divide(n, norm, out=np.zeros_like(n), where=norm > 0)
-
 
 def write_ply_model(path: str | os.PathLike, vertices_m: np.ndarray, faces: np.ndarray,
                     uv: np.ndarray | None = None, texture_png_name: str | None = None,
@@ -393,10 +382,6 @@ class ModelInfo:
         bits = np.array([[(i >> k) & 1 for k in range(3)] for i in range(8)], dtype=np.float64)
         return self.box_min + bits * self.box_size
 
-    def symmetries(self, continuous_steps: int) -> np.ndarray:
-        """:func:`symmetry_rotations` of this entry."""
-        return symmetry_rotations(self.entry, continuous_steps)
-
 
 def read_model_infos(models_dir: str | os.PathLike) -> dict[int, ModelInfo]:
     """``models_info.json`` of ``models_dir`` read as metres, keyed by int obj id."""
@@ -404,6 +389,18 @@ def read_model_infos(models_dir: str | os.PathLike) -> dict[int, ModelInfo]:
 
 
 # ---------------------------------------------------------------- symmetries
+
+# How densely each use samples a continuous symmetry: ``continuous_steps`` angles, 360 / steps degrees apart.
+TARGET_SYMMETRY_STEPS = 360
+"""Training's symmetry-aware refiner targets and validation's rotation errors (``training.stages.Symmetries``):
+every degree, so the symmetric equivalent chosen as a target is within half a degree of the closest one."""
+HYPOTHESIS_SYMMETRY_STEPS = 72
+"""Training's rotation errors of the hypotheses it draws around each ground truth (``training.data.meshes``):
+every 5 degrees, fine enough for the ranker's 10-degree positive threshold."""
+CLUSTER_SYMMETRY_STEPS = 36
+"""The estimator's removal of symmetric duplicates from its rotation grid (``inference.inputs.check_symmetries``):
+every 10 degrees, finer than its 15-degree cluster radius."""
+
 
 def symmetry_rotations(entry: Mapping[str, Any], continuous_steps: int) -> np.ndarray:
     """Object-frame symmetry rotations (S, 3, 3) of a BOP ``models_info.json`` entry, the identity first.

@@ -10,7 +10,8 @@
     python pipelines/generate.py --scenes N --dataset DIR --targets LIB --distractors LIB2 --preset bop \
                                  [--camera BOP/camera.json] [--match-test BOP/test]     # a BOP dataset's objects
 
-Re-running into the same --dataset resumes (finished scenes are kept). key=value overrides any config entry,
+Without --assets (and --targets) the built-in library is used, built on first use in $FPSYNTH_LIBRARY (default
+~/.cache/fpsynth/library-builtin). Re-running into the same --dataset resumes (finished scenes are kept). key=value overrides any config entry,
 e.g. render.samples=32 objects.count=[20,30] (see configs/generate/paper.yaml). Options and overrides are
 checked before anything is written: a refused command leaves no folder behind.
 
@@ -39,10 +40,10 @@ from pipelines import cli
 
 @cli.command
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = cli.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--scenes", type=cli.pos_int, required=True, help="number of scenes (>= 1)")
-    cli.add_renamed(p, "--dataset", "--out", type=_location, default=None,
-                    help="dataset folder or URL (s3://bucket/prefix; default: out/dataset; --out is the old spelling)")
+    p.add_argument("--dataset", type=_location, default=None,
+                   help="dataset folder or URL (s3://bucket/prefix; default: out/dataset)")
     p.add_argument("--assets", type=_location, default=None,
                    help="asset library, a folder or URL (default: built-in, built on first use)")
     p.add_argument("--preset", default="paper",
@@ -69,7 +70,7 @@ def main(argv: list[str] | None = None) -> int:
                         "cluster address; --dataset must then be a URL or on a filesystem every node sees")
     cli.add_debug_flag(p)
     p.add_argument("overrides", nargs="*", help="config overrides key=value")
-    a = cli.resolve_renamed(p.parse_args(argv))
+    a = p.parse_args(argv)
     dataset = a.dataset if a.dataset is not None else DEFAULT_DATASET
     if a.sequence:
         a.overrides = [f"sequence.frames={a.sequence}", f"sequence.moving_object={a.moving_object}"] + a.overrides
@@ -79,7 +80,7 @@ def main(argv: list[str] | None = None) -> int:
     summary = generate_dataset(dataset, a.scenes, assets=a.distractors or a.assets, preset=a.preset,
                                overrides=camera + a.overrides, workers=a.workers, seed=a.seed,
                                split=None if a.split == "all" else a.split, start=a.start, ray=a.ray,
-                               targets=a.targets, record=record)
+                               targets=a.targets, record=record, builtin_library=cli.builtin_library_dir())
     print("\n".join(summary.lines()))
     print(f"dataset: {dataset if is_url(dataset) else Path(dataset).resolve()}")
     if not summary.complete:

@@ -105,11 +105,11 @@ def export_models(refine: Path, rank: Path, models: Path, train: Path) -> dict[s
     """Exported trained networks and an untrained pair of the same architecture: {name: (refiner, ranker)}."""
     import torch
 
+    from dataset.integrity import data_manifest_hash
     from posenet.export import export
     from posenet.models import ARCHITECTURES
-    from training.checkpoint import read_checkpoint
-    from training.export import export_checkpoint
-    from training.train import data_manifest_hash
+    from training.checkpoint_file import read_checkpoint
+    from training.checkpoint_export import export_checkpoint
 
     for ck, name in ((refine, "refiner"), (rank, "ranker")):
         if not (models / "trained" / name / "config.json").is_file():
@@ -152,7 +152,7 @@ BENCHMARK = dict(out=Path("bench"), assets_limit=None, variants=1, val_asymmetri
 def parser(description: str, defaults: dict) -> argparse.ArgumentParser:
     """The options of the benchmark's stages, with ``defaults`` (the keys of :data:`BENCHMARK`)."""
     d = defaults
-    p = argparse.ArgumentParser(description=description, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = cli.ArgumentParser(description=description, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", type=Path, default=d["out"])
     p.add_argument("--assets-limit", type=cli.pos_int, default=d["assets_limit"],
                    help="built-in assets to prepare (None: all 272)")

@@ -2,7 +2,7 @@
 
 ``init.NAME`` is a training checkpoint (``.pt``) or an exported folder (for instance FoundationPose's released
 weights, imported by ``pipelines/import_foundationpose.py``); an exported folder defines its network, which the
-trainer has written into ``model.NAME`` before this runs (``training.profile.adopt_init_exports``), so their
+trainer has written into ``model.NAME`` before this runs (``training.profile_config.adopt_init_exports``), so their
 architecture and arguments agree. ``init.ranker_encoder`` starts the ranker's pair encoder from a refiner. The
 data config's crop size must equal the networks' input size (:func:`check_compatible`). The refiner's rotation bound is its
 own argument (``model.refiner.args.max_rotation_deg``); nothing in the data config repeats it.
@@ -18,7 +18,7 @@ from torch import nn
 from geometry.errors import ConfigError
 from posenet.export import ExportedModelError, load_exported, read_export_config
 from posenet.models import architecture_role, model_from_config, model_spec, unwrap_model
-from training.checkpoint import CheckpointError, load_checkpoint, model_from_checkpoint, read_checkpoint
+from training.checkpoint_file import CheckpointError, load_checkpoint, model_from_checkpoint, read_checkpoint
 
 
 def build_networks(cfg: DictConfig, names: Sequence[str],

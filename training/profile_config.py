@@ -1,4 +1,5 @@
-"""Preprocessing profiles in training: the data config follows ``data.profile``, and ``init.*`` folders set both.
+"""The run's config from its preprocessing profile (``posenet.profiles``) and its ``init.*`` sources: the data config
+follows ``data.profile``, and ``init.*`` folders set both the profile and the networks.
 
 * :func:`adopt_init_exports`: an ``init.NAME`` that is an exported folder (say ``DIR/refiner`` from
   ``pipelines/import_foundationpose.py``) defines the network: its architecture and arguments replace
@@ -28,7 +29,7 @@ from omegaconf import DictConfig, OmegaConf, open_dict
 from geometry.errors import ConfigError
 from posenet.crops import WindowRule, XyzRule
 from posenet.export import ExportedModelError, read_export_config
-from training.checkpoint import CheckpointError, read_checkpoint
+from training.checkpoint_file import CheckpointError, read_checkpoint
 from posenet.models import architecture_role
 from posenet.profiles import DEFAULT_PROFILE, get_profile
 from posenet.render.shading import Shading
