@@ -42,23 +42,17 @@ The object frame of a normalized asset has its origin at the bounding-box centre
 """
 from __future__ import annotations
 
-import hashlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterator
 
 from dataset.io import read_json, write_json
+from dataset.tools import split_rank
 from geometry.errors import DataError
 
 LIBRARY_VERSION = 1
 LIBRARY_FILE = "library.json"
 REJECTED_FILE = "rejected.json"
-
-
-def split_rank(key: str, seed: int = 0) -> float:
-    """A number in [0, 1) from a hash of (seed, key): the order in which assets go to the val split."""
-    digest = hashlib.sha256(f"{seed}:{key}".encode()).digest()
-    return int.from_bytes(digest[:8], "big") / 2**64
 
 
 def stable_split(key: str, val_fraction: float = 0.1, seed: int = 0) -> str:

@@ -45,7 +45,7 @@ from datagen.runs import manifest as manifests
 from datagen.runs.distributed import run_on_ray
 from datagen.runs.jobs import SceneJobs, backfill_usd
 from datagen.runs.local import run_local
-from datagen.runs.models import USD_MISSING, ModelWriter
+from datagen.runs.models import ModelWriter
 from datagen.runs.processes import WORKER
 from datagen.runs.shards import ShardScheduler
 from datagen.runs.library_cache import LibraryCache
@@ -55,6 +55,7 @@ from datagen.runs.storage import RunStorage
 from dataset import storage
 from dataset.io import read_json, write_json
 from dataset.layout import DEFAULT_DATASET, SCENE_USD, DatasetLayout
+from dataset.usd import USD_MISSING
 from geometry.errors import ConfigError
 
 __all__ = ["BUILTIN_DONE", "DEFAULT_DATASET", "GenerateSummary", "default_library_dir", "ensure_builtin_library",

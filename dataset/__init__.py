@@ -14,6 +14,8 @@ Modules (one job each):
   and training; ``results``: the BOP results CSV and detections files;
 * ``integrity``: the checks of a dataset against its shard index before training; ``io``: atomic writes with
   the user's umask.
+* ``tools``: merge, split by object, reindex; ``inspect``: the contact sheet and summary; ``usd``: ``scene.usda``
+  and model ``.usda`` files (usd-core, imported when a USD file is written).
 
 The folder layout and every file's schema are documented in the modules and in the README (Dataset layout).
 

@@ -32,9 +32,9 @@ from geometry.errors import DataError
 from geometry.metrics import symmetry_transforms
 
 __all__ = ["BOP_INFO_KEYS", "MODELS_INFO", "ModelInfo", "mesh_diameter", "model_file_name", "model_info",
-           "models_info_entry", "ply_model_arrays", "read_model_infos", "read_models_info", "read_ply",
-           "read_ply_model", "scale_symmetries", "symmetry_rotations", "vertex_normals", "write_models_info",
-           "write_ply_model"]
+           "models_info_entry", "ply_comments", "ply_model_arrays", "read_model_infos", "read_models_info",
+           "read_ply", "read_ply_model", "scale_symmetries", "split_ply", "symmetry_rotations", "texture_file_name",
+           "vertex_normals", "write_models_info", "write_ply_model"]
 
 BOP_INFO_KEYS = ("diameter", "min_x", "min_y", "min_z", "size_x", "size_y", "size_z",
                  "symmetries_continuous", "symmetries_discrete")
@@ -124,6 +124,33 @@ def write_ply_model(path: str | os.PathLike, vertices_m: np.ndarray, faces: np.n
     return path
 
 
+def split_ply(data: bytes, path: str | os.PathLike) -> tuple[bytes, bytes]:
+    """(header up to and including its ``end_header`` line, body) of a PLY file's bytes; ``path`` names the file
+    in the error."""
+    end = data.find(b"end_header")
+    if not data.startswith(b"ply") or end < 0:
+        raise DataError(f"{path}: not a PLY file (no 'ply' magic or 'end_header')")
+    cut = data.index(b"\n", end) + 1
+    return data[:cut], data[cut:]
+
+
+def ply_comments(header: bytes) -> list[str]:
+    """The text of a PLY header's ``comment`` and ``obj_info`` lines (``comment TextureFile a.png`` gives
+    ``TextureFile a.png``)."""
+    comments = []
+    for line in header.decode("ascii", errors="replace").splitlines()[1:]:
+        words = line.split()
+        if words and words[0] in ("comment", "obj_info"):
+            comments.append(line.split(None, 1)[1] if len(words) > 1 else "")
+    return comments
+
+
+def texture_file_name(comments: list[str]) -> str | None:
+    """The texture file a BOP PLY names (``comment TextureFile NAME``, of :func:`ply_comments`), or None."""
+    return next((c.split(None, 1)[1].strip() for c in comments
+                 if c.startswith("TextureFile") and len(c.split(None, 1)) > 1), None)
+
+
 def read_ply(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray, list[str]]:
     """Read a triangle PLY, binary or ASCII (some BOP datasets' models, e.g. T-LESS's, are ASCII): (vertex
     structured array with the file's properties, faces (F, 3) int64, header comments). Values are as stored (mm
@@ -132,13 +159,10 @@ def read_ply(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray, list[str]
     if not path.is_file():
         raise FileNotFoundError(f"PLY file not found: {path}")
     data = path.read_bytes()
-    end = data.find(b"end_header")
-    if not data.startswith(b"ply") or end < 0:
-        raise DataError(f"{path}: not a PLY file (no 'ply' magic or 'end_header')")
-    body = data.index(b"\n", end) + 1
-    lines = data[:body].decode("ascii", errors="replace").splitlines()
-    endian, comments, elements = "<", [], []
-    for line in lines[1:]:
+    header, _ = split_ply(data, path)
+    body = len(header)
+    endian, comments, elements = "<", ply_comments(header), []
+    for line in header.decode("ascii", errors="replace").splitlines()[1:]:
         words = line.split()
         if not words or words[0] == "end_header":
             continue
@@ -146,8 +170,6 @@ def read_ply(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray, list[str]
             if words[1] not in ("binary_little_endian", "binary_big_endian", "ascii"):
                 raise DataError(f"{path}: unknown PLY format {words[1]!r} (expected ascii or binary)")
             endian = {"binary_little_endian": "<", "binary_big_endian": ">", "ascii": "ascii"}[words[1]]
-        elif words[0] in ("comment", "obj_info"):
-            comments.append(line.split(None, 1)[1] if len(words) > 1 else "")
         elif words[0] == "element":
             elements.append((words[1], int(words[2]), []))
         elif words[0] == "property":
@@ -234,8 +256,7 @@ def ply_model_arrays(vert: np.ndarray, comments: list[str]) -> tuple[np.ndarray,
     v = np.stack([vert["x"], vert["y"], vert["z"]], axis=1).astype(np.float64) / 1000.0
     uv = (np.stack([vert["texture_u"], vert["texture_v"]], axis=1).astype(np.float64)
           if "texture_u" in names and "texture_v" in names else None)
-    texture = next((c.split(None, 1)[1].strip() for c in comments
-                    if c.startswith("TextureFile") and len(c.split(None, 1)) > 1), None)
+    texture = texture_file_name(comments)
     colors = (np.stack([vert["red"], vert["green"], vert["blue"]], axis=1).astype(np.uint8)
               if all(c in names for c in ("red", "green", "blue")) else None)
     return v, uv, texture, colors

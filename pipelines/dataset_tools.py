@@ -14,7 +14,7 @@ key -> instance indices) and with --shards DIR/splits/{train,val}/*.tar; without
 library's split recorded in objects.json. models rewrites DIR/models from the dataset's library (datasets made
 before texture variants' models carried their textures). export-megapose writes the views of DIR/shards as
 MegaPose / happypose webdataset shards in OUT (resumable; layout in dataset/megapose.py and
-docs/dataset_format.md). See datagen/tools.py for the formats.
+docs/dataset_format.md). See dataset/tools.py for the formats.
 """
 from __future__ import annotations
 
@@ -23,7 +23,7 @@ from pathlib import Path
 
 
 from datagen.runs.models import rewrite_models
-from datagen.tools import merge_datasets, reindex, split_by_object
+from dataset.tools import merge_datasets, reindex, split_by_object
 from dataset.layout import DatasetLayout
 from dataset.megapose import export_megapose
 from geometry.errors import UserError

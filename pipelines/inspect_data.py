@@ -16,7 +16,7 @@ from pipelines import cli
 
 
 def _dataset(a: argparse.Namespace) -> int:
-    from datagen.inspect_dataset import contact_sheet, summary_lines
+    from dataset.inspect import contact_sheet, summary_lines
 
     summary = contact_sheet(a.dataset, a.out, n=a.n, seed=a.seed)
     print("\n".join(summary_lines(summary)))

@@ -18,7 +18,7 @@ from typing import Any
 from omegaconf import DictConfig, OmegaConf
 
 from datagen.runs.library_cache import LibraryCache
-from datagen.runs.models import usd_available
+from dataset.usd import usd_available
 from datagen.runs.processes import WORKER, WorkerSet, run_worker
 from datagen.runs.storage import RunStorage
 from datagen.scene_spec import CatalogueEntry, SceneSpec, sample_scene
@@ -92,7 +92,7 @@ def run_scene_job(out: Path, lib_root: Path, spec_json: str, sid: int, timeout: 
     """One scene, wherever it runs: the worker process, then ``scene.usda`` if it succeeded. Returns the result."""
     result = run_worker(out, lib_root, spec_json, sid, timeout, threads, workers, worker)
     if result.get("status") == "ok" and usd_available():
-        from datagen.writers.usd import write_scene_usd_from_run  # usd-core: optional
+        from datagen.runs.usd import write_scene_usd_from_run
 
         try:
             write_scene_usd_from_run(out, sid)
@@ -104,7 +104,7 @@ def run_scene_job(out: Path, lib_root: Path, spec_json: str, sid: int, timeout: 
 
 def backfill_usd(out: Path, sid: int) -> None:
     """``scene.usda`` of a scene finished by a version that did not write one (a warning if that fails)."""
-    from datagen.writers.usd import write_scene_usd_from_run  # usd-core: optional
+    from datagen.runs.usd import write_scene_usd_from_run
 
     try:
         write_scene_usd_from_run(out, sid)

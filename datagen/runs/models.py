@@ -24,19 +24,7 @@ from datagen.scene_spec import CatalogueEntry, asset_color, display_color
 from dataset.io import read_json
 from dataset.layout import MODELS_INFO, DatasetLayout, model_file_name
 from dataset.models import models_info_entry, read_models_info, scale_symmetries, write_models_info, write_ply_model
-
-USD_MISSING = "usd-core is not installed: scene.usda files are skipped (pip install -e '.[datagen]')"
-
-
-def usd_available() -> bool:
-    """Whether usd-core (``pxr``) imports; without it scenes are written without ``scene.usda`` (the run says so
-    once, with :data:`USD_MISSING`)."""
-    try:
-        import pxr  # noqa: F401
-    except ImportError:
-        return False
-    return True
-
+from dataset.usd import model_usd_name, usd_available, write_model_usd
 
 class ModelWriter:
     """Writes BOP models (mm) for obj_ids as scenes start using them, and keeps models_info.json current.
@@ -121,8 +109,6 @@ class ModelWriter:
 
     def _ensure_usd(self, obj_ids: Iterable[int]) -> list[Path]:
         """``obj_XXXXXX.usda`` beside each PLY (the mesh that ``scene.usda`` files reference); the files written."""
-        from datagen.writers.usd import model_usd_name, write_model_usd  # usd-core: optional
-
         written = []
         for obj_id in obj_ids:
             if obj_id in self._usd_done:
@@ -151,8 +137,6 @@ def rewrite_models(out: str | os.PathLike) -> list[int]:
         raise ValueError(f"{layout.models_info} lists obj_ids {unknown[:5]} missing from {layout.objects.name}")
     writer.info = {}
     if writer.usd:
-        from datagen.writers.usd import model_usd_name  # usd-core: optional
-
         for obj_id in obj_ids:
             (writer.dir / model_usd_name(obj_id)).unlink(missing_ok=True)
     writer.ensure(obj_ids)

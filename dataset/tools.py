@@ -38,12 +38,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from datagen.runs.models import USD_MISSING, usd_available
 from dataset.io import read_json, write_json
 from dataset.layout import SCENE_GT, SCENE_GT_COCO, SCENE_USD, DatasetLayout, shard_name, shard_prefix
-from dataset.models import model_file_name, read_models_info, write_models_info
+from dataset.models import (model_file_name, ply_comments, read_models_info, split_ply, texture_file_name,
+                            write_models_info)
 from dataset.shards import (ShardIndex, encode_meta, iter_shard_metas, parse_key, read_shard, recompute_index,
                             sample_key, shard_files, write_shard)
+from dataset.usd import USD_MISSING, usd_available
 from geometry.errors import ConfigError, DataError
 
 SPLITS = ("train", "val")
@@ -86,7 +87,7 @@ def _model_digest(models: Path, obj_id: int) -> str | None:
     ply = models / model_file_name(obj_id)
     if not ply.is_file():
         return None
-    header, body, texture = _split_ply(ply.read_bytes())
+    header, body, texture = _split_ply(ply)
     h = hashlib.sha256(b"\n".join(l for l in header.split(b"\n") if not l.startswith(b"comment TextureFile")))
     h.update(body)
     if texture is not None:
@@ -94,21 +95,15 @@ def _model_digest(models: Path, obj_id: int) -> str | None:
     return h.hexdigest()
 
 
-def _split_ply(data: bytes) -> tuple[bytes, bytes, str | None]:
-    """(header up to and including 'end_header\\n', body, texture file name or None)."""
-    end = data.find(b"end_header")
-    if not data.startswith(b"ply") or end < 0:
-        raise DataError("not a PLY file (no 'ply' magic or 'end_header')")
-    cut = data.index(b"\n", end) + 1
-    header = data[:cut]
-    texture = next((l.split(None, 2)[2].decode().strip() for l in header.split(b"\n")
-                    if l.startswith(b"comment TextureFile") and len(l.split(None, 2)) == 3), None)
-    return header, data[cut:], texture
+def _split_ply(path: Path) -> tuple[bytes, bytes, str | None]:
+    """(header up to and including its 'end_header' line, body, texture file name or None) of a PLY file."""
+    header, body = split_ply(path.read_bytes(), path)
+    return header, body, texture_file_name(ply_comments(header))
 
 
 def _copy_model(src: Path, old: int, dst: Path, new: int) -> None:
     """Copy obj ``old``'s PLY (and texture) from ``src`` to obj ``new`` in ``dst``, renaming the texture."""
-    header, body, texture = _split_ply((src / model_file_name(old)).read_bytes())
+    header, body, texture = _split_ply(src / model_file_name(old))
     if texture is not None:
         new_tex = model_file_name(new).replace(".ply", Path(texture).suffix)
         shutil.copyfile(src / texture, dst / new_tex)
@@ -193,7 +188,7 @@ def _write_model_usds(models: Path, obj_ids: list[int]) -> None:
     if not usd_available():
         warnings.warn(USD_MISSING, stacklevel=3)
         return
-    from datagen.writers.usd import write_model_usd  # usd-core: optional
+    from dataset.usd import write_model_usd  # usd-core: optional
 
     for obj_id in obj_ids:
         write_model_usd(models / model_file_name(obj_id))
@@ -229,7 +224,7 @@ def _merge_scenes(out: Path, inputs: list[Path], obj_maps: list[dict[int, int]],
                 write_json(coco_path, coco, indent=None)
             usd = dst / SCENE_USD
             if usd.is_file() and usd_available():
-                from datagen.writers.usd import retarget_model_references  # usd-core: optional
+                from dataset.usd import retarget_model_references  # usd-core: optional
 
                 retarget_model_references(usd, omap, scene_id=m[old])
     return maps
@@ -300,7 +295,9 @@ def _write_merge_manifest(out: Path, inputs: list[Path], obj_maps: list[dict[int
 
 # ---------------------------------------------------------------- split
 
-def _rank(seed: int, key: str) -> float:
+def split_rank(key: str, seed: int = 0) -> float:
+    """A number in [0, 1) from a hash of (seed, key): the order in which assets go to the val split (the asset
+    library's split and :func:`asset_splits`)."""
     digest = hashlib.sha256(f"{seed}:{key}".encode()).digest()
     return int.from_bytes(digest[:8], "big") / 2**64
 
@@ -330,7 +327,7 @@ def asset_splits(objects: dict, val_fraction: float | None = None, seed: int = 0
     n_val = round(val_fraction * len(originals))
     if val_fraction > 0 and len(originals) > 1:
         n_val = min(max(n_val, 1), len(originals) - 1)
-    ranked = sorted(originals, key=lambda k: (_rank(seed, k), k))
+    ranked = sorted(originals, key=lambda k: (split_rank(k, seed), k))
     val = set(ranked[:n_val])
     return {k: "val" if k in val else "train" for k in originals}
 

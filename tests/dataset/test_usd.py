@@ -18,7 +18,7 @@ from tests.conftest import TINY
 pytest.importorskip("pxr")
 from pxr import Usd, UsdGeom, UsdLux  # noqa: E402
 
-from datagen.writers.usd import (CV_TO_USD_CAM, camera_aperture, intrinsics_from_aperture,  # noqa: E402
+from dataset.usd import (CV_TO_USD_CAM, camera_aperture, intrinsics_from_aperture,  # noqa: E402
                                  matrix_from_usd, write_scene_usd)
 
 pytestmark = pytest.mark.blender

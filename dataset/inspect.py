@@ -23,7 +23,9 @@ from dataset.layout import DatasetLayout
 from dataset.models import ModelInfo
 from dataset.reader import BopDataset
 from dataset.shards import ShardIndex, decode_sample, iter_shard_metas, read_shard, shard_files, shard_keys
+from geometry.camera import project
 from geometry.errors import DataError
+from geometry.se3 import transform_points
 
 VIS_BINS = np.linspace(0.0, 1.0, 11)
 _EDGES = [(0, 1), (1, 3), (3, 2), (2, 0), (4, 5), (5, 7), (7, 6), (6, 4), (0, 4), (1, 5), (2, 6), (3, 7)]
@@ -41,11 +43,10 @@ def _shard_keys(root: Path) -> dict[str, list[str]]:
 
 
 def project_points(K: np.ndarray, T_cam_obj: np.ndarray, pts_obj: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Pixel coordinates (N, 2) of object-frame points (N, 3) and their camera z (N,)."""
-    p = pts_obj @ T_cam_obj[:3, :3].T + T_cam_obj[:3, 3]
-    z = p[:, 2]
-    uv = (p @ np.asarray(K, dtype=np.float64).T)[:, :2] / np.where(np.abs(z) < 1e-9, 1e-9, z)[:, None]
-    return uv, z
+    """Pixel coordinates (N, 2) of object-frame points (N, 3) and their camera z (N,); a point at z <= 0 has no
+    meaningful pixel (mask it with z)."""
+    p = transform_points(T_cam_obj, pts_obj)
+    return project(K, p), p[:, 2]
 
 
 # ---------------------------------------------------------------- summary

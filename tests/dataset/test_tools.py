@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from datagen.tools import asset_splits, merge_datasets, reindex, split_by_object
+from dataset.tools import asset_splits, merge_datasets, reindex, split_by_object
 from dataset.shards import iter_shard_metas
 from dataset.models import model_file_name, read_ply_model
 from dataset.shards import parse_key, read_shard, sample_key

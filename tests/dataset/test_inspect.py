@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from datagen.inspect_dataset import contact_sheet, dataset_summary, overlay_masks, pick_samples, project_points
+from dataset.inspect import contact_sheet, dataset_summary, overlay_masks, pick_samples, project_points
 from dataset.models import model_info, read_model_infos
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -38,24 +38,36 @@ from __future__ import annotations
 import math
 import os
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-try:
-    from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdShade, Vt
-except ImportError as exc:  # this module is the USD backend: importing it means USD is wanted
-    raise ImportError("USD export needs usd-core (the `pxr` module): pip install -e '.[datagen]'") from exc
-
-from datagen.scene_spec import SequenceSpec, object_motion
 from dataset.bop import parse_camera
 from dataset.io import atomic_path, read_json
-from dataset.layout import SCENE_CAMERA, SCENE_USD, DatasetLayout
+from dataset.layout import SCENE_CAMERA, SCENE_USD
 from dataset.models import read_ply_model, vertex_normals
 from geometry.camera import look_at
+
 APERTURE_MM = 36.0
 CV_TO_USD_CAM = np.diag([1.0, -1.0, -1.0, 1.0])  # OpenCV camera axes (x right, y down, z forward) -> USD camera
 _CLIP = (0.01, 100.0)  # metres
+USD_MISSING = "usd-core is not installed: scene.usda files are skipped (pip install -e '.[datagen]')"
+
+
+def usd_available() -> bool:
+    """Whether usd-core (``pxr``) imports; without it scenes are written without ``scene.usda`` (the run says so
+    once, with :data:`USD_MISSING`)."""
+    try:
+        import pxr  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def _require_usd() -> None:
+    """usd-core is imported inside the writers (the dataset layer imports without it); this names the extra."""
+    if not usd_available():
+        raise ImportError("USD export needs usd-core (the `pxr` module): pip install -e '.[datagen]'")
 
 
 def model_usd_name(obj_id: int) -> str:
@@ -65,6 +77,9 @@ def model_usd_name(obj_id: int) -> str:
 
 def usd_matrix(T: Any):
     """``Gf.Matrix4d`` of a 4x4 column-vector transform (USD stores the transpose: row vectors)."""
+    _require_usd()
+    from pxr import Gf
+
     T = np.asarray(T, dtype=np.float64)
     if T.shape != (4, 4):
         raise ValueError(f"transform must be (4, 4), got shape {T.shape}")
@@ -78,6 +93,8 @@ def matrix_from_usd(m) -> np.ndarray:
 
 def _new_stage():
     """An in-memory stage (z up, metres) and its root layer, which outlives the stage if kept."""
+    from pxr import Sdf, Usd, UsdGeom
+
     layer = Sdf.Layer.CreateAnonymous(".usda")
     stage = Usd.Stage.Open(layer)
     UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
@@ -95,6 +112,8 @@ def _export(layer, path: Path) -> Path:
 
 def _preview_material(stage, path: str, color, roughness: float, metallic: float, texture: str | None = None):
     """A UsdPreviewSurface material at ``path``; ``texture`` (a file path relative to the layer) feeds diffuse."""
+    from pxr import Gf, Sdf, UsdShade
+
     mat = UsdShade.Material.Define(stage, path)
     shader = UsdShade.Shader.Define(stage, f"{path}/Surface")
     shader.CreateIdAttr("UsdPreviewSurface")
@@ -126,6 +145,9 @@ def write_model_usd(ply_path: str | os.PathLike, usd_path: str | os.PathLike | N
     coordinates and a ``TextureFile`` beside it, the ``st`` primvar and a textured UsdPreviewSurface bound on
     the mesh. The default ``usd_path`` is the PLY's path with the suffix ``.usda``.
     """
+    _require_usd()
+    from pxr import Sdf, UsdGeom, UsdShade, Vt
+
     ply_path = Path(ply_path)
     usd_path = Path(usd_path) if usd_path is not None else ply_path.with_suffix(".usda")
     v, f, uv, texture = read_ply_model(ply_path)
@@ -155,7 +177,7 @@ def write_model_usd(ply_path: str | os.PathLike, usd_path: str | os.PathLike | N
 # ---------------------------------------------------------------- scenes
 
 def write_scene_usd(scene_dir: str | os.PathLike, spec: Mapping[str, Any], result: Mapping[str, Any],
-                    models_dir: str | os.PathLike) -> Path:
+                    models_dir: str | os.PathLike, motion: Sequence[Any] | None = None) -> Path:
     """Write ``scene_dir/scene.usda`` for one finished scene; returns its path.
 
     ``spec``: the scene spec as a dict (``SceneSpec`` asdict / ``.work/specs/{id}.json``): objects' materials,
@@ -165,8 +187,15 @@ def write_scene_usd(scene_dir: str | os.PathLike, spec: Mapping[str, Any], resul
     metres) of every object left in the scene (but unlabelled distractors, ``labelled: false``, whose models are not
     written). Camera poses and K come from ``scene_dir/scene_camera.json``.
     ``models_dir`` is the dataset's ``models/`` folder; references to it are written relative to the scene
-    folder, so a dataset can be moved as a whole.
+    folder, so a dataset can be moved as a whole. ``motion``: for a tracking sequence (``spec["sequence"]``), its
+    moving object's motion per frame, 4x4 each (rotation about world axes and lift, about the object's own centre,
+    as ``datagen.scene_spec.object_motion`` gives it); required exactly when the spec is a sequence.
     """
+    _require_usd()
+    from pxr import Sdf, UsdGeom, UsdShade
+
+    if bool(spec.get("sequence")) != (motion is not None):
+        raise ValueError("write_scene_usd: pass the motion exactly when the spec is a tracking sequence")
     scene_dir, models_dir = Path(scene_dir), Path(models_dir)
     rel_models = Path(os.path.relpath(models_dir, scene_dir)).as_posix()
     stage, layer = _new_stage()
@@ -189,7 +218,7 @@ def write_scene_usd(scene_dir: str | os.PathLike, spec: Mapping[str, Any], resul
         xf = UsdGeom.Xform.Define(stage, prim_path)
         op = xf.AddTransformOp()
         op.Set(usd_matrix(o["T_world_obj"]))
-        for frame, T in _motion_samples(spec, idx, o["T_world_obj"]):
+        for frame, T in _motion_samples(spec, idx, o["T_world_obj"], motion):
             op.Set(usd_matrix(T), float(frame))
         prim = xf.GetPrim()
         references.append((prim_path, f"{rel_models}/{model_usd_name(obj_id)}"))
@@ -226,20 +255,20 @@ def write_scene_usd(scene_dir: str | os.PathLike, spec: Mapping[str, Any], resul
     return _export(layer, scene_dir / SCENE_USD)
 
 
-def _motion_samples(spec: Mapping[str, Any], index: int, T_settled: Any) -> list[tuple[int, np.ndarray]]:
+def _motion_samples(spec: Mapping[str, Any], index: int, T_settled: Any,
+                    motion: Sequence[Any] | None) -> list[tuple[int, np.ndarray]]:
     """(frame, T_world_obj) per frame when object ``index`` is a sequence's moving object, else [].
 
-    The motion of :func:`datagen.scene_spec.object_motion` about the object's own centre, as the Blender
-    executor applies it: rotation about world axes, then the lift.
+    ``motion`` applied about the object's own centre, as the Blender executor applies it: rotation about world
+    axes, then the lift.
     """
     seq = spec.get("sequence")
-    if not seq or int(seq.get("moving_object", -1)) != index:
+    if not seq or motion is None or int(seq.get("moving_object", -1)) != index:
         return []
-    seq_spec = SequenceSpec(**seq)
     T0 = np.asarray(T_settled, dtype=np.float64)
     out = []
-    for frame in range(seq_spec.frames):
-        M = object_motion(seq_spec, frame)
+    for frame, M in enumerate(motion):
+        M = np.asarray(M, dtype=np.float64)
         T = T0.copy()
         T[:3, :3] = M[:3, :3] @ T0[:3, :3]
         T[:3, 3] = T0[:3, 3] + M[:3, 3]
@@ -248,6 +277,8 @@ def _motion_samples(spec: Mapping[str, Any], index: int, T_settled: Any) -> list
 
 
 def _add_platform(stage, p: Mapping[str, Any]) -> None:
+    from pxr import Gf, Sdf, UsdGeom, UsdShade
+
     UsdGeom.Xform.Define(stage, "/World/Platform")
     top = UsdGeom.Cube.Define(stage, "/World/Platform/Top")
     top.CreateSizeAttr(1.0)
@@ -292,6 +323,8 @@ def intrinsics_from_aperture(attrs: Mapping[str, float], width: int, height: int
 
 
 def _add_camera(stage, path: str, K: np.ndarray, width: int, height: int, T_world_cam: np.ndarray) -> None:
+    from pxr import Gf, Sdf, UsdGeom
+
     cam = UsdGeom.Camera.Define(stage, path)
     cam.AddTransformOp().Set(usd_matrix(np.asarray(T_world_cam) @ CV_TO_USD_CAM))
     for name, value in camera_aperture(K, width, height).items():
@@ -309,6 +342,8 @@ def _aim_at_origin(position) -> np.ndarray:
 
 
 def _add_light(stage, path: str, light: Mapping[str, Any]) -> None:
+    from pxr import Sdf, UsdLux
+
     kind, power, size = light["kind"], float(light["power"]), float(light["size"])
     if kind == "area":
         lux = UsdLux.DiskLight.Define(stage, path)
@@ -333,6 +368,8 @@ def _add_light(stage, path: str, light: Mapping[str, Any]) -> None:
 
 
 def _add_dome(stage, path: str, dome: Mapping[str, Any]) -> None:
+    from pxr import Gf, Sdf, UsdLux
+
     lux = UsdLux.DomeLight.Define(stage, path)
     # a dome's texture has its pole on +y: rotate it onto +z, then about z by the scene's dome rotation
     lux.AddRotateZOp().Set(math.degrees(float(dome["rotation_z"])))
@@ -350,29 +387,22 @@ def _add_dome(stage, path: str, dome: Mapping[str, Any]) -> None:
     prim.CreateAttribute("fpsynth:strength", Sdf.ValueTypeNames.Double, custom=True).Set(float(dome["strength"]))
 
 
-def write_scene_usd_from_run(out: str | os.PathLike, scene_id: int) -> Path:
-    """``scene.usda`` of scene ``scene_id`` of the dataset at ``out`` from its ``.work`` spec and result."""
-    layout = DatasetLayout(out)
-    spec = read_json(layout.spec(scene_id), "scene spec")
-    result = read_json(layout.result(scene_id), "scene result")
-    if result.get("status") != "ok":
-        raise ValueError(f"scene {scene_id} did not succeed (status {result.get('status')!r}); no USD written")
-    return write_scene_usd(layout.scene(scene_id), spec, result, layout.models)
-
-
 def retarget_model_references(usd_path: str | os.PathLike, obj_id_map: Mapping[int, int],
                                scene_id: int | None = None) -> Path:
     """Rewrite a ``scene.usda`` after obj_ids (and the scene id) were renumbered, as a dataset merge does:
     every object prim's model reference and ``fpsynth:obj_id`` follow ``obj_id_map`` (old -> new), and
     ``scene_id`` (when given) replaces the recorded scene id. Edits the layer only (the referenced models
     are not opened); the file is replaced atomically. Returns the path."""
+    _require_usd()
+    from pxr import Sdf
+
     usd_path = Path(usd_path)
     layer = Sdf.Layer.OpenAsAnonymous(str(usd_path))
     if layer is None:
         raise ValueError(f"{usd_path}: cannot open as a USD layer")
     objects = layer.GetPrimAtPath(Sdf.Path("/World/Objects"))
     if objects is None:
-        raise ValueError(f"{usd_path}: no /World/Objects prim (not a scene written by datagen.writers.usd)")
+        raise ValueError(f"{usd_path}: no /World/Objects prim (not a scene written by dataset.usd)")
     for prim in objects.nameChildren:
         attr = prim.attributes.get("fpsynth:obj_id")
         if attr is None:
