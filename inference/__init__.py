@@ -24,13 +24,14 @@ Layer rule (tests/test_layers.py): ``inference`` imports ``posenet``, ``dataset`
 from dataset.reader import BopDataset, DatasetError, Target
 from dataset.results import read_bop_csv, read_detections, write_bop_csv
 from inference.estimator import EstimateResult, PoseEstimator
-from inference.evaluate import evaluate, pose_errors, summarise
+from inference.evaluate import evaluate
 from inference.inputs import (MAX_DIAMETER_M, MIN_DIAMETER_M, InputError, MeshModel, detection_mask, load_mesh,
                               mesh_model, symmetry_rotations)
 from inference.modelfree import ModelFreeObject
 from inference.models import load_network, rank_all
 from inference.observation import Observation, observe
 from inference.render import CropRenderer
+from inference.scoring import pose_errors, summarise
 from inference.tracker import PoseTracker, TrackState
 from posenet.export import NetInput
 

@@ -69,8 +69,9 @@ class DiffusersTexture:
                                     f"expected a folder written by DiffusionPipeline.save_pretrained")
         torch, diffusers = _import_diffusers()
         self._torch = torch
-        if device == "auto":
-            device = "cuda" if torch.cuda.is_available() else "cpu"
+        from posenet.device import resolve_device
+
+        device = resolve_device(device)[0]
         self.device = device
         self.pipe = diffusers.DiffusionPipeline.from_pretrained(
             str(self.model_dir), local_files_only=True, torch_dtype=getattr(torch, dtype)).to(device)

@@ -14,7 +14,7 @@ from geometry.rotations import viewpoint_rotations
 from inference import NetInput, PoseEstimator, evaluate, read_bop_csv, write_bop_csv
 from dataset.reader import BopDataset
 from dataset.results import decode_rle
-from inference.evaluate import _Objects, pose_errors, summarise
+from inference.scoring import EvalObjects, pose_errors, summarise
 from tests.inference.standins import AgreementRanker, ICPRefiner, asymmetric_mesh, pose, small_rotation, write_bop_dataset
 from posenet.export import export
 from posenet.models import create_model
@@ -76,7 +76,7 @@ def _standin_estimator(size: int = 64) -> PoseEstimator:
 
 def test_pose_errors_closed_forms(sequence):
     ds = BopDataset(sequence)
-    objects = _Objects(ds, 2000)
+    objects = EvalObjects(ds, 2000)
     est = _standin_estimator()
     img = ds.image(0, 0)
     T_gt = img["instances"][0]["T_cam_obj"]
@@ -225,7 +225,7 @@ def test_evaluate_estimates_with_the_given_mesh_and_scores_on_the_dataset_model(
 def test_tracks_follow_their_instance_when_an_object_enters_the_frustum():
     """scene_gt.json lists the frustum's objects per frame, so an object entering the view shifts the positions of
     the others: tracks are matched by obj_id and nearest translation, not by position."""
-    from inference.evaluate import match_instances
+    from inference.eval_run import match_instances
 
     def ins(obj_id, x):
         T = np.eye(4)

@@ -15,6 +15,7 @@ import torch.distributed as dist
 from omegaconf import DictConfig
 
 from geometry.errors import ConfigError
+from posenet.device import resolve_device
 
 
 @dataclass(frozen=True)
@@ -41,8 +42,7 @@ def setup_distributed(trainer: DictConfig) -> DistContext:
     rank = int(os.environ.get("RANK", 0))
     local = int(os.environ.get("LOCAL_RANK", 0))
     want = str(trainer.device)
-    if want == "auto":
-        want = "cuda" if torch.cuda.is_available() else "cpu"
+    want = resolve_device(want)[0]
     if want.startswith("cuda"):
         if not torch.cuda.is_available():
             raise ConfigError(f"trainer.device={trainer.device} but CUDA is not available (use trainer.device=cpu)")
