@@ -14,7 +14,8 @@ metres (:class:`ModelInfo`), :func:`models_info_entry` writes one in mm.
 One diameter (:func:`mesh_diameter`, the largest vertex distance) serves the asset normalizer's unit
 diameter, ``models_info.json`` and :class:`dataset.mesh.MeshModel`; one function expands symmetries into
 rotations (:func:`symmetry_rotations`, one density parameter ``continuous_steps``) for training, evaluation
-and the estimator, on top of :func:`geometry.metrics.symmetry_transforms` (BOP's expansion).
+and the estimator, on top of :func:`geometry.metrics.symmetry_transforms` (BOP's expansion, in metres:
+:func:`model_symmetry_transforms` reads an entry's millimetres).
 """
 from __future__ import annotations
 
@@ -29,12 +30,12 @@ from scipy.spatial import ConvexHull, QhullError
 from dataset.io import atomic_path, read_json, write_json
 from dataset.layout import MODELS_INFO, model_file_name
 from geometry.errors import DataError
-from geometry.metrics import symmetry_transforms
+from geometry.metrics import BOP_MAX_SYM_DISC_STEP, symmetry_transforms
 
 __all__ = ["BOP_INFO_KEYS", "MODELS_INFO", "ModelInfo", "mesh_diameter", "model_file_name", "model_info",
-           "models_info_entry", "ply_comments", "ply_model_arrays", "read_model_infos", "read_models_info",
-           "read_ply", "read_ply_model", "scale_symmetries", "split_ply", "symmetry_rotations", "texture_file_name",
-           "vertex_normals", "write_models_info", "write_ply_model"]
+           "model_symmetry_transforms", "models_info_entry", "ply_comments", "ply_model_arrays", "read_model_infos",
+           "read_models_info", "read_ply", "read_ply_model", "scale_symmetries", "split_ply", "symmetry_rotations",
+           "texture_file_name", "vertex_normals", "write_models_info", "write_ply_model"]
 
 BOP_INFO_KEYS = ("diameter", "min_x", "min_y", "min_z", "size_x", "size_y", "size_z",
                  "symmetries_continuous", "symmetries_discrete")
@@ -439,11 +440,36 @@ def symmetry_rotations(entry: Mapping[str, Any], continuous_steps: int) -> np.nd
     n = int(continuous_steps)
     if n < 1 or n != continuous_steps:
         raise ValueError(f"continuous_steps must be an integer >= 1, got {continuous_steps!r}")
-    e = dict(entry)
-    if e.get("symmetries_continuous") and not float(e.get("diameter") or 0) > 0:
-        e["diameter"] = 1.0  # the sampling does not depend on it; BOP's function asks for one
     # ceil(pi / step) angles: a step of pi / (n - 0.5) gives n exactly, where pi / n may round up to n + 1
-    return symmetry_transforms(e, max_sym_disc_step=np.pi / (n - 0.5))[:, :3, :3]
+    return symmetry_transforms(_symmetries_m(entry), max_sym_disc_step=np.pi / (n - 0.5))[:, :3, :3]
+
+
+def model_symmetry_transforms(entry: Mapping[str, Any], max_sym_disc_step: float = BOP_MAX_SYM_DISC_STEP) -> np.ndarray:
+    """BOP's symmetry transforms (S, 4, 4), metres, of a ``models_info.json`` entry (mm): its symmetries read as
+    metres and expanded by :func:`geometry.metrics.symmetry_transforms` (the identity first). As in BOP's
+    toolkit, an entry with continuous symmetries must carry its positive ``diameter``."""
+    if entry.get("symmetries_continuous") and not ("diameter" in entry and float(entry["diameter"]) > 0):
+        raise ValueError("models_info entry with symmetries_continuous needs a positive 'diameter' (mm)")
+    return symmetry_transforms(_symmetries_m(entry), max_sym_disc_step)
+
+
+def _symmetries_m(entry: Mapping[str, Any]) -> dict[str, list]:
+    """The symmetries of a ``models_info.json`` entry with their translations and offsets in metres (the values
+    are checked by :func:`geometry.metrics.symmetry_transforms`; a malformed one is passed on as it is)."""
+    disc = []
+    for flat in entry.get("symmetries_discrete") or []:
+        T = np.asarray(flat, dtype=np.float64).reshape(-1)
+        if T.size == 16:
+            T = T.reshape(4, 4).copy()
+            T[:3, 3] /= 1000.0  # mm -> m
+        disc.append(T)
+    cont = []
+    for sym in entry.get("symmetries_continuous") or []:
+        sym = dict(sym)
+        if "offset" in sym:
+            sym["offset"] = np.asarray(sym["offset"], dtype=np.float64) / 1000.0
+        cont.append(sym)
+    return {"symmetries_discrete": disc, "symmetries_continuous": cont}
 
 
 def scale_symmetries(sym: Mapping[str, Any], scale: float, shift: np.ndarray) -> dict:

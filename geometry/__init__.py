@@ -20,10 +20,7 @@ from geometry.camera import (
 )
 from geometry.metrics import (
     add,
-    add_recall,
     adds,
-    auc,
-    bop19_average_recall,
     bop19_pose_errors,
     mspd,
     mssd,
@@ -33,6 +30,7 @@ from geometry.metrics import (
     translation_error,
     vsd,
 )
+from geometry.recall import add_recall, auc, bop19_average_recall
 from geometry.rotations import (
     cluster_rotations,
     farthest_rotation_selection,

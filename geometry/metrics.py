@@ -1,9 +1,11 @@
-"""Pose accuracy metrics: ADD, ADD-S, the YCB-Video AUC, ADD-0.1d, rotation/translation errors, BOP'19.
+"""Pose errors of an estimate against its ground truth: ADD, ADD-S, rotation/translation errors, BOP'19's MSSD, MSPD
+and VSD (their scores over a set of targets, AUC, recalls and AR: :mod:`geometry.recall`).
 
 Units: metres and radians in every argument and result, except where BOP defines a metric in
-its own units (MSPD in pixels, models_info symmetries in millimetres, read by
-:func:`symmetry_transforms`). Poses map object-frame points into the camera frame
-(``x_cam = R x + t``); model points ``pts`` are (P, 3) object-frame vertices in metres. Pose
+its own units (MSPD in pixels). Symmetries are BOP's, in metres (a ``models_info.json`` entry, in
+millimetres, is read by the dataset layer: :func:`dataset.models.model_symmetry_transforms`). Poses map
+object-frame points into the camera frame (``x_cam = R x + t``); model points ``pts`` are (P, 3)
+object-frame vertices in metres. Pose
 arguments accept leading batch dimensions ``...`` (broadcast between estimate and ground truth),
 so a whole set of hypotheses is scored in one call.
 
@@ -13,14 +15,6 @@ Definitions (M = the P model points, R/t the estimate, Rg/tg the ground truth)
 * ADD-S = mean_{x in M} min_{y in M} |(Rg x + tg) - (R y + t)|          (for each ground-truth point,
   the nearest estimated point, as bop_toolkit's ``adi``; a k-d tree on M, queried in the estimate's frame)
 * rotation error    = geodesic angle of ``R^T Rg`` in [0, pi]; translation error = |t - tg|.
-* ADD-0.1d recall   = fraction of targets with error < 0.1 * diameter.
-* AUC (YCB-Video protocol of PoseCNN, as FoundationPose reports it): the accuracy curve
-  ``A(d) = fraction of errors <= d`` integrated over thresholds d in [0, 0.1 m] and divided by 0.1,
-  so a perfect method scores 1. With ``step`` (default 1 mm, FoundationPose's evaluation) A is
-  sampled at d = 0, step, ..., 0.1 and integrated by the trapezoid rule; with ``step=None`` the
-  exact integral of the step function, ``AUC = mean_i max(0, 1 - e_i / 0.1)``. The two agree to
-  O(step). (PoseCNN's MATLAB ``VOCap`` differs by ``max_{e_i<0.1} e_i / (0.1 N)``, negligible for
-  large N.)
 
 BOP'19 (Hodan et al., "BOP challenge 2019/2020", ECCV 2020 workshops)
 -------------------------------------------------------------------
@@ -43,12 +37,6 @@ BOP'19 (Hodan et al., "BOP challenge 2019/2020", ECCV 2020 workshops)
 
   (1 when the union is empty). ``|D_est - D_gt|`` is divided by the diameter when
   ``normalized_by_diameter`` (BOP'19: yes, taus 0.05..0.5 step 0.05, delta 15 mm, step cost).
-* Correctness: a pose is correct when e < theta (strict), with theta_VSD in 0.05..0.5 step 0.05,
-  theta_MSSD in 0.05..0.5 x diameter, theta_MSPD in 5..50 px x image_width / 640.
-  Recall = fraction of targets with a correct pose; AR_VSD is the mean recall over all
-  (tau, theta) pairs, AR_MSSD and AR_MSPD over their thresholds, and AR = mean of the three.
-  A target with no estimate counts as incorrect: give it error ``inf`` (or NaN). BOP evaluates
-  only targets with at least 10 % visible surface; that filtering is the caller's.
 """
 
 from __future__ import annotations
@@ -59,6 +47,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy.spatial import cKDTree
 
+from geometry.rotations import symmetry_stack
 from geometry.se3 import geodesic_distance, rotation_about_axis
 
 BOP19_VSD_DELTA: float = 0.015
@@ -66,15 +55,6 @@ BOP19_VSD_DELTA: float = 0.015
 
 BOP19_VSD_TAUS: tuple[float, ...] = tuple(round(0.05 * i, 2) for i in range(1, 11))
 """VSD misalignment tolerances tau of BOP'19, as fractions of the object diameter."""
-
-BOP19_VSD_THETAS: tuple[float, ...] = BOP19_VSD_TAUS
-"""VSD correctness thresholds theta of BOP'19 (e_VSD < theta), unitless."""
-
-BOP19_MSSD_THRESHOLDS: tuple[float, ...] = BOP19_VSD_TAUS
-"""MSSD correctness thresholds of BOP'19, as fractions of the object diameter."""
-
-BOP19_MSPD_THRESHOLDS: tuple[float, ...] = tuple(float(5 * i) for i in range(1, 11))
-"""MSPD correctness thresholds of BOP'19 in pixels for a 640-pixel-wide image (scaled by width / 640)."""
 
 BOP_MAX_SYM_DISC_STEP: float = 0.01
 """Largest displacement, as a fraction of the diameter, between neighbouring samples of a continuous symmetry."""
@@ -144,96 +124,50 @@ def translation_error(t_est: ArrayLike, t_gt: ArrayLike) -> np.ndarray:
     return np.linalg.norm(t_e - t_g, axis=-1)
 
 
-def auc(
-    errors: ArrayLike,
-    max_threshold: float = 0.1,
-    step: float | None = 0.001,
-    percent: bool = False,
-) -> float:
-    """Area under the accuracy-threshold curve (YCB-Video protocol), in [0, 1] (or [0, 100] with ``percent``).
-
-    ``errors`` (N,) metres (ADD or ADD-S per target; NaN or inf for a target without estimate,
-    counted as a failure). Accuracy ``A(d) = #{e_i <= d} / N`` is integrated over
-    d in [0, max_threshold] and divided by max_threshold:
-
-    * ``step`` given (default 1 mm): trapezoid rule on d = 0, step, ..., max_threshold
-      (FoundationPose's evaluation); ``max_threshold`` must be a whole multiple of ``step``.
-    * ``step=None``: the exact integral, ``mean_i max(0, 1 - e_i / max_threshold)``.
-    """
-    e = _errors(errors, "auc")
-    if max_threshold <= 0:
-        raise ValueError(f"auc: max_threshold must be > 0 metres, got {max_threshold}")
-    if step is None:
-        value = float(np.mean(np.clip(1.0 - e / max_threshold, 0.0, 1.0)))
-    else:
-        n = int(round(max_threshold / step)) if step > 0 else 0
-        if n < 1 or not np.isclose(n * step, max_threshold, rtol=1e-9, atol=0.0):
-            raise ValueError(f"auc: max_threshold ({max_threshold}) must be a positive whole multiple of step ({step})")
-        d = np.linspace(0.0, max_threshold, n + 1)
-        acc = np.searchsorted(np.sort(e), d, side="right") / len(e)
-        value = float(np.sum(0.5 * (acc[1:] + acc[:-1]) * np.diff(d)) / max_threshold)
-    return 100.0 * value if percent else value
+# --------------------------------------------------------------------- BOP'19: symmetries, MSSD, MSPD
 
 
-def add_recall(errors: ArrayLike, diameters: ArrayLike, fraction: float = 0.1) -> float:
-    """ADD-0.1d (or ADD-S-0.1d) recall: fraction of targets with ``error < fraction * diameter``.
+def symmetry_transforms(symmetries: Mapping[str, Any], max_sym_disc_step: float = BOP_MAX_SYM_DISC_STEP) -> np.ndarray:
+    """Symmetry transforms (S, 4, 4) in metres of BOP-convention symmetries in metres.
 
-    ``errors`` (N,) metres (NaN/inf: no estimate, a failure); ``diameters`` scalar or (N,) metres.
-    """
-    e = _errors(errors, "add_recall")
-    d = _per_target(diameters, len(e), "add_recall: diameters")
-    if np.any(d <= 0):
-        raise ValueError("add_recall: diameters must be > 0 metres")
-    return float(np.mean(e < fraction * d))
-
-
-# ------------------------------------------------------------------------------ BOP'19: symmetries
-
-
-def symmetry_transforms(model_info: Mapping[str, Any], max_sym_disc_step: float = BOP_MAX_SYM_DISC_STEP) -> np.ndarray:
-    """Symmetry transforms (S, 4, 4) in metres from one BOP ``models_info.json`` entry (millimetres).
-
-    Reads ``symmetries_discrete`` (row-major 4x4 lists, translation mm) and
-    ``symmetries_continuous`` (``{"axis": [3], "offset": [3] mm}``, rotation about the line through
-    ``offset`` along ``axis``), as bop_toolkit does:
+    ``symmetries``: ``symmetries_discrete`` (row-major 4x4 lists, translation in metres) and
+    ``symmetries_continuous`` (``{"axis": [3], "offset": [3] m}``, rotation about the line through
+    ``offset`` along ``axis``), either optional, expanded as bop_toolkit does:
 
     * A continuous symmetry is sampled at ``n = ceil(pi / max_sym_disc_step)`` angles
       ``2 pi k / n`` (k = 1..n-1), so that a point at half the diameter from the axis moves at most
       ``max_sym_disc_step * diameter`` between samples (n = 315 for the default 0.01); each sample
-      is ``x -> R (x - offset) + offset``. This needs the entry's ``diameter`` (mm).
+      is ``x -> R (x - offset) + offset``.
     * The result is every product ``C @ D`` of a continuous sample C (identity included) and a
       discrete symmetry D (identity included). The identity comes first.
 
-    An entry without symmetries gives the identity alone, shape (1, 4, 4).
+    No symmetries give the identity alone, shape (1, 4, 4).
     """
     disc = [np.eye(4)]
-    for i, flat in enumerate(model_info.get("symmetries_discrete") or []):
+    for i, flat in enumerate(symmetries.get("symmetries_discrete") or []):
         T = np.asarray(flat, dtype=np.float64).reshape(-1)
         if T.size != 16:
-            raise ValueError(f"models_info symmetries_discrete[{i}] must be 16 numbers (row-major 4x4), got {T.size}")
+            raise ValueError(f"symmetries_discrete[{i}] must be 16 numbers (row-major 4x4), got {T.size}")
         T = T.reshape(4, 4).copy()
         R = T[:3, :3]
         if not np.allclose(R @ R.T, np.eye(3), atol=1e-4) or not np.allclose(T[3], (0, 0, 0, 1)):
-            raise ValueError(f"models_info symmetries_discrete[{i}] is not a rigid transform: {T.tolist()}")
-        T[:3, 3] /= 1000.0  # mm -> m
+            raise ValueError(f"symmetries_discrete[{i}] is not a rigid transform: {T.tolist()}")
         disc.append(T)
 
     cont = [np.eye(4)]
-    continuous = model_info.get("symmetries_continuous") or []
+    continuous = symmetries.get("symmetries_continuous") or []
     if continuous:
-        if "diameter" not in model_info or not float(model_info["diameter"]) > 0:
-            raise ValueError("models_info entry with symmetries_continuous needs a positive 'diameter' (mm)")
         if max_sym_disc_step <= 0:
             raise ValueError(f"max_sym_disc_step must be > 0 (a fraction of the diameter), got {max_sym_disc_step}")
         n = int(np.ceil(np.pi / max_sym_disc_step))
         for i, sym in enumerate(continuous):
             if "axis" not in sym:
-                raise ValueError(f"models_info symmetries_continuous[{i}] lacks field 'axis'")
+                raise ValueError(f"symmetries_continuous[{i}] lacks field 'axis'")
             axis = np.asarray(sym["axis"], dtype=np.float64)
-            offset = np.asarray(sym.get("offset", (0.0, 0.0, 0.0)), dtype=np.float64) / 1000.0
+            offset = np.asarray(sym.get("offset", (0.0, 0.0, 0.0)), dtype=np.float64)
             if axis.shape != (3,) or offset.shape != (3,) or np.linalg.norm(axis) == 0:
                 raise ValueError(
-                    f"models_info symmetries_continuous[{i}]: 'axis' must be a non-zero 3-vector and 'offset' a 3-vector"
+                    f"symmetries_continuous[{i}]: 'axis' must be a non-zero 3-vector and 'offset' a 3-vector"
                 )
             Rs = rotation_about_axis(axis, 2.0 * np.pi * np.arange(1, n) / n)
             T = np.tile(np.eye(4), (n - 1, 1, 1))
@@ -262,7 +196,7 @@ def mssd(
     """
     R_e, t_e, R_g, t_g = _poses(R_est, t_est, R_gt, t_gt, "mssd")
     x = _points(pts, "mssd")
-    S = _symmetry_stack(symmetries, "mssd")
+    S = symmetry_stack(symmetries, 4, "mssd: symmetries", add_identity=False)
     # |R x + t - Rg T x - tg| = |Rg^T (R x + t - tg) - T x|: bring the estimate into the GT object frame once.
     q = (x @ np.swapaxes(R_e, -1, -2) + (t_e - t_g)[..., None, :]) @ R_g  # (..., P, 3)
     best = np.full(q.shape[:-2], np.inf)
@@ -290,7 +224,7 @@ def mspd(
     R_e, t_e, R_g, t_g = _poses(R_est, t_est, R_gt, t_gt, "mspd")
     x = _points(pts, "mspd")
     K = _intrinsics(K, "mspd")
-    S = _symmetry_stack(symmetries, "mspd")
+    S = symmetry_stack(symmetries, 4, "mspd: symmetries", add_identity=False)
     uv_e = _project(K, x @ np.swapaxes(R_e, -1, -2) + t_e[..., None, :], "mspd: estimated pose")  # (..., P, 2)
     batch = np.broadcast_shapes(uv_e.shape[:-2], R_g.shape[:-2], t_g.shape[:-1])
     R_g = np.broadcast_to(R_g, batch + (3, 3))
@@ -438,75 +372,6 @@ def bop19_pose_errors(
     }
 
 
-# ------------------------------------------------------------------------------ BOP'19: recalls
-
-
-def recall(errors: ArrayLike, thresholds: ArrayLike) -> np.ndarray:
-    """Fraction of targets with ``error < threshold``, per threshold -> (T,).
-
-    ``errors`` (N,) (NaN/inf: no estimate, a failure); ``thresholds`` (T,) shared or (N, T) per target.
-    """
-    e = _errors(errors, "recall")
-    th = np.asarray(thresholds, dtype=np.float64)
-    if th.ndim == 1:
-        th = th[None, :]
-    if th.ndim != 2 or th.shape[0] not in (1, len(e)) or th.shape[1] == 0:
-        raise ValueError(f"recall: thresholds must be (T,) or (N={len(e)}, T), got {np.shape(thresholds)}")
-    return np.mean(e[:, None] < th, axis=0)
-
-
-def ar_vsd(vsd_errors: ArrayLike, thetas: Sequence[float] = BOP19_VSD_THETAS) -> float:
-    """AR_VSD: mean recall over every (tau, theta) pair; ``vsd_errors`` (N, n_taus), a row per target."""
-    e = np.asarray(vsd_errors, dtype=np.float64)
-    if e.ndim != 2 or e.shape[0] == 0 or e.shape[1] == 0:
-        raise ValueError(f"ar_vsd: vsd_errors must be (N targets, n_taus) with N, n_taus > 0, got {e.shape}")
-    th = np.asarray(thetas, dtype=np.float64).reshape(-1)
-    if th.size == 0:
-        raise ValueError("ar_vsd: thetas is empty")
-    correct = e[:, :, None] < th[None, None, :]  # NaN compares False: no estimate is incorrect
-    return float(correct.mean())
-
-
-def ar_mssd(mssd_errors: ArrayLike, diameters: ArrayLike, thresholds: Sequence[float] = BOP19_MSSD_THRESHOLDS) -> float:
-    """AR_MSSD: mean recall over thresholds ``theta * diameter``; errors (N,) and diameters scalar or (N,) metres."""
-    e = _errors(mssd_errors, "ar_mssd")
-    d = _per_target(diameters, len(e), "ar_mssd: diameters")
-    return float(recall(e, d[:, None] * np.asarray(thresholds, dtype=np.float64)[None, :]).mean())
-
-
-def ar_mspd(mspd_errors: ArrayLike, image_width: ArrayLike, thresholds: Sequence[float] = BOP19_MSPD_THRESHOLDS) -> float:
-    """AR_MSPD: mean recall over thresholds ``theta * image_width / 640`` px; errors (N,) px, widths scalar or (N,)."""
-    e = _errors(mspd_errors, "ar_mspd")
-    r = _per_target(image_width, len(e), "ar_mspd: image_width") / 640.0
-    return float(recall(e, r[:, None] * np.asarray(thresholds, dtype=np.float64)[None, :]).mean())
-
-
-def bop19_average_recall(
-    vsd_errors: ArrayLike,
-    mssd_errors: ArrayLike,
-    mspd_errors: ArrayLike,
-    diameters: ArrayLike,
-    image_width: ArrayLike,
-) -> dict[str, float]:
-    """BOP'19 scores over a set of N targets (one estimate or inf per target).
-
-    ``vsd_errors`` (N, 10) per tau of :data:`BOP19_VSD_TAUS`; ``mssd_errors`` (N,) metres;
-    ``mspd_errors`` (N,) pixels; ``diameters`` metres and ``image_width`` pixels, scalar or (N,).
-    Returns ``{"AR_VSD", "AR_MSSD", "AR_MSPD", "AR"}``, each in [0, 1], AR the mean of the three.
-    """
-    n = np.asarray(mssd_errors).reshape(-1).shape[0]
-    lengths = {"vsd_errors": np.shape(vsd_errors)[:1], "mspd_errors": np.asarray(mspd_errors).reshape(-1).shape}
-    if any(v != (n,) for v in lengths.values()):
-        raise ValueError(f"bop19_average_recall: every error list needs one entry per target (N={n}), got {lengths}")
-    scores = {
-        "AR_VSD": ar_vsd(vsd_errors),
-        "AR_MSSD": ar_mssd(mssd_errors, diameters),
-        "AR_MSPD": ar_mspd(mspd_errors, image_width),
-    }
-    scores["AR"] = (scores["AR_VSD"] + scores["AR_MSSD"] + scores["AR_MSPD"]) / 3.0
-    return scores
-
-
 # ----------------------------------------------------------------------------------------- helpers
 
 
@@ -565,18 +430,6 @@ def _project(K: np.ndarray, pts_cam: np.ndarray, name: str) -> np.ndarray:
     return h[..., :2] / h[..., 2:3]
 
 
-def _symmetry_stack(symmetries: ArrayLike | None, name: str) -> np.ndarray:
-    """(S, 4, 4) symmetry transforms in metres; the identity alone when None."""
-    if symmetries is None:
-        return np.eye(4)[None]
-    S = np.asarray(symmetries, dtype=np.float64)
-    if S.ndim == 2:
-        S = S[None]
-    if S.ndim != 3 or S.shape[1:] != (4, 4) or len(S) == 0:
-        raise ValueError(f"{name}: symmetries must be (S > 0, 4, 4) transforms in metres, got {np.shape(symmetries)}")
-    return S
-
-
 def _symmetric_points(x: np.ndarray, S: np.ndarray, n_poses: int) -> Iterator[np.ndarray]:
     """The model points under the symmetries, (c, P, 3) blocks sized so that one (n_poses, c, P, 3)
     intermediate stays near _CHUNK_FLOATS."""
@@ -584,22 +437,3 @@ def _symmetric_points(x: np.ndarray, S: np.ndarray, n_poses: int) -> Iterator[np
     for s in range(0, len(S), step):
         block = S[s:s + step]
         yield x @ np.swapaxes(block[:, :3, :3], -1, -2) + block[:, None, :3, 3]
-
-
-def _errors(errors: ArrayLike, name: str) -> np.ndarray:
-    e = np.asarray(errors, dtype=np.float64).reshape(-1)
-    if e.size == 0:
-        raise ValueError(f"{name}: errors is empty (no targets)")
-    if np.any(e < 0):
-        raise ValueError(f"{name}: errors must be >= 0, got a minimum of {np.nanmin(e)}")
-    return np.where(np.isnan(e), np.inf, e)
-
-
-def _per_target(values: ArrayLike, n: int, name: str) -> np.ndarray:
-    v = np.asarray(values, dtype=np.float64)
-    if v.ndim == 0:
-        return np.full(n, float(v))
-    v = v.reshape(-1)
-    if v.shape != (n,):
-        raise ValueError(f"{name} must be a scalar or one value per target ({n}), got {v.shape[0]}")
-    return v

@@ -100,7 +100,7 @@ def symmetric_distance(R1: ArrayLike, R2: ArrayLike, symmetries: Sequence[ArrayL
     """Geodesic distance (rad) up to object symmetry: ``min_S angle(S^T R1^T R2)``; batch dims broadcast."""
     R1 = np.asarray(R1, dtype=np.float64)
     R2 = np.asarray(R2, dtype=np.float64)
-    S = _symmetry_stack(symmetries)
+    S = symmetry_stack(symmetries)
     # (R1 S)^T R2 = S^T R1^T R2; put the symmetry axis last in the result.
     d = geodesic_distance(R1[..., None, :, :] @ S, R2[..., None, :, :])
     return d.min(axis=-1)
@@ -162,15 +162,27 @@ def cluster_rotations(
     return np.array(kept, dtype=np.int64)
 
 
-def _symmetry_stack(symmetries: Sequence[ArrayLike] | None) -> np.ndarray:
-    """Symmetry rotations as (S, 3, 3), identity first (added when absent)."""
-    eye = np.eye(3)[None]
+def symmetry_stack(symmetries: Sequence[ArrayLike] | ArrayLike | None, size: int = 3, name: str = "symmetries",
+                   add_identity: bool = True) -> np.ndarray:
+    """A set of symmetries as an (S, size, size) stack: rotations (``size`` 3) or object-frame rigid transforms in
+    metres (``size`` 4, BOP's). None or an empty list is the identity alone; one matrix is a set of one.
+
+    ``add_identity``: put the identity first when the set lacks it (a symmetry set holds it; the BOP metrics
+    take the set as given, since :func:`geometry.metrics.symmetry_transforms` already starts with it).
+    """
+    eye = np.eye(size)[None]
     if symmetries is None or len(symmetries) == 0:
         return eye
     S = np.asarray(symmetries, dtype=np.float64)
-    if S.ndim != 3 or S.shape[1:] != (3, 3):
-        raise ValueError(f"symmetries must be a list of 3x3 rotations (use the rotation part of BOP's 4x4), got {S.shape}")
-    has_identity = np.any(np.all(np.abs(S - np.eye(3)) < 1e-9, axis=(1, 2)))
+    if S.ndim == 2:
+        S = S[None]
+    if S.ndim != 3 or S.shape[1:] != (size, size):
+        what = ("3x3 rotations (use the rotation part of BOP's 4x4)" if size == 3
+                else f"{size}x{size} transforms in metres")
+        raise ValueError(f"{name} must be a list of {what}, got shape {np.shape(symmetries)}")
+    if not add_identity:
+        return S
+    has_identity = np.any(np.all(np.abs(S - np.eye(size)) < 1e-9, axis=(1, 2)))
     return S if has_identity else np.concatenate([eye, S])
 
 

@@ -15,7 +15,7 @@ from typing import Any, Callable, Iterable
 import numpy as np
 
 from dataset.reader import BopDataset, Target
-from geometry.metrics import auc
+from geometry.recall import auc
 from inference.detections import file_detection, gt_detection
 from inference.estimator import PoseEstimator
 from inference.inputs import InputError

@@ -15,9 +15,10 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 from scipy.spatial import cKDTree
 
+from dataset.models import model_symmetry_transforms
 from dataset.reader import BopDataset
-from geometry.metrics import (BOP19_VSD_TAUS, add, add_recall, adds, auc, bop19_average_recall, mspd, mssd,
-                              symmetry_transforms, vsd)
+from geometry.metrics import BOP19_VSD_TAUS, add, adds, mspd, mssd, vsd
+from geometry.recall import add_recall, auc, bop19_average_recall
 from geometry.rotations import symmetric_distance
 from inference.estimator import PoseEstimator
 from inference.inputs import MeshModel, load_mesh
@@ -51,8 +52,8 @@ class EvalObjects:
             if len(v) > self.max_points:
                 v = v[np.linspace(0, len(v) - 1, self.max_points).astype(np.int64)]
             info = self.ds.models_info[obj_id]
-            self._cache[obj_id] = EvalObject(model, v, cKDTree(v), symmetry_transforms(info), self.ds.diameter(obj_id),
-                                             info, self.models.get(int(obj_id), model))
+            self._cache[obj_id] = EvalObject(model, v, cKDTree(v), model_symmetry_transforms(info),
+                                             self.ds.diameter(obj_id), info, self.models.get(int(obj_id), model))
         return self._cache[obj_id]
 
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dataset.models import model_info, models_info_entry, symmetry_rotations
+from dataset.models import model_info, model_symmetry_transforms, models_info_entry, symmetry_rotations
 from geometry.metrics import symmetry_transforms
 from geometry.rotations import symmetric_distance
 from geometry.se3 import geodesic_distance, rotation_about_axis
@@ -45,7 +45,7 @@ def test_discrete_and_continuous_combine_and_match_bop():
              "symmetries_discrete": [flip.reshape(-1).tolist()]}
     R = symmetry_rotations(entry, 12)
     assert R.shape == (24, 3, 3)
-    np.testing.assert_allclose(R, symmetry_transforms(entry, max_sym_disc_step=np.pi / 11.5)[:, :3, :3])
+    np.testing.assert_allclose(R, model_symmetry_transforms(entry, max_sym_disc_step=np.pi / 11.5)[:, :3, :3])
     # a rotated cylinder with a flip: every symmetric pose is at distance 0 from the ground truth
     rng = np.random.default_rng(0)
     R_gt = rotation_about_axis(rng.normal(size=3), 0.7)
@@ -85,3 +85,24 @@ def test_ascii_ply_models_read_as_binary_ones(tmp_path):
     a, b = load_bop_model(ascii_ply.parent, 1), load_bop_model(binary.parent, 1)
     np.testing.assert_allclose(a.vertices, b.vertices, rtol=1e-6, atol=1e-9)
     np.testing.assert_array_equal(a.vertex_colors, b.vertex_colors)
+
+
+def test_model_symmetry_transforms_read_models_info_millimetres():
+    assert model_symmetry_transforms({"diameter": 50.0}).shape == (1, 4, 4)
+    T_mm = np.eye(4)
+    T_mm[:3, :3], T_mm[:3, 3] = rotation_about_axis(np.array([0.0, 0.0, 1.0]), np.pi), [20.0, 0.0, 0.0]
+    T_m = T_mm.copy()
+    T_m[:3, 3] /= 1000.0
+    entry = {"diameter": 80.0, "symmetries_discrete": [T_mm.reshape(-1).tolist()],
+             "symmetries_continuous": [{"axis": [0, 0, 1], "offset": [10.0, 0.0, 0.0]}]}
+    in_metres = {"symmetries_discrete": [T_m.reshape(-1).tolist()],
+                 "symmetries_continuous": [{"axis": [0, 0, 1], "offset": [0.01, 0.0, 0.0]}]}
+    S = model_symmetry_transforms(entry)
+    assert S.shape == (630, 4, 4)  # BOP's 315 continuous samples, times the flip
+    np.testing.assert_allclose(S, symmetry_transforms(in_metres), atol=1e-15)
+    flip_only = model_symmetry_transforms({**entry, "symmetries_continuous": []})
+    np.testing.assert_allclose(flip_only[1, :3, 3], [0.02, 0.0, 0.0])
+    with pytest.raises(ValueError, match="diameter"):
+        model_symmetry_transforms({"symmetries_continuous": entry["symmetries_continuous"]})
+    with pytest.raises(ValueError, match="16 numbers"):
+        model_symmetry_transforms({"symmetries_discrete": [[1.0, 0.0, 0.0]]})

@@ -9,18 +9,11 @@ import trimesh
 from geometry.metrics import (
     BOP19_VSD_TAUS,
     add,
-    add_recall,
     adds,
-    ar_mspd,
-    ar_mssd,
-    ar_vsd,
-    auc,
-    bop19_average_recall,
     bop19_pose_errors,
     depth_to_distance,
     mspd,
     mssd,
-    recall,
     rotation_error,
     rotation_error_deg,
     symmetry_transforms,
@@ -28,6 +21,7 @@ from geometry.metrics import (
     vsd,
     vsd_from_depths,
 )
+from geometry.recall import add_recall, ar_mspd, ar_mssd, ar_vsd, auc, bop19_average_recall, recall
 from geometry.render import MeshRenderer
 from geometry.se3 import random_rotation, rotation_about_axis
 
@@ -152,36 +146,37 @@ def test_add_recall_is_strict_and_counts_missing_as_failures():
 # ---------------------------------------------------------------------------- symmetries, MSSD, MSPD
 
 
-def test_symmetry_transforms_from_models_info_mm():
-    assert symmetry_transforms({"diameter": 50.0}).shape == (1, 4, 4)
+def test_symmetry_transforms_in_metres():
+    assert symmetry_transforms({}).shape == (1, 4, 4)
     flip = rot_z(np.pi)
-    T_mm = np.eye(4)
-    T_mm[:3, :3], T_mm[:3, 3] = flip, [20.0, 0.0, 0.0]
-    S = symmetry_transforms({"diameter": 50.0, "symmetries_discrete": [T_mm.reshape(-1).tolist()]})
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = flip, [0.02, 0.0, 0.0]
+    S = symmetry_transforms({"symmetries_discrete": [T.reshape(-1).tolist()]})
     assert S.shape == (2, 4, 4)
     np.testing.assert_allclose(S[0], np.eye(4))
-    np.testing.assert_allclose(S[1, :3, 3], [0.02, 0.0, 0.0])
-    # Continuous about an axis through offset (10, 0, 0) mm: 315 samples, the axis points stay fixed.
-    info = {"diameter": 80.0, "symmetries_continuous": [{"axis": [0, 0, 1], "offset": [10.0, 0.0, 0.0]}]}
-    C = symmetry_transforms(info)
+    np.testing.assert_allclose(S[1], T)
+    # Continuous about an axis through offset (0.01, 0, 0) m: 315 samples, the axis points stay fixed.
+    sym = {"symmetries_continuous": [{"axis": [0, 0, 1], "offset": [0.01, 0.0, 0.0]}]}
+    C = symmetry_transforms(sym)
     assert C.shape == (315, 4, 4)
     on_axis = np.array([0.01, 0.0, 0.3, 1.0])
     np.testing.assert_allclose(C @ on_axis, np.tile(on_axis, (315, 1)), atol=1e-12)
     angles = np.sort(np.arctan2(C[:, 1, 0], C[:, 0, 0]) % (2 * np.pi))
     np.testing.assert_allclose(np.diff(angles), 2 * np.pi / 315, atol=1e-9)
-    both = symmetry_transforms({**info, "symmetries_discrete": [T_mm.reshape(-1).tolist()]})
+    both = symmetry_transforms({**sym, "symmetries_discrete": [T.reshape(-1).tolist()]})
     assert both.shape == (630, 4, 4)
-    with pytest.raises(ValueError, match="diameter"):
-        symmetry_transforms({"symmetries_continuous": info["symmetries_continuous"]})
     with pytest.raises(ValueError, match="16 numbers"):
         symmetry_transforms({"symmetries_discrete": [[1.0, 0.0, 0.0]]})
+    with pytest.raises(ValueError, match="not a rigid transform"):
+        symmetry_transforms({"symmetries_discrete": [(2 * np.eye(4)).reshape(-1).tolist()]})
+    with pytest.raises(ValueError, match="axis"):
+        symmetry_transforms({"symmetries_continuous": [{"offset": [0.0, 0.0, 0.0]}]})
 
 
 def test_mssd_of_cylinder_is_zero_under_its_continuous_symmetry_and_the_chord_without(rng):
     r = 0.04
     pts = cylinder_points(r, 0.1, n_angles=36, n_rings=4)
-    info = {"diameter": 1000 * np.hypot(2 * r, 0.1), "symmetries_continuous": [{"axis": [0, 0, 1], "offset": [0, 0, 0]}]}
-    S = symmetry_transforms(info)
+    S = symmetry_transforms({"symmetries_continuous": [{"axis": [0, 0, 1], "offset": [0, 0, 0]}]})
     R_g, t_g = random_rotation(rng), np.array([0.01, -0.02, 0.8])
     theta = 2.0 * np.pi * 40 / 315  # one of the discretised symmetry angles
     R_e = R_g @ rot_z(theta)
@@ -199,7 +194,7 @@ def test_mssd_discrete_symmetry_of_a_box_and_batching(rng):
     pts = np.array([[sx * a, sy * b, sz * c] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
     flip = np.eye(4)
     flip[:3, :3] = rot_z(np.pi)
-    S = symmetry_transforms({"diameter": 1.0, "symmetries_discrete": [flip.reshape(-1).tolist()]})
+    S = symmetry_transforms({"symmetries_discrete": [flip.reshape(-1).tolist()]})
     R_g, t_g = random_rotation(rng), np.array([0.0, 0.0, 0.5])
     R_e = R_g @ rot_z(np.pi)
     assert mssd(R_e, t_g, R_g, t_g, pts, S) == pytest.approx(0.0, abs=1e-12)
