@@ -40,7 +40,8 @@ from assets import Library, build_library  # noqa: E402
 from assets.sources import builtin_assets  # noqa: E402
 from datagen.generate import generate_dataset  # noqa: E402
 from dataset.io import write_json  # noqa: E402
-from dataset.models import models_info_entry, scale_symmetries, write_models_info, write_ply_model  # noqa: E402
+from dataset.models import models_info_entry, scale_symmetries, write_models_info  # noqa: E402
+from dataset.ply import write_ply_model  # noqa: E402
 
 LMO_IDS = (1, 5, 6, 8, 9, 10, 11, 12)
 LMO_K = (572.4114, 573.57043, 325.2611, 242.04899)

@@ -10,7 +10,7 @@ import numpy as np
 import trimesh
 
 from dataset.layout import DatasetLayout
-from dataset.models import read_ply_model
+from dataset.ply import read_ply_model
 
 
 def closed_models(root: Path) -> dict[int, trimesh.Trimesh]:

@@ -27,9 +27,9 @@ from dataset.layers import (LAYERS, Encoding, Layer, decode_image, depth_to_uint
                             uint16_to_depth)
 from dataset.layout import DEFAULT_DATASET, DatasetLayout
 from dataset.mesh import MeshModel, load_bop_model, load_mesh, mesh_model
-from dataset.models import (ModelInfo, mesh_diameter, model_file_name, model_info, models_info_entry,
-                            read_model_infos, read_models_info, read_ply_model, symmetry_rotations, vertex_normals,
-                            write_models_info, write_ply_model)
+from dataset.models import (ModelInfo, mesh_diameter, model_file_name, model_info, models_info_entry, read_model_infos,
+                            read_models_info, symmetry_rotations, write_models_info)
+from dataset.ply import read_ply_model, vertex_normals, write_ply_model
 from dataset.reader import BopDataset, InstanceLabel, Target, ViewLabels
 from dataset.shards import (ShardIndex, decode_sample, iter_shard_metas, parse_key, read_scene_samples, read_shard,
                             recompute_index, sample_key, shard_keys, shard_name, view_to_sample, write_shard)

@@ -3,7 +3,7 @@
 * :func:`mesh_model`: a model from arrays (vertices in metres), with its diameter and a content key;
 * :func:`load_mesh`: from a ``trimesh.Trimesh``, a mesh file of any format trimesh reads, or a MeshModel;
 * :func:`load_bop_model`: a BOP model of a dataset's ``models/`` (PLY in millimetres, converted here by
-  :func:`dataset.models.read_ply`'s reader and :func:`dataset.bop.mm_to_m`), with its texture or vertex colours.
+  :func:`dataset.ply.read_ply`'s reader and :func:`dataset.bop.mm_to_m`), with its texture or vertex colours.
 
 Training (``training.data.meshes.ObjectModels``), evaluation (``dataset.reader.BopDataset.model``) and the
 estimator (``inference.load_mesh``) all hold a :class:`MeshModel`; a render backend takes it as it is
@@ -26,7 +26,8 @@ from numpy.typing import ArrayLike
 from PIL import Image
 
 from dataset.bop import DatasetError, mm_to_m
-from dataset.models import mesh_diameter, model_file_name, ply_model_arrays, read_ply
+from dataset.models import mesh_diameter, model_file_name
+from dataset.ply import ply_model_arrays, read_ply
 from geometry.errors import InputError, UserError
 
 __all__ = ["MAX_DIAMETER_M", "MIN_DIAMETER_M", "MeshModel", "check_diameter", "check_mesh_read", "load_bop_model",

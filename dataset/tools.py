@@ -40,8 +40,8 @@ from typing import Any
 
 from dataset.io import read_json, write_json
 from dataset.layout import SCENE_GT, SCENE_GT_COCO, SCENE_USD, DatasetLayout, shard_name, shard_prefix
-from dataset.models import (model_file_name, ply_comments, read_models_info, split_ply, texture_file_name,
-                            write_models_info)
+from dataset.models import model_file_name, read_models_info, write_models_info
+from dataset.ply import ply_comments, split_ply, texture_file_name
 from dataset.shards import (ShardIndex, encode_meta, iter_shard_metas, parse_key, read_shard, recompute_index,
                             sample_key, shard_files, write_shard)
 from dataset.usd import USD_MISSING, usd_available

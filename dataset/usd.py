@@ -45,7 +45,7 @@ import numpy as np
 from dataset.bop import parse_camera
 from dataset.io import atomic_path, read_json
 from dataset.layout import SCENE_CAMERA, SCENE_USD
-from dataset.models import read_ply_model, vertex_normals
+from dataset.ply import read_ply_model, vertex_normals
 from geometry.camera import look_at
 
 APERTURE_MM = 36.0

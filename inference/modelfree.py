@@ -33,7 +33,8 @@ import numpy as np
 from dataset.io import atomic_path, write_json
 from dataset.layout import MODELS, model_file_name
 from dataset.mesh import MeshModel, load_mesh, mesh_model
-from dataset.models import models_info_entry, write_models_info, write_ply_model
+from dataset.models import models_info_entry, write_models_info
+from dataset.ply import write_ply_model
 from geometry.errors import InputError
 from posenet.modelfree.reconstruct import Reconstruction, reconstruct
 from posenet.modelfree.references import References, read_references

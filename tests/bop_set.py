@@ -13,7 +13,8 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from dataset.models import models_info_entry, write_models_info, write_ply_model
+from dataset.models import models_info_entry, write_models_info
+from dataset.ply import write_ply_model
 
 OBJ_IDS = (3, 7, 12)
 

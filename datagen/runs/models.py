@@ -23,7 +23,8 @@ from datagen.runs.manifest import read_catalogue
 from datagen.scene_spec import CatalogueEntry, asset_color, display_color
 from dataset.io import read_json
 from dataset.layout import MODELS_INFO, DatasetLayout, model_file_name
-from dataset.models import models_info_entry, read_models_info, scale_symmetries, write_models_info, write_ply_model
+from dataset.models import models_info_entry, read_models_info, scale_symmetries, write_models_info
+from dataset.ply import write_ply_model
 from dataset.usd import model_usd_name, usd_available, write_model_usd
 
 class ModelWriter:

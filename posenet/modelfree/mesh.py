@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from dataset.models import vertex_normals
+from dataset.ply import vertex_normals
 from geometry.render import MeshRenderer
 from geometry.se3 import invert_T, transform_points
 from posenet.modelfree.field import ObjectField

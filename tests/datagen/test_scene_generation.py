@@ -19,7 +19,7 @@ from assets.sources import SourceAsset
 from datagen.generate import generate_dataset
 from datagen.pile_check import closed_models, settled_pile
 from dataset import read_bop_scene
-from dataset.models import read_ply_model
+from dataset.ply import read_ply_model
 from dataset.gt_info import mask_bbox
 from dataset.shards import read_scene_samples, read_shard
 from geometry.camera import depth_to_xyz

@@ -13,7 +13,8 @@ import pytest
 import torch
 
 from dataset import read_bop_scene
-from dataset.models import read_models_info, read_ply
+from dataset.models import read_models_info
+from dataset.ply import read_ply
 from datagen.generate import generate_dataset
 from training.data.meshes import ObjectModels
 from training.stages import Symmetries, refiner_targets

@@ -65,7 +65,7 @@ def test_ascii_ply_models_read_as_binary_ones(tmp_path):
     import trimesh
 
     from dataset.mesh import load_bop_model
-    from dataset.models import read_ply, write_ply_model
+    from dataset.ply import read_ply, write_ply_model
 
     m = trimesh.creation.cylinder(radius=30.0, height=90.0, sections=12)  # mm, as BOP stores it
     colors = (np.arange(len(m.vertices) * 3) % 250).reshape(-1, 3).astype(np.uint8)

@@ -9,7 +9,8 @@ import pytest
 from PIL import Image
 
 from dataset.layout import DatasetLayout
-from dataset.models import models_info_entry, write_models_info, write_ply_model
+from dataset.models import models_info_entry, write_models_info
+from dataset.ply import write_ply_model
 from dataset.reader import BopDataset, DatasetError
 
 from tests.dataset.test_writers import H, SCALE, W, _view

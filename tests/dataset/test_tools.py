@@ -14,7 +14,8 @@ import pytest
 
 from dataset.tools import asset_splits, merge_datasets, reindex, split_by_object
 from dataset.shards import iter_shard_metas
-from dataset.models import model_file_name, read_ply_model
+from dataset.models import model_file_name
+from dataset.ply import read_ply_model
 from dataset.shards import parse_key, read_shard, sample_key
 
 from tests.conftest import TINY

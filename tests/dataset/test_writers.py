@@ -17,7 +17,7 @@ from dataset import (BopFormatError, ShardIndex, decode_sample, depth_to_uint16,
                              read_scene_samples, recompute_index, sample_key, shard_name, uint16_to_depth,
                              vertex_normals, view_to_sample, write_bop_scene, write_models_info,
                              write_ply_model, write_shard)
-from dataset.models import read_ply
+from dataset.ply import read_ply
 
 H, W = 24, 32
 SCALE = 0.1  # mm per depth unit

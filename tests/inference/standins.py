@@ -156,7 +156,8 @@ def write_bop_dataset(root, meshes: list[trimesh.Trimesh], poses: np.ndarray, K:
     from pathlib import Path
 
     from dataset.bop import write_bop_scene
-    from dataset.models import models_info_entry, write_models_info, write_ply_model
+    from dataset.models import models_info_entry, write_models_info
+    from dataset.ply import write_ply_model
 
     root = Path(root)
     (root / "models").mkdir(parents=True, exist_ok=True)

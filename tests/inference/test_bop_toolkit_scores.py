@@ -23,7 +23,8 @@ import pytest
 import trimesh
 
 from dataset.bop import write_bop_scene
-from dataset.models import models_info_entry, write_models_info, write_ply_model
+from dataset.models import models_info_entry, write_models_info
+from dataset.ply import write_ply_model
 from inference import NetInput, PoseEstimator, evaluate
 
 from tests.inference.standins import AgreementRanker, ICPRefiner, asymmetric_mesh, bop_views, pose, small_rotation

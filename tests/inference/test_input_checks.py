@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dataset.models import write_ply_model
+from dataset.ply import write_ply_model
 from geometry.errors import UserError
 from geometry.rotations import viewpoint_rotations
 from inference import InputError, NetInput, PoseEstimator, PoseTracker, detection_mask, load_mesh, mesh_model

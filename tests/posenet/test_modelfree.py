@@ -96,7 +96,7 @@ def test_other_objects_do_not_carve_the_object(occluded):
     other instances), points just inside the true surface are not taken for free space; without, half are."""
     from dataclasses import replace
 
-    from dataset.models import vertex_normals
+    from dataset.ply import vertex_normals
     from posenet.modelfree import carve
     from posenet.modelfree.normalize import EMPTY, device_views
 

@@ -159,7 +159,8 @@ def test_variant_models_carry_their_texture(tiny_library, tmp_path):
     copy it shares with its original has no UVs, so hypothesis renders look like what Blender rendered."""
     from datagen.catalogue import build_catalogue
     from datagen.runs.models import ModelWriter
-    from dataset.models import model_file_name, read_ply_model
+    from dataset.models import model_file_name
+    from dataset.ply import read_ply_model
 
     augment_library(tiny_library, _cfg(), progress=False)
     lib = Library.open(tiny_library)
