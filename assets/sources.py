@@ -15,6 +15,8 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
+
+from dataset.ply import ply_texture_name
 from geometry.errors import ConfigError, DataError
 
 MESH_SUFFIXES = (".obj", ".ply", ".glb", ".gltf", ".stl", ".off")
@@ -265,14 +267,9 @@ def bop_assets(directory: str | Path, models: str = "models") -> list[SourceAsse
 
 def _ply_texture(ply: Path) -> str | None:
     """The texture file a PLY's header names (``comment TextureFile NAME``, BOP's convention), when it exists."""
-    with open(ply, "rb") as f:
-        head = f.read(4096).split(b"end_header")[0].decode("ascii", errors="replace")
-    for line in head.splitlines():
-        words = line.split()
-        if len(words) >= 3 and words[0] == "comment" and words[1] == "TextureFile":
-            tex = ply.parent / words[2]
-            return str(tex) if tex.is_file() else None
-    return None
+    name = ply_texture_name(ply)
+    tex = ply.parent / name if name else None
+    return str(tex) if tex is not None and tex.is_file() else None
 
 
 # ------------------------------------------------------------------------------------------- objaverse

@@ -20,8 +20,8 @@ import numpy as np
 from dataset.io import atomic_path
 from geometry.errors import DataError
 
-__all__ = ["ply_comments", "ply_model_arrays", "read_ply", "read_ply_model", "split_ply", "texture_file_name",
-           "vertex_normals", "write_ply_model"]
+__all__ = ["ply_comments", "ply_model_arrays", "ply_texture_name", "read_ply", "read_ply_header", "read_ply_model",
+           "split_ply", "texture_file_name", "vertex_normals", "write_ply_model"]
 
 _PLY_TYPES = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "i2", "int16": "i2",
               "ushort": "u2", "uint16": "u2", "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
@@ -114,6 +114,25 @@ def split_ply(data: bytes, path: str | os.PathLike) -> tuple[bytes, bytes]:
         raise DataError(f"{path}: not a PLY file (no 'ply' magic or 'end_header')")
     cut = data.index(b"\n", end) + 1
     return data[:cut], data[cut:]
+
+
+def read_ply_header(path: str | os.PathLike) -> bytes:
+    """A PLY file's header, up to and including its ``end_header`` line (as :func:`split_ply` cuts it), read
+    without the body, which may be megabytes."""
+    path = Path(path)
+    data = b""
+    with open(path, "rb") as f:
+        while chunk := f.read(4096):
+            data += chunk
+            end = data.find(b"end_header")
+            if end >= 0 and b"\n" in data[end:]:
+                break
+    return split_ply(data, path)[0]
+
+
+def ply_texture_name(path: str | os.PathLike) -> str | None:
+    """The texture file a PLY file's header names (``comment TextureFile NAME``, BOP's convention), or None."""
+    return texture_file_name(ply_comments(read_ply_header(path)))
 
 
 def ply_comments(header: bytes) -> list[str]:

@@ -30,6 +30,7 @@ from dataset.io import read_json, write_json
 from dataset.layers import Encoding, codec, file_name, layer
 from dataset.layout import (MANIFEST, MODELS, MODELS_INFO, OBJECTS, SCENE_CAMERA, SCENE_GT, SCENE_GT_INFO, SCENES,
                             SHARD_INDEX, SHARDS, model_file_name, scene_dir_name)
+from dataset.ply import ply_texture_name
 from dataset.shard_check import shard_problem
 from geometry.errors import DataError
 
@@ -94,13 +95,10 @@ def _fetch_model(url: str, root: Path, obj_id: int) -> None:
     ply = root / MODELS / model_file_name(obj_id)
     if not ply.is_file():
         storage.download(storage.join(url, MODELS, ply.name), ply)
-    with open(ply, "rb") as f:
-        header = f.read(4096).split(b"end_header", 1)[0].decode("ascii", errors="replace")
-    for line in header.splitlines():
-        if line.startswith("comment TextureFile "):
-            tex = root / MODELS / line.split(" ", 2)[2].strip()
-            if not tex.is_file():
-                storage.download(storage.join(url, MODELS, tex.name), tex)
+    texture = ply_texture_name(ply)
+    tex = root / MODELS / texture if texture else None
+    if tex is not None and not tex.is_file():
+        storage.download(storage.join(url, MODELS, tex.name), tex)
 
 
 def _fetch_scene_labels(url: str, root: Path, sid: int) -> int:

@@ -68,6 +68,19 @@ def test_bad_bop_folders_say_what_is_wrong(tmp_path):
         list_source(f"bop:{root}")
 
 
+def test_a_textured_model_offers_the_texture_its_header_names(tmp_path):
+    from dataset.ply import write_ply_model
+
+    root = write_bop_objects(tmp_path / "c")
+    ply = root / "models" / f"obj_{OBJ_IDS[0]:06d}.ply"
+    mesh = trimesh.load(ply, process=False)
+    write_ply_model(ply, mesh.vertices / 1000.0, mesh.faces, uv=np.zeros((len(mesh.vertices), 2)),
+                    texture_png_name="obj_tex.png")
+    assert [a.texture_path for a in list_source(f"bop:{root}")] == [None, None, None]  # named, but no such file
+    (root / "models" / "obj_tex.png").write_bytes(b"png")
+    assert [a.texture_path for a in list_source(f"bop:{root}")] == [str(root / "models" / "obj_tex.png"), None, None]
+
+
 def test_a_model_in_metres_is_rejected_naming_the_units(tmp_path):
     root = write_bop_objects(tmp_path / "m")
     path = root / "models" / "models_info.json"
