@@ -39,7 +39,8 @@ from assets import Library, build_library
 from assets.sources import builtin_assets
 from datagen.generate import generate_dataset
 from dataset.io import write_json
-from dataset.models import models_info_entry, scale_symmetries, write_models_info, write_ply_model
+from dataset.models import models_info_entry, scale_symmetries, write_models_info
+from dataset.ply import write_ply_model
 
 LMO_IDS = (1, 5, 6, 8, 9, 10, 11, 12)
 LMO_K = (572.4114, 573.57043, 325.2611, 242.04899)

@@ -16,6 +16,7 @@ import torch.distributed as dist
 from omegaconf import DictConfig
 
 from geometry.errors import ConfigError
+from posenet.device import resolve_device
 
 
 @dataclass(frozen=True)
@@ -58,8 +59,7 @@ def setup_distributed(trainer: DictConfig, launch: Launch | None = None) -> Dist
     launch = launch or Launch.from_environ(os.environ)
     world, rank, local = launch.world_size, launch.rank, launch.local_rank
     want = str(trainer.device)
-    if want == "auto":
-        want = "cuda" if torch.cuda.is_available() else "cpu"
+    want = resolve_device(want)[0]
     if want.startswith("cuda"):
         if not torch.cuda.is_available():
             raise ConfigError(f"trainer.device={trainer.device} but CUDA is not available (use trainer.device=cpu)")
