@@ -145,6 +145,11 @@ def test_split_is_stable_and_roughly_the_fraction():
     assert first == [stable_split(k, 0.1) for k in keys]
     assert 0.07 < first.count("val") / len(keys) < 0.13
     assert [stable_split(k, 0.1, seed=1) for k in keys] != first
+    # pinned: the same keys go to val as before (a library's split must not move when the code does)
+    named = [f"asset_{i:02d}" for i in range(20)]
+    assert [k for k in named if stable_split(k, 0.3) == "val"] == ["asset_08", "asset_11", "asset_19"]
+    assert [k for k in named if stable_split(k, 0.3, seed=1) == "val"] == [
+        "asset_03", "asset_05", "asset_08", "asset_09", "asset_10", "asset_11", "asset_16"]
 
 
 def _turn_about_z_through(c) -> np.ndarray:

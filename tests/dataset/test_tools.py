@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from dataset.tools import asset_splits, merge_datasets, reindex, split_by_object
+from dataset.tools import asset_splits, merge_datasets, reindex, split_by_object, split_rank
 from dataset.shards import iter_shard_metas
 from dataset.models import model_file_name
 from dataset.ply import read_ply_model
@@ -168,6 +168,17 @@ def test_library_split_and_fraction_edge_cases(dataset):
     assert asset_splits(objects, 0.5, seed=1) == asset_splits(objects, 0.5, seed=1)
     with pytest.raises(ValueError, match="val_fraction"):
         asset_splits(objects, 1.0)
+
+
+def test_the_split_rank_is_pinned():
+    """Which object lands in which split is part of a dataset's identity: the rank is sha256("seed:key")'s first
+    8 bytes over 2**64, for the asset library's split and for asset_splits alike."""
+    assert split_rank("asset_00", 0) == 0.8798727304063654 and split_rank("asset_00", 1) == 0.5305528257741755
+    keys = [f"asset_{i:02d}" for i in range(20)]
+    objects = {"objects": {str(i): {"asset_key": k} for i, k in enumerate(keys)}}
+    val = {seed: sorted(k for k, s in asset_splits(objects, 0.25, seed=seed).items() if s == "val") for seed in (0, 3)}
+    assert val == {0: ["asset_05", "asset_08", "asset_10", "asset_11", "asset_19"],
+                   3: ["asset_05", "asset_06", "asset_09", "asset_11", "asset_14"]}
 
 
 def test_reindex_recomputes_the_index(dataset, tmp_path):
