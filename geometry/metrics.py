@@ -47,6 +47,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy.spatial import cKDTree
 
+from geometry.camera import project
 from geometry.rotations import symmetry_stack
 from geometry.se3 import geodesic_distance, rotation_about_axis
 
@@ -423,11 +424,10 @@ def _intrinsics(K: ArrayLike, name: str) -> np.ndarray:
 
 
 def _project(K: np.ndarray, pts_cam: np.ndarray, name: str) -> np.ndarray:
-    z = pts_cam[..., 2]
-    if np.any(z <= 0):
+    """:func:`geometry.camera.project`, refused for points behind the camera (MSPD has no meaning there)."""
+    if np.any(pts_cam[..., 2] <= 0):
         raise ValueError(f"{name}: model points behind the camera (z <= 0); projection distances are undefined")
-    h = pts_cam @ K.T
-    return h[..., :2] / h[..., 2:3]
+    return project(K, pts_cam)
 
 
 def _symmetric_points(x: np.ndarray, S: np.ndarray, n_poses: int) -> Iterator[np.ndarray]:
