@@ -32,7 +32,7 @@ from inference.models import load_network, rank_all
 from inference.observation import Observation, observe
 from inference.render import CropRenderer
 from inference.tracker import PoseTracker, TrackState
-from posenet.export import NetInput
+from posenet.net_input import NetInput
 
 __all__ = [
     "BopDataset", "CropRenderer", "DatasetError", "EstimateResult", "InputError", "MAX_DIAMETER_M", "MIN_DIAMETER_M",

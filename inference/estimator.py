@@ -6,7 +6,7 @@ Defaults come from the networks' preprocessing profile (``posenet.profiles``; th
 names it, ``fpsynth`` when it names none): the rotation grid, the refinement iterations and, when the
 export does not record them, the depth filters. The renderer is the backend the networks were trained
 with (``input.render_backend`` of their exports). Each network's crops follow its export
-(``posenet.export.NetInput``): crop ratio, window rule, xyz rule and render shading.
+(``posenet.net_input.NetInput``): crop ratio, window rule, xyz rule and render shading.
 
 With a profile that re-centres meshes (``foundationpose``: the released code does), every mesh is rendered
 and refined re-centred at its bounding-box centre ``c``; poses go in and out in the caller's mesh frame
@@ -54,7 +54,7 @@ from inference.observation import Observation, observe
 from inference.render import CropRenderer
 from posenet.crops import crop_windows
 from posenet.depth import DepthFilterSpec
-from posenet.export import NetInput
+from posenet.net_input import NetInput
 from posenet.pose_update import apply_update
 from posenet.profiles import Profile, get_profile
 from posenet.render.shading import Shading
@@ -91,7 +91,7 @@ class PoseEstimator:
         ranker: module with ``forward_features(rendered (N, 6, S, S), observed (N, 6, S, S)) -> (N, D)``,
             ``forward_head(features (B, K, D)) -> (B, K)`` and ``forward`` = the two (``posenet.models``).
         refiner_input, ranker_input: crop size, crop ratio, normalisation, depth filters, render backend
-            and profile of each network (``posenet.export.NetInput``).
+            and profile of each network (``posenet.net_input.NetInput``).
         device: ``"cpu"``, ``"cuda"`` or ``"cuda:N"``: networks, renders and crops all run there.
         n_views, n_inplane: rotation grid (42 x 12 in the paper); integers >= 1; None: the profile's.
         iterations: refinement steps per hypothesis (5 in the paper); an integer >= 0 (0: rank the

@@ -1,7 +1,7 @@
 """The two networks at inference: loading exported folders, ranking many hypotheses at once, batch sizes.
 
 An exported folder says how its network's crops were made (``posenet.export``, ``config.json``'s ``input``):
-:func:`load_network` returns the network with its :class:`posenet.export.NetInput` (crop size and ratio,
+:func:`load_network` returns the network with its :class:`posenet.net_input.NetInput` (crop size and ratio,
 normalisers, depth filters, render backend, profile), read with no training code.
 
 Rankers are used through their two levels (``posenet.models``: ``forward_features`` per pair,
@@ -15,7 +15,8 @@ from pathlib import Path
 import torch
 from torch import Tensor, nn
 
-from posenet.export import ExportedModelError, NetInput, load_exported, read_export_config
+from posenet.export import ExportedModelError, load_exported, read_export_config
+from posenet.net_input import NetInput
 from posenet.models import architecture_role
 
 

@@ -2,7 +2,8 @@
 
 * ``posenet.models``: the networks (refiner, ranker) and their registry (architectures and variants);
 * ``posenet.export``: the exported-model folder, written and read (one owner of ``config.json``: crop ratio,
-  normalisers, depth filters, render backend, preprocessing profile), and :class:`posenet.export.NetInput`;
+  normalisers, depth filters, render backend, preprocessing profile); ``posenet.net_input``: its input contract,
+  :class:`posenet.net_input.NetInput`; ``posenet.onnx_export``: the optional ONNX file and its check;
 * ``posenet.pose_update``: the one pose update and its inverse, the training targets (the rotation bound is
   the refiner's own argument);
 * ``posenet.crops``: pose-conditioned windows and their intrinsics, image crops, normalised xyz maps;

@@ -2,7 +2,7 @@
 
 This module is the one owner of the format. Training writes folders through :func:`export`
 (``training.export`` adds only what needs a training checkpoint); inference and ``init.*`` read them
-with :func:`load_exported` and :meth:`NetInput.from_export_config`, with no training code::
+with :func:`load_exported` and :meth:`posenet.net_input.NetInput.from_export_config`, with no training code::
 
     DIR/model.safetensors   the state dict (float tensors, no pickle)
     DIR/config.json         {"format": "fpsynth.model", "version": 1, "architecture": str, "arguments": {...},
@@ -27,9 +27,8 @@ with :func:`load_exported` and :meth:`NetInput.from_export_config`, with no trai
     window            {"focal": "mean" | "max", "integer_edges": bool} (``posenet.crops.WindowRule``)
     shading           {"model", "ambient", "diffuse"} of the hypothesis renders (``posenet.render.shading``)
 
-``render_backend``, ``profile``, ``window``, ``shading`` and the xyz ``zero`` / ``min_depth`` were added within
-version 1: a folder without them (written before) means ``warp``, ``fpsynth`` and the profile's rules, so every
-version-1 folder still loads unchanged.
+``render_backend``, ``profile``, ``window``, ``shading`` and the xyz ``zero`` / ``min_depth`` are optional: a
+folder without them means ``warp``, ``fpsynth`` and the profile's rules.
 
 ``licence`` (optional) states the terms the weights are under, for weights derived from someone else's
 (``posenet.released``: FoundationPose's released networks are non-commercial); a network trained from an
@@ -39,46 +38,37 @@ from (project, run, file and its SHA-256, the run's config).
 :func:`export` takes ``extra_config`` with what the network does not know itself: ``crop_ratio``,
 ``normalisers`` and ``data_manifest_hash`` (required), ``render_backend`` and ``profile`` (optional,
 defaults as above), anything else is kept under ``"extra"``. Weights that are not finite (NaN or inf)
-are refused, naming the tensor. The ONNX file (optional) is written with the TorchScript exporter
-(opset 17) with dynamic leading axes (``B``, and ``K`` for the ranker, from the network's
-``describe()``), then run with onnxruntime on inputs of other sizes; export fails unless the largest
-absolute difference from PyTorch is below ``onnx_atol`` (1e-4).
+are refused, naming the tensor. The ONNX file (optional) is written and checked by
+:func:`posenet.onnx_export.export_onnx`; export fails unless onnxruntime agrees with PyTorch within
+``onnx_atol`` (1e-4).
 
 ``load_exported(DIR)`` rebuilds the network from ``config.json`` alone and refuses weights that disagree
 (SHA-256, keys, shapes).
 """
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import json
-import warnings
 from collections.abc import Mapping
-from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
 from typing import Any
 
 import torch
-from torch import Tensor, nn
+from torch import nn
 
 from dataset.io import atomic_path
 from geometry.errors import UserError
-from posenet.crops import XYZ_CLIP, WindowRule, XyzRule
-from posenet.depth import DepthFilterSpec
 from posenet.models import ARCHITECTURES, clean_state_dict, model_spec, unwrap_model
 from posenet.profiles import DEFAULT_PROFILE, PROFILES
 from posenet.render import BACKENDS, DEFAULT_BACKEND
-from posenet.render.shading import Shading
 
 EXPORT_FORMAT = "fpsynth.model"
 EXPORT_VERSION = 1
 CONFIG_FILE = "config.json"
 WEIGHTS_FILE = "model.safetensors"
 ONNX_FILE = "model.onnx"
-ONNX_OPSET = 17
 REQUIRED_EXTRA = ("crop_ratio", "normalisers", "data_manifest_hash")
-_ONNX_AXIS_NAMES = {"B": "batch", "K": "k"}
 
 
 class ExportedModelError(UserError, ValueError):
@@ -87,123 +77,6 @@ class ExportedModelError(UserError, ValueError):
 
 class ExportError(UserError, RuntimeError):
     """Export could not produce a faithful model folder (bad extra config, ONNX mismatch, non-finite weights)."""
-
-
-# ----------------------------------------------------------------------------- the input contract
-
-@dataclass(frozen=True)
-class NetInput:
-    """How a network's crops are made (``config.json``'s ``input``, module docstring).
-
-    Attributes:
-        size: crop side S, pixels.
-        crop_ratio: window side / projected object diameter (paper: refiner 1.2, ranker 1.1).
-        rgb_mean, rgb_std: per-channel RGB normalisation (identity: 0 and 1).
-        xyz_clip: normalised-xyz components with abs >= this zero their pixel.
-        depth: the depth filters of the training data; None: the profile's.
-        render_backend: the render backend that drew the training crops (``posenet.render.BACKENDS``).
-        profile: the preprocessing profile (``posenet.profiles.PROFILES``).
-        xyz_per_component, xyz_min_depth: the rest of the xyz rule (:attr:`xyz_rule`).
-        window: how the crop window is drawn (``posenet.crops.WindowRule``).
-        shading: the shading of the hypothesis renders as trained; None (not recorded): the profile's, at the
-            caller's ambient.
-    """
-
-    size: int
-    crop_ratio: float
-    rgb_mean: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    rgb_std: tuple[float, float, float] = (1.0, 1.0, 1.0)
-    xyz_clip: float = XYZ_CLIP
-    depth: DepthFilterSpec | None = None
-    render_backend: str = DEFAULT_BACKEND
-    profile: str = DEFAULT_PROFILE
-    xyz_per_component: bool = False
-    xyz_min_depth: float = 0.0
-    window: WindowRule = WindowRule()
-    shading: Shading | None = None
-
-    @property
-    def xyz_rule(self) -> XyzRule:
-        """The normalised-xyz rule of this network's crops (:class:`posenet.crops.XyzRule`)."""
-        return XyzRule(self.xyz_clip, self.xyz_per_component, self.xyz_min_depth)
-
-    def __post_init__(self) -> None:
-        if self.size < 8 or self.crop_ratio <= 0 or self.xyz_clip <= 0 or min(self.rgb_std) <= 0:
-            raise ValueError(f"NetInput: need size >= 8, crop_ratio > 0, xyz_clip > 0, rgb_std > 0; got {self}")
-        if self.render_backend not in BACKENDS:
-            raise ValueError(f"NetInput: render_backend must be one of {sorted(BACKENDS)}, got {self.render_backend!r}")
-        if self.profile not in PROFILES:
-            raise ValueError(f"NetInput: profile must be one of {sorted(PROFILES)}, got {self.profile!r}")
-
-    @classmethod
-    def from_export_config(cls, cfg: Mapping[str, Any]) -> "NetInput":
-        """From a ``config.json`` dict (:func:`read_export_config`); absent parts mean the profile's."""
-        inp = cfg["input"]
-        profile = PROFILES[inp.get("profile", DEFAULT_PROFILE)]
-        role = ARCHITECTURES[cfg["architecture"]].role
-        prule = profile.xyz_rule(role)
-        norm = inp.get("normalisers") or {}
-        rgb = norm.get("rgb") or {}
-        xyz = norm.get("xyz") or {}
-        depth = norm.get("depth")
-        if isinstance(depth, Mapping):
-            try:
-                depth = DepthFilterSpec(**depth)
-            except TypeError as exc:
-                raise ExportedModelError(f"input.normalisers.depth {dict(depth)} is not a depth filter spec "
-                                         f"({exc})") from exc
-        try:
-            window = WindowRule(**inp["window"]) if isinstance(inp.get("window"), Mapping) else profile.window
-            shading = Shading(**inp["shading"]) if isinstance(inp.get("shading"), Mapping) else None
-        except (TypeError, ValueError) as exc:
-            raise ExportedModelError(f"input.window / input.shading {inp.get('window')} / {inp.get('shading')} "
-                                     f"cannot be read ({exc})") from exc
-        zero = xyz.get("zero", "component" if prule.per_component else "pixel")
-        if zero not in ("pixel", "component"):
-            raise ExportedModelError(f"input.normalisers.xyz.zero must be 'pixel' or 'component', got {zero!r}")
-        return cls(size=int(inp["size"][0]), crop_ratio=float(inp["crop_ratio"]),
-                   rgb_mean=tuple(float(x) for x in rgb.get("mean", (0.0, 0.0, 0.0))),
-                   rgb_std=tuple(float(x) for x in rgb.get("std", (1.0, 1.0, 1.0))),
-                   xyz_clip=float(xyz.get("zero_beyond", profile.xyz_clip)),
-                   depth=depth if isinstance(depth, DepthFilterSpec) else None,
-                   render_backend=str(inp.get("render_backend", profile.render_backend)), profile=profile.name,
-                   xyz_per_component=zero == "component", xyz_min_depth=float(xyz.get("min_depth", prule.min_depth)),
-                   window=window, shading=shading)
-
-    def normalise(self, crops: Tensor) -> Tensor:
-        """Apply the RGB normalisation to (..., 6, S, S) crops (a no-op for the identity)."""
-        if self.rgb_mean == (0.0, 0.0, 0.0) and self.rgb_std == (1.0, 1.0, 1.0):
-            return crops
-        mean = torch.tensor(self.rgb_mean, dtype=crops.dtype, device=crops.device).view(3, 1, 1)
-        std = torch.tensor(self.rgb_std, dtype=crops.dtype, device=crops.device).view(3, 1, 1)
-        return torch.cat([(crops[..., :3, :, :] - mean) / std, crops[..., 3:, :, :]], dim=-3)
-
-
-def input_extra(crop_ratio: float, xyz_clip: float, depth: DepthFilterSpec, render_backend: str = DEFAULT_BACKEND,
-                profile: str = DEFAULT_PROFILE, rgb_mean: tuple[float, float, float] = (0.0, 0.0, 0.0),
-                rgb_std: tuple[float, float, float] = (1.0, 1.0, 1.0), xyz_per_component: bool = False,
-                xyz_min_depth: float = 0.0, window: WindowRule | None = None,
-                shading: Shading | None = None) -> dict[str, Any]:
-    """The ``extra_config`` entries of :func:`export` that say how the crops were made, in the form
-    :meth:`NetInput.from_export_config` reads back: ``crop_ratio``, ``normalisers`` (rgb, xyz, depth),
-    ``render_backend``, ``profile``, and ``window`` and ``shading`` when given (add ``data_manifest_hash`` for a
-    complete extra config)."""
-    out = {
-        "crop_ratio": float(crop_ratio),
-        "normalisers": {
-            "rgb": {"range": [0.0, 1.0], "mean": [float(x) for x in rgb_mean], "std": [float(x) for x in rgb_std]},
-            "xyz": {"centre": "hypothesis_translation", "scale": "object_radius", "zero_beyond": float(xyz_clip),
-                    "zero": "component" if xyz_per_component else "pixel", "min_depth": float(xyz_min_depth)},
-            "depth": dataclasses.asdict(depth),
-        },
-        "render_backend": str(render_backend),
-        "profile": str(profile),
-    }
-    if window is not None:
-        out["window"] = dataclasses.asdict(window)
-    if shading is not None:
-        out["shading"] = dataclasses.asdict(shading)
-    return out
 
 
 # ----------------------------------------------------------------------------- writing
@@ -282,6 +155,8 @@ def export(
     if source is not None:
         config["source"] = _jsonable(source, "source")
     if onnx:
+        from posenet.onnx_export import export_onnx  # imported here: it imports this module for ExportError
+
         config["onnx"] = export_onnx(net, out_dir / ONNX_FILE, atol=onnx_atol)
     text = json.dumps(config, indent=2) + "\n"
     with atomic_path(out_dir / CONFIG_FILE) as tmp:
@@ -298,65 +173,6 @@ def check_finite(state: Mapping[str, torch.Tensor], where: str) -> None:
                 raise ExportError(f"{where}: weight tensor {key!r} holds {int(bad.sum())} non-finite value(s) (NaN "
                                   f"or inf) of {value.numel()}: training diverged or the file is corrupted",
                                   hint="export an earlier checkpoint of the run (checkpoints/step_*.pt)")
-
-
-def export_onnx(model: nn.Module, path: str | Path, atol: float = 1e-4, opset: int = ONNX_OPSET) -> dict[str, Any]:
-    """Write ``model`` to ONNX at ``path`` and check it against PyTorch with onnxruntime.
-
-    The dynamic axes are the named dimensions of the network's ``describe()`` shapes (``B`` -> ``batch``,
-    ``K`` -> ``k``). Returns what ``config.json`` records: file, opset, input/output names, dynamic axes,
-    the measured max abs difference. Raises ExportError when the difference is ``>= atol``.
-    """
-    try:
-        import onnxruntime as ort
-    except ImportError as exc:
-        raise ImportError("ONNX export needs onnx and onnxruntime: pip install -e '.[export]'") from exc
-    net = unwrap_model(model)
-    desc = net.describe()
-    shapes = {**desc["inputs"], **desc["outputs"]}
-    dynamic = {n: {i: _ONNX_AXIS_NAMES.get(d, str(d).lower()) for i, d in enumerate(shapes[n]) if isinstance(d, str)}
-               for n in (*net.input_names, *net.output_names)}
-    more_k = {"k": 4} if any("K" in shape for shape in desc["inputs"].values()) else {}
-    was_training = net.training
-    net.eval()
-    try:
-        # The wrapper must be in eval mode too: the exporter restores the wrapper's own mode
-        # afterwards, and a training-mode wrapper would switch the whole network to training.
-        wrapped = _TupleOutputs(net).cpu().eval()
-        gen = torch.Generator().manual_seed(0)
-        trace_inputs = net.example_inputs(2, generator=gen)
-        path = Path(path)
-        with warnings.catch_warnings(), atomic_path(path) as tmp:
-            warnings.simplefilter("ignore")  # TorchScript-exporter deprecation and tracer warnings
-            torch.onnx.export(wrapped, trace_inputs, str(tmp), dynamo=False, opset_version=opset,
-                              input_names=list(net.input_names), output_names=list(net.output_names),
-                              dynamic_axes=dynamic)
-        # Check on inputs of another batch size (and K), so the dynamic axes are exercised too.
-        check_inputs = net.example_inputs(3, generator=gen, **more_k)
-        sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
-        got = sess.run(list(net.output_names), {n: x.numpy() for n, x in zip(net.input_names, check_inputs)})
-        with torch.no_grad():
-            ref = wrapped(*check_inputs)
-        diff = max(float((torch.from_numpy(g) - r).abs().max()) for g, r in zip(got, ref))
-    finally:
-        net.train(was_training)
-    if not diff < atol:
-        raise ExportError(f"{path}: onnxruntime differs from PyTorch by {diff:.3g} (max abs), limit {atol:g}")
-    return {"file": path.name, "opset": opset, "inputs": list(net.input_names), "outputs": list(net.output_names),
-            "dynamic_axes": {k: {str(a): n for a, n in v.items()} for k, v in dynamic.items()},
-            "max_abs_diff": diff, "atol": atol}
-
-
-class _TupleOutputs(nn.Module):
-    """The network with its outputs as a tuple in ``output_names`` order (ONNX needs positional outputs)."""
-
-    def __init__(self, net: nn.Module) -> None:
-        super().__init__()
-        self.net = net
-
-    def forward(self, *inputs: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        out = self.net(*inputs)
-        return tuple(out[n] for n in self.net.output_names) if isinstance(out, dict) else (out,)
 
 
 # ----------------------------------------------------------------------------- reading

@@ -22,8 +22,9 @@ from typing import Any
 
 from torch import nn
 
-from posenet.export import check_finite, check_state_dict, export, input_extra
+from posenet.export import check_finite, check_state_dict, export
 from posenet.models import create_model
+from posenet.net_input import input_extra
 from posenet.profiles import PROFILES
 from posenet.released.keymap import to_ours
 from posenet.released.runs import CHECKPOINT_FILE, ReleasedRun, read_run

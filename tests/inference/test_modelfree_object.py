@@ -16,7 +16,7 @@ from geometry.metrics import adds
 from geometry.rotations import viewpoint_rotations
 from inference import ModelFreeObject, PoseEstimator
 from inference.inputs import InputError
-from posenet.export import NetInput
+from posenet.net_input import NetInput
 from posenet.modelfree import FieldSettings
 
 from tests.inference.standins import K_TEST, AgreementRanker, ICPRefiner, asymmetric_mesh, pose, render_frames

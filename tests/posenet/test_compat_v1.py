@@ -18,7 +18,8 @@ import pytest
 import torch
 from safetensors.torch import load_file
 
-from posenet.export import NetInput, load_exported, read_export_config
+from posenet.export import load_exported, read_export_config
+from posenet.net_input import NetInput
 from posenet.profiles import PROFILES
 
 DATA = Path(__file__).resolve().parents[1] / "data" / "compat_v1"

@@ -8,7 +8,8 @@ import pytest
 import torch
 
 from posenet.depth import DepthFilterSpec
-from posenet.export import ExportedModelError, ExportError, NetInput, export, input_extra, read_export_config
+from posenet.export import ExportedModelError, ExportError, export, read_export_config
+from posenet.net_input import NetInput, input_extra
 from posenet.models import create_model
 
 DEPTH = {"erode": True, "erode_radius": 1, "erode_diff_thresh": 0.002, "erode_ratio_thresh": 0.7, "bilateral": False,

@@ -8,7 +8,8 @@ import pytest
 import torch
 from hydra import compose, initialize_config_dir
 
-from posenet.export import NetInput, load_exported, read_export_config
+from posenet.export import load_exported, read_export_config
+from posenet.net_input import NetInput
 from posenet.models import create_model
 from posenet.profiles import PROFILES
 from posenet.released import import_foundationpose, write_run

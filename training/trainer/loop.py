@@ -33,7 +33,7 @@ from torch import nn
 from dataset.integrity import DatasetSummary, check_dataset
 from geometry.errors import ConfigError
 from posenet.depth import DepthFilterSpec
-from posenet.export import input_extra
+from posenet.net_input import input_extra
 from training.config import GENERATE_HINT, check_train_config, resolve_data_root
 from training.data.pipeline import hypothesis_renderer
 from training.networks import build_networks
