@@ -27,7 +27,8 @@ import numpy as np
 
 from assets.library import Library
 from datagen.config import load_generate_config
-from datagen.scene_spec import CatalogueEntry, SceneSpec, sample_scene, scene_rng
+from datagen.scene_sampling import sample_scene, scene_rng
+from datagen.scene_spec import CatalogueEntry, SceneSpec
 from dataset.bop import read_bop_scene, write_bop_scene
 from dataset.io import make_temp_dir, write_json
 from dataset.layout import DatasetLayout
@@ -46,7 +47,7 @@ _STREAM = 11  # the references' random stream (scene_rng), apart from generated 
 def reference_spec(cfg, entry: CatalogueEntry, n_views: int, seed: int = 0) -> SceneSpec:
     """The spec of one reference scene: ``entry`` dropped alone onto a plain platform, ``n_views`` cameras around
     it (module docstring). Everything else (lights, dome, materials, physics, render settings) is a scene that
-    :func:`~datagen.scene_spec.sample_scene` draws from the generation config ``cfg`` for this one object, so the
+    :func:`~datagen.scene_sampling.sample_scene` draws from the generation config ``cfg`` for this one object, so the
     references look like generated scenes."""
     if n_views < 1:
         raise ConfigError(f"--views: expected at least 1 view, got {n_views}")

@@ -25,7 +25,7 @@ from typing import Any, Sequence
 import numpy as np
 
 SENSOR_STREAM = 1_000_000
-"""Offset of the sensor's random streams in :func:`datagen.scene_spec.scene_rng` (stream = offset + view id)."""
+"""Offset of the sensor's random streams in :func:`datagen.scene_sampling.scene_rng` (stream = offset + view id)."""
 
 
 @dataclass(frozen=True)
@@ -55,7 +55,7 @@ class DepthSensorSpec:
 
 def view_rng(run_seed: int, scene_id: int, view_id: int) -> np.random.Generator:
     """The sensor's generator for one view: independent of every other view and of scheduling."""
-    from datagen.scene_spec import scene_rng
+    from datagen.scene_sampling import scene_rng
 
     return scene_rng(run_seed, scene_id, SENSOR_STREAM + int(view_id))
 

@@ -21,7 +21,8 @@ from datagen.runs.library_cache import LibraryCache
 from datagen.runs.models import usd_available
 from datagen.runs.processes import WORKER, WorkerSet, run_worker
 from datagen.runs.storage import RunStorage
-from datagen.scene_spec import CatalogueEntry, SceneSpec, sample_scene
+from datagen.scene_sampling import sample_scene
+from datagen.scene_spec import CatalogueEntry, SceneSpec
 from dataset.io import read_json, write_json
 from dataset.layout import SCENE_GT_INFO, DatasetLayout
 

@@ -18,7 +18,8 @@ from omegaconf import DictConfig
 from assets.library import Library
 from datagen.catalogue import build_catalogue, catalogue_from_json, catalogue_to_json, entries_by_obj_id
 from datagen.config import config_to_dict, format_value, load_generate_config
-from datagen.scene_spec import CatalogueEntry, shared_intrinsics
+from datagen.scene_sampling import shared_intrinsics
+from datagen.scene_spec import CatalogueEntry
 from dataset.bop import camera_json
 from dataset.io import read_json, write_json
 from dataset.layout import DatasetLayout

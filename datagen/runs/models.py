@@ -20,7 +20,8 @@ from assets.library import Library
 from assets.normalize import NormalizeOptions
 from datagen.catalogue import entries_by_obj_id
 from datagen.runs.manifest import read_catalogue
-from datagen.scene_spec import CatalogueEntry, asset_color, display_color
+from datagen.scene_sampling import asset_color, display_color
+from datagen.scene_spec import CatalogueEntry
 from dataset.io import read_json
 from dataset.layout import MODELS_INFO, DatasetLayout, model_file_name
 from dataset.models import models_info_entry, read_models_info, scale_symmetries, write_models_info, write_ply_model

@@ -10,7 +10,7 @@ import pytest
 from assets.library import Library
 from datagen.config import load_generate_config
 from datagen.runs import manifest as manifests
-from datagen.scene_spec import sample_scene
+from datagen.scene_sampling import sample_scene
 from dataset.layout import DatasetLayout
 
 from tests.conftest import TINY

@@ -12,7 +12,7 @@ import pytest
 
 from datagen.catalogue import build_catalogue, variants_map
 from datagen.config import load_generate_config
-from datagen.scene_spec import sample_scene
+from datagen.scene_sampling import sample_scene
 from datagen.sensor_depth import DepthSensorSpec
 from dataset import read_bop_scene
 from pipelines.learning_benchmark import TRAIN_DOMAIN

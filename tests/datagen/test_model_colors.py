@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from datagen.scene_spec import asset_color, display_color
+from datagen.scene_sampling import asset_color, display_color
 from dataset.mesh import load_bop_model
 
 pytestmark = pytest.mark.blender

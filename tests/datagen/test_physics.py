@@ -24,7 +24,7 @@ from assets import Library, build_library
 from assets.sources import SourceAsset
 from datagen.catalogue import build_catalogue
 from datagen.config import load_generate_config
-from datagen.scene_spec import sample_scene
+from datagen.scene_sampling import sample_scene
 
 pytestmark = pytest.mark.blender
 

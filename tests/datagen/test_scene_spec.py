@@ -7,7 +7,8 @@ import pytest
 from assets.library import Library
 from datagen.catalogue import build_catalogue, variants_map
 from datagen.config import load_generate_config
-from datagen.scene_spec import SceneSpec, resolve_camera, sample_scene, world_half_extents
+from datagen.scene_sampling import sample_scene, world_half_extents
+from datagen.scene_spec import SceneSpec, resolve_camera
 
 
 def _library(tmp_path, n=6, variants=0) -> Library:

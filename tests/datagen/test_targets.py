@@ -10,7 +10,7 @@ import pytest
 from assets import Library
 from datagen.camera_match import camera_overrides, camera_settings, match_split_overrides
 from datagen.config import load_generate_config
-from datagen.scene_spec import sample_scene, world_half_extents
+from datagen.scene_sampling import sample_scene, world_half_extents
 from datagen.targets import scene_library, target_catalogue
 from dataset.bop import write_bop_scene
 from dataset.models import read_models_info
