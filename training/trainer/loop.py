@@ -21,6 +21,7 @@ import contextlib
 import logging
 import time
 from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -28,7 +29,7 @@ import numpy as np
 import torch
 import torch.distributed as dist
 from omegaconf import DictConfig, OmegaConf
-from torch import nn
+from torch import Tensor, nn
 
 from dataset.integrity import DatasetSummary, check_dataset
 from geometry.errors import ConfigError
@@ -227,77 +228,24 @@ class Trainer:
     # ------------------------------------------------------------------ the loop
     def run(self) -> dict[str, Any]:
         ctx, t = self.ctx, self.tcfg
-        if ctx.is_main:
-            self.out.mkdir(parents=True, exist_ok=True)
-            (self.out / "config.yaml").write_text(OmegaConf.to_yaml(self.cfg, resolve=True))
-        mlog = MetricsLog(self.out, self.start_step if self.cfg.resume else None, bool(t.tensorboard), ctx.is_main)
-        for m in self.models.values():
-            m.train()
+        mlog = self._open_log()
         log_every = max(1, int(t.log_every))
         val_every = int(t.val_every or 0)
         clip = float(t.grad_clip or 0.0)
-        bar = None
-        if ctx.is_main and t.progress:
-            from tqdm.auto import tqdm
-
-            bar = tqdm(total=self.stop, initial=self.start_step, desc=self.cfg.stage.name, dynamic_ncols=True)
-        t_start = time.perf_counter()
-        deadline = t_start + 60.0 * float(t.max_minutes) if t.get("max_minutes") else None
-        timed_out = False
-        interval: dict[str, list[float]] = {}
-        n_examples, t_interval = 0, time.perf_counter()
-        rates, logged, last_val = [], [], {}
+        progress = _Progress(bar=self._progress_bar())
+        deadline = progress.t_start + 60.0 * float(t.max_minutes) if t.get("max_minutes") else None
+        timed_out, last_val = False, {}
         step = self.start_step
-        if self.batch_source is not None:
-            batches = iter(self.batch_source(self.start_step))
-        else:
-            batches = BatchStream(self.data, self.ckpt_every, ctx, self.stage.render_in_loader).batches(self.start_step)
+        batches = self._batches()
         try:
             for step in range(self.start_step + 1, self.stop + 1):
                 batch = next(batches)
-                losses = self.stage.loss(self.models, batch, self.amp)
-                loss = losses["loss"]
-                if not torch.isfinite(loss):
-                    raise FloatingPointError(f"step {step}: training loss is {loss.item()} (lower trainer.optimizer.lr "
-                                             "or set trainer.grad_clip)")
-                self.opt.zero_grad(set_to_none=True)
-                if self.scaler is not None:
-                    self.scaler.scale(loss).backward()
-                    self.scaler.unscale_(self.opt)
-                else:
-                    loss.backward()
-                grad_norm = torch.nn.utils.clip_grad_norm_(self.params, clip if clip > 0 else float("inf"))
-                if self.scaler is not None:
-                    self.scaler.step(self.opt)
-                    self.scaler.update()
-                else:
-                    self.opt.step()
-                self.sched.step()
-                for k, v in losses.items():
-                    if torch.is_tensor(v) and v.numel() == 1 and v.dtype.is_floating_point:
-                        interval.setdefault(k, []).append(float(v.detach()))
-                interval.setdefault("grad_norm", []).append(float(grad_norm))
-                n_examples += int(batch["T_hyp"].shape[0])
+                progress.record(*self._train_step(step, batch, clip), batch)
                 timed_out = deadline is not None and self._past(deadline)
-
                 if step % log_every == 0 or step == self.stop or timed_out:
-                    now = time.perf_counter()
-                    rate = n_examples * ctx.world_size / max(now - t_interval, 1e-9)
-                    row = mean_over_ranks({k: float(np.mean(v)) for k, v in interval.items()}, ctx)
-                    row.update(lr=self.sched.get_last_lr()[0], samples_per_s=rate, time=now - t_start)
-                    mlog.row(step, "train", row)
-                    logged.append(row["loss"])
-                    rates.append(rate)
-                    if bar is not None:
-                        bar.set_postfix(loss=f"{row['loss']:.4f}", lr=f"{row['lr']:.2e}", sps=f"{rate:.1f}")
-                    elif ctx.is_main:
-                        done = step - self.start_step
-                        eta = (now - t_start) / done * (self.stop - step)
-                        log.info("step %d/%d  loss %.4f  lr %.2e  %.1f samples/s  ETA %s", step, self.stop,
-                                 row["loss"], row["lr"], rate, _duration(eta))
-                    interval, n_examples, t_interval = {}, 0, time.perf_counter()
-                if bar is not None:
-                    bar.update(1)
+                    self._log_train(step, progress, mlog)
+                if progress.bar is not None:
+                    progress.bar.update(1)
                 if step % self.ckpt_every == 0 or step == self.stop or timed_out:
                     self.save(step)
                 if timed_out:
@@ -312,20 +260,116 @@ class Trainer:
         finally:
             if hasattr(batches, "close"):
                 batches.close()
-            if bar is not None:
-                bar.close()
+            if progress.bar is not None:
+                progress.bar.close()
             mlog.close()
+        return self._summary(step, progress, last_val, timed_out)
+
+    def _open_log(self) -> MetricsLog:
+        """The run folder's ``config.yaml`` (rank 0) and metrics log; the networks in training mode."""
+        if self.ctx.is_main:
+            self.out.mkdir(parents=True, exist_ok=True)
+            (self.out / "config.yaml").write_text(OmegaConf.to_yaml(self.cfg, resolve=True))
+        mlog = MetricsLog(self.out, self.start_step if self.cfg.resume else None, bool(self.tcfg.tensorboard),
+                          self.ctx.is_main)
+        for m in self.models.values():
+            m.train()
+        return mlog
+
+    def _progress_bar(self):
+        """A tqdm bar on rank 0 with ``trainer.progress``; None otherwise (progress goes to the log)."""
+        if not (self.ctx.is_main and self.tcfg.progress):
+            return None
+        from tqdm.auto import tqdm
+
+        return tqdm(total=self.stop, initial=self.start_step, desc=self.cfg.stage.name, dynamic_ncols=True)
+
+    def _batches(self) -> Iterator[dict[str, Any]]:
+        """The batches of steps ``start_step + 1, ...``: the injected source, else the data pipeline."""
+        if self.batch_source is not None:
+            return iter(self.batch_source(self.start_step))
+        return BatchStream(self.data, self.ckpt_every, self.ctx, self.stage.render_in_loader).batches(self.start_step)
+
+    def _train_step(self, step: int, batch: dict[str, Any], clip: float) -> tuple[dict[str, Any], Tensor]:
+        """Forward, loss, backward (scaled under fp16), gradient clipping (``clip`` 0: none, the norm is still
+        measured), optimiser and schedule step; returns the stage's losses and the gradient norm."""
+        losses = self.stage.loss(self.models, batch, self.amp)
+        loss = losses["loss"]
+        if not torch.isfinite(loss):
+            raise FloatingPointError(f"step {step}: training loss is {loss.item()} (lower trainer.optimizer.lr "
+                                     "or set trainer.grad_clip)")
+        self.opt.zero_grad(set_to_none=True)
+        if self.scaler is not None:
+            self.scaler.scale(loss).backward()
+            self.scaler.unscale_(self.opt)
+        else:
+            loss.backward()
+        grad_norm = torch.nn.utils.clip_grad_norm_(self.params, clip if clip > 0 else float("inf"))
+        if self.scaler is not None:
+            self.scaler.step(self.opt)
+            self.scaler.update()
+        else:
+            self.opt.step()
+        self.sched.step()
+        return losses, grad_norm
+
+    def _log_train(self, step: int, progress: "_Progress", mlog: MetricsLog) -> None:
+        """One ``train`` metric row (the interval's means over ranks, lr, samples/s, time), shown on the bar or
+        logged with an ETA; the interval starts again."""
+        ctx = self.ctx
+        now = time.perf_counter()
+        rate = progress.n_examples * ctx.world_size / max(now - progress.t_interval, 1e-9)
+        row = mean_over_ranks({k: float(np.mean(v)) for k, v in progress.interval.items()}, ctx)
+        row.update(lr=self.sched.get_last_lr()[0], samples_per_s=rate, time=now - progress.t_start)
+        mlog.row(step, "train", row)
+        progress.logged.append(row["loss"])
+        progress.rates.append(rate)
+        if progress.bar is not None:
+            progress.bar.set_postfix(loss=f"{row['loss']:.4f}", lr=f"{row['lr']:.2e}", sps=f"{rate:.1f}")
+        elif ctx.is_main:
+            done = step - self.start_step
+            eta = (now - progress.t_start) / done * (self.stop - step)
+            log.info("step %d/%d  loss %.4f  lr %.2e  %.1f samples/s  ETA %s", step, self.stop,
+                     row["loss"], row["lr"], rate, _duration(eta))
+        progress.interval, progress.n_examples, progress.t_interval = {}, 0, time.perf_counter()
+
+    def _summary(self, step: int, progress: "_Progress", last_val: dict[str, float], timed_out: bool
+                 ) -> dict[str, Any]:
+        """What :func:`train` returns (its docstring lists the keys)."""
+        logged, rates = progress.logged, progress.rates
         return {
             "out": str(self.out), "stage": self.cfg.stage.name, "step": step, "start_step": self.start_step,
             "max_steps": self.max_steps, "checkpoint": str(self.checkpoints.path(self.names[0])),
             "checkpoints": {n: str(self.checkpoints.path(n)) for n in self.names},
             "loss_first": logged[0] if logged else None, "loss_last": logged[-1] if logged else None,
             "val": last_val, "samples_per_s": float(np.mean(rates)) if rates else None,
-            "wall_s": time.perf_counter() - t_start, "device": str(self.device), "world_size": ctx.world_size,
+            "wall_s": time.perf_counter() - progress.t_start, "device": str(self.device),
+            "world_size": self.ctx.world_size,
             "precision": self.precision, "threads": self.threads, "steps_per_epoch": self.steps_per_epoch,
             "timed_out": timed_out,
         }
 
+
+@dataclass
+class _Progress:
+    """What the loop gathers for the metric rows: the current interval's values and example count, and over the
+    run the logged losses and rates (for the summary); times from ``time.perf_counter``."""
+
+    bar: Any = None
+    t_start: float = field(default_factory=time.perf_counter)
+    t_interval: float = field(default_factory=time.perf_counter)
+    interval: dict[str, list[float]] = field(default_factory=dict)
+    n_examples: int = 0
+    logged: list[float] = field(default_factory=list)
+    rates: list[float] = field(default_factory=list)
+
+    def record(self, losses: dict[str, Any], grad_norm: Tensor, batch: dict[str, Any]) -> None:
+        """Add one step's scalar losses, gradient norm and batch size to the interval."""
+        for k, v in losses.items():
+            if torch.is_tensor(v) and v.numel() == 1 and v.dtype.is_floating_point:
+                self.interval.setdefault(k, []).append(float(v.detach()))
+        self.interval.setdefault("grad_norm", []).append(float(grad_norm))
+        self.n_examples += int(batch["T_hyp"].shape[0])
 
 
 def _duration(seconds: float) -> str:
