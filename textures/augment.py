@@ -238,6 +238,72 @@ def _flush(root: Path, new_entries: dict[str, dict], failures: dict[str, dict]) 
     new_entries.clear()
 
 
+def _templates(prompts: dict) -> tuple[str, str, str]:
+    """The level-1 template named by ``prompts.template``, the level-2 template and their template id."""
+    name = prompts["template"]
+    if name not in prompts["level1"]:
+        raise ConfigError(f"prompts.template is {name!r}; expected one of {sorted(prompts['level1'])}")
+    level1, level2 = prompts["level1"][name], prompts["level2"]
+    return level1, level2, template_id(name, level1, level2)
+
+
+def _describe_stage(jobs: list[VariantJob], llm: LLMBackend, c: dict, root: Path, level1: str, level2: str,
+                    progress: bool, summary: AugmentSummary) -> tuple[list[VariantJob], dict[str, dict]]:
+    """Describe every job (answers cached in ``llm.cache_dir`` or LIB/textures_cache); the failures and the LLM
+    counts (fallbacks, cache hits, calls) go into ``summary``."""
+    lc = c["llm"]
+    cache = AnswerCache(lc.get("cache_dir") or root / CACHE_DIR)
+    described, describe_failed = _describe_all(jobs, llm, c, cache, level1, level2, progress)
+    summary.failures.update(describe_failed)
+    summary.fallbacks = sum(j.description.fallback is not None for j in described)
+    summary.cache_hits = sum(j.description.cached for j in described)
+    summary.llm_calls = len(described) + len(describe_failed) - summary.cache_hits
+    return described, describe_failed
+
+
+class _Recorder:
+    """The record stage: finished variants go into library.json and failures into texture_failures.json, saved
+    every ``save_every`` finished original assets (every variant of it made or failed) and by :meth:`flush`."""
+
+    def __init__(self, root: Path, jobs: list[VariantJob], failures: dict[str, dict], summary: AugmentSummary,
+                 save_every: int) -> None:
+        self.root, self.failures, self.summary, self.save_every = root, failures, summary, save_every
+        self.by_key = {j.key: j for j in jobs}
+        self.remaining: dict[str, int] = {}
+        for job in jobs:
+            self.remaining[job.original] = self.remaining.get(job.original, 0) + 1
+        self.new_entries: dict[str, dict] = {}
+        self.finished_assets = 0
+
+    def record(self, key: str, entry: dict | None, error: str | None) -> None:
+        """One variant's texture result: its library entry, or the error that stopped it."""
+        job = self.by_key[key]
+        if entry is not None:
+            self.new_entries[key] = entry
+            self.failures.pop(key, None)
+            self.summary.new_keys.append(key)
+        else:
+            self.failures[key] = self.summary.failures[key] = _failure(job, "texture", error or "unknown error")
+        if self._one_done(job) and self.finished_assets % self.save_every == 0:
+            self.flush()
+
+    def skip(self, keys) -> None:
+        """Variants that failed to be described count as done, so that their assets still finish."""
+        for key in keys:
+            self._one_done(self.by_key[key])
+
+    def _one_done(self, job: VariantJob) -> bool:
+        """Count one variant of ``job.original`` done; True when it was that asset's last."""
+        self.remaining[job.original] -= 1
+        if self.remaining[job.original] == 0:
+            self.finished_assets += 1
+            return True
+        return False
+
+    def flush(self) -> None:
+        _flush(self.root, self.new_entries, self.failures)
+
+
 def augment_library(root: str | Path, cfg: DictConfig | dict | None = None, *, llm: LLMBackend | None = None,
                     texture: TextureBackend | None = None, progress: bool = True) -> AugmentSummary:
     """Add texture variants to the library at ``root``; returns what was done.
@@ -249,12 +315,7 @@ def augment_library(root: str | Path, cfg: DictConfig | dict | None = None, *, l
     c = to_dict(cfg if cfg is not None else load_config())
     root = Path(root)
     lib = Library.open(root)
-    prompts = c["prompts"]
-    name = prompts["template"]
-    if name not in prompts["level1"]:
-        raise ConfigError(f"prompts.template is {name!r}; expected one of {sorted(prompts['level1'])}")
-    level1, level2 = prompts["level1"][name], prompts["level2"]
-    tid = template_id(name, level1, level2)
+    level1, level2, tid = _templates(c["prompts"])
     lc, tc = c["llm"], c["texture"]
     if llm is None:
         llm = build_llm(lc["backend"], lc.get(lc["backend"]) or {})
@@ -272,54 +333,22 @@ def augment_library(root: str | Path, cfg: DictConfig | dict | None = None, *, l
         summary.seconds = time.perf_counter() - t0
         return summary
 
-    cache = AnswerCache(lc.get("cache_dir") or root / CACHE_DIR)
-    described, describe_failed = _describe_all(jobs, llm, c, cache, level1, level2, progress)
+    described, describe_failed = _describe_stage(jobs, llm, c, root, level1, level2, progress, summary)
     failures.update(describe_failed)
-    summary.failures.update(describe_failed)
-    summary.fallbacks = sum(j.description.fallback is not None for j in described)
-    summary.cache_hits = sum(j.description.cached for j in described)
-    summary.llm_calls = len(described) + len(describe_failed) - summary.cache_hits
-
     min_area = float(c.get("uv", {}).get("min_uv_area", 1e-6))
     tasks = [_task(lib, j, llm, tid, min_area) for j in described]
-    remaining: dict[str, int] = {}
-    for job in jobs:
-        remaining[job.original] = remaining.get(job.original, 0) + 1
-    by_key = {j.key: j for j in jobs}
-    new_entries: dict[str, dict] = {}
-    finished_assets = 0
-    save_every = max(1, int(c.get("save_every", 8)))
-
-    def record(key: str, entry: dict | None, error: str | None) -> None:
-        nonlocal finished_assets
-        job = by_key[key]
-        if entry is not None:
-            new_entries[key] = entry
-            failures.pop(key, None)
-            summary.new_keys.append(key)
-        else:
-            failures[key] = summary.failures[key] = _failure(job, "texture", error or "unknown error")
-        remaining[job.original] -= 1
-        if remaining[job.original] == 0:
-            finished_assets += 1
-            if finished_assets % save_every == 0:
-                _flush(root, new_entries, failures)
-
-    for key in describe_failed:     # assets whose every variant failed in the describe stage still finish
-        job = by_key[key]
-        remaining[job.original] -= 1
-        if remaining[job.original] == 0:
-            finished_assets += 1
-
+    recorder = _Recorder(root, jobs, failures, summary, max(1, int(c.get("save_every", 8))))
+    recorder.skip(describe_failed)
     with tqdm(total=len(tasks), desc="texture", unit="variant", disable=not progress) as bar:
         if workers <= 1:
             backend = texture or build_texture_backend(tex_name, tc.get(tex_name) or {}, int(tc["resolution"]))
             for task in tasks:
-                record(*_run_task(task, backend))
+                recorder.record(*_run_task(task, backend))
                 bar.update(1)
         else:
-            _run_in_processes(tasks, (tex_name, tc.get(tex_name) or {}, int(tc["resolution"])), workers, record, bar)
-    _flush(root, new_entries, failures)
+            _run_in_processes(tasks, (tex_name, tc.get(tex_name) or {}, int(tc["resolution"])), workers,
+                              recorder.record, bar)
+    recorder.flush()
     summary.made = len(summary.new_keys)
     summary.failed = len(summary.failures)
     summary.seconds = time.perf_counter() - t0
