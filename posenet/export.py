@@ -156,7 +156,6 @@ def export(
         config["source"] = _jsonable(source, "source")
     if onnx:
         from posenet.onnx_export import export_onnx  # imported here: it imports this module for ExportError
-
         config["onnx"] = export_onnx(net, out_dir / ONNX_FILE, atol=onnx_atol)
     text = json.dumps(config, indent=2) + "\n"
     with atomic_path(out_dir / CONFIG_FILE) as tmp:
