@@ -202,14 +202,8 @@ def evaluate(
     ds = BopDataset(dataset, scenes_dir)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    device, why = resolve_device(device)
-    if estimator is None:
-        if refiner is None or ranker is None:
-            raise ValueError("evaluate: give exported refiner and ranker folders, or an estimator")
-        estimator = PoseEstimator.from_pretrained(refiner, ranker, device=device, n_views=n_views,
-                                                  n_inplane=n_inplane, iterations=iterations, batch_size=batch_size)
-    else:
-        why = None  # a given estimator runs where it was built
+    estimator, why = _estimator(estimator, refiner, ranker, device, n_views=n_views, n_inplane=n_inplane,
+                                iterations=iterations, batch_size=batch_size)
     if track_iterations is None:
         track_iterations = estimator.profile.track_iterations
     obj_ids = ds.split_objects(split) if split else None
@@ -239,6 +233,25 @@ def evaluate(
                 f"({estimator.n_views} views x {estimator.n_inplane} in-plane) x {estimator.iterations} refinement "
                 "iteration(s) each")
         result = _estimate(ds, estimator, objects, out, targets, dets, max_overlays, log, progress)
+    return _write_report(out, ds, result, settings, track)
+
+
+def _estimator(estimator: PoseEstimator | None, refiner: str | Path | None, ranker: str | Path | None, device: str,
+               **kwargs: Any) -> tuple[PoseEstimator, str | None]:
+    """The estimator to evaluate and why it runs on its device (None: as asked): ``estimator`` itself, or one
+    loaded from the exported ``refiner`` and ``ranker`` folders on ``device`` with ``kwargs``."""
+    device, why = resolve_device(device)
+    if estimator is not None:
+        return estimator, None  # a given estimator runs where it was built
+    if refiner is None or ranker is None:
+        raise ValueError("evaluate: give exported refiner and ranker folders, or an estimator")
+    return PoseEstimator.from_pretrained(refiner, ranker, device=device, **kwargs), why
+
+
+def _write_report(out: Path, ds: BopDataset, result: dict[str, Any], settings: dict[str, Any], track: bool
+                  ) -> dict[str, Any]:
+    """Write a run's BOP results CSV, ``metrics.json`` (whose dict is returned), ``errors.csv`` and per-object
+    tables from ``result`` (``_estimate`` / ``_track`` output: ``records``, ``rows`` and summary entries)."""
     records, rows = result.pop("records"), result.pop("rows")
     csv_path = write_bop_csv(out / f"{METHOD}_{ds.name}.csv", rows)
     per_object = {str(o): summarise([r for r in records if r["obj_id"] == o])
