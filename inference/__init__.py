@@ -34,7 +34,7 @@ from inference.observation import Observation, observe
 from inference.render import CropRenderer
 from inference.scoring import pose_errors, summarise
 from inference.tracker import PoseTracker, TrackState
-from posenet.export import NetInput
+from posenet.net_input import NetInput
 
 __all__ = [
     "BopDataset", "CropRenderer", "DatasetError", "EstimateResult", "InputError", "MAX_DIAMETER_M", "MIN_DIAMETER_M",
