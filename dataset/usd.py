@@ -36,6 +36,7 @@ colour, the procedural sky to a constant dome colour at the dome strength (sun p
 from __future__ import annotations
 
 import math
+import threading
 import os
 from pathlib import Path
 from typing import Any, Mapping, Sequence
@@ -65,10 +66,29 @@ def usd_available() -> bool:
     return True
 
 
+_USD_READY = threading.Lock()
+_usd_ready = False
+
+
 def _require_usd() -> None:
-    """usd-core is imported inside the writers (the dataset layer imports without it); this names the extra."""
-    if not usd_available():
-        raise ImportError("USD export needs usd-core (the `pxr` module): pip install -e '.[datagen]'")
+    """usd-core is imported inside the writers (the dataset layer imports without it); this names the extra.
+
+    The first call also creates one layer, under a lock: USD sets up its asset resolver and file formats on first
+    use, and two threads doing that at once (the generation driver writes ``scene.usda`` from one thread per
+    worker) deadlock inside usd-core.
+    """
+    global _usd_ready
+    if _usd_ready:
+        return
+    with _USD_READY:
+        if _usd_ready:
+            return
+        if not usd_available():
+            raise ImportError("USD export needs usd-core (the `pxr` module): pip install -e '.[datagen]'")
+        from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdShade, Vt  # noqa: F401  (every module the writers use)
+
+        Usd.Stage.Open(Sdf.Layer.CreateAnonymous(".usda"))
+        _usd_ready = True
 
 
 def model_usd_name(obj_id: int) -> str:
@@ -94,6 +114,7 @@ def matrix_from_usd(m) -> np.ndarray:
 
 def _new_stage():
     """An in-memory stage (z up, metres) and its root layer, which outlives the stage if kept."""
+    _require_usd()
     from pxr import Sdf, Usd, UsdGeom
 
     layer = Sdf.Layer.CreateAnonymous(".usda")

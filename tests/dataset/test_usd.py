@@ -6,6 +6,9 @@ sequence whose moving object has a time-sampled transform.
 from __future__ import annotations
 
 import json
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -162,3 +165,29 @@ def test_write_scene_usd_refuses_a_bad_object_index(dataset, tmp_path):
     with pytest.raises(ValueError, match="index 999"):
         write_scene_usd(scene, spec, result, tmp_path)
     assert not (scene / "scene.usda").exists()
+
+
+_FIRST_USE_IN_THREADS = """
+import threading
+from dataset import usd
+barrier = threading.Barrier(4)
+def first_stage():
+    barrier.wait()
+    usd._new_stage()
+threads = [threading.Thread(target=first_stage) for _ in range(4)]
+for t in threads:
+    t.start()
+for t in threads:
+    t.join()
+"""
+
+
+@pytest.mark.parametrize("attempt", range(3))
+def test_first_usd_use_from_several_threads_does_not_hang(attempt):
+    """The generation driver writes scene.usda from one thread per worker; usd-core's first use from several
+    threads at once deadlocked (two attempts in five before the lock). A fresh process each time: only the first
+    use races."""
+    root = Path(__file__).resolve().parents[2]
+    proc = subprocess.run([sys.executable, "-c", _FIRST_USE_IN_THREADS], cwd=root, timeout=60,
+                          env={**os.environ, "PYTHONPATH": str(root)}, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr[-2000:]
