@@ -77,6 +77,22 @@ class PairEncoder(nn.Module):
         return self.fused(torch.cat([feats[:n], feats[n:]], dim=1))
 
 
+class PairNet(nn.Module):
+    """Base of the refiner and ranker networks: each starts with the same checks and the shared pair encoder."""
+
+    def _build_encoder(self, who: str, in_channels: int, width: float, input_size: int, **more) -> int:
+        """Check the crop side, record ``args`` (these first, then ``more``) and build ``self.encoder``.
+
+        Returns the encoder's output width, the token width of the rest of the network.
+        """
+        if input_size % 8:
+            raise ValueError(f"{who}: input_size must be a multiple of 8, got {input_size}")
+        self.args = dict(in_channels=in_channels, width=width, input_size=input_size, **more)
+        self.in_channels, self.input_size = in_channels, input_size
+        self.encoder = PairEncoder(in_channels, width)
+        return self.encoder.out_channels
+
+
 def to_tokens(feat: Tensor) -> Tensor:
     """(B, D, h, w) -> (B, h * w, D), row-major over (h, w)."""
     return feat.flatten(2).transpose(1, 2)

@@ -30,7 +30,7 @@ import math
 import torch
 from torch import Tensor, nn
 
-from posenet.models.blocks import PairEncoder, PooledHead, SelfAttention, check_crops, init_weights, to_tokens
+from posenet.models.blocks import PooledHead, SelfAttention, check_crops, init_weights, to_tokens
 from posenet.models.ranker import Ranker
 from posenet.models.refiner import Refiner
 
@@ -72,14 +72,9 @@ class FoundationPoseRefiner(Refiner):
     def __init__(self, in_channels: int = 6, width: float = 1.0, input_size: int = 160, heads: int = 4,
                  ff_ratio: float = 1.0, dropout: float = 0.1, max_rotation_deg: float = 20.0) -> None:
         nn.Module.__init__(self)  # Refiner's layers are not built: this layout has its own heads and buffer
-        if input_size % 8:
-            raise ValueError(f"FoundationPoseRefiner: input_size must be a multiple of 8, got {input_size}")
-        self.args = dict(in_channels=in_channels, width=width, input_size=input_size, heads=heads, ff_ratio=ff_ratio,
-                         dropout=dropout, max_rotation_deg=max_rotation_deg)
-        self.in_channels, self.input_size = in_channels, input_size
+        dim = self._build_encoder("FoundationPoseRefiner", in_channels, width, input_size, heads=heads,
+                                  ff_ratio=ff_ratio, dropout=dropout, max_rotation_deg=max_rotation_deg)
         self.max_rotation = math.radians(max_rotation_deg)
-        self.encoder = PairEncoder(in_channels, width)
-        dim = self.encoder.out_channels
         ff_dim = int(round(dim * ff_ratio))
         self.register_buffer("pos_embed", fixed_positional_embedding((input_size // 8) ** 2, dim))
         self.trans_head = PooledHead(dim, heads, ff_dim, 1, out_dim=3, dropout=dropout, attn_dropout=dropout)
@@ -101,12 +96,7 @@ class FoundationPoseRanker(Ranker):
 
     def __init__(self, in_channels: int = 6, width: float = 1.0, input_size: int = 160, heads: int = 4) -> None:
         nn.Module.__init__(self)  # Ranker's transformer layers are not built: this layout has bare attention
-        if input_size % 8:
-            raise ValueError(f"FoundationPoseRanker: input_size must be a multiple of 8, got {input_size}")
-        self.args = dict(in_channels=in_channels, width=width, input_size=input_size, heads=heads)
-        self.in_channels, self.input_size = in_channels, input_size
-        self.encoder = PairEncoder(in_channels, width)
-        dim = self.encoder.out_channels
+        dim = self._build_encoder("FoundationPoseRanker", in_channels, width, input_size, heads=heads)
         self.register_buffer("pos_embed", fixed_positional_embedding((input_size // 8) ** 2, dim))
         self.pair_attn = SelfAttention(dim, heads)
         self.across = SelfAttention(dim, heads)

@@ -15,11 +15,11 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-from posenet.models.blocks import (PairEncoder, PooledHead, TransformerLayer, check_crops, init_weights,
+from posenet.models.blocks import (PairNet, PooledHead, TransformerLayer, check_crops, init_weights,
                                     sincos_pos_embed, to_tokens)
 
 
-class Ranker(nn.Module):
+class Ranker(PairNet):
     """Scores (B, K) for K hypotheses per object.
 
     Args:
@@ -50,22 +50,14 @@ class Ranker(nn.Module):
         dropout: float = 0.1,
     ) -> None:
         super().__init__()
-        if input_size % 8:
-            raise ValueError(f"Ranker: input_size must be a multiple of 8, got {input_size}")
-        self.args = dict(in_channels=in_channels, width=width, input_size=input_size, heads=heads,
-                         pair_layers=pair_layers, hypothesis_layers=hypothesis_layers, ff_ratio=ff_ratio,
-                         dropout=dropout)
-        self.in_channels, self.input_size = in_channels, input_size
-        self.encoder = PairEncoder(in_channels, width)
-        dim = self.encoder.out_channels
+        dim = self._build_encoder("Ranker", in_channels, width, input_size, heads=heads, pair_layers=pair_layers,
+                                  hypothesis_layers=hypothesis_layers, ff_ratio=ff_ratio, dropout=dropout)
         ff_dim = int(round(dim * ff_ratio))
-        self.pos_embed = nn.Parameter(torch.zeros(1, (input_size // 8) ** 2, dim))
+        self.pos_embed = nn.Parameter(sincos_pos_embed(input_size // 8, dim))
         self.pair_head = PooledHead(dim, heads, ff_dim, pair_layers, out_dim=None, dropout=dropout)
         self.across = nn.Sequential(*(TransformerLayer(dim, heads, ff_dim, dropout) for _ in range(hypothesis_layers)))
         self.score = nn.Linear(dim, 1)
-        self.apply(init_weights)
-        with torch.no_grad():
-            self.pos_embed.copy_(sincos_pos_embed(input_size // 8, dim))
+        self.apply(init_weights)  # Linear layers only: the positional embedding keeps its sin-cos start
 
     def forward(self, rendered: Tensor, observed: Tensor) -> Tensor:
         """(B, K, C, S, S) x 2 -> scores (B, K)."""

@@ -13,10 +13,10 @@ import math
 import torch
 from torch import Tensor, nn
 
-from posenet.models.blocks import PairEncoder, PooledHead, check_crops, init_weights, sincos_pos_embed, to_tokens
+from posenet.models.blocks import PairNet, PooledHead, check_crops, init_weights, sincos_pos_embed, to_tokens
 
 
-class Refiner(nn.Module):
+class Refiner(PairNet):
     """Shared pair encoder -> (S/8)^2 tokens + learned positional embedding -> two pooled transformer heads.
 
     Args:
@@ -48,22 +48,14 @@ class Refiner(nn.Module):
         max_rotation_deg: float = 20.0,
     ) -> None:
         super().__init__()
-        if input_size % 8:
-            raise ValueError(f"Refiner: input_size must be a multiple of 8, got {input_size}")
-        self.args = dict(in_channels=in_channels, width=width, input_size=input_size, heads=heads,
-                         head_layers=head_layers, ff_ratio=ff_ratio, dropout=dropout,
-                         max_rotation_deg=max_rotation_deg)
-        self.in_channels, self.input_size = in_channels, input_size
+        dim = self._build_encoder("Refiner", in_channels, width, input_size, heads=heads, head_layers=head_layers,
+                                  ff_ratio=ff_ratio, dropout=dropout, max_rotation_deg=max_rotation_deg)
         self.max_rotation = math.radians(max_rotation_deg)
-        self.encoder = PairEncoder(in_channels, width)
-        dim = self.encoder.out_channels
         ff_dim = int(round(dim * ff_ratio))
-        self.pos_embed = nn.Parameter(torch.zeros(1, (input_size // 8) ** 2, dim))
+        self.pos_embed = nn.Parameter(sincos_pos_embed(input_size // 8, dim))
         self.trans_head = PooledHead(dim, heads, ff_dim, head_layers, out_dim=3, dropout=dropout)
         self.rot_head = PooledHead(dim, heads, ff_dim, head_layers, out_dim=3, dropout=dropout)
-        self.apply(init_weights)
-        with torch.no_grad():
-            self.pos_embed.copy_(sincos_pos_embed(input_size // 8, dim))
+        self.apply(init_weights)  # Linear layers only: the positional embedding keeps its sin-cos start
 
     def forward(self, rendered: Tensor, observed: Tensor) -> dict[str, Tensor]:
         """(B, C, S, S) x 2 -> {"dt": (B, 3) in object radii, "w": (B, 3) raw rotation output}."""
