@@ -2,13 +2,13 @@
 from __future__ import annotations
 
 import functools
-import itertools
 import json
 
 import numpy as np
 import pytest
 import trimesh
 from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
 
 from assets.procedural import CATEGORIES, builtin_catalogue, generate
 
@@ -70,14 +70,8 @@ def _discrete(category: str, seed: int) -> list[np.ndarray]:
 
 
 def _cube_rotations() -> list[np.ndarray]:
-    out = []
-    for perm in itertools.permutations(range(3)):
-        for signs in itertools.product((1.0, -1.0), repeat=3):
-            r = np.zeros((3, 3))
-            r[range(3), perm] = signs
-            if np.linalg.det(r) > 0 and not np.allclose(r, np.eye(3)):
-                out.append(r)
-    return out
+    """The 23 non-identity rotations of a cube, from scipy's octahedral group (not the code under test)."""
+    return [r for r in np.round(Rotation.create_group("O").as_matrix()) if not np.allclose(r, np.eye(3))]
 
 
 def test_categories_cover_the_required_set():
