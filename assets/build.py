@@ -44,15 +44,15 @@ from dataset.host import usable_cores
 from geometry.errors import ConfigError
 
 DEFAULT_ASSET_TIMEOUT_S = 600.0
-"""Per-asset time limit (s), wall clock. Most built-in assets take under a second; V-HACD on the procedural
-plates took 40 s to 4 min on 2 busy cores, and 5 of the 13 plates ran past 300 s there (plate 0 alone: 166 s),
-so the limit leaves room for a loaded machine: a limit that trips on slow assets rejects them for good."""
+"""Per-asset time limit (s), wall clock. Most built-in assets take under a second, but V-HACD on the procedural
+plates can take minutes on busy cores (docs/performance.md, "Asset builds"), so the limit leaves room for a
+loaded machine: a limit that trips on slow assets rejects them for good."""
 DEFAULT_RECYCLE_AFTER = 50
 """Assets a worker process handles before it is replaced by a fresh one (the mesh libraries leak)."""
 SECONDS_PER_BUILTIN_ASSET = 1.3
 """CPU-seconds per built-in asset, for the estimate printed before a build (an idle core per worker; the progress
-bar's ETA follows the real pace). Measured with the bounded decomposition (assets.decompose) and an empty hull
-cache: the 272 assets took 344 CPU-seconds in all (user + system, every process), 1.26 each."""
+bar's ETA follows the real pace): the measured mean with an empty hull cache, rounded up (docs/performance.md,
+"Asset builds")."""
 BUILD_LOCK = ".build.lock"
 
 

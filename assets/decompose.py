@@ -65,7 +65,7 @@ class HullBudget:
     depth: int = 5                   # V-HACD clipping depth (at most 2^depth parts before merging)
     concavity: float = 0.0025        # V-HACD's target concavity
     plane_downsampling: int = 4      # V-HACD's clipping-plane search granularity (larger: coarser, faster)
-    cpu_limit_s: float = 20.0        # per V-HACD attempt, CPU seconds (whole seconds; about 1.5 s is usual)
+    cpu_limit_s: float = 20.0        # per V-HACD attempt, CPU seconds (whole seconds; the usual: docs/performance.md)
     timeout_s: float = 300.0         # per V-HACD attempt, wall clock: a backstop for a child that stalls
     coarse_resolution: int = 5_000   # the fallback attempt
     coarse_depth: int = 3

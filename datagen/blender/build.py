@@ -143,7 +143,7 @@ class AssetMeshes:
     asset at one size) share their rendered mesh and their collision hulls; materials are per object (slot
     link ``OBJECT``), so sharing changes no object's look. Files are imported into a scratch scene that holds
     nothing else: an operator re-evaluates the whole view layer it runs in, which made importing into the
-    filling scene quadratic in the number of objects (7.5 s of a paper-preset scene).
+    filling scene quadratic in the number of objects (docs/performance.md, "Importing into a scratch scene").
 
     With a :class:`~datagen.blender.mesh_store.MeshStore` (a serving worker's), :meth:`preload` appends the
     unit meshes earlier scenes imported and :meth:`keep` stores the ones this scene imported (the scaled copies

@@ -50,7 +50,7 @@ def simulate(objs, spec: PhysicsSpec) -> PhysicsResult:
     that rested through its last two checks become passive (frozen where they are: Bullet stops solving
     them), and the others go on from their poses. Why: a pile is one simulation island, so one rolling can
     kept all 80 objects awake (Bullet puts islands to sleep, not bodies), and every active object costs solver
-    time (measured: about 0.045 CPU-s per simulated second each, with everything passive 0.2). A frozen object
+    time (docs/performance.md, "Staged settling"). A frozen object
     still holds up and stops the moving ones, like a sleeping body in Bullet, except that it does not wake.
     Without stages it is one bake over all objects (``stage_seconds: 0``, specs written before stages).
     """

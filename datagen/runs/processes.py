@@ -47,7 +47,7 @@ WORKER = ("-m", "datagen.worker")
 another (``generate_dataset(worker=...)``), e.g. a test's wrapper that makes chosen scenes' workers fail."""
 SCENES_PER_WORKER = 10
 """Scenes one worker renders before a fresh one takes over: Blender's memory grows from scene to scene (and so
-do the label meshes it keeps); at the paper preset a worker's peak grew from 1.0 GB to 1.37 GB over 10 scenes."""
+do the label meshes it keeps; docs/performance.md, "Worker memory")."""
 _CLOSE_WAIT_S = 10.0
 
 

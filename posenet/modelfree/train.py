@@ -45,10 +45,8 @@ class FieldSettings:
     """How the field is trained (defaults: the paper's where it gives them).
 
     Attributes:
-        steps: optimisation steps (the paper: about 2000). 500 here: on the benchmark mug (16 views, 320x240) a
-            500-step run took 160 s on 2 cores with Chamfer 1.44 % of the diameter, diameter error 0.70 % and
-            colour error 0.038; on another mug 500 steps gave 0.87 % / 0.21 % / 0.063 in 153 s, 1500 steps
-            0.87 % / 0.06 % / 0.063 in about 10 minutes.
+        steps: optimisation steps (the paper: about 2000). 500 here: on the benchmark mugs more steps bought little
+            for their time (docs/performance.md, "Model-free reconstruction").
         rays: rays per step (the paper: 2048).
         object_fraction: share of the rays through the object's mask with valid depth (the rest: background).
         free_samples: samples per object ray in front of the band (and per background ray).
