@@ -12,6 +12,7 @@ import numpy as np
 import trimesh
 
 from assets.library import Library
+from dataset.figures import pyplot, save_figure
 from geometry.camera import look_at
 from geometry.render import MeshRenderer
 from geometry.se3 import invert_T
@@ -37,11 +38,7 @@ def _add(renderer: MeshRenderer, lib: Library, key: str) -> None:
 def asset_sheet(lib: Library | str | Path, out: str | Path, keys: list[str] | None = None, cell: int = 128,
                 columns: int = 12, max_assets: int | None = None) -> Path:
     """Render ``keys`` (default: all, grouped by category) into a captioned grid PNG at ``out``."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     lib = lib if isinstance(lib, Library) else Library.open(lib)
     keys = sorted(keys or lib.keys(), key=lambda k: (lib.assets[k]["category"], k))
     keys = keys[:max_assets] if max_assets else keys
@@ -75,8 +72,4 @@ def asset_sheet(lib: Library | str | Path, out: str | Path, keys: list[str] | No
     counts = lib.categories()
     fig.suptitle(f"{lib.root.name}: {len(lib)} assets, {len(counts)} categories (* texture variant)", fontsize=9)
     fig.tight_layout()
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    return save_figure(fig, out)

@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from dataset.figures import pyplot, save_figure
 from dataset.layout import DatasetLayout
 from dataset.models import ModelInfo
 from dataset.reader import BopDataset
@@ -165,11 +166,7 @@ def contact_sheet(root: str | os.PathLike, out: str | os.PathLike, n: int = 16, 
                   columns: int = 4) -> dict[str, Any]:
     """Draw ``n`` samples of the dataset at ``root`` and its summary into the PNG ``out``; returns the summary
     (with ``pixel_depth_m`` of the drawn samples and ``drawn_boxes``)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     root, out = Path(root), Path(out)
     if not root.is_dir():
         raise FileNotFoundError(f"dataset folder {root} does not exist")
@@ -208,9 +205,7 @@ def contact_sheet(root: str | os.PathLike, out: str | os.PathLike, n: int = 16, 
     summary["drawn_boxes"] = drawn
     _draw_summary(fig, grid[rows, :], summary)
     fig.suptitle(f"{root}", fontsize=9)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110, bbox_inches="tight")
-    plt.close(fig)
+    save_figure(fig, out, bbox_inches="tight")
     return summary
 
 

@@ -15,6 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
+from dataset.figures import pyplot, save_figure
+
 
 def read_metrics(path: str | Path) -> list[dict]:
     """Rows ``{"step", "split", name: value, ...}`` of a ``metrics.jsonl`` or long-form ``metrics.csv``."""
@@ -49,11 +51,7 @@ def ema(values: Sequence[float], alpha: float | None = None) -> np.ndarray:
 def plot_learning_curve(metrics: str | Path | Sequence[str | Path], out_png: str | Path,
                         titles: Sequence[str] | None = None) -> Path:
     """Write the learning-curve figure of one or more metrics files to ``out_png``; returns its path."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     files = [metrics] if isinstance(metrics, (str, Path)) else list(metrics)
     runs = [read_metrics(f) for f in files]
     has_val = [any(r["split"] == "val" for r in rows) for rows in runs]
@@ -76,11 +74,7 @@ def plot_learning_curve(metrics: str | Path | Sequence[str | Path], out_png: str
         if nrows > 1:
             _plot_val(axes[1][c], [r for r in rows if r["split"] == "val"], title)
     fig.tight_layout()
-    out_png = Path(out_png)
-    out_png.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out_png, dpi=110)
-    plt.close(fig)
-    return out_png
+    return save_figure(fig, out_png)
 
 
 def _plot_val(ax, val: list[dict], title: str) -> None:
