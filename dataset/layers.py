@@ -187,7 +187,8 @@ def encode_png(image: np.ndarray) -> bytes:
 def encode_rgb(rgb: np.ndarray, rgb_format: RgbFormat = "jpg", jpg_quality: int = 95) -> bytes:
     """JPEG (``jpg_quality`` 1-95, no chroma subsampling) or lossless PNG bytes of an (H, W, 3) uint8 image.
 
-    4:4:4 JPEG keeps colour edges of small objects that the default 4:2:0 would blur, for about 1.3x the bytes.
+    4:4:4 JPEG keeps colour edges of small objects that the default 4:2:0 would blur, for somewhat more bytes
+    (docs/performance.md, "RGB JPEGs").
     """
     rgb = np.ascontiguousarray(rgb)
     if rgb.dtype != np.uint8 or rgb.ndim != 3 or rgb.shape[2] != 3:
