@@ -40,7 +40,8 @@ ESTIMATE_SCENES = 50
 """Scenes whose labels a mirror holds (what ``training.trainer.dataset_stats`` reads for the epoch estimate)."""
 ESTIMATE_VIEWS = 200
 """... and at most about this many views of them: the estimate reads each view's RGB header for the image size,
-so the mirror holds those RGB files too (100 for 50 paper scenes, about 6 MB; a few scenes of a sequence)."""
+so the mirror holds those RGB files too (100 for 50 paper scenes, a few scenes of a sequence; their size:
+docs/performance.md, "Dataset mirrors")."""
 
 
 def mirror_root(url: str, cache_dir: str | os.PathLike | None = None) -> Path:
