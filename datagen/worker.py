@@ -10,7 +10,7 @@ holds timings and counts.
 
 ``--serve FD`` renders scene after scene in the same process (what :mod:`datagen.runs.processes` starts: the
 interpreter, Blender's and the renderer's imports, the library and the label meshes are paid for once, not per
-scene; about 1.5 s of a paper scene's 23 s here; each asset's Blender mesh is imported once and appended by
+scene (docs/performance.md, "Serving workers"); each asset's Blender mesh is imported once and appended by
 later scenes from the worker's temporary folder, :mod:`datagen.blender.mesh_store`). ``FD`` is a Unix stream
 socket: each job arrives as one JSON line (``spec, out, result, log, threads``) with the scene's lock descriptor
 attached (SCM_RIGHTS), and is answered with one line ``{"rc": exit code of the first form}`` once its result
