@@ -46,6 +46,8 @@ import traceback
 from dataclasses import replace
 from pathlib import Path
 
+from datagen.timing import Timing
+
 EXIT_FAILED = 3
 REAPER_POLL_S = 0.2
 
@@ -102,7 +104,6 @@ def run(spec_path: Path, lib_root: Path, out_dir: Path, result_path: Path, threa
     try:
         from datagen.blender.execute import run_scene
         from datagen.blender.physics import SceneFailed
-        from datagen.labels import view_labels
         from dataset.bop import write_bop_scene
 
         lib, meshes = loaded.get(lib_root)
@@ -113,18 +114,15 @@ def run(spec_path: Path, lib_root: Path, out_dir: Path, result_path: Path, threa
                 result["reason"] = str(exc)
                 write_json(result_path, result)
                 return EXIT_FAILED
-        t0 = time.perf_counter()
-        views = [view_labels(v, scene["objects"], meshes, spec.render.depth_scale) for v in scene["views"]]
-        if spec.depth_sensor is not None:
-            views = [_with_sensor_depth(v, spec) for v in views]
-        t_labels = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        write_bop_scene(out_dir, views, depth_scale=spec.render.depth_scale, rgb_format=spec.render.rgb_format)
-        t_write = time.perf_counter() - t0
-        timing = dict(scene["timing"], labels=t_labels, write=t_write, total=time.perf_counter() - t_start,
+        timing = Timing(scene["timing"])
+        with timing.phase("labels"):
+            views = _labelled_views(scene, meshes, spec)
+        with timing.phase("write"):
+            write_bop_scene(out_dir, views, depth_scale=spec.render.depth_scale, rgb_format=spec.render.rgb_format)
+        timing.update(total=time.perf_counter() - t_start,
                       cpu_total=time.process_time() - cpu_start,  # CPU-s, Cycles' threads (and imports) included
                       max_rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)  # the process's peak
-        result.update(status="ok", timing=timing, physics=scene["physics"], render_device=scene["render_device"],
+        result.update(status="ok", timing=dict(timing), physics=scene["physics"], render_device=scene["render_device"],
                       skipped=scene["skipped"],
                       escaped=scene["escaped"], n_objects=len(scene["objects"]),
                       obj_ids=sorted({o["obj_id"] for o in scene["objects"] if o["labelled"]}),
@@ -140,6 +138,17 @@ def run(spec_path: Path, lib_root: Path, out_dir: Path, result_path: Path, threa
         result["traceback"] = traceback.format_exc()
         write_json(result_path, result)
         return 1
+
+
+def _labelled_views(scene: dict, meshes, spec) -> list[dict]:
+    """The rendered views of ``scene`` (:func:`datagen.blender.execute.run_scene`) with their labels, and with the
+    depth the spec's sensor measures when it has one."""
+    from datagen.labels import view_labels
+
+    views = [view_labels(v, scene["objects"], meshes, spec.render.depth_scale) for v in scene["views"]]
+    if spec.depth_sensor is not None:
+        views = [_with_sensor_depth(v, spec) for v in views]
+    return views
 
 
 def _with_sensor_depth(view: dict, spec) -> dict:

@@ -34,7 +34,8 @@ physics:
   deactivation: true         # Bullet puts objects to sleep once they have moved slower than below for 2 s
   deactivate_lin_vel: 0.05   # m/s
   deactivate_ang_vel: 0.3    # rad/s
-  stage_seconds: 1.0         # settle in stages: after each, objects at rest are frozen (passive); 0 = one bake
+  freeze_at_rest: true       # freeze each object (kinematic) at the check where it has rested through two checks
+  stage_seconds: 1.0         # freeze_at_rest false: settle in stages, after each freeze what rests; 0 = one bake
   max_escaped_fraction: 0.2  # more objects outside the walls than this fails the scene
 lights:
   count: [0, 5]

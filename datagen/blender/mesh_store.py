@@ -2,8 +2,8 @@
 append them instead of importing them again.
 
 Every scene starts from Blender's factory settings (:func:`datagen.blender.build.reset_scene`), which frees all
-data, so each scene used to import its ~80 OBJ files anew (about 4 ms each here). Appending the same meshes from
-a ``.blend`` costs about 0.01 s for all of them. The appended mesh is the one written, datablock for datablock
+data; without the store each scene would import its ~80 OBJ files anew, and appending meshes from a ``.blend``
+is much cheaper than parsing them. The appended mesh is the one written, datablock for datablock
 (Blender's own file format: vertices, faces, UVs, normals and materials bit for bit), so a scene is the same
 whether its meshes were imported or appended, and after how many scenes.
 

@@ -2,8 +2,8 @@
 
 Rest is judged from absolute finite-difference velocities of every object between checks; the simulation
 stops when all are under the thresholds (after ``min_seconds``) or at ``max_seconds``. Objects that have come
-to rest are frozen in stages, so that the few still moving do not keep the whole pile in the solver
-(:func:`simulate`).
+to rest are frozen, so that the few still moving do not keep the whole pile in the solver (:func:`simulate`):
+at the check where each has rested through two checks (``freeze_at_rest``), or at the end of stages.
 """
 from __future__ import annotations
 
@@ -30,7 +30,7 @@ class PhysicsResult:
     max_lin_vel: float
     max_ang_vel: float
     stages: int = 1            # bakes run (see simulate)
-    frozen_max: int = 0        # most objects passive at once
+    frozen_max: int = 0        # most objects frozen at once
 
 
 def _poses(objs) -> np.ndarray:
@@ -43,7 +43,7 @@ def _rot_angle(Ra: np.ndarray, Rb: np.ndarray) -> np.ndarray:
     return np.arccos(np.clip((tr - 1.0) / 2.0, -1.0, 1.0))
 
 
-def simulate(objs, spec: PhysicsSpec) -> PhysicsResult:
+def simulate(objs, spec: PhysicsSpec, platform_size: float = np.inf) -> PhysicsResult:
     """Step the rigid-body world until every object rests, then freeze poses and remove the world.
 
     With ``spec.stage_seconds > 0`` the settling runs in stages of that length: after each one, the objects
@@ -53,8 +53,14 @@ def simulate(objs, spec: PhysicsSpec) -> PhysicsResult:
     time (measured: about 0.045 CPU-s per simulated second each, with everything passive 0.2). A frozen object
     still holds up and stops the moving ones, like a sleeping body in Bullet, except that it does not wake.
     Without stages it is one bake over all objects (``stage_seconds: 0``, specs written before stages).
+
+    With ``spec.freeze_at_rest`` (it takes precedence over stages) each object is frozen at the check where it
+    has rested through two checks, in the one bake (:func:`_bake_freezing`), and so are objects beyond the walls
+    of a platform of side ``platform_size`` (they leave the scene, wherever they would have fallen).
     """
     configure_world(objs, spec)
+    if spec.freeze_at_rest:
+        return _bake_freezing(objs, spec, platform_size)
     if spec.stage_seconds <= 0:
         final, rested, seconds, (lin, ang) = _bake(objs, spec, spec.max_seconds, None, spec.min_seconds)
         return PhysicsResult(final, seconds, bool(rested.all()), lin, ang)
@@ -134,6 +140,60 @@ def _bake(objs, spec: PhysicsSpec, seconds: float, active: np.ndarray | None, mi
         o.matrix_world = _to_matrix(T)
     bpy.context.view_layer.update()
     return final, (streak >= need) | ~active, (frame - 1) / fps, (lin, ang)
+
+
+def _bake_freezing(objs, spec: PhysicsSpec, platform_size: float) -> PhysicsResult:
+    """One bake of at most ``spec.max_seconds`` from the objects' poses, freezing each object where it is at the
+    check where it has rested through two checks (or is beyond the walls), until every object is frozen and
+    ``min_seconds`` have passed. Writes the final poses onto the objects and disables the world.
+
+    Frozen means kinematic ("animated") at its pose of that check: Bullet stops solving it, and it still holds up
+    and stops the moving ones, as a passive body does. Unlike passive (the stages of :func:`simulate`), switching
+    to kinematic needs no rebuild of the world, so the moving objects keep their velocities and the collision
+    shapes are built once; and the pile stops costing solver time object by object, not stage by stage.
+    """
+    scene = bpy.context.scene
+    world = scene.rigidbody_world
+    fps, every = spec.fps, spec.check_every
+    frames = max(int(np.ceil(spec.max_seconds * fps)), every) + 1
+    world.point_cache.frame_start = 1
+    world.point_cache.frame_end = frames
+    scene.frame_start, scene.frame_end = 1, frames
+    world.enabled = True
+    scene.frame_set(1)
+    prev = _poses(objs)
+    dt = every / fps
+    streak = np.zeros(len(objs), int)
+    active = np.ones(len(objs), bool)
+    lin = ang = 0.0
+    frame = 1
+    for frame in range(1 + every, frames + 1, every):
+        for f in range(frame - every + 1, frame + 1):
+            scene.frame_set(f)
+        cur = _poses(objs)
+        cur[~active] = prev[~active]  # a frozen object's pose is the one it was frozen at
+        v = np.linalg.norm(cur[:, :3, 3] - prev[:, :3, 3], axis=1) / dt
+        w = _rot_angle(cur[:, :3, :3], prev[:, :3, :3]) / dt
+        prev = cur
+        lin = float(v[active].max()) if active.any() else 0.0
+        ang = float(w[active].max()) if active.any() else 0.0
+        streak = np.where((v < spec.lin_vel_threshold) & (w < spec.ang_vel_threshold), streak + 1, 0)
+        _, outside = check_containment(cur, platform_size)
+        done = active & ((streak >= 2) | outside)
+        for k in np.flatnonzero(done):
+            objs[k].matrix_world = _to_matrix(cur[k])  # where the kinematic body stays
+            objs[k].rigid_body.kinematic = True
+        active &= ~done
+        if (frame - 1) / fps >= spec.min_seconds and not active.any():
+            break
+    final = prev.copy()
+    final[:, :3, :3] = orthonormalize(prev[:, :3, :3])  # drop float32 scale noise
+    world.enabled = False
+    for o, T in zip(objs, final):
+        o.rigid_body.kinematic = False
+        o.matrix_world = _to_matrix(T)
+    bpy.context.view_layer.update()
+    return PhysicsResult(final, (frame - 1) / fps, not active.any(), lin, ang, frozen_max=int((~active).sum()))
 
 
 def _to_matrix(T: np.ndarray):
