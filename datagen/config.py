@@ -146,7 +146,7 @@ _BOUNDS: dict[str, _Bound] = {
     "physics.lin_vel_threshold": POSITIVE, "physics.ang_vel_threshold": POSITIVE, "physics.friction": NONNEG,
     "physics.restitution": UNIT, "physics.density": POSITIVE, "physics.collision_margin": NONNEG,
     "physics.max_escaped_fraction": UNIT, "physics.deactivate_lin_vel": POSITIVE, "physics.deactivate_ang_vel": POSITIVE,
-    "physics.stage_seconds": NONNEG,
+    "physics.stage_seconds": NONNEG, "physics.hull_subdivisions": NONNEG,
     "lights.count": NONNEG, "lights.power": NONNEG, "lights.size": POSITIVE, "lights.distance": POSITIVE,
     "lights.elevation_deg": ELEVATION, "lights.color_temperature": POSITIVE,
     "lights.spot_angle_deg": _Bound(0, 180, lo_open=True),

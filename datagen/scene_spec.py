@@ -138,6 +138,7 @@ class PhysicsSpec:
     deactivate_ang_vel: float = 0.3    # rad/s
     stage_seconds: float = 0.0         # settle in stages of this length, freezing what rests (0: one bake)
     freeze_at_rest: bool = False       # freeze each object once it rests, in one bake (specs before it: stages)
+    hull_subdivisions: int = 0         # > 0: convex objects collide as a few-vertex hull (specs before it: own hull)
 
 
 @dataclass(frozen=True)
@@ -460,7 +461,8 @@ def sample_scene(cfg, run_seed: int, scene_index: int, catalogue: list[Catalogue
                           max_escaped_fraction=float(pc.max_escaped_fraction), deactivation=bool(pc.deactivation),
                           deactivate_lin_vel=float(pc.deactivate_lin_vel),
                           deactivate_ang_vel=float(pc.deactivate_ang_vel),
-                          stage_seconds=float(pc.stage_seconds), freeze_at_rest=bool(pc.freeze_at_rest))
+                          stage_seconds=float(pc.stage_seconds), freeze_at_rest=bool(pc.freeze_at_rest),
+                          hull_subdivisions=int(pc.hull_subdivisions))
     rc = cfg.render
     render = RenderSpec(samples=int(rc.samples), adaptive_threshold=float(rc.adaptive_threshold), denoise=bool(rc.denoise),
                         max_bounces=int(rc.max_bounces), exposure=_u(rng, rc.exposure), threads=int(rc.threads),

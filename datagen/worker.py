@@ -278,6 +278,9 @@ def _fork_group_reaper(scratch: Path | None = None) -> None:
 
 def main(argv: list[str] | None = None, before_scene=None) -> int:
     """The command line (module docstring); ``before_scene``: see :func:`serve`."""
+    # before numpy loads: a worker's matrices are small, and OpenBLAS's idle threads spin after each product,
+    # CPU time taken from the other workers' Cycles (Cycles and Embree run their own threads)
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--serve", type=int, default=None, metavar="FD", help="render the jobs arriving on socket FD")
     p.add_argument("--spec", type=Path)

@@ -12,6 +12,8 @@ drop:
   area_fraction: 0.5
 physics:
   max_seconds: 6.0
+  freeze_at_rest: false  # the paper preset's cheaper settling changes piles; the fast preset's datasets stay as
+  hull_subdivisions: 0   # they were (small piles: their physics costs little)
 cameras:
   radius: [0.35, 0.6]    # objects 56 px across at 256x192 (median over 20 scenes, benchmarks/exposure.py)
   elevation_deg: [30.0, 80.0]

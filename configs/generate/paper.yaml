@@ -36,6 +36,8 @@ physics:
   deactivate_ang_vel: 0.3    # rad/s
   freeze_at_rest: true       # freeze each object (kinematic) at the check where it has rested through two checks
   stage_seconds: 1.0         # freeze_at_rest false: settle in stages, after each freeze what rests; 0 = one bake
+  hull_subdivisions: 3       # convex objects collide as their farthest vertices along 642 directions, grown to hold
+                             # the whole object (datagen/blender/build.py support_hull); 0 = the mesh's own hull
   max_escaped_fraction: 0.2  # more objects outside the walls than this fails the scene
 lights:
   count: [0, 5]

@@ -15,6 +15,7 @@ from assets.decompose import read_convex_parts
 from datagen.blender import require_bpy
 from datagen.blender.mesh_store import MeshStore, file_stamp
 from datagen.scene_spec import DomeSpec, LightSpec, ObjectSpec, PlatformSpec
+from geometry.rotations import icosphere_vertices
 
 bpy = require_bpy()
 from mathutils import Matrix, Quaternion, Vector  # noqa: E402  (part of bpy)
@@ -156,6 +157,7 @@ class AssetMeshes:
         self._unit: dict[Path, object] = {}
         self._visual: dict[tuple[Path, float], object] = {}
         self._hulls: dict[tuple[Path, float], list] = {}
+        self._support: dict[tuple[Path, float, int], tuple[object, float]] = {}
         self._volume: dict[int, float] = {}
         self._imported: dict[tuple, list] = {}  # store key -> [unit mesh] imported in this scene
 
@@ -210,6 +212,27 @@ class AssetMeshes:
             self._hulls[key] = out
         return self._hulls[key]
 
+    def support_hull(self, path: Path, diameter: float, subdivisions: int) -> tuple[object, float] | None:
+        """(mesh, margin m) of the collider that stands in for the convex hull of the rendered mesh of ``path`` at
+        ``diameter`` metres (:func:`support_hull`); None for a flat mesh."""
+        key = (Path(path), float(diameter), int(subdivisions))
+        if key not in self._support:
+            unit = self._unit_mesh(key[0])
+            stamp = (*file_stamp(key[0]), key[2])
+            if stamp not in _SUPPORT_HULLS:
+                v = np.empty(len(unit.vertices) * 3, dtype=np.float32)
+                unit.vertices.foreach_get("co", v)
+                _SUPPORT_HULLS[stamp] = support_hull(v.reshape(-1, 3).astype(np.float64), key[2])
+            if _SUPPORT_HULLS[stamp] is None:
+                self._support[key] = None
+                return None
+            points, faces, reach = _SUPPORT_HULLS[stamp]
+            mesh = bpy.data.meshes.new("support_hull")
+            mesh.from_pydata((points * diameter).tolist(), [], faces.tolist())
+            mesh.update()
+            self._support[key] = (mesh, reach * diameter)
+        return self._support[key]
+
     def volume(self, mesh) -> float:
         """Volume (m^3) of a mesh: enclosed when it is closed, its convex hull's otherwise."""
         if mesh.as_pointer() not in self._volume:
@@ -231,6 +254,44 @@ class AssetMeshes:
             if self._store is not None:
                 self._imported[("unit", *file_stamp(path))] = [mesh]
         return self._unit[path]
+
+
+_SUPPORT_HULLS: dict[tuple, tuple[np.ndarray, np.ndarray, float] | None] = {}
+"""A serving worker's :func:`support_hull` of each unit-diameter mesh (by file version and subdivisions)."""
+SUPPORT_CHECK_SUBDIVISIONS = 4
+"""Icosphere subdivisions of the directions (2562) over which :func:`support_hull` measures its reach."""
+
+
+def support_hull(vertices: np.ndarray, subdivisions: int) -> tuple[np.ndarray, np.ndarray, float] | None:
+    """A convex hull of few vertices that, grown by a margin, holds the convex hull of ``vertices`` (V, 3).
+
+    Its vertices are the farthest of ``vertices`` along each direction of an icosphere of ``subdivisions``
+    (642 directions at 3): at most that many, where a smooth 20k-face mesh's own hull has thousands, and Bullet's
+    cost of a contact grows with the vertices of the hulls it tests (a pile's narrow phase). Being a subset of the
+    points, it lies inside their hull; ``reach`` is how far the hull of ``vertices`` reaches beyond it (the most,
+    over 2562 directions, by which its support function exceeds the subset's), so the subset's hull grown by a
+    collision margin of ``reach`` holds the whole object: objects rest on it up to ``reach`` apart, never sunk in.
+
+    Returns (points (P, 3), triangles (T, 3) of their hull, reach in the units of ``vertices``), or None for
+    points without a volume (flat: no hull to stand in for).
+    """
+    from scipy.spatial import ConvexHull, QhullError
+
+    try:
+        outline = vertices[ConvexHull(vertices).vertices]  # only hull vertices are ever farthest along a direction
+        points = outline[np.unique(np.argmax(outline @ _directions(subdivisions), axis=0))]
+        faces = ConvexHull(points).simplices
+    except (QhullError, ValueError):
+        return None
+    check = _directions(SUPPORT_CHECK_SUBDIVISIONS)
+    reach = float(np.max((outline @ check).max(axis=0) - (points @ check).max(axis=0)))
+    return points.astype(np.float64), faces.astype(np.int64), max(0.0, reach)
+
+
+@functools.lru_cache(maxsize=8)
+def _directions(subdivisions: int) -> np.ndarray:
+    """(3, N) unit directions: an icosphere's vertices."""
+    return np.ascontiguousarray(icosphere_vertices(subdivisions).T)
 
 
 def _convex_parts(path: Path) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -281,9 +342,12 @@ def _mesh_arrays(mesh) -> tuple[np.ndarray, np.ndarray]:
 
 
 def build_object(index: int, spec: ObjectSpec, visual: Path, convex_parts: Path | None, margin: float,
-                 meshes: AssetMeshes) -> BuiltObject:
+                 meshes: AssetMeshes, hull_subdivisions: int = 0) -> BuiltObject:
     """One object at its size (``spec.diameter`` times the unit-diameter mesh) and drop pose, with its material
-    and rigid body; mesh data comes from ``meshes`` (shared with every object of the same file and size)."""
+    and rigid body; mesh data comes from ``meshes`` (shared with every object of the same file and size).
+
+    A convex object (no ``convex_parts``) collides as the convex hull of its mesh, or with ``hull_subdivisions``
+    > 0 as the :func:`support_hull` of those subdivisions, grown by its reach (one collider child)."""
     mesh = meshes.visual(visual, spec.diameter)
     obj = bpy.data.objects.new(f"obj_{index:03d}", mesh)
     bpy.context.scene.collection.objects.link(obj)
@@ -296,20 +360,29 @@ def build_object(index: int, spec: ObjectSpec, visual: Path, convex_parts: Path 
         total_volume = sum(v for _, v in hulls)
         mass = max(1e-3, spec.density * total_volume)
         for i, (hull_mesh, volume) in enumerate(hulls):
-            h = bpy.data.objects.new(f"obj_{index:03d}_hull_{i:03d}", hull_mesh)
-            bpy.context.scene.collection.objects.link(h)
-            h.hide_render = True
-            h.parent = obj
-            _add_rigid_body(h, "ACTIVE", "CONVEX_HULL", spec.friction, spec.restitution,
-                            mass=mass * volume / max(total_volume, 1e-12), margin=margin)
-            built.colliders.append(h)
+            _add_collider(obj, f"obj_{index:03d}_hull_{i:03d}", hull_mesh, spec,
+                          mass * volume / max(total_volume, 1e-12), margin, built)
         _add_rigid_body(obj, "ACTIVE", "COMPOUND", spec.friction, spec.restitution, mass=mass, margin=margin)
     else:
         mass = max(1e-3, spec.density * meshes.volume(mesh))
-        _add_rigid_body(obj, "ACTIVE", "CONVEX_HULL", spec.friction, spec.restitution, mass=mass, margin=margin)
+        support = meshes.support_hull(visual, spec.diameter, hull_subdivisions) if hull_subdivisions > 0 else None
+        if support is not None:
+            _add_collider(obj, f"obj_{index:03d}_hull_000", support[0], spec, mass, margin + support[1], built)
+        _add_rigid_body(obj, "ACTIVE", "COMPOUND" if support is not None else "CONVEX_HULL", spec.friction,
+                        spec.restitution, mass=mass, margin=margin)
     obj.location = spec.position
     obj.rotation_quaternion = Quaternion(spec.quaternion)
     return built
+
+
+def _add_collider(obj, name: str, hull_mesh, spec: ObjectSpec, mass: float, margin: float, built: BuiltObject) -> None:
+    """A hidden convex-hull child of ``obj`` (a part of its compound collision shape)."""
+    h = bpy.data.objects.new(name, hull_mesh)
+    bpy.context.scene.collection.objects.link(h)
+    h.hide_render = True
+    h.parent = obj
+    _add_rigid_body(h, "ACTIVE", "CONVEX_HULL", spec.friction, spec.restitution, mass=mass, margin=margin)
+    built.colliders.append(h)
 
 
 def _style_object(obj, spec: ObjectSpec) -> bool:

@@ -106,7 +106,7 @@ def build_scene(spec: SceneSpec, lib: Library, store: MeshStore | None = None) -
         if i not in files:
             continue
         try:
-            built.append(build_object(i, ospec, *files[i], margin, meshes))
+            built.append(build_object(i, ospec, *files[i], margin, meshes, spec.physics.hull_subdivisions))
         except Exception as exc:  # a corrupt asset must not stop the scene
             skipped[i] = f"{ospec.asset_key}: {type(exc).__name__}: {exc}"
             for o in [o for o in bpy.data.objects if o.name.startswith(f"obj_{i:03d}")]:
