@@ -258,8 +258,6 @@ class AssetMeshes:
 
 _SUPPORT_HULLS: dict[tuple, tuple[np.ndarray, np.ndarray, float] | None] = {}
 """A serving worker's :func:`support_hull` of each unit-diameter mesh (by file version and subdivisions)."""
-SUPPORT_CHECK_SUBDIVISIONS = 4
-"""Icosphere subdivisions of the directions (2562) over which :func:`support_hull` measures its reach."""
 
 
 def support_hull(vertices: np.ndarray, subdivisions: int) -> tuple[np.ndarray, np.ndarray, float] | None:
@@ -268,9 +266,11 @@ def support_hull(vertices: np.ndarray, subdivisions: int) -> tuple[np.ndarray, n
     Its vertices are the farthest of ``vertices`` along each direction of an icosphere of ``subdivisions``
     (642 directions at 3): at most that many, where a smooth 20k-face mesh's own hull has thousands, and Bullet's
     cost of a contact grows with the vertices of the hulls it tests (a pile's narrow phase). Being a subset of the
-    points, it lies inside their hull; ``reach`` is how far the hull of ``vertices`` reaches beyond it (the most,
-    over 2562 directions, by which its support function exceeds the subset's), so the subset's hull grown by a
-    collision margin of ``reach`` holds the whole object: objects rest on it up to ``reach`` apart, never sunk in.
+    points, it lies inside their hull; ``reach`` is how far the hull of ``vertices`` reaches beyond it: the most by
+    which its support function exceeds the subset's, over the subset hull's facet normals (where a left-out vertex
+    stands over a facet) and the directions of the next subdivision (between the chosen ones). The subset's hull
+    grown by a collision margin of ``reach`` then holds the object up to about 0.1 % of its size (what the
+    scene's own collision margin covers): objects rest on it up to ``reach`` apart, not sunk in.
 
     Returns (points (P, 3), triangles (T, 3) of their hull, reach in the units of ``vertices``), or None for
     points without a volume (flat: no hull to stand in for).
@@ -280,10 +280,11 @@ def support_hull(vertices: np.ndarray, subdivisions: int) -> tuple[np.ndarray, n
     try:
         outline = vertices[ConvexHull(vertices).vertices]  # only hull vertices are ever farthest along a direction
         points = outline[np.unique(np.argmax(outline @ _directions(subdivisions), axis=0))]
-        faces = ConvexHull(points).simplices
+        hull = ConvexHull(points)
     except (QhullError, ValueError):
         return None
-    check = _directions(SUPPORT_CHECK_SUBDIVISIONS)
+    faces = hull.simplices
+    check = np.hstack([_directions(subdivisions + 1), hull.equations[:, :3].T])
     reach = float(np.max((outline @ check).max(axis=0) - (points @ check).max(axis=0)))
     return points.astype(np.float64), faces.astype(np.int64), max(0.0, reach)
 

@@ -119,3 +119,22 @@ def test_a_frozen_object_stays_put_and_holds_up_a_moving_one():
     np.testing.assert_allclose(poses[0], expected, atol=1e-7)  # where it was put (float32)
     assert abs(poses[1][2, 3] - 0.06) < 2e-3, poses[1][:3, 3]
     assert np.abs(poses[1][:2, 3]).max() < 0.02  # over the lower one (cubes of 4 cm)
+
+
+def test_a_support_hull_has_few_vertices_and_grown_by_its_reach_holds_the_whole_mesh():
+    """The paper preset's collider of a convex object: at most 642 of a smooth mesh's thousands of hull vertices,
+    inside its hull, and that hull grown by ``reach`` reaches as far as the mesh in every direction, within 0.1 %
+    of the mesh's size (what the scene's collision margin covers)."""
+    from datagen.blender.build import support_hull
+
+    mesh = trimesh.creation.icosphere(subdivisions=5, radius=0.5)  # 10242 vertices, all on its hull
+    vertices = np.asarray(mesh.vertices) * [1.0, 0.6, 0.3]
+    points, faces, reach = support_hull(vertices, 3)
+    assert len(points) <= 642 and faces.max() < len(points)
+    assert np.isin(points.view("f8,f8,f8"), vertices.view("f8,f8,f8")).all()  # a subset: inside the hull
+    assert 0.0 < reach < 5e-3  # metres, of an object 1 m across
+    directions = np.random.default_rng(0).normal(size=(5000, 3))
+    directions /= np.linalg.norm(directions, axis=1, keepdims=True)
+    beyond = (vertices @ directions.T).max(axis=0) - (points @ directions.T).max(axis=0)
+    assert (beyond <= reach + 1e-3).all(), beyond.max()  # within 0.1 % of its size
+    assert support_hull(np.c_[np.random.default_rng(1).random((50, 2)), np.zeros(50)], 3) is None  # flat
