@@ -268,9 +268,9 @@ def support_hull(vertices: np.ndarray, subdivisions: int) -> tuple[np.ndarray, n
     cost of a contact grows with the vertices of the hulls it tests (a pile's narrow phase). Being a subset of the
     points, it lies inside their hull; ``reach`` is how far the hull of ``vertices`` reaches beyond it: the most by
     which its support function exceeds the subset's, over the subset hull's facet normals (where a left-out vertex
-    stands over a facet) and the directions of the next subdivision (between the chosen ones). The subset's hull
-    grown by a collision margin of ``reach`` then holds the object up to about 0.1 % of its size (what the
-    scene's own collision margin covers): objects rest on it up to ``reach`` apart, not sunk in.
+    stands over a facet). The subset's hull grown by a collision margin of ``reach`` then holds the object up to
+    about 0.1 % of its size (what the scene's own collision margin covers): objects rest on it up to ``reach``
+    apart, not sunk in.
 
     Returns (points (P, 3), triangles (T, 3) of their hull, reach in the units of ``vertices``), or None for
     points without a volume (flat: no hull to stand in for).
@@ -284,7 +284,7 @@ def support_hull(vertices: np.ndarray, subdivisions: int) -> tuple[np.ndarray, n
     except (QhullError, ValueError):
         return None
     faces = hull.simplices
-    check = np.hstack([_directions(subdivisions + 1), hull.equations[:, :3].T])
+    check = np.ascontiguousarray(hull.equations[:, :3].T)
     reach = float(np.max((outline @ check).max(axis=0) - (points @ check).max(axis=0)))
     return points.astype(np.float64), faces.astype(np.int64), max(0.0, reach)
 
