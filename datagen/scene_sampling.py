@@ -253,7 +253,8 @@ def sample_scene(cfg, run_seed: int, scene_index: int, catalogue: list[Catalogue
                           max_escaped_fraction=float(pc.max_escaped_fraction), deactivation=bool(pc.deactivation),
                           deactivate_lin_vel=float(pc.deactivate_lin_vel),
                           deactivate_ang_vel=float(pc.deactivate_ang_vel),
-                          stage_seconds=float(pc.stage_seconds))
+                          stage_seconds=float(pc.stage_seconds), freeze_at_rest=bool(pc.freeze_at_rest),
+                          hull_subdivisions=int(pc.hull_subdivisions))
     rc = cfg.render
     render = RenderSpec(samples=int(rc.samples), adaptive_threshold=float(rc.adaptive_threshold), denoise=bool(rc.denoise),
                         max_bounces=int(rc.max_bounces), exposure=_u(rng, rc.exposure), threads=int(rc.threads),

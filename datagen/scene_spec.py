@@ -131,6 +131,8 @@ class PhysicsSpec:
     deactivate_lin_vel: float = 0.05   # m/s
     deactivate_ang_vel: float = 0.3    # rad/s
     stage_seconds: float = 0.0         # settle in stages of this length, freezing what rests (0: one bake)
+    freeze_at_rest: bool = False       # freeze each object once it rests, in one bake (specs before it: stages)
+    hull_subdivisions: int = 0         # > 0: convex objects collide as a few-vertex hull (specs before it: own hull)
 
 
 @dataclass(frozen=True)

@@ -9,11 +9,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import trimesh
 
 from assets.decompose import read_convex_parts
 from datagen.blender import require_bpy
 from datagen.blender.mesh_store import MeshStore, file_stamp
+from datagen.collision_hulls import convex_volume, mesh_volume, support_hull
 from datagen.scene_spec import DomeSpec, LightSpec, ObjectSpec, PlatformSpec
 
 bpy = require_bpy()
@@ -156,6 +156,7 @@ class AssetMeshes:
         self._unit: dict[Path, object] = {}
         self._visual: dict[tuple[Path, float], object] = {}
         self._hulls: dict[tuple[Path, float], list] = {}
+        self._support: dict[tuple[Path, float, int], tuple[object, float]] = {}
         self._volume: dict[int, float] = {}
         self._imported: dict[tuple, list] = {}  # store key -> [unit mesh] imported in this scene
 
@@ -210,6 +211,27 @@ class AssetMeshes:
             self._hulls[key] = out
         return self._hulls[key]
 
+    def support_hull(self, path: Path, diameter: float, subdivisions: int) -> tuple[object, float] | None:
+        """(mesh, margin m) of the collider that stands in for the convex hull of the rendered mesh of ``path`` at
+        ``diameter`` metres (:func:`support_hull`); None for a flat mesh."""
+        key = (Path(path), float(diameter), int(subdivisions))
+        if key not in self._support:
+            unit = self._unit_mesh(key[0])
+            stamp = (*file_stamp(key[0]), key[2])
+            if stamp not in _SUPPORT_HULLS:
+                v = np.empty(len(unit.vertices) * 3, dtype=np.float32)
+                unit.vertices.foreach_get("co", v)
+                _SUPPORT_HULLS[stamp] = support_hull(v.reshape(-1, 3).astype(np.float64), key[2])
+            if _SUPPORT_HULLS[stamp] is None:
+                self._support[key] = None
+                return None
+            points, faces, reach = _SUPPORT_HULLS[stamp]
+            mesh = bpy.data.meshes.new("support_hull")
+            mesh.from_pydata((points * diameter).tolist(), [], faces.tolist())
+            mesh.update()
+            self._support[key] = (mesh, reach * diameter)
+        return self._support[key]
+
     def volume(self, mesh) -> float:
         """Volume (m^3) of a mesh: enclosed when it is closed, its convex hull's otherwise."""
         if mesh.as_pointer() not in self._volume:
@@ -231,6 +253,10 @@ class AssetMeshes:
             if self._store is not None:
                 self._imported[("unit", *file_stamp(path))] = [mesh]
         return self._unit[path]
+
+
+_SUPPORT_HULLS: dict[tuple, tuple[np.ndarray, np.ndarray, float] | None] = {}
+"""A serving worker's :func:`support_hull` of each unit-diameter mesh (by file version and subdivisions)."""
 
 
 def _convex_parts(path: Path) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -258,18 +284,6 @@ def _import_obj(path: Path, scene) -> list:
     return new
 
 
-def convex_volume(vertices: np.ndarray, faces: np.ndarray) -> float:
-    """Volume (m^3) of a closed triangle mesh from the divergence theorem (sign-free)."""
-    tri = vertices[faces]
-    return abs(float(np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])).sum()) / 6.0)
-
-
-def mesh_volume(vertices: np.ndarray, faces: np.ndarray) -> float:
-    """Volume (m^3): enclosed when the mesh is closed (watertight), its convex hull's otherwise."""
-    m = trimesh.Trimesh(vertices, faces, process=True)
-    return abs(float(m.volume)) if m.is_watertight else float(m.convex_hull.volume)
-
-
 def _mesh_arrays(mesh) -> tuple[np.ndarray, np.ndarray]:
     """(vertices (V, 3), triangles (T, 3)) of a Blender mesh, read in bulk."""
     mesh.calc_loop_triangles()
@@ -281,9 +295,12 @@ def _mesh_arrays(mesh) -> tuple[np.ndarray, np.ndarray]:
 
 
 def build_object(index: int, spec: ObjectSpec, visual: Path, convex_parts: Path | None, margin: float,
-                 meshes: AssetMeshes) -> BuiltObject:
+                 meshes: AssetMeshes, hull_subdivisions: int = 0) -> BuiltObject:
     """One object at its size (``spec.diameter`` times the unit-diameter mesh) and drop pose, with its material
-    and rigid body; mesh data comes from ``meshes`` (shared with every object of the same file and size)."""
+    and rigid body; mesh data comes from ``meshes`` (shared with every object of the same file and size).
+
+    A convex object (no ``convex_parts``) collides as the convex hull of its mesh, or with ``hull_subdivisions``
+    > 0 as the :func:`support_hull` of those subdivisions, grown by its reach (one collider child)."""
     mesh = meshes.visual(visual, spec.diameter)
     obj = bpy.data.objects.new(f"obj_{index:03d}", mesh)
     bpy.context.scene.collection.objects.link(obj)
@@ -296,20 +313,29 @@ def build_object(index: int, spec: ObjectSpec, visual: Path, convex_parts: Path 
         total_volume = sum(v for _, v in hulls)
         mass = max(1e-3, spec.density * total_volume)
         for i, (hull_mesh, volume) in enumerate(hulls):
-            h = bpy.data.objects.new(f"obj_{index:03d}_hull_{i:03d}", hull_mesh)
-            bpy.context.scene.collection.objects.link(h)
-            h.hide_render = True
-            h.parent = obj
-            _add_rigid_body(h, "ACTIVE", "CONVEX_HULL", spec.friction, spec.restitution,
-                            mass=mass * volume / max(total_volume, 1e-12), margin=margin)
-            built.colliders.append(h)
+            _add_collider(obj, f"obj_{index:03d}_hull_{i:03d}", hull_mesh, spec,
+                          mass * volume / max(total_volume, 1e-12), margin, built)
         _add_rigid_body(obj, "ACTIVE", "COMPOUND", spec.friction, spec.restitution, mass=mass, margin=margin)
     else:
         mass = max(1e-3, spec.density * meshes.volume(mesh))
-        _add_rigid_body(obj, "ACTIVE", "CONVEX_HULL", spec.friction, spec.restitution, mass=mass, margin=margin)
+        support = meshes.support_hull(visual, spec.diameter, hull_subdivisions) if hull_subdivisions > 0 else None
+        if support is not None:
+            _add_collider(obj, f"obj_{index:03d}_hull_000", support[0], spec, mass, margin + support[1], built)
+        _add_rigid_body(obj, "ACTIVE", "COMPOUND" if support is not None else "CONVEX_HULL", spec.friction,
+                        spec.restitution, mass=mass, margin=margin)
     obj.location = spec.position
     obj.rotation_quaternion = Quaternion(spec.quaternion)
     return built
+
+
+def _add_collider(obj, name: str, hull_mesh, spec: ObjectSpec, mass: float, margin: float, built: BuiltObject) -> None:
+    """A hidden convex-hull child of ``obj`` (a part of its compound collision shape)."""
+    h = bpy.data.objects.new(name, hull_mesh)
+    bpy.context.scene.collection.objects.link(h)
+    h.hide_render = True
+    h.parent = obj
+    _add_rigid_body(h, "ACTIVE", "CONVEX_HULL", spec.friction, spec.restitution, mass=mass, margin=margin)
+    built.colliders.append(h)
 
 
 def _style_object(obj, spec: ObjectSpec) -> bool:

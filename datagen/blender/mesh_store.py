@@ -2,10 +2,10 @@
 append them instead of importing them again.
 
 Every scene starts from Blender's factory settings (:func:`datagen.blender.build.reset_scene`), which frees all
-data, so each scene used to import its ~80 OBJ files anew; appending the same meshes from a ``.blend`` costs a
-fraction of that (docs/performance.md, "Meshes a worker keeps"). The appended mesh is the one written, datablock for datablock
-(Blender's own file format: vertices, faces, UVs, normals and materials bit for bit), so a scene is the same
-whether its meshes were imported or appended, and after how many scenes.
+data, without the store each scene would import its ~80 OBJ files anew; appending the same meshes from a
+``.blend`` costs a fraction of that (docs/performance.md, "Meshes a worker keeps"). The appended mesh is the one
+written, datablock for datablock (Blender's own file format: vertices, faces, UVs, normals and materials bit for
+bit), so a scene is the same whether its meshes were imported or appended, and after how many scenes.
 
 A key holds the file's size and modification time (:func:`file_stamp`), so a file changed on disk is imported
 again. Each scene's new meshes go into a file of their own (written once, under a temporary name, then renamed);
