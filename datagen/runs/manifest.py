@@ -60,8 +60,10 @@ def open_existing(out: Path, cfg: DictConfig, lib: Library, seed: int,
     if not layout.manifest.exists():
         return None
     manifest = read_json(layout.manifest, "dataset manifest")
+    preset = str(manifest.get("preset") or "paper")
+    adopt_legacy_settings(cfg, manifest.get("config") or {}, preset)
     resolved = config_to_dict(cfg)
-    stored = with_new_defaults(manifest.get("config") or {}, resolved, str(manifest.get("preset") or "paper"))
+    stored = with_new_defaults(manifest.get("config") or {}, resolved, preset)
     differences = [f"{name} ({format_value(want)} here, {format_value(have)} in the dataset)"
                    for name, have, want in (("seed", manifest.get("seed"), seed),
                                             ("split", manifest.get("split"), split))
@@ -83,6 +85,48 @@ def open_existing(out: Path, cfg: DictConfig, lib: Library, seed: int,
     return manifest, catalogue
 
 
+LEGACY_VALUES = {"physics.freeze_at_rest": False, "physics.hull_subdivisions": 0}
+"""Settings added later that changed how a preset's scenes are made, each with the value that means what came
+before it: a dataset recorded without the setting was made that way, and finishes that way."""
+
+
+def _lookup(d: dict, name: str) -> Any:
+    for part in name.split("."):
+        if not isinstance(d, dict) or part not in d:
+            return _MISSING
+        d = d[part]
+    return d
+
+
+_MISSING = object()
+
+
+def adopt_legacy_settings(cfg: DictConfig, stored: dict, preset: str) -> dict[str, Any]:
+    """Set in ``cfg`` the :data:`LEGACY_VALUES` of the settings ``stored`` (a dataset's recorded config) lacks,
+    where this run leaves them at ``preset``'s default, so that a dataset begun before a setting existed is
+    finished as it was begun (a run that asks for another value is refused as a different config). Returns what
+    was set, after a warning naming it."""
+    from omegaconf import OmegaConf
+
+    try:
+        defaults = config_to_dict(load_generate_config(preset))
+    except ConfigError:
+        return {}
+    adopted = {}
+    for name, legacy in LEGACY_VALUES.items():
+        value = OmegaConf.select(cfg, name)
+        if _lookup(stored, name) is _MISSING and value != legacy and value == _lookup(defaults, name):
+            OmegaConf.update(cfg, name, legacy)
+            adopted[name] = legacy
+    if adopted:
+        import warnings
+
+        warnings.warn("this dataset was begun before " + ", ".join(adopted) + " existed: its remaining scenes are "
+                      "made as its first ones were (" + " ".join(f"{k}={format_value(v)}" for k, v in
+                                                           adopted.items()) + ")", stacklevel=3)
+    return adopted
+
+
 def with_new_defaults(stored: dict, resolved: dict, preset: str) -> dict:
     """``stored`` (a dataset's recorded config) with the settings that a later version added filled in, where this
     run leaves them at their defaults (those of ``preset``): a dataset made before a setting existed was made as
@@ -92,15 +136,17 @@ def with_new_defaults(stored: dict, resolved: dict, preset: str) -> dict:
     except ConfigError:  # a preset this version no longer has: compare as recorded
         return stored
 
-    def fill(have: dict, want: dict, default: dict) -> dict:
+    def fill(have: dict, want: dict, default: dict, prefix: str = "") -> dict:
         out = dict(have)
         for key, value in want.items():
             if key not in have:
-                if isinstance(default, dict) and key in default and default[key] == value:
+                if f"{prefix}{key}" in LEGACY_VALUES:
+                    out[key] = LEGACY_VALUES[f"{prefix}{key}"]  # how the dataset was made
+                elif isinstance(default, dict) and key in default and default[key] == value:
                     out[key] = value
             elif isinstance(have[key], dict) and isinstance(value, dict) and isinstance(default, dict) \
                     and isinstance(default.get(key), dict):
-                out[key] = fill(have[key], value, default[key])
+                out[key] = fill(have[key], value, default[key], f"{prefix}{key}.")
         return out
 
     return fill(stored, resolved, defaults)
