@@ -101,45 +101,74 @@ def _bake(objs, spec: PhysicsSpec, seconds: float, active: np.ndarray | None, mi
     Returns (poses (N, 4, 4), rested (N,) bool: rested through the last checks (frozen ones count as rested),
     seconds simulated, (max linear, max angular) velocity of the active objects at the last check).
     """
-    scene = bpy.context.scene
-    world = scene.rigidbody_world
     if active is not None:
         for o, a in zip(objs, active):
             o.rigid_body.type = "ACTIVE" if a else "PASSIVE"
     active = np.ones(len(objs), bool) if active is None else active
     need = 1 if spec.stage_seconds <= 0 else 2
-    fps, every = spec.fps, spec.check_every
-    frames = max(int(np.ceil(seconds * fps)), every) + 1  # at least one check: every bake moves time on
+    frames = _start_bake(spec, seconds)
+    prev = _poses(objs)
+    streak = np.zeros(len(objs), int)
+    lin = ang = 0.0
+    frame = 1
+    for frame in _check_frames(spec, frames):
+        cur = _poses(objs)
+        streak, lin, ang = _rest_streak(spec, cur, prev, streak, active)
+        prev = cur
+        if (frame - 1) / spec.fps >= min_seconds and (streak[active] >= need).all():
+            break
+    final = _end_bake(objs, prev, unfreeze=False)
+    return final, (streak >= need) | ~active, (frame - 1) / spec.fps, (lin, ang)
+
+
+def _start_bake(spec: PhysicsSpec, seconds: float) -> int:
+    """Point the rigid-body cache and the scene at ``seconds`` of frames from frame 1 and rebuild the world there
+    from the objects' poses; returns the last frame (at least one check: every bake moves time on)."""
+    scene = bpy.context.scene
+    world = scene.rigidbody_world
+    frames = max(int(np.ceil(seconds * spec.fps)), spec.check_every) + 1
     world.point_cache.frame_start = 1
     world.point_cache.frame_end = frames
     scene.frame_start, scene.frame_end = 1, frames
     world.enabled = True
-    scene.frame_set(1)  # the start frame: the world is rebuilt from the objects' poses
-    prev = _poses(objs)
-    dt = every / fps
-    streak = np.zeros(len(objs), int)
-    lin = ang = 0.0
-    frame = 1
+    scene.frame_set(1)
+    return frames
+
+
+def _check_frames(spec: PhysicsSpec, frames: int):
+    """Step the simulation frame by frame and yield each ``check_every``-th frame once the scene is there."""
+    scene = bpy.context.scene
+    every = spec.check_every
     for frame in range(1 + every, frames + 1, every):
         for f in range(frame - every + 1, frame + 1):
             scene.frame_set(f)
-        cur = _poses(objs)
-        v = np.linalg.norm(cur[:, :3, 3] - prev[:, :3, 3], axis=1) / dt
-        w = _rot_angle(cur[:, :3, :3], prev[:, :3, :3]) / dt
-        prev = cur
-        lin = float(v[active].max()) if active.any() else 0.0
-        ang = float(w[active].max()) if active.any() else 0.0
-        streak = np.where((v < spec.lin_vel_threshold) & (w < spec.ang_vel_threshold), streak + 1, 0)
-        if (frame - 1) / fps >= min_seconds and (streak[active] >= need).all():
-            break
-    final = prev.copy()
-    final[:, :3, :3] = orthonormalize(prev[:, :3, :3])  # drop float32 scale noise
-    # freeze: the simulated transforms live in the cache; write them onto the objects and disable the world
-    world.enabled = False
+        yield frame
+
+
+def _rest_streak(spec: PhysicsSpec, cur: np.ndarray, prev: np.ndarray, streak: np.ndarray,
+                 active: np.ndarray) -> tuple[np.ndarray, float, float]:
+    """Checks in a row each object has rested through (below both velocity thresholds between ``prev`` and
+    ``cur``), and the largest linear and angular velocity of the active objects."""
+    dt = spec.check_every / spec.fps
+    v = np.linalg.norm(cur[:, :3, 3] - prev[:, :3, 3], axis=1) / dt
+    w = _rot_angle(cur[:, :3, :3], prev[:, :3, :3]) / dt
+    lin = float(v[active].max()) if active.any() else 0.0
+    ang = float(w[active].max()) if active.any() else 0.0
+    return np.where((v < spec.lin_vel_threshold) & (w < spec.ang_vel_threshold), streak + 1, 0), lin, ang
+
+
+def _end_bake(objs, poses: np.ndarray, unfreeze: bool) -> np.ndarray:
+    """The simulated transforms live in the cache: write ``poses`` (rotations orthonormalized: float32 scale noise
+    dropped) onto the objects, kinematic ones made dynamic again with ``unfreeze``, and disable the world."""
+    final = poses.copy()
+    final[:, :3, :3] = orthonormalize(poses[:, :3, :3])
+    bpy.context.scene.rigidbody_world.enabled = False
     for o, T in zip(objs, final):
+        if unfreeze:
+            o.rigid_body.kinematic = False
         o.matrix_world = _to_matrix(T)
     bpy.context.view_layer.update()
-    return final, (streak >= need) | ~active, (frame - 1) / fps, (lin, ang)
+    return final
 
 
 def _bake_freezing(objs, spec: PhysicsSpec, platform_size: float) -> PhysicsResult:
@@ -152,48 +181,27 @@ def _bake_freezing(objs, spec: PhysicsSpec, platform_size: float) -> PhysicsResu
     to kinematic needs no rebuild of the world, so the moving objects keep their velocities and the collision
     shapes are built once; and the pile stops costing solver time object by object, not stage by stage.
     """
-    scene = bpy.context.scene
-    world = scene.rigidbody_world
-    fps, every = spec.fps, spec.check_every
-    frames = max(int(np.ceil(spec.max_seconds * fps)), every) + 1
-    world.point_cache.frame_start = 1
-    world.point_cache.frame_end = frames
-    scene.frame_start, scene.frame_end = 1, frames
-    world.enabled = True
-    scene.frame_set(1)
+    frames = _start_bake(spec, spec.max_seconds)
     prev = _poses(objs)
-    dt = every / fps
     streak = np.zeros(len(objs), int)
     active = np.ones(len(objs), bool)
     lin = ang = 0.0
     frame = 1
-    for frame in range(1 + every, frames + 1, every):
-        for f in range(frame - every + 1, frame + 1):
-            scene.frame_set(f)
+    for frame in _check_frames(spec, frames):
         cur = _poses(objs)
         cur[~active] = prev[~active]  # a frozen object's pose is the one it was frozen at
-        v = np.linalg.norm(cur[:, :3, 3] - prev[:, :3, 3], axis=1) / dt
-        w = _rot_angle(cur[:, :3, :3], prev[:, :3, :3]) / dt
+        streak, lin, ang = _rest_streak(spec, cur, prev, streak, active)
         prev = cur
-        lin = float(v[active].max()) if active.any() else 0.0
-        ang = float(w[active].max()) if active.any() else 0.0
-        streak = np.where((v < spec.lin_vel_threshold) & (w < spec.ang_vel_threshold), streak + 1, 0)
         _, outside = check_containment(cur, platform_size)
         done = active & ((streak >= 2) | outside)
         for k in np.flatnonzero(done):
             objs[k].matrix_world = _to_matrix(cur[k])  # where the kinematic body stays
             objs[k].rigid_body.kinematic = True
         active &= ~done
-        if (frame - 1) / fps >= spec.min_seconds and not active.any():
+        if (frame - 1) / spec.fps >= spec.min_seconds and not active.any():
             break
-    final = prev.copy()
-    final[:, :3, :3] = orthonormalize(prev[:, :3, :3])  # drop float32 scale noise
-    world.enabled = False
-    for o, T in zip(objs, final):
-        o.rigid_body.kinematic = False
-        o.matrix_world = _to_matrix(T)
-    bpy.context.view_layer.update()
-    return PhysicsResult(final, (frame - 1) / fps, not active.any(), lin, ang, frozen_max=int((~active).sum()))
+    final = _end_bake(objs, prev, unfreeze=True)
+    return PhysicsResult(final, (frame - 1) / spec.fps, not active.any(), lin, ang, frozen_max=int((~active).sum()))
 
 
 def _to_matrix(T: np.ndarray):
