@@ -10,10 +10,11 @@ from __future__ import annotations
 
 import platform
 import time
+import warnings
 from pathlib import Path
 from typing import Any
 
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
 from assets.library import Library
 from datagen.catalogue import build_catalogue, catalogue_from_json, catalogue_to_json, entries_by_obj_id
@@ -90,7 +91,11 @@ LEGACY_VALUES = {"physics.freeze_at_rest": False, "physics.hull_subdivisions": 0
 before it: a dataset recorded without the setting was made that way, and finishes that way."""
 
 
+_MISSING = object()
+
+
 def _lookup(d: dict, name: str) -> Any:
+    """The value at dotted ``name`` in nested ``d``, or :data:`_MISSING`."""
     for part in name.split("."):
         if not isinstance(d, dict) or part not in d:
             return _MISSING
@@ -98,16 +103,11 @@ def _lookup(d: dict, name: str) -> Any:
     return d
 
 
-_MISSING = object()
-
-
 def adopt_legacy_settings(cfg: DictConfig, stored: dict, preset: str) -> dict[str, Any]:
     """Set in ``cfg`` the :data:`LEGACY_VALUES` of the settings ``stored`` (a dataset's recorded config) lacks,
     where this run leaves them at ``preset``'s default, so that a dataset begun before a setting existed is
     finished as it was begun (a run that asks for another value is refused as a different config). Returns what
     was set, after a warning naming it."""
-    from omegaconf import OmegaConf
-
     try:
         defaults = config_to_dict(load_generate_config(preset))
     except ConfigError:
@@ -119,8 +119,6 @@ def adopt_legacy_settings(cfg: DictConfig, stored: dict, preset: str) -> dict[st
             OmegaConf.update(cfg, name, legacy)
             adopted[name] = legacy
     if adopted:
-        import warnings
-
         warnings.warn("this dataset was begun before " + ", ".join(adopted) + " existed: its remaining scenes are "
                       "made as its first ones were (" + " ".join(f"{k}={format_value(v)}" for k, v in
                                                            adopted.items()) + ")", stacklevel=3)
