@@ -3,7 +3,14 @@
 # value and what mattered). Applied over the groups of configs/train.yaml; `make demo` and
 # pipelines/learning_benchmark.py train with it.
 defaults:
-  - override /model: small       # ~1.1 M parameters per network, 96x96 crops
+  - override /model: small       # ~1.1 M parameters per network
+model:                           # 64x64 crops: 1.6x the samples/s of 96x96 on 2 cores (the net 2.1x); the objects
+  refiner:                       # of both domains span about 30-90 px, so a 96x96 crop mostly upsamples them
+    args:
+      input_size: 64
+  ranker:
+    args:
+      input_size: 64
 trainer:
   optimizer:
     lr: 2.0e-4                   # 1e-3 and 5e-4 learn translation only; at 2e-4 rotation starts to fall
@@ -19,5 +26,5 @@ data:
       trans_max: [0.01, 0.01, 0.02]
 benchmark:                       # steps of pipelines/learning_benchmark.py per stage (read there, not by training)
   steps:
-    refine: 1600
-    rank: 400
+    refine: 6000
+    rank: 1200
