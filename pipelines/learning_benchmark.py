@@ -144,7 +144,7 @@ def evaluate_registration(heldout: Path, models: dict[str, tuple[Path, Path]], o
 
 
 BENCHMARK = dict(out=Path("bench"), assets_limit=None, variants=1, val_asymmetric=12, val_symmetric=8,
-                 train_scenes=50, train_cameras=8, heldout_scenes=8, refine_steps=None, rank_steps=None,
+                 train_scenes=50, train_cameras=12, heldout_scenes=8, refine_steps=None, rank_steps=None,
                  eval_targets=40, eval_views=None, eval_inplane=None)
 """The standard run's sizes (``pipelines/demo.py`` runs the same stages with its own)."""
 

@@ -60,6 +60,35 @@ def ranker_lines(val: dict[str, Any]) -> list[str]:
             f"hypothesis and {val['ranker_best_rot_deg']:.1f} deg for the best; Spearman {val['ranker_spearman']:.2f}."]
 
 
+LEARNED_FRACTION = 0.1
+"""A median error lowered by at least this share counts as learned in the report's plain reading."""
+
+
+def plain_reading(refine: dict[str, Any], rank: dict[str, Any]) -> list[str]:
+    """One sentence per quantity, from the last validation rows: did the refiner learn rotation and translation on
+    the held-out objects (median after 3 iterations against before), and how the ranker compares with chance."""
+    out = []
+    for what, key, unit in (("rotation", "refiner_rot_deg_median", "deg"), ("translation", "refiner_trans_mm_median",
+                                                                            "mm")):
+        before, after = refine.get(f"{key}@0"), refine.get(f"{key}@3")
+        if before is None or after is None or not before:
+            continue
+        change = (before - after) / before
+        if change >= LEARNED_FRACTION:
+            verdict = "learned"
+        elif change >= 0:
+            verdict = f"not learned at this budget (lowered by less than {100 * LEARNED_FRACTION:.0f} %)"
+        else:
+            verdict = "not learned: higher than before refinement"
+        out.append(f"- {what.capitalize()}: {before:.2f} -> {after:.2f} {unit} after 3 iterations "
+                   f"({100 * (after - before) / before:+.0f} %): {verdict}.")
+    if "ranker_top1" in rank and rank.get("ranker_chance"):
+        ratio = rank["ranker_top1"] / rank["ranker_chance"]
+        out.append(f"- Ranker: picks the best of its K hypotheses {ratio:.1f}x as often as chance "
+                   f"({'it ranks' if ratio >= 1.5 else 'barely better than chance'}).")
+    return out
+
+
 def registration_table(results: dict[str, dict]) -> list[str]:
     lines = ["| networks | targets | " + " | ".join(h for _, h, _ in REGISTRATION) + " |",
              "|---" * (len(REGISTRATION) + 2) + "|"]
@@ -93,7 +122,7 @@ def write_report(out: Path, train: Path, heldout: Path, results: dict[str, dict]
     lines += ["", "## Ranker on held-out objects", ""] + ranker_lines(rank)
     lines += ["", "## Registration on held-out targets (hypotheses, refinement, ranking)", ""]
     lines += registration_table(results)
-    lines += ["", "## What the numbers mean", "",
+    lines += ["", "## What the numbers mean", ""] + plain_reading(refine, rank) + ["",
               "A refiner that learned rotation lowers the rotation column, not only the translation one; the "
               "untrained row of the registration table is what the pipeline gives without learning, and 'no "
               "refinement' what the ranker alone picks from the grid of hypotheses. Chance for the ranker is one "

@@ -43,7 +43,7 @@ def test_refiner_halves_rotation_and_translation_errors_on_its_training_images(f
             "recipe=small", "debug=default", f"data.root={fit_scene}", f"val_root={fit_scene}",
             f"out={tmp_path / 'fit'}", f"trainer.max_steps={FIT_STEPS}", "trainer.val_every=0",
             f"trainer.checkpoint_every={FIT_STEPS}",
-            "model.refiner.args.input_size=64", "data.batch_size=16", "data.instances.min_px_count_visib=200",
+            "data.batch_size=16", "data.instances.min_px_count_visib=200",
             "val.batch_size=16", "val.max_batches=4"])
     res = train(cfg)
     val = res["val"]
