@@ -26,5 +26,5 @@ data:
       trans_max: [0.01, 0.01, 0.02]
 benchmark:                       # steps of pipelines/learning_benchmark.py per stage (read there, not by training)
   steps:
-    refine: 6000
-    rank: 1200
+    refine: 7500
+    rank: 2400
