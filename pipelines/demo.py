@@ -3,7 +3,7 @@
     python pipelines/demo.py --out demo_out          (what `make demo` runs)
 
 Stages (each resumes if re-run): built-in asset library (its val split: objects with and without symmetries) ->
-texture variants -> a training domain (fast preset, 12 views per physics settle) and a held-out domain (unseen objects,
+texture variants -> a training domain (fast preset, 8 views per physics settle) and a held-out domain (unseen objects,
 LM-O's camera and distances, other lights, sensor depth) -> the `small` recipe's refiner, then ranker (its encoder
 from the refiner) -> exported, with an untrained pair as baseline -> registration on held-out targets -> report.
 Everything stays in --out; the report is OUT/report.md. The same stages at full size are
@@ -17,7 +17,7 @@ from pipelines import cli
 from pipelines.learning_benchmark import BENCHMARK, parser, run
 
 DEMO = dict(BENCHMARK, out=Path("demo_out"), assets_limit=40, val_asymmetric=4, val_symmetric=2, train_scenes=6,
-            train_cameras=12, heldout_scenes=3, refine_steps=1400, rank_steps=300, eval_targets=12, eval_views=12,
+            train_cameras=8, heldout_scenes=3, refine_steps=1300, rank_steps=200, eval_targets=12, eval_views=12,
             eval_inplane=4)
 """The demo's sizes, for under 15 minutes on an idle 2-core machine (measured: docs/learning_result.md); registration
 on a coarse grid of 12 x 4 hypotheses (the paper: 42 x 6)."""

@@ -88,7 +88,7 @@ def train_stage(stage: str, train: Path, heldout: Path, run: Path, steps: int, e
     per_stage = ["data.batch_size=8"] if stage == "rank" else []  # 8 examples x K = 5 hypotheses
     cmd = [sys.executable, str(ROOT / "pipelines" / "train.py"), f"stage={stage}", "recipe=small", *per_stage,
            f"data.root={train}", f"val_root={heldout}", f"out={run}", f"trainer.max_steps={steps}",
-           f"trainer.val_every={max(steps // 3, 1)}", f"trainer.checkpoint_every={max(steps // 3, 1)}",
+           f"trainer.val_every={-(-steps // 3)}", f"trainer.checkpoint_every={-(-steps // 3)}",  # 2 + the final
            f"val.max_batches={VAL_BATCHES}", "trainer.progress=false", "resume=true", PAPER_REFINE_VAL, *extra]
     print("$", " ".join(cmd), flush=True)
     subprocess.run(cmd, check=True, cwd=ROOT)
