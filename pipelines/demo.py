@@ -17,10 +17,11 @@ from pipelines import cli
 from pipelines.learning_benchmark import BENCHMARK, parser, run
 
 DEMO = dict(BENCHMARK, out=Path("demo_out"), assets_limit=40, val_asymmetric=4, val_symmetric=2, train_scenes=6,
-            train_cameras=8, heldout_scenes=3, refine_steps=1300, rank_steps=200, eval_targets=12, eval_views=12,
-            eval_inplane=4)
-"""The demo's sizes, for under 15 minutes on an idle 2-core machine (measured: docs/learning_result.md); registration
-on a coarse grid of 12 x 4 hypotheses (the paper: 42 x 6)."""
+            train_cameras=8, heldout_scenes=3, refine_steps=1300, polish_steps=0, rank_steps=200, eval_targets=12,
+            eval_views=12, eval_inplane=4)
+"""The demo's sizes, for under 15 minutes on an idle 2-core machine (measured: docs/learning_result.md); no polish
+stage (it pays off only once the refiner has learned rotation); registration on a coarse grid of 12 x 4 hypotheses
+(the paper: 42 x 6)."""
 
 
 def _sheets(lib_dir: Path) -> None:

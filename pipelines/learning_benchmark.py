@@ -12,7 +12,10 @@ Stages (each is reused when the command is run again with the same --out; a stag
 3. ``heldout``: the held-out domain, ``heldout`` preset scenes of the val objects (configs/generate/heldout.yaml:
    LM-O's camera, distances and image size, other lights, sensor depth, no texture variants).
 4. ``runs/refine``, ``runs/rank``: the two stages with ``recipe=small`` (``configs/recipe/small.yaml``; trailing
-   ``key=value`` arguments override it), validated on the held-out domain with the paper's perturbations.
+   ``key=value`` arguments override it), validated on the held-out domain with the paper's perturbations; the
+   ranker's encoder starts from the refine stage's.
+   ``runs/polish``: the refiner fine-tuned from the refine stage through 2 refinement iterations
+   (``benchmark.polish`` of the recipe; ``--polish-steps 0`` skips it); the refiner that is exported.
 5. ``models/``: both networks exported, and an untrained pair as the baseline.
 6. ``eval_*``: registration (pose hypotheses, refinement, ranking) on held-out targets, for the trained networks,
    the untrained ones and the trained ranker without refinement.
@@ -102,7 +105,8 @@ def _finished(run: Path, steps: int) -> bool:
 
 
 def export_models(refine: Path, rank: Path, models: Path, train: Path) -> dict[str, tuple[Path, Path]]:
-    """Exported trained networks and an untrained pair of the same architecture: {name: (refiner, ranker)}."""
+    """Exported trained networks and an untrained pair of the same architecture: {name: (refiner, ranker)}.
+    A trained export older than its checkpoint is made again (a stage trained anew after the export)."""
     import torch
 
     from dataset.integrity import data_manifest_hash
@@ -112,7 +116,8 @@ def export_models(refine: Path, rank: Path, models: Path, train: Path) -> dict[s
     from training.checkpoint_export import export_checkpoint
 
     for ck, name in ((refine, "refiner"), (rank, "ranker")):
-        if not (models / "trained" / name / "config.json").is_file():
+        done = models / "trained" / name / "config.json"
+        if not done.is_file() or done.stat().st_mtime < ck.stat().st_mtime:
             export_checkpoint(ck, models / "trained" / name)
     torch.manual_seed(0)
     for ck, name in ((refine, "refiner"), (rank, "ranker")):
@@ -144,8 +149,8 @@ def evaluate_registration(heldout: Path, models: dict[str, tuple[Path, Path]], o
 
 
 BENCHMARK = dict(out=Path("bench"), assets_limit=None, variants=1, val_asymmetric=12, val_symmetric=8,
-                 train_scenes=50, train_cameras=12, heldout_scenes=8, refine_steps=None, rank_steps=None,
-                 eval_targets=40, eval_views=None, eval_inplane=None)
+                 train_scenes=50, train_cameras=12, heldout_scenes=8, refine_steps=None, polish_steps=None,
+                 rank_steps=None, eval_targets=40, eval_views=None, eval_inplane=None)
 """The standard run's sizes (``pipelines/demo.py`` runs the same stages with its own)."""
 
 
@@ -164,6 +169,8 @@ def parser(description: str, defaults: dict) -> argparse.ArgumentParser:
     p.add_argument("--train-cameras", type=cli.pos_int, default=d["train_cameras"], help="views per training scene")
     p.add_argument("--heldout-scenes", type=cli.pos_int, default=d["heldout_scenes"])
     p.add_argument("--refine-steps", type=cli.pos_int, default=d["refine_steps"], help="default: the recipe's")
+    p.add_argument("--polish-steps", type=cli.nonneg_int, default=d["polish_steps"],
+                   help="default: the recipe's; 0: no polish stage (the refine stage's refiner is exported)")
     p.add_argument("--rank-steps", type=cli.pos_int, default=d["rank_steps"], help="default: the recipe's")
     p.add_argument("--eval-targets", type=cli.pos_int, default=d["eval_targets"],
                    help="held-out targets of the registration")
@@ -196,12 +203,19 @@ def run(a: argparse.Namespace, title: str, after_library: Callable[[Path], None]
     refine = train_stage("refine", train, heldout, out / "runs" / "refine", a.refine_steps or recipe_steps("refine"),
                          a.overrides)
     timings["refine"] = time.time() - t
-    t = banner("4/6 ranker (recipe=small, encoder from the refiner)")
+    polish_steps = recipe_steps("polish") if a.polish_steps is None else a.polish_steps
+    refiner = refine
+    if polish_steps:
+        t = banner("3/6 refiner polish (from the refine stage, through 2 refinement iterations)")
+        refiner = train_stage("refine", train, heldout, out / "runs" / "polish", polish_steps,
+                              [f"init.refiner={refine}", *recipe_polish(), *a.overrides])
+        timings["polish"] = time.time() - t
+    t = banner("4/6 ranker (recipe=small, encoder from the refine stage)")
     rank = train_stage("rank", train, heldout, out / "runs" / "rank", a.rank_steps or recipe_steps("rank"),
                        [f"init.ranker_encoder={refine}", *a.overrides])
     timings["rank"] = time.time() - t
     t = banner("5/6 export and registration on held-out targets (trained, untrained, no refinement)")
-    models = export_models(refine, rank, out / "models", train)
+    models = export_models(refiner, rank, out / "models", train)
     results = evaluate_registration(heldout, models, out, a.eval_targets, a.eval_views, a.eval_inplane)
     timings["evaluate"] = time.time() - t
     banner("6/6 report")
@@ -219,9 +233,18 @@ def main(argv: list[str] | None = None) -> int:
 
 def recipe_steps(stage: str) -> int:
     """The recipe's step count of ``stage`` (``configs/recipe/small.yaml``: ``benchmark.steps.STAGE``)."""
+    return int(_recipe_benchmark().steps[stage])
+
+
+def recipe_polish() -> list[str]:
+    """The overrides of the polish stage (``configs/recipe/small.yaml``: ``benchmark.polish``)."""
+    return [str(x) for x in _recipe_benchmark().polish]
+
+
+def _recipe_benchmark():
     from omegaconf import OmegaConf
 
-    return int(OmegaConf.load(ROOT / "configs" / "recipe" / "small.yaml").benchmark.steps[stage])
+    return OmegaConf.load(ROOT / "configs" / "recipe" / "small.yaml").benchmark
 
 
 if __name__ == "__main__":

@@ -60,6 +60,17 @@ def ranker_lines(val: dict[str, Any]) -> list[str]:
             f"hypothesis and {val['ranker_best_rot_deg']:.1f} deg for the best; Spearman {val['ranker_spearman']:.2f}."]
 
 
+CURVE_TITLES = {"refine": "refiner", "polish": "refiner polish", "rank": "ranker"}
+
+
+def _loop_seconds(run: Path) -> str:
+    """The training-loop seconds (validations included) of a run folder's last metrics row; "-" without one."""
+    path = run / "metrics.jsonl"
+    rows = [json.loads(x) for x in path.read_text().splitlines() if x.strip()] if path.is_file() else []
+    times = [r["time"] for r in rows if "time" in r]
+    return f"{times[-1]:.0f}" if times else "-"
+
+
 LEARNED_FRACTION = 0.1
 """A median error lowered by at least this share counts as learned in the report's plain reading."""
 
@@ -105,11 +116,13 @@ def write_report(out: Path, train: Path, heldout: Path, results: dict[str, dict]
     from training.curves import plot_learning_curve
 
     runs = runs or out / "runs"
-    refine, rank = last_val(runs / "refine"), last_val(runs / "rank")
+    stages = [s for s in ("refine", "polish", "rank") if (runs / s / "metrics.jsonl").is_file()]
+    refiner = "polish" if "polish" in stages else "refine"  # the refiner that is exported
+    refine, rank = last_val(runs / refiner), last_val(runs / "rank")
     counts = {name: json.loads(DatasetLayout(d).manifest.read_text())["counts"] for name, d in
               (("train", train), ("held-out", heldout))}
-    curves = plot_learning_curve([runs / "refine" / "metrics.jsonl", runs / "rank" / "metrics.jsonl"],
-                                 out / "learning_curves.png", ["refiner", "ranker"])
+    curves = plot_learning_curve([runs / s / "metrics.jsonl" for s in stages], out / "learning_curves.png",
+                                 [CURVE_TITLES[s] for s in stages])
     lines = [f"# {title}", "",
              f"{time.strftime('%Y-%m-%d')}, {platform.node()} ({platform.machine()}, {usable_cores()} CPUs).", "",
              "## Data", ""]
@@ -118,7 +131,7 @@ def write_report(out: Path, train: Path, heldout: Path, results: dict[str, dict]
     lines += ["", "Held-out = objects never trained on, rendered in another domain (LM-O's camera, 0.7-1.3 m, other "
               "lights, sensor depth, no texture variants; docs/learning_result.md).", "",
               "## Refinement of the paper's perturbations on held-out objects (median errors)", ""]
-    lines += refinement_table(refine)
+    lines += ([f"The exported refiner: the {refiner} stage's (`{runs / refiner}`).", ""]) + refinement_table(refine)
     lines += ["", "## Ranker on held-out objects", ""] + ranker_lines(rank)
     lines += ["", "## Registration on held-out targets (hypotheses, refinement, ranking)", ""]
     lines += registration_table(results)
@@ -128,8 +141,10 @@ def write_report(out: Path, train: Path, heldout: Path, results: dict[str, dict]
               "refinement' what the ranker alone picks from the grid of hypotheses. Chance for the ranker is one "
               "in K.", "",
               f"Learning curves: `{curves.name}`; runs: `{runs}`.", "",
-              "| stage | seconds |", "| --- | --- |"]
-    lines += [f"| {k} | {v:.0f} |" for k, v in timings.items()]
+              "| stage | seconds (this command) | training loop, as the run recorded it |", "| --- | --- | --- |"]
+    lines += [f"| {k} | {v:.0f} | {_loop_seconds(runs / k)} |" for k, v in timings.items()]
+    lines += ["", "A stage reused from an earlier command takes about no time here; its run folder keeps the time of "
+              "its training loop, validations included (since its last start or resume)."]
     path = out / "report.md"
     path.write_text("\n".join(lines) + "\n")
     return path

@@ -24,7 +24,12 @@ data:
   rank:
     perturb:                     # the ranker scores refined poses: small translation offsets, wide rotations
       trans_max: [0.01, 0.01, 0.02]
-benchmark:                       # steps of pipelines/learning_benchmark.py per stage (read there, not by training)
-  steps:
+benchmark:                       # read by pipelines/learning_benchmark.py, not by training
+  steps:                         # per stage
     refine: 7500
+    polish: 400
     rank: 2400
+  polish:                        # the refiner fine-tuned from the refine stage through 2 refinement iterations
+    - stage.iterations=2         # (each second step from its own refined pose, as at inference): after 3
+    - trainer.optimizer.lr=5.0e-5  # iterations 4.64 deg against 4.79 for 400 more steps of plain refine
+    - trainer.schedule.warmup_steps=20
