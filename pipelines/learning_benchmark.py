@@ -206,7 +206,7 @@ def run(a: argparse.Namespace, title: str, after_library: Callable[[Path], None]
     polish_steps = recipe_steps("polish") if a.polish_steps is None else a.polish_steps
     refiner = refine
     if polish_steps:
-        t = banner("3/6 refiner polish (from the refine stage, through 2 refinement iterations)")
+        t = banner("3b/6 refiner polish (from the refine stage, through 2 refinement iterations)")
         refiner = train_stage("refine", train, heldout, out / "runs" / "polish", polish_steps,
                               [f"init.refiner={refine}", *recipe_polish(), *a.overrides])
         timings["polish"] = time.time() - t

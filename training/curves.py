@@ -86,13 +86,16 @@ def _plot_val(ax, val: list[dict], title: str) -> None:
     steps = [r["step"] for r in val]
     its = sorted({int(k.split("@")[1]) for r in val for k in r if k.startswith("refiner_rot_deg@")})
     if its:
+        # the medians (the numbers the learning report's tables give) where the rows hold them, else the means
+        median = any(k.startswith("refiner_rot_deg_median@") for r in val for k in r)
+        kind = "_median" if median else ""
         for it, style in zip(its, ("-", "--", "-.", ":")):
             label = "before" if it == 0 else f"after {it}"
-            ax.plot(steps, [r.get(f"refiner_rot_deg@{it}", np.nan) for r in val], "o" + style, color="tab:red",
-                    label=f"rot deg {label}")
-            ax.plot(steps, [r.get(f"refiner_trans_mm@{it}", np.nan) for r in val], "s" + style, color="tab:green",
-                    label=f"trans mm {label}")
-        ax.set_ylabel("mean error")
+            ax.plot(steps, [r.get(f"refiner_rot_deg{kind}@{it}", np.nan) for r in val], "o" + style,
+                    color="tab:red", label=f"rot deg {label}")
+            ax.plot(steps, [r.get(f"refiner_trans_mm{kind}@{it}", np.nan) for r in val], "s" + style,
+                    color="tab:green", label=f"trans mm {label}")
+        ax.set_ylabel("median error" if median else "mean error")
     if any("ranker_top1" in r for r in val):
         tw = ax.twinx() if its else ax
         tw.plot(steps, [r.get("ranker_top1", np.nan) for r in val], "o-", color="tab:purple", label="ranker top-1")
