@@ -99,9 +99,9 @@ def train_stage(stage: str, train: Path, heldout: Path, run: Path, steps: int, e
 
 
 def _finished(run: Path, steps: int) -> bool:
-    rows = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines() if x.strip()] \
-        if (run / "metrics.jsonl").is_file() else []
-    return any(r.get("split") == "val" and r.get("step") == steps for r in rows)
+    from pipelines.learning_report import run_rows
+
+    return any(r.get("split") == "val" and r.get("step") == steps for r in run_rows(run))
 
 
 def export_models(refine: Path, rank: Path, models: Path, train: Path) -> dict[str, tuple[Path, Path]]:

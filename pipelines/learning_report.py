@@ -16,11 +16,15 @@ REGISTRATION = [("ADD-S_AUC", "ADD-S AUC %", 100), ("ADD-S_0.1d", "ADD-S < 0.1d 
                 ("rot_err_deg_median", "rot. err. median (deg)", 1), ("trans_err_mm_median", "trans. err. median (mm)", 1)]
 
 
+def run_rows(run: Path) -> list[dict[str, Any]]:
+    """The rows of a run's ``metrics.jsonl`` (none when it has no such file)."""
+    path = run / "metrics.jsonl"
+    return [json.loads(x) for x in path.read_text().splitlines() if x.strip()] if path.is_file() else []
+
+
 def last_val(run: Path) -> dict[str, Any]:
     """The last validation row of a run's ``metrics.jsonl`` (empty when there is none)."""
-    path = run / "metrics.jsonl"
-    rows = [json.loads(x) for x in path.read_text().splitlines() if x.strip()] if path.is_file() else []
-    val = [r for r in rows if r.get("split") == "val"]
+    val = [r for r in run_rows(run) if r.get("split") == "val"]
     return val[-1] if val else {}
 
 
@@ -65,9 +69,7 @@ CURVE_TITLES = {"refine": "refiner", "polish": "refiner polish", "rank": "ranker
 
 def _loop_seconds(run: Path) -> str:
     """The training-loop seconds (validations included) of a run folder's last metrics row; "-" without one."""
-    path = run / "metrics.jsonl"
-    rows = [json.loads(x) for x in path.read_text().splitlines() if x.strip()] if path.is_file() else []
-    times = [r["time"] for r in rows if "time" in r]
+    times = [r["time"] for r in run_rows(run) if "time" in r]
     return f"{times[-1]:.0f}" if times else "-"
 
 
@@ -131,7 +133,7 @@ def write_report(out: Path, train: Path, heldout: Path, results: dict[str, dict]
     lines += ["", "Held-out = objects never trained on, rendered in another domain (LM-O's camera, 0.7-1.3 m, other "
               "lights, sensor depth, no texture variants; docs/learning_result.md).", "",
               "## Refinement of the paper's perturbations on held-out objects (median errors)", ""]
-    lines += ([f"The exported refiner: the {refiner} stage's (`{runs / refiner}`).", ""]) + refinement_table(refine)
+    lines += [f"The exported refiner: the {refiner} stage's (`{runs / refiner}`).", ""] + refinement_table(refine)
     lines += ["", "## Ranker on held-out objects", ""] + ranker_lines(rank)
     lines += ["", "## Registration on held-out targets (hypotheses, refinement, ranking)", ""]
     lines += registration_table(results)
