@@ -47,6 +47,7 @@ import numpy as np
 import trimesh
 
 from dataset.io import write_bytes
+from dataset.obj import read_obj_objects
 
 DECOMPOSITION_VERSION = 2
 """Part of every cache key: bump when the steps above change what they produce."""
@@ -316,17 +317,4 @@ def convex_parts_text(parts: list[trimesh.Trimesh]) -> str:
 def read_convex_parts(path: Path) -> list[tuple[np.ndarray, np.ndarray]]:
     """(vertices (V, 3), faces (F, 3) zero-based) of each ``o`` object of an OBJ of convex parts
     (:func:`convex_parts_text` writes them), in file order."""
-    parts: list[tuple[list, list]] = []
-    offset = 0
-    for line in Path(path).read_text().splitlines():
-        if line.startswith("o "):
-            if parts:
-                offset += len(parts[-1][0])
-            parts.append(([], []))
-        elif line.startswith("v "):
-            if not parts:
-                parts.append(([], []))
-            parts[-1][0].append([float(x) for x in line.split()[1:4]])
-        elif line.startswith("f "):
-            parts[-1][1].append([int(x.split("/")[0]) - 1 - offset for x in line.split()[1:4]])
-    return [(np.asarray(v, float).reshape(-1, 3), np.asarray(f, int).reshape(-1, 3)) for v, f in parts if f]
+    return read_obj_objects(path)

@@ -28,6 +28,7 @@ import trimesh
 from assets.library import Library
 from dataset.gt_info import Window, distance_factor, gt_info, silhouette_window
 from dataset.layers import depth_to_uint16, rendered, uint16_to_depth
+from dataset.obj import read_obj_triangles
 from geometry.embree_depth import label_renderer
 from geometry.se3 import invert_T, transform_points
 
@@ -42,9 +43,12 @@ class SceneMeshes:
         self._unit: dict[str, trimesh.Trimesh] = {}
 
     def unit_mesh(self, asset_key: str) -> trimesh.Trimesh:
+        """The asset's unit-diameter visual mesh (its vertices and faces as in the file), read once."""
         if asset_key not in self._unit:
             path = self.lib.path(asset_key, "visual")
-            self._unit[asset_key] = trimesh.load(path, force="mesh", process=False)
+            plain = read_obj_triangles(path) if str(path).lower().endswith(".obj") else None
+            self._unit[asset_key] = (trimesh.Trimesh(*plain, process=False) if plain is not None
+                                     else trimesh.load(path, force="mesh", process=False))
         return self._unit[asset_key]
 
     def points(self, asset_key: str, diameter: float) -> np.ndarray:

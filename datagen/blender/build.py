@@ -157,7 +157,6 @@ class AssetMeshes:
         self._visual: dict[tuple[Path, float], object] = {}
         self._hulls: dict[tuple[Path, float], list] = {}
         self._support: dict[tuple[Path, float, int], tuple[object, float]] = {}
-        self._volume: dict[int, float] = {}
         self._imported: dict[tuple, list] = {}  # store key -> [unit mesh] imported in this scene
 
     def preload(self, files: list[Path]) -> None:
@@ -202,10 +201,7 @@ class AssetMeshes:
             out = []
             for i, (v, f) in enumerate(_convex_parts(key[0])):
                 v = v * diameter
-                mesh = bpy.data.meshes.new(f"hull_{i:03d}")
-                mesh.from_pydata(v.tolist(), [], f.tolist())
-                mesh.update()
-                out.append((mesh, convex_volume(v, f)))
+                out.append((_triangle_mesh(f"hull_{i:03d}", v, f), convex_volume(v, f)))
             if not out:
                 raise RuntimeError(f"{path} holds no convex part")
             self._hulls[key] = out
@@ -226,17 +222,17 @@ class AssetMeshes:
                 self._support[key] = None
                 return None
             points, faces, reach = _SUPPORT_HULLS[stamp]
-            mesh = bpy.data.meshes.new("support_hull")
-            mesh.from_pydata((points * diameter).tolist(), [], faces.tolist())
-            mesh.update()
-            self._support[key] = (mesh, reach * diameter)
+            self._support[key] = (_triangle_mesh("support_hull", points * diameter, faces), reach * diameter)
         return self._support[key]
 
-    def volume(self, mesh) -> float:
-        """Volume (m^3) of a mesh: enclosed when it is closed, its convex hull's otherwise."""
-        if mesh.as_pointer() not in self._volume:
-            self._volume[mesh.as_pointer()] = mesh_volume(*_mesh_arrays(mesh))
-        return self._volume[mesh.as_pointer()]
+    def volume(self, path: Path, diameter: float) -> float:
+        """Volume (m^3) of the rendered mesh of ``path`` at ``diameter`` metres: enclosed when it is closed, its
+        convex hull's otherwise; found once per worker, file version and diameter (from the scaled mesh itself,
+        so that an object's mass is the same to the last bit whether it is found or remembered)."""
+        key = (*file_stamp(path), float(diameter))
+        if key not in _VOLUMES:
+            _VOLUMES[key] = mesh_volume(*_mesh_arrays(self.visual(path, diameter)))
+        return _VOLUMES[key]
 
     def _unit_mesh(self, path: Path):
         if path not in self._unit:
@@ -257,6 +253,8 @@ class AssetMeshes:
 
 _SUPPORT_HULLS: dict[tuple, tuple[np.ndarray, np.ndarray, float] | None] = {}
 """A serving worker's :func:`support_hull` of each unit-diameter mesh (by file version and subdivisions)."""
+_VOLUMES: dict[tuple, float] = {}
+"""A serving worker's :meth:`AssetMeshes.volume` of each mesh (by file version and diameter)."""
 
 
 def _convex_parts(path: Path) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -269,6 +267,22 @@ def _convex_parts(path: Path) -> list[tuple[np.ndarray, np.ndarray]]:
 @functools.lru_cache(maxsize=2048)
 def _parsed_convex_parts(path: str, mtime_ns: int, size: int) -> list[tuple[np.ndarray, np.ndarray]]:
     return read_convex_parts(Path(path))
+
+
+def _triangle_mesh(name: str, vertices: np.ndarray, faces: np.ndarray):
+    """A Blender mesh of the triangles ``faces`` (F, 3) over ``vertices`` (V, 3), set in bulk: the mesh
+    ``from_pydata`` makes of them (float32 coordinates, the same polygons and edges), without its Python tuples
+    and its face-by-face flat shading (collision hulls are never rendered)."""
+    mesh = bpy.data.meshes.new(name)
+    n = len(faces)
+    mesh.vertices.add(len(vertices))
+    mesh.loops.add(3 * n)
+    mesh.polygons.add(n)
+    mesh.vertices.foreach_set("co", np.ascontiguousarray(vertices, dtype=np.float32).ravel())
+    mesh.polygons.foreach_set("loop_start", np.arange(0, 3 * n, 3, dtype=np.int32))
+    mesh.polygons.foreach_set("vertices", np.ascontiguousarray(faces, dtype=np.int32).ravel())
+    mesh.update(calc_edges=True)
+    return mesh
 
 
 def _import_obj(path: Path, scene) -> list:
@@ -317,7 +331,7 @@ def build_object(index: int, spec: ObjectSpec, visual: Path, convex_parts: Path 
                           mass * volume / max(total_volume, 1e-12), margin, built)
         _add_rigid_body(obj, "ACTIVE", "COMPOUND", spec.friction, spec.restitution, mass=mass, margin=margin)
     else:
-        mass = max(1e-3, spec.density * meshes.volume(mesh))
+        mass = max(1e-3, spec.density * meshes.volume(visual, spec.diameter))
         support = meshes.support_hull(visual, spec.diameter, hull_subdivisions) if hull_subdivisions > 0 else None
         if support is not None:
             _add_collider(obj, f"obj_{index:03d}_hull_000", support[0], spec, mass, margin + support[1], built)
