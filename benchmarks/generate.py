@@ -2,7 +2,7 @@
 
     python benchmarks/generate.py --assets LIB [--preset paper|fast] [--scenes 4] [--workers 1] [--seed 123]
         [--baseline "KEY=VALUE ..."] [--baseline-assets LIB0] [--baseline-code DIR] [--quality]
-        [--libraries] [KEY=VALUE ...]
+        [--repeat N] [--libraries] [KEY=VALUE ...]
 
 Each row generates its own fresh dataset (same seed, same scene ids) in a child process, one row after the
 other on the same machine, and prints per scene: seconds by stage (build, physics, path tracing, the rest of
@@ -14,6 +14,10 @@ physics CPU-seconds per simulated second, hulls per scene, the share of scenes t
 thresholds, scenes that failed, and images per hour, with the CPU-seconds per scene outside path tracing
 (``cpu_total - render_cpu``: what a GPU node's cores still do) and in all; then how many scenes a worker
 process rendered and its peak memory; then the ratios of this code's row to the baseline's.
+
+CPU-seconds on a shared or virtual machine drift by a quarter between runs: ``--repeat N`` runs both rows N
+times in alternating order (this, baseline, baseline, this, ...), pools each row's scenes into its table row and
+prints the ratio of each repeat, so that a drift of the machine's speed falls on both rows alike.
 
 The baseline row is this code with the ``--baseline`` overrides unless ``--baseline-code DIR`` names another
 source tree (e.g. ``git archive <commit> | tar -x -C DIR``: the code as it was), which then runs the baseline
@@ -93,34 +97,53 @@ def run_row(name: str, code_root: Path, assets: Path, preset: str, scenes: int, 
         r = _child(code_root, _GENERATE, {"out": str(out), "scenes": scenes, "assets": str(assets), "preset": preset,
                                           "overrides": overrides, "workers": workers, "seed": seed})
         ok = [x for x in r["results"] if x.get("status") == "ok"]
-        row = {"name": name, "code": str(code_root), "overrides": overrides, "scenes_ok": len(ok),
-               "failed": r["failed"], "wall_s": r["wall"]}
-        if ok:
-            st = {k: float(np.mean([x["timing"].get(k, 0.0) for x in ok])) for k in STAGES}
-            scene_wall = float(np.mean([x["wall_s"] for x in ok]))
-            st["other"] = scene_wall - sum(st.values())
-            cpu = [x["timing"].get("physics_cpu") for x in ok]
-            row["physics_cpu_measured"] = all(c is not None for c in cpu)
-            phys = [c if c is not None else x["timing"]["physics"] for c, x in zip(cpu, ok)]
-            simulated = [x["physics"]["seconds"] for x in ok]
-            row.update(stages=st, scene_wall_s=scene_wall, physics_cpu_s=float(np.mean(phys)),
-                       simulated_s=float(np.mean(simulated)),
-                       cpu_per_simulated_s=float(np.sum(phys) / max(np.sum(simulated), 1e-9)),
-                       settled=float(np.mean([bool(x["physics"]["settled"]) for x in ok])),
-                       objects=float(np.mean([x["n_objects"] for x in ok])),
-                       hulls=float(np.mean([x["physics"].get("hulls", float("nan")) for x in ok])),
-                       not_path_tracing=1.0 - st["render"] / scene_wall,
-                       cpu_not_path_tracing=_cpu_share(ok), cpu_s_not_path_tracing=_cpu_outside(ok),
-                       cpu_s_total=float(np.mean([x["timing"].get("cpu_total", float("nan")) for x in ok])),
-                       images_per_hour=sum(len(x["instances_per_view"]) for x in ok) / r["wall"] * 3600,
-                       devices=sorted({x.get("render_device", "CPU") for x in ok}),
-                       peak_rss_mb=max((x["timing"].get("max_rss_mb", 0.0) for x in ok), default=0.0) or None,
-                       scenes_per_worker=max((x.get("worker", {}).get("scene", 1) for x in ok), default=1))
+        row = summarise(name, code_root, overrides, ok, r["failed"], r["wall"])
         if quality and ok:
             row["quality"] = check_quality(out, ok)
         return row
     finally:
         shutil.rmtree(out.parent, ignore_errors=True)
+
+
+def summarise(name: str, code_root: Path, overrides: list[str], ok: list[dict], failed: dict, wall: float) -> dict:
+    """A row of the table from the results of the scenes that went well (``ok``), those that ``failed`` and the
+    run's ``wall`` seconds (summed over repeats)."""
+    row = {"name": name, "code": str(code_root), "overrides": overrides, "scenes_ok": len(ok),
+           "failed": failed, "wall_s": wall, "results": ok}
+    if ok:
+        st = {k: float(np.mean([x["timing"].get(k, 0.0) for x in ok])) for k in STAGES}
+        scene_wall = float(np.mean([x["wall_s"] for x in ok]))
+        st["other"] = scene_wall - sum(st.values())
+        cpu = [x["timing"].get("physics_cpu") for x in ok]
+        row["physics_cpu_measured"] = all(c is not None for c in cpu)
+        phys = [c if c is not None else x["timing"]["physics"] for c, x in zip(cpu, ok)]
+        simulated = [x["physics"]["seconds"] for x in ok]
+        row.update(stages=st, scene_wall_s=scene_wall, physics_cpu_s=float(np.mean(phys)),
+                   simulated_s=float(np.mean(simulated)),
+                   cpu_per_simulated_s=float(np.sum(phys) / max(np.sum(simulated), 1e-9)),
+                   settled=float(np.mean([bool(x["physics"]["settled"]) for x in ok])),
+                   objects=float(np.mean([x["n_objects"] for x in ok])),
+                   hulls=float(np.mean([x["physics"].get("hulls", float("nan")) for x in ok])),
+                   not_path_tracing=1.0 - st["render"] / scene_wall,
+                   cpu_not_path_tracing=_cpu_share(ok), cpu_s_not_path_tracing=_cpu_outside(ok),
+                   cpu_s_total=float(np.mean([x["timing"].get("cpu_total", float("nan")) for x in ok])),
+                   images_per_hour=sum(len(x["instances_per_view"]) for x in ok) / wall * 3600,
+                   devices=sorted({x.get("render_device", "CPU") for x in ok}),
+                   peak_rss_mb=max((x["timing"].get("max_rss_mb", 0.0) for x in ok), default=0.0) or None,
+                   scenes_per_worker=max((x.get("worker", {}).get("scene", 1) for x in ok), default=1))
+    return row
+
+
+def merged(rows: list[dict]) -> dict:
+    """One row of the repeats ``rows`` of the same code and overrides: their scenes together (quality: the
+    first repeat's; the same seed settles the same piles)."""
+    first = rows[0]
+    failed = {f"{i}:{k}": v for i, r in enumerate(rows) for k, v in r["failed"].items()}
+    row = summarise(first["name"], Path(first["code"]), first["overrides"], [x for r in rows for x in r["results"]],
+                    failed, sum(r["wall_s"] for r in rows))
+    if "quality" in first:
+        row["quality"] = first["quality"]
+    return row
 
 
 def _cpu_outside(results: list[dict]) -> float | None:
@@ -204,7 +227,8 @@ def _load() -> str:
 
 def print_rows(rows: list[dict], args) -> None:
     print(f"\nmachine: {platform.node()}, {os.cpu_count()} cores, {platform.processor() or platform.machine()}; "
-          f"{_load()}; preset {args.preset}, {args.scenes} scenes per row, {args.workers} worker(s), seed {args.seed}")
+          f"{_load()}; preset {args.preset}, {args.scenes} scenes per row and repeat, {args.repeat} repeat(s), "
+          f"{args.workers} worker(s), seed {args.seed}")
     head = ("| row | scenes ok | failed | objects | hulls | scene wall s | " + " | ".join(STAGES) +
             " | other | not path tracing | CPU not path tracing | CPU-s not path tracing | CPU-s total |"
             " physics CPU-s / simulated s | simulated s | settled | images/hour |")
@@ -268,15 +292,32 @@ def main() -> None:
     p.add_argument("--baseline-assets", type=Path, default=None, help="the baseline row's library (default --assets)")
     p.add_argument("--baseline-code", type=Path, default=None, help="a source tree that runs the baseline row")
     p.add_argument("--quality", action="store_true", help="check containment and interpenetration (slow)")
+    p.add_argument("--repeat", type=int, default=1,
+                   help="run the rows this many times, alternating their order; the table pools the repeats")
     p.add_argument("--libraries", action="store_true", help="also time the built-in and demo library builds")
     p.add_argument("overrides", nargs="*", help="overrides of this code's row")
     a = p.parse_args()
     baseline = a.baseline is not None or a.baseline_code is not None or a.baseline_assets is not None
-    rows = [run_row("this", ROOT, a.assets, a.preset, a.scenes, a.workers, a.seed, a.overrides, a.quality)]
-    if baseline:
-        rows.append(run_row("baseline", (a.baseline_code or ROOT).resolve(), a.baseline_assets or a.assets, a.preset,
-                            a.scenes, a.workers, a.seed, shlex.split(a.baseline or ""), a.quality))
+    runs = {"this": [], "baseline": []}
+    for i in range(a.repeat):
+        order = ["this", "baseline"] if baseline else ["this"]
+        for name in order if i % 2 == 0 else order[::-1]:  # this, baseline, baseline, this, ...: drift cancels
+            quality = a.quality and i == 0
+            if name == "this":
+                runs[name].append(run_row("this", ROOT, a.assets, a.preset, a.scenes, a.workers, a.seed, a.overrides,
+                                          quality))
+            else:
+                runs[name].append(run_row("baseline", (a.baseline_code or ROOT).resolve(), a.baseline_assets or a.assets,
+                                          a.preset, a.scenes, a.workers, a.seed, shlex.split(a.baseline or ""),
+                                          quality))
+    rows = [merged(v) for v in runs.values() if v]
     print_rows(rows, a)
+    if a.repeat > 1 and len(rows) == 2:
+        ratios = [t["cpu_s_not_path_tracing"] / b["cpu_s_not_path_tracing"]
+                  for t, b in zip(runs["this"], runs["baseline"])
+                  if t.get("cpu_s_not_path_tracing") and b.get("cpu_s_not_path_tracing")]
+        print("CPU-seconds not path tracing, this / baseline, repeat by repeat: "
+              + ", ".join(f"{x:.2f}" for x in ratios))
     if a.libraries:
         libs = time_libraries("this", ROOT, 2)
         if a.baseline_code:
