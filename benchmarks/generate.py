@@ -298,18 +298,16 @@ def main() -> None:
     p.add_argument("overrides", nargs="*", help="overrides of this code's row")
     a = p.parse_args()
     baseline = a.baseline is not None or a.baseline_code is not None or a.baseline_assets is not None
-    runs = {"this": [], "baseline": []}
+    rows_of = {"this": (ROOT, a.assets, a.overrides)}  # name -> (code, library, overrides)
+    if baseline:
+        rows_of["baseline"] = ((a.baseline_code or ROOT).resolve(), a.baseline_assets or a.assets,
+                               shlex.split(a.baseline or ""))
+    runs = {name: [] for name in rows_of}
     for i in range(a.repeat):
-        order = ["this", "baseline"] if baseline else ["this"]
-        for name in order if i % 2 == 0 else order[::-1]:  # this, baseline, baseline, this, ...: drift cancels
-            quality = a.quality and i == 0
-            if name == "this":
-                runs[name].append(run_row("this", ROOT, a.assets, a.preset, a.scenes, a.workers, a.seed, a.overrides,
-                                          quality))
-            else:
-                runs[name].append(run_row("baseline", (a.baseline_code or ROOT).resolve(), a.baseline_assets or a.assets,
-                                          a.preset, a.scenes, a.workers, a.seed, shlex.split(a.baseline or ""),
-                                          quality))
+        for name in list(rows_of) if i % 2 == 0 else list(rows_of)[::-1]:  # this, baseline, baseline, this, ...
+            code, assets, overrides = rows_of[name]
+            runs[name].append(run_row(name, code, assets, a.preset, a.scenes, a.workers, a.seed, overrides,
+                                      a.quality and i == 0))
     rows = [merged(v) for v in runs.values() if v]
     print_rows(rows, a)
     if a.repeat > 1 and len(rows) == 2:

@@ -18,7 +18,7 @@ import numpy as np
 
 _V = re.compile(rb"^v (.*)$", re.M)
 _F = re.compile(rb"^f (.*)$", re.M)
-_O = re.compile(rb"^o (?:.*)$\n?", re.M)
+_O = re.compile(rb"^o .*$\n?", re.M)
 _SLASHED = re.compile(rb"/\S*")  # the /vt/vn part of a face corner "v/vt/vn"
 _GROUP = re.compile(rb"^[og] ", re.M)
 _OTHER = re.compile(rb"^(?:l|p|cstype|curv|surf) ", re.M)  # elements these readers do not take
@@ -52,8 +52,8 @@ def read_obj_triangles(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]
     with open(path, "rb") as fh:
         data = fh.read()
     groups = [m.start() for m in _GROUP.finditer(data)]
-    first_v = data.find(b"\nv ")
-    if len(groups) > 1 or (groups and 0 <= first_v < groups[0]) or _OTHER.search(data):
+    first_v = _V.search(data)
+    if len(groups) > 1 or (groups and first_v and first_v.start() < groups[0]) or _OTHER.search(data):
         return None
     try:
         vertices, faces = _triangles(data)

@@ -36,6 +36,7 @@ def test_a_trimesh_export_reads_as_trimesh_reads_it(tmp_path, textured):
     "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 4\n",                            # out of range
     "o a\nv 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\no b\nv 0 0 1\nf 1 2 4\n",  # two objects
     "v 0 0 0\nv 1 0 0\nv 0 1 0\nl 1 2\nf 1 2 3\n",                     # a line element
+    "v 0 0 0\no a\nv 1 0 0\nv 0 1 0\nf 1 2 3\n",                       # a vertex before the object line
 ])
 def test_anything_else_is_left_to_trimesh(tmp_path, text):
     path = tmp_path / "odd.obj"
