@@ -4,7 +4,7 @@ them on unseen objects in a held-out domain (docs/learning_result.md is its repo
     python pipelines/learning_benchmark.py --out bench                     # the standard run (about 1 h of training)
     python pipelines/learning_benchmark.py --out bench --refine-steps 3000 --rank-steps 1200 [key=value ...]
 
-Stages (each is reused when the command is run again with the same --out; a stage's output is its folder):
+Stages (a stage's output is its folder; each is reused when the command is run again with the same --out):
 
 1. ``library``: the built-in assets with one texture variant each; its val split re-drawn so that it holds
    ``--val-asymmetric`` objects without symmetries and ``--val-symmetric`` with (``Library.balance_val_split``).
@@ -20,6 +20,14 @@ Stages (each is reused when the command is run again with the same --out; a stag
 6. ``eval_*``: registration (pose hypotheses, refinement, ranking) on held-out targets, for the trained networks,
    the untrained ones and the trained ranker without refinement.
 7. ``report.md`` and ``learning_curves.png``.
+
+The library and the domains are resumed by their own builders (finished assets and scenes are kept). The training,
+export and registration stages record what they were made from in ``recipe/{stage}.json``
+(``pipelines/recipes/stages.py``): the command, the data's and the recipe's digests, and the digests of the
+checkpoints they start from. A stage is reused only when all of these are the same; otherwise it runs again, and so
+does every stage that starts from its output: train the refiner anew (more steps, another override, other data) and
+its polish, the ranker, the export and the registration follow. A folder made from other inputs is moved aside to
+``NAME.stale-N``, never overwritten; a training stage interrupted part-way resumes from its checkpoint.
 """
 from __future__ import annotations
 
@@ -31,7 +39,9 @@ import time
 from pathlib import Path
 from typing import Callable
 
+from dataset.io import read_json, write_json
 from pipelines import cli
+from pipelines.recipes.stages import Stages, plain
 
 ROOT = Path(__file__).resolve().parents[1]
 TRAIN_DOMAIN = ["objects.size=[0.05,0.2]"]
@@ -81,21 +91,60 @@ def generate_domains(out: Path, lib: Path, train_scenes: int, train_cameras: int
     return out / "train", out / "heldout"
 
 
-def train_stage(stage: str, train: Path, heldout: Path, run: Path, steps: int, extra: list[str]) -> Path:
-    """``pipelines/train.py stage=STAGE recipe=small`` into ``run`` (resumed when it stopped part-way); its last
-    checkpoint."""
-    last = run / "checkpoints" / "last.pt"
-    if last.is_file() and _finished(run, steps):
-        print(f"{run}: done ({steps} steps), reused")
-        return last
+def train_stage(stages: Stages, name: str, stage: str, train: Path, heldout: Path, run: Path, steps: int,
+                extra: list[str], inputs: dict) -> dict:
+    """``pipelines/train.py stage=STAGE recipe=small`` into ``run`` as the stage ``name`` of ``stages``; its outputs:
+    ``{"checkpoint": last.pt, "sha256": its digest}`` (the digest is what tells later stages that it changed).
+
+    The stage is reused when its record holds this command and these ``inputs`` (the data's and the recipe's digests,
+    the outputs of the stages it starts from). A run folder started with another command or inputs is moved aside
+    (:func:`retire`) and trained anew; one started with the same ones and stopped part-way is resumed."""
     per_stage = ["data.batch_size=8"] if stage == "rank" else []  # 8 examples x K = 5 hypotheses
-    cmd = [sys.executable, str(ROOT / "pipelines" / "train.py"), f"stage={stage}", "recipe=small", *per_stage,
-           f"data.root={train}", f"val_root={heldout}", f"out={run}", f"trainer.max_steps={steps}",
-           f"trainer.val_every={-(-steps // 3)}", f"trainer.checkpoint_every={-(-steps // 3)}",  # 2 + the final
-           f"val.max_batches={VAL_BATCHES}", "trainer.progress=false", "resume=true", PAPER_REFINE_VAL, *extra]
-    print("$", " ".join(cmd), flush=True)
-    subprocess.run(cmd, check=True, cwd=ROOT)
-    return last
+    args = [f"stage={stage}", "recipe=small", *per_stage, f"data.root={train}", f"val_root={heldout}", f"out={run}",
+            f"trainer.max_steps={steps}", f"trainer.val_every={-(-steps // 3)}",
+            f"trainer.checkpoint_every={-(-steps // 3)}",  # 2 + the final
+            f"val.max_batches={VAL_BATCHES}", "trainer.progress=false", "resume=true", PAPER_REFINE_VAL, *extra]
+    key = {"args": args, "inputs": inputs}
+    last = run / "checkpoints" / "last.pt"
+
+    def work() -> dict:
+        started = run / STARTED
+        if run.exists() and not stages.record_path(name).is_file() and not started.is_file() and last.is_file() \
+                and _finished(run, steps):  # made before stage records: adopted as the old code reused it
+            print(f"{run}: finished before stage records were kept, adopted (move it away to train it anew)")
+            return _checkpoint(last)
+        if run.exists() and (not started.is_file() or read_json(started, "stage key") != plain(key)):
+            retire(run)
+        run.mkdir(parents=True, exist_ok=True)
+        write_json(started, plain(key))
+        cmd = [sys.executable, str(ROOT / "pipelines" / "train.py"), *args]
+        print("$", " ".join(cmd), flush=True)
+        subprocess.run(cmd, check=True, cwd=ROOT)
+        return _checkpoint(last)
+
+    return stages.run(name, key, work)
+
+
+STARTED = "stage_key.json"
+"""A training stage's run folder records the command and inputs it was started with (:func:`train_stage`)."""
+
+
+def _checkpoint(path: Path) -> dict:
+    from posenet.export import file_sha256
+
+    return {"checkpoint": path, "sha256": file_sha256(path)}
+
+
+def retire(folder: Path) -> Path:
+    """Move ``folder`` aside to ``folder.stale-N`` (the first free N): made from other inputs, it is kept, not
+    overwritten."""
+    n = 1
+    while folder.with_name(f"{folder.name}.stale-{n}").exists():
+        n += 1
+    aside = folder.with_name(f"{folder.name}.stale-{n}")
+    folder.rename(aside)
+    print(f"{folder}: made from other settings or inputs; moved to {aside}")
+    return aside
 
 
 def _finished(run: Path, steps: int) -> bool:
@@ -104,47 +153,48 @@ def _finished(run: Path, steps: int) -> bool:
     return any(r.get("split") == "val" and r.get("step") == steps for r in run_rows(run))
 
 
-def export_models(refine: Path, rank: Path, models: Path, train: Path) -> dict[str, tuple[Path, Path]]:
-    """Exported trained networks and an untrained pair of the same architecture: {name: (refiner, ranker)}.
-    A trained export older than its checkpoint is made again (a stage trained anew after the export)."""
+def export_models(refiner: Path, ranker: Path, models: Path, train: Path) -> dict:
+    """The trained networks exported, and an untrained pair of the same architecture (seed 0) as the baseline:
+    ``{name: {"refiner": folder, "ranker": folder}}`` for ``trained`` and ``untrained``, and the trained weights'
+    ``sha256`` (what tells the registration stage that the networks changed)."""
     import torch
 
     from dataset.integrity import data_manifest_hash
-    from posenet.export import export
+    from posenet.export import export, read_export_config
     from posenet.models import ARCHITECTURES
     from training.checkpoint_file import read_checkpoint
     from training.checkpoint_export import export_checkpoint
 
-    for ck, name in ((refine, "refiner"), (rank, "ranker")):
-        done = models / "trained" / name / "config.json"
-        if not done.is_file() or done.stat().st_mtime < ck.stat().st_mtime:
-            export_checkpoint(ck, models / "trained" / name)
+    out: dict = {"trained": {}, "untrained": {}, "sha256": {}}
+    for ck, name in ((refiner, "refiner"), (ranker, "ranker")):
+        out["trained"][name] = export_checkpoint(ck, models / "trained" / name)
+        out["sha256"][name] = read_export_config(out["trained"][name])["weights"]["sha256"]
     torch.manual_seed(0)
-    for ck, name in ((refine, "refiner"), (rank, "ranker")):
-        folder = models / "untrained" / name
-        if not (folder / "config.json").is_file():
-            c = read_checkpoint(ck)
-            export(ARCHITECTURES[c["model_name"]](**c["model_args"]), folder,
-                   {**c["extra"], "data_manifest_hash": data_manifest_hash(train)})
-    return {k: (models / k / "refiner", models / k / "ranker") for k in ("trained", "untrained")}
+    for ck, name in ((refiner, "refiner"), (ranker, "ranker")):
+        c = read_checkpoint(ck)
+        out["untrained"][name] = models / "untrained" / name
+        export(ARCHITECTURES[c["model_name"]](**c["model_args"]), out["untrained"][name],
+               {**c["extra"], "data_manifest_hash": data_manifest_hash(train)})
+    return out
 
 
-def evaluate_registration(heldout: Path, models: dict[str, tuple[Path, Path]], out: Path, targets: int,
-                          n_views: int | None = None, n_inplane: int | None = None) -> dict[str, dict]:
-    """Registration on ``targets`` held-out instances: trained, untrained, and trained without refinement.
-    ``n_views`` x ``n_inplane``: the rotation grid of hypotheses (None: the networks' profile, the paper's 42 x 6)."""
+def evaluate_registration(heldout: Path, models: dict, out: Path, targets: int, n_views: int | None = None,
+                          n_inplane: int | None = None) -> dict[str, dict]:
+    """Registration on ``targets`` held-out instances: trained, untrained, and trained without refinement
+    (``models``: :func:`export_models`'s). ``n_views`` x ``n_inplane``: the rotation grid of hypotheses (None: the
+    networks' profile, the paper's 42 x 6). An evaluation folder already there is from other networks or settings
+    (the stage runs only then) and is moved aside."""
     from inference.evaluate import evaluate
 
-    runs = {"trained": (*models["trained"], None), "untrained": (*models["untrained"], None),
-            "no refinement": (*models["trained"], 0)}
+    runs = {"trained": ("trained", None), "untrained": ("untrained", None), "no refinement": ("trained", 0)}
     results = {}
-    for name, (refiner, ranker, iterations) in runs.items():
+    for name, (nets, iterations) in runs.items():
         folder = out / f"eval_{name.replace(' ', '_')}"
-        if (folder / "metrics.json").is_file():
-            results[name] = json.loads((folder / "metrics.json").read_text())
-            continue
-        results[name] = evaluate(heldout, refiner, ranker, folder, max_targets=targets, iterations=iterations,
-                                 n_views=n_views, n_inplane=n_inplane, progress=True)
+        if folder.exists():
+            retire(folder)
+        results[name] = evaluate(heldout, models[nets]["refiner"], models[nets]["ranker"], folder,
+                                 max_targets=targets, iterations=iterations, n_views=n_views, n_inplane=n_inplane,
+                                 progress=True)
     return results
 
 
@@ -199,29 +249,42 @@ def run(a: argparse.Namespace, title: str, after_library: Callable[[Path], None]
     t = banner("2/6 training and held-out domains (Blender)")
     train, heldout = generate_domains(out, lib, a.train_scenes, a.train_cameras, a.heldout_scenes, a.workers)
     timings["generate"] = time.time() - t
+    from dataset.integrity import data_manifest_hash
+    from posenet.export import file_sha256
+
+    stages = Stages(out)
+    inputs = {"train": data_manifest_hash(train), "heldout": data_manifest_hash(heldout),
+              "recipe": file_sha256(ROOT / "configs" / "recipe" / "small.yaml")}
     t = banner("3/6 refiner (recipe=small)")
-    refine = train_stage("refine", train, heldout, out / "runs" / "refine", a.refine_steps or recipe_steps("refine"),
-                         a.overrides)
+    refine = train_stage(stages, "refine", "refine", train, heldout, out / "runs" / "refine",
+                         a.refine_steps or recipe_steps("refine"), a.overrides, inputs)
     timings["refine"] = time.time() - t
     polish_steps = recipe_steps("polish") if a.polish_steps is None else a.polish_steps
-    refiner = refine
+    refiner, refiner_stage = refine, "refine"
     if polish_steps:
         t = banner("3b/6 refiner polish (from the refine stage, through 2 refinement iterations)")
-        refiner = train_stage("refine", train, heldout, out / "runs" / "polish", polish_steps,
-                              [f"init.refiner={refine}", *recipe_polish(), *a.overrides])
+        refiner = train_stage(stages, "polish", "refine", train, heldout, out / "runs" / "polish", polish_steps,
+                              [f"init.refiner={refine['checkpoint']}", *recipe_polish(), *a.overrides],
+                              {**inputs, "refine": refine})
+        refiner_stage = "polish"
         timings["polish"] = time.time() - t
     t = banner("4/6 ranker (recipe=small, encoder from the refine stage)")
-    rank = train_stage("rank", train, heldout, out / "runs" / "rank", a.rank_steps or recipe_steps("rank"),
-                       [f"init.ranker_encoder={refine}", *a.overrides])
+    rank = train_stage(stages, "rank", "rank", train, heldout, out / "runs" / "rank", a.rank_steps or recipe_steps("rank"),
+                       [f"init.ranker_encoder={refine['checkpoint']}", *a.overrides], {**inputs, "refine": refine})
     timings["rank"] = time.time() - t
     t = banner("5/6 export and registration on held-out targets (trained, untrained, no refinement)")
-    models = export_models(refiner, rank, out / "models", train)
-    results = evaluate_registration(heldout, models, out, a.eval_targets, a.eval_views, a.eval_inplane)
+    models = stages.run("export", {"refiner": refiner, "ranker": rank},
+                        lambda: export_models(Path(refiner["checkpoint"]), Path(rank["checkpoint"]), out / "models",
+                                              train))
+    results = stages.run("evaluate", {"models": models, "heldout": inputs["heldout"], "targets": a.eval_targets,
+                                      "views": a.eval_views, "inplane": a.eval_inplane},
+                         lambda: evaluate_registration(heldout, models, out, a.eval_targets, a.eval_views,
+                                                       a.eval_inplane))
     timings["evaluate"] = time.time() - t
     banner("6/6 report")
     from pipelines.learning_report import write_report
 
-    path = write_report(out, train, heldout, results, timings, title=title)
+    path = write_report(out, train, heldout, results, timings, title=title, refiner=refiner_stage)
     print(f"\nreport: {path}")
     return 0
 

@@ -113,13 +113,15 @@ def registration_table(results: dict[str, dict]) -> list[str]:
 
 
 def write_report(out: Path, train: Path, heldout: Path, results: dict[str, dict], timings: dict[str, float],
-                 runs: Path | None = None, title: str = "Learning benchmark") -> Path:
-    """``out/report.md`` and ``out/learning_curves.png``; returns the report's path."""
+                 runs: Path | None = None, title: str = "Learning benchmark", refiner: str | None = None) -> Path:
+    """``out/report.md`` and ``out/learning_curves.png``; returns the report's path. ``refiner``: the stage whose
+    refiner was exported (``refine`` or ``polish``; None: ``polish`` when its run is there)."""
     from training.curves import plot_learning_curve
 
     runs = runs or out / "runs"
-    stages = [s for s in ("refine", "polish", "rank") if (runs / s / "metrics.jsonl").is_file()]
-    refiner = "polish" if "polish" in stages else "refine"  # the refiner that is exported
+    refiner = refiner or ("polish" if (runs / "polish" / "metrics.jsonl").is_file() else "refine")
+    stages = [s for s in ("refine", "polish", "rank") if (runs / s / "metrics.jsonl").is_file()
+              and (s != "polish" or refiner == "polish")]  # a polish run left from another command is not this one
     refine, rank = last_val(runs / refiner), last_val(runs / "rank")
     counts = {name: json.loads(DatasetLayout(d).manifest.read_text())["counts"] for name, d in
               (("train", train), ("held-out", heldout))}

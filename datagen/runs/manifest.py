@@ -8,6 +8,7 @@ the counts at the end of a run. Schemas: docs/dataset_format.md and ``dataset.la
 """
 from __future__ import annotations
 
+import json
 import platform
 import time
 import warnings
@@ -219,8 +220,18 @@ def finish(out: Path, manifest: dict, ok: set[int], failed: dict[int, str], scen
                           "failed_scenes": len(failures),
                           "obj_ids_used": len(read_json(layout.models_info)) if layout.models_info.exists() else 0}
     manifest["render_devices"] = render_devices(out, ok)
+    if layout.manifest.is_file():  # a run that changed nothing (every scene was done) leaves the file, and so the
+        before = read_json(layout.manifest)  # dataset's identity (dataset.integrity.data_manifest_hash), as it was
+        if _without_updated(before) == _without_updated(manifest):
+            manifest["updated"] = before.get("updated")
+            return
     manifest["updated"] = time.strftime("%Y-%m-%dT%H:%M:%S")
     write_json(layout.manifest, manifest)
+
+
+def _without_updated(manifest: dict) -> dict:
+    """JSON's view of a manifest without its ``updated`` time."""
+    return json.loads(json.dumps({k: v for k, v in manifest.items() if k != "updated"}))
 
 
 def render_devices(out: Path, scenes: set[int]) -> dict[str, int]:

@@ -43,7 +43,7 @@ class Stages:
     def run(self, name: str, key: dict[str, Any], work: Callable[[], dict[str, Any]]) -> dict[str, Any]:
         """The outputs of stage ``name``: recorded ones when its record has this ``key``, else ``work()``'s."""
         path = self.record_path(name)
-        key = _plain(key)
+        key = plain(key)
         if path.is_file():
             rec = read_json(path, f"recipe stage record {name}")
             if rec.get("key") == key:
@@ -52,7 +52,7 @@ class Stages:
                 return rec["outputs"]
         self.log(f"=== {name}")
         t0 = time.time()
-        outputs = _plain(work())
+        outputs = plain(work())
         seconds = time.time() - t0
         write_json(path, {"key": key, "outputs": outputs, "seconds": round(seconds, 2),
                           "finished": time.strftime("%Y-%m-%dT%H:%M:%S")})
@@ -61,12 +61,12 @@ class Stages:
         return outputs
 
 
-def _plain(value: Any) -> Any:
+def plain(value: Any) -> Any:
     """JSON's view of ``value`` (paths as strings, tuples as lists), so a key compares equal to its record."""
     if isinstance(value, dict):
-        return {str(k): _plain(v) for k, v in value.items()}
+        return {str(k): plain(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
-        return [_plain(v) for v in value]
+        return [plain(v) for v in value]
     if isinstance(value, Path):
         return str(value)
     if hasattr(value, "item") and not isinstance(value, (str, bytes)):  # numpy scalars

@@ -281,6 +281,21 @@ def test_corrupt_asset_does_not_crash_the_run(tiny_library, tmp_path):
         assert any(victim in reason for reason in res["skipped"].values())
 
 
+def test_a_rerun_that_finds_every_scene_done_leaves_the_dataset_as_it_was(dataset, tiny_library, monkeypatch):
+    """Nothing to do, nothing written: the manifest keeps its bytes, so the dataset keeps its identity (what
+    checkpoints record and the learning benchmark's stages key on: a finished stage is not trained again)."""
+    import datagen.runs.manifest as manifests
+    from dataset.integrity import data_manifest_hash
+
+    monkeypatch.setattr(manifests.time, "strftime", lambda *a: "2099-01-01T00:00:00")  # a later second
+    manifest = (dataset / "dataset.json").read_bytes()
+    identity = data_manifest_hash(dataset)
+    summary = generate_dataset(dataset, 3, assets=tiny_library, preset="fast", overrides=TINY, seed=5, split=None,
+                               progress=False)
+    assert summary.done_now == 0 and summary.done_before == 3
+    assert (dataset / "dataset.json").read_bytes() == manifest and data_manifest_hash(dataset) == identity
+
+
 def test_resume_refuses_a_different_config(dataset, tiny_library):
     with pytest.raises(ValueError, match="different config"):
         generate_dataset(dataset, 3, assets=tiny_library, preset="fast", overrides=TINY + ["render.samples=8"],
