@@ -182,8 +182,8 @@ def evaluate_registration(heldout: Path, models: dict, out: Path, targets: int, 
                           n_inplane: int | None = None) -> dict[str, dict]:
     """Registration on ``targets`` held-out instances: trained, untrained, and trained without refinement
     (``models``: :func:`export_models`'s). ``n_views`` x ``n_inplane``: the rotation grid of hypotheses (None: the
-    networks' profile, the paper's 42 x 6). An evaluation folder already there is from other networks or settings
-    (the stage runs only then) and is moved aside."""
+    networks' profile's, 42 x 12 for networks trained here). An evaluation folder already there is from other
+    networks or settings (the stage runs only then) and is moved aside."""
     from inference.evaluate import evaluate
 
     runs = {"trained": ("trained", None), "untrained": ("untrained", None), "no refinement": ("trained", 0)}
@@ -227,7 +227,7 @@ def parser(description: str, defaults: dict) -> argparse.ArgumentParser:
     p.add_argument("--eval-views", type=cli.pos_int, default=d["eval_views"],
                    help="viewpoints of the hypothesis grid (None: the profile's, 42)")
     p.add_argument("--eval-inplane", type=cli.pos_int, default=d["eval_inplane"],
-                   help="in-plane rotations per viewpoint (None: the profile's, 6)")
+                   help="in-plane rotations per viewpoint (None: the profile's, 12 for networks trained here)")
     p.add_argument("--workers", type=cli.pos_int, default=None)
     p.add_argument("overrides", nargs="*", help="training config overrides (key=value) on top of recipe=small")
     cli.add_debug_flag(p)
@@ -269,8 +269,9 @@ def run(a: argparse.Namespace, title: str, after_library: Callable[[Path], None]
         refiner_stage = "polish"
         timings["polish"] = time.time() - t
     t = banner("4/6 ranker (recipe=small, encoder from the refine stage)")
-    rank = train_stage(stages, "rank", "rank", train, heldout, out / "runs" / "rank", a.rank_steps or recipe_steps("rank"),
-                       [f"init.ranker_encoder={refine['checkpoint']}", *a.overrides], {**inputs, "refine": refine})
+    rank = train_stage(stages, "rank", "rank", train, heldout, out / "runs" / "rank",
+                       a.rank_steps or recipe_steps("rank"), [f"init.ranker_encoder={refine['checkpoint']}",
+                                                              *a.overrides], {**inputs, "refine": refine})
     timings["rank"] = time.time() - t
     t = banner("5/6 export and registration on held-out targets (trained, untrained, no refinement)")
     models = stages.run("export", {"refiner": refiner, "ranker": rank},

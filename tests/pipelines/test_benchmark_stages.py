@@ -80,7 +80,8 @@ def test_the_same_command_reuses_every_stage_and_a_new_refiner_reruns_the_stages
     for name in ("refine", "polish", "rank"):  # each run folder started otherwise is kept aside, not trained on
         assert (out / "runs" / f"{name}.stale-1" / "checkpoints" / "last.pt").is_file()
         assert json.loads((out / "runs" / name / "checkpoints" / "last.pt").read_text())["resumed"] is False
-    assert "trainer.max_steps=9" in json.loads((out / "runs" / "refine" / "checkpoints" / "last.pt").read_text())["args"]
+    refine = json.loads((out / "runs" / "refine" / "checkpoints" / "last.pt").read_text())
+    assert "trainer.max_steps=9" in refine["args"]
     assert go("--refine-steps", "9", "--rank-steps", "4") == ["rank", "export", "evaluate"]  # refiner, polish stay
 
 
