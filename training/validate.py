@@ -96,6 +96,7 @@ class Validator:
             loader = build_loader(self.data[mode], mode=mode, device=str(self.device), num_workers=0, rank=0,
                                   world_size=1)
             loader.stream.renderer = loader.renderer = None  # renders are made per pose by PairBuilder
+            loader.stream.drop_last = False  # every example of the one pass, the short last batch too
             out = []
             for batch in loader:
                 batch["observed"] = batch["observed"].half()

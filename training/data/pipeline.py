@@ -102,7 +102,12 @@ class ShardStream(torch.utils.data.IterableDataset):
         rank, world_size: DDP position; None: from torch.distributed when initialised, else 0 of 1.
         errors: ``"raise"``, ``"warn"`` or ``"skip"`` for bad shards, samples and views.
         positive_angle: radians, ranker positives.
+
+    ``drop_last`` (True): a pass's short last batch is dropped (training steps keep one batch size); validation,
+    which reads each example once, keeps it.
     """
+
+    drop_last = True
 
     def __init__(self, urls: Sequence[str], maker: ExampleMaker, mode: str = "refine", batch_size: int = 32,
                  seed: int = 0, resample: bool = True, epochs: int | None = None, shuffle_views: int = 32,
@@ -145,7 +150,7 @@ class ShardStream(torch.utils.data.IterableDataset):
         examples = expand(decode(samples, self.errors), self.maker, rng, self.errors)
         examples = shuffle(examples, self.shuffle_examples, rng)
         batches = batched(examples, self.batch_size,
-                          partial(collate, mode=self.mode, positive_angle=self.positive_angle))
+                          partial(collate, mode=self.mode, positive_angle=self.positive_angle), self.drop_last)
         for batch in batches:
             yield self.renderer(batch) if self.renderer is not None else batch
 
