@@ -25,6 +25,10 @@ shards:
                        # read on this node (the dataset's mirror in ~/.cache/fpsynth/remote), fetched once, checked
                        # against shards/index.json; false: stream every read from the URL
 
+view_cache_mb: 512     # per loader process: each view's RGB and filtered depth, kept once made (least recently used
+                       # out first), so that a view read again is neither decoded nor filtered again (about 0.35 MB
+                       # a 256x192 view, 2.1 MB at 640x480; training.data.view_cache); 0 = off
+
 shuffle:
   views: 32            # buffer of encoded views (about 0.1-0.5 MB each) before decoding
   examples: 128        # buffer of examples (about 230 KB per hypothesis: uint8 RGB + float16 xyz crops)

@@ -34,6 +34,7 @@ float32.)
 """
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
 from typing import Any, Callable, Literal
 
@@ -41,6 +42,7 @@ import numpy as np
 import torch
 from numpy.typing import ArrayLike
 
+from dataset.shards import decode_sample
 from geometry.camera import project
 from geometry.rotations import symmetric_distance
 from training.data.augment import AugmentSpec, augment_crops
@@ -48,6 +50,7 @@ from posenet.crops import XYZ_CLIP, WindowRule, XyzRule, crop_windows, depth_to_
 from posenet.depth import DepthFilterSpec
 from training.data.meshes import ObjectModels
 from training.data.perturb import PerturbSpec, perturb_pose, rank_hypotheses
+from training.data.view_cache import ViewCache
 
 Mode = Literal["refine", "rank"]
 
@@ -189,12 +192,13 @@ class ExampleMaker:
     """Turns decoded views (``dataset.shards.decode_sample`` dicts) into examples (module docstring).
 
     ``xyz`` is the normalised-xyz rule (the profile's, :class:`posenet.crops.XyzRule`); None: whole-pixel zeroing at
-    ``clip``.
+    ``clip``. ``cache``: where each view's RGB and filtered depth are kept once made (by ``__url__`` and
+    ``__key__``); a view that holds them already as ``prepared`` (:meth:`decode`) skips both.
     """
 
     def __init__(self, models: ObjectModels, hypotheses: HypothesisSpec, instances: InstanceFilter | None = None,
                  depth: DepthFilterSpec | None = None, augment: AugmentSpec | None = None, clip: float = XYZ_CLIP,
-                 xyz: XyzRule | None = None):
+                 xyz: XyzRule | None = None, cache: ViewCache | None = None):
         self.models = models
         self.hyp = hypotheses
         self.instances = instances or InstanceFilter()
@@ -202,6 +206,7 @@ class ExampleMaker:
         self.augment = augment or AugmentSpec(enabled=False)
         self.xyz = xyz or XyzRule(float(clip))
         self.clip = self.xyz.clip
+        self.cache = cache
         if self.instances.min_depth <= self.hyp.perturb.trans_max[2]:
             raise ValueError(f"instance filter min_depth ({self.instances.min_depth} m) must exceed the z "
                              f"perturbation ({self.hyp.perturb.trans_max[2]} m) so hypotheses stay in front of "
@@ -220,9 +225,26 @@ class ExampleMaker:
             self._point_cache[obj_id] = in_image_points(self.models.load(obj_id).vertices)
         return self._point_cache[obj_id]
 
+    def decode(self, sample: dict[str, Any]) -> dict[str, Any]:
+        """A byte sample's view: from the cache, only its meta (and ``prepared``: RGB, filtered depth), else all of
+        it decoded (``dataset.shards.decode_sample``)."""
+        hit = None if self.cache is None else self.cache.get((sample.get("__url__"), sample.get("__key__")))
+        if hit is None:
+            return decode_sample(sample)
+        return {"__key__": sample["__key__"], "meta": json.loads(sample["meta.json"]), "prepared": hit}
+
+    def _prepared(self, view: dict[str, Any]) -> tuple[np.ndarray, torch.Tensor]:
+        """The view's RGB (H, W, 3) uint8 and filtered depth (H, W), made once per view and process with a cache."""
+        if "prepared" in view:
+            return view["prepared"]
+        rgb, depth = view["rgb"], self.depth.apply(torch.tensor(view["depth"], dtype=torch.float32))
+        if self.cache is not None:
+            self.cache.put((view.get("__url__"), view["__key__"]), rgb, depth)
+        return rgb, depth
+
     def __call__(self, view: dict[str, Any], rng: np.random.Generator) -> list[dict[str, Any]]:
         meta = view["meta"]
-        h, w = np.shape(view["depth"])[:2]
+        h, w = np.shape(view["prepared"][1] if "prepared" in view else view["depth"])[:2]
         chosen = self.instances.select(meta, rng, (w, h), self._points)
         K = np.asarray(meta["K"], dtype=np.float64)
         if not chosen:
@@ -239,9 +261,9 @@ class ExampleMaker:
         flat_T = T_hyp.reshape(-1, 4, 4)
         boxes, K_crop = crop_windows(flat_T[:, :3, 3], K, diam, self.hyp.crop_ratio, S, self.hyp.window)
 
-        depth = self.depth.apply(torch.tensor(view["depth"], dtype=torch.float32))
+        rgb_u8, depth = self._prepared(view)
         xyz_full = depth_to_xyz_map(depth, K)
-        rgb_full = torch.tensor(view["rgb"]).permute(2, 0, 1).float() / 255.0
+        rgb_full = torch.tensor(rgb_u8).permute(2, 0, 1).float() / 255.0
         rgb = warp_crops(rgb_full, boxes, S, "bilinear")
         xyz = warp_crops(xyz_full, boxes, S, "nearest")
         rgb, xyz = augment_crops(rgb, xyz, K_crop, self.augment, rng)

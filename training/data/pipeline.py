@@ -36,6 +36,7 @@ from training.data.render import HypothesisRenderer
 from training.profile_config import MODE_ROLE, input_rules
 from training.data.shards import (ErrorPolicy, batched, current_consumer, decode, epoch_shards, expand, list_shards,
                                   read_tasks, resampled_shards, shuffle)
+from training.data.view_cache import ViewCache
 
 CONFIG_PATH = Path(__file__).resolve().parents[2] / "configs" / "data" / "default.yaml"
 
@@ -71,8 +72,10 @@ def example_maker(cfg: DictConfig, root: str | Path | None = None, mode: str | N
                          positive_angle=math.radians(float(cfg.rank.positive_deg)),
                          min_positive=int(cfg.rank.min_positive), window=rules.window)
     depth = DepthFilterSpec(**OmegaConf.to_container(cfg.depth, resolve=True))
+    cache_mb = float(cfg.get("view_cache_mb", 0) or 0)
     return ExampleMaker(ObjectModels(DatasetLayout(root).models), hyp, instance_filter(cfg, root), depth,
-                        AugmentSpec.from_config(cfg.augment), xyz=rules.xyz)
+                        AugmentSpec.from_config(cfg.augment), xyz=rules.xyz,
+                        cache=ViewCache(int(cache_mb * 2**20)) if cache_mb > 0 else None)
 
 
 def hypothesis_renderer(cfg: DictConfig, root: str | Path | None = None,
@@ -147,7 +150,7 @@ class ShardStream(torch.utils.data.IterableDataset):
         consumer, tasks = self.tasks(pass_index)
         rng = np.random.default_rng([self.seed, consumer.rank, consumer.worker, pass_index, 1])
         samples = shuffle(read_tasks(tasks, self.errors), self.shuffle_views, rng)
-        examples = expand(decode(samples, self.errors), self.maker, rng, self.errors)
+        examples = expand(decode(samples, self.errors, self.maker.decode), self.maker, rng, self.errors)
         examples = shuffle(examples, self.shuffle_examples, rng)
         batches = batched(examples, self.batch_size,
                           partial(collate, mode=self.mode, positive_angle=self.positive_angle), self.drop_last)
