@@ -122,7 +122,7 @@ def train_stage(stages: Stages, name: str, stage: str, train: Path, heldout: Pat
         subprocess.run(cmd, check=True, cwd=ROOT)
         return _checkpoint(last)
 
-    return stages.run(name, key, work)
+    return stages.run(name, key, work, present=_checkpoint_present)
 
 
 STARTED = "stage_key.json"
@@ -133,6 +133,12 @@ def _checkpoint(path: Path) -> dict:
     from posenet.export import file_sha256
 
     return {"checkpoint": path, "sha256": file_sha256(path)}
+
+
+def _checkpoint_present(outputs: dict) -> bool:
+    """Whether a training stage's recorded checkpoint is still the file it recorded."""
+    path = Path(outputs["checkpoint"])
+    return path.is_file() and _checkpoint(path)["sha256"] == outputs["sha256"]
 
 
 def retire(folder: Path) -> Path:
@@ -276,7 +282,9 @@ def run(a: argparse.Namespace, title: str, after_library: Callable[[Path], None]
     t = banner("5/6 export and registration on held-out targets (trained, untrained, no refinement)")
     models = stages.run("export", {"refiner": refiner, "ranker": rank},
                         lambda: export_models(Path(refiner["checkpoint"]), Path(rank["checkpoint"]), out / "models",
-                                              train))
+                                              train),
+                        present=lambda m: all((Path(f) / "config.json").is_file()
+                                              for nets in (m["trained"], m["untrained"]) for f in nets.values()))
     results = stages.run("evaluate", {"models": models, "heldout": inputs["heldout"], "targets": a.eval_targets,
                                       "views": a.eval_views, "inplane": a.eval_inplane},
                          lambda: evaluate_registration(heldout, models, out, a.eval_targets, a.eval_views,

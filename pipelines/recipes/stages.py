@@ -40,13 +40,15 @@ class Stages:
     def record_path(self, name: str) -> Path:
         return Path(self.out) / RECORDS / f"{name}.json"
 
-    def run(self, name: str, key: dict[str, Any], work: Callable[[], dict[str, Any]]) -> dict[str, Any]:
-        """The outputs of stage ``name``: recorded ones when its record has this ``key``, else ``work()``'s."""
+    def run(self, name: str, key: dict[str, Any], work: Callable[[], dict[str, Any]],
+            present: Callable[[dict[str, Any]], bool] | None = None) -> dict[str, Any]:
+        """The outputs of stage ``name``: recorded ones when its record has this ``key`` (and ``present(outputs)``
+        says they are still there, when given: a deleted output is made again), else ``work()``'s."""
         path = self.record_path(name)
         key = plain(key)
         if path.is_file():
             rec = read_json(path, f"recipe stage record {name}")
-            if rec.get("key") == key:
+            if rec.get("key") == key and (present is None or present(rec["outputs"])):
                 self.times[name] = StageTime(float(rec.get("seconds", 0.0)), True)
                 self.log(f"=== {name}: reused ({path})")
                 return rec["outputs"]

@@ -44,12 +44,17 @@ def bench(tmp_path, monkeypatch):
 
     def export(refiner, ranker, models, train_dir):
         calls.append("export")
-        return {"trained": {"refiner": refiner, "ranker": ranker}, "untrained": {},
-                "sha256": {"refiner": refiner.read_text(), "ranker": ranker.read_text()}}
+        folders = {"trained": {}, "untrained": {}}
+        for kind in folders:
+            for name in ("refiner", "ranker"):
+                folders[kind][name] = models / kind / name
+                folders[kind][name].mkdir(parents=True, exist_ok=True)
+                (folders[kind][name] / "config.json").write_text("{}")
+        return {**folders, "sha256": {"refiner": refiner.read_text(), "ranker": ranker.read_text()}}
 
     def evaluate(heldout, models, out_dir, *args):
         calls.append("evaluate")
-        return {"trained": {"refiner": models["trained"]["refiner"]}}
+        return {"trained": {"sha256": models["sha256"]}}
 
     reports = []
     monkeypatch.setattr(lb, "build_benchmark_library", lambda out_dir, *a, **k: out_dir)
@@ -107,6 +112,17 @@ def test_an_interrupted_stage_is_resumed_in_its_own_folder(bench):
     assert go() == ["polish", "rank", "export", "evaluate"]
     assert json.loads((out / "runs" / "polish" / "checkpoints" / "last.pt").read_text())["resumed"] is True
     assert not (out / "runs" / "polish.stale-1").exists()
+
+
+def test_a_deleted_run_is_trained_again_with_the_stages_after_it(bench):
+    import shutil
+
+    out, go, _, _ = bench
+    go()
+    shutil.rmtree(out / "runs" / "rank")
+    assert go() == ["rank"]  # trained again to the same weights (training is deterministic): the rest stands
+    shutil.rmtree(out / "models" / "untrained")
+    assert go() == ["export"]
 
 
 def test_a_finished_run_from_before_stage_records_is_adopted(bench):
