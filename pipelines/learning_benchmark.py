@@ -27,7 +27,8 @@ export and registration stages record what they were made from in ``recipe/{stag
 checkpoints they start from. A stage is reused only when all of these are the same; otherwise it runs again, and so
 does every stage that starts from its output: train the refiner anew (more steps, another override, other data) and
 its polish, the ranker, the export and the registration follow. A folder made from other inputs is moved aside to
-``NAME.stale-N``, never overwritten; a training stage interrupted part-way resumes from its checkpoint.
+``NAME.stale-N``, never overwritten; a training stage interrupted part-way resumes from its checkpoint; a run or an
+export deleted since its record is made again.
 """
 from __future__ import annotations
 
