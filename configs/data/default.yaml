@@ -25,9 +25,10 @@ shards:
                        # read on this node (the dataset's mirror in ~/.cache/fpsynth/remote), fetched once, checked
                        # against shards/index.json; false: stream every read from the URL
 
-view_cache_mb: 512     # per loader process: each view's RGB and filtered depth, kept once made (least recently used
+view_cache_mb: 256     # per loader process: each view's RGB and filtered depth, kept once made (least recently used
                        # out first), so that a view read again is neither decoded nor filtered again (about 0.35 MB
-                       # a 256x192 view, 2.1 MB at 640x480; training.data.view_cache); 0 = off
+                       # a 256x192 view, 2.1 MB at 640x480: the demo's 48 views or the learning benchmark's 600
+                       # fit, a large dataset read at random gains little; training.data.view_cache); 0 = off
 
 shuffle:
   views: 32            # buffer of encoded views (about 0.1-0.5 MB each) before decoding
