@@ -150,7 +150,7 @@ def retire(folder: Path) -> Path:
         n += 1
     aside = folder.with_name(f"{folder.name}.stale-{n}")
     folder.rename(aside)
-    print(f"{folder}: made from other settings or inputs; moved to {aside}")
+    print(f"{folder}: not recorded as made from this command's settings and inputs; moved to {aside}")
     return aside
 
 
