@@ -182,12 +182,16 @@ class _ScoreRanker(torch.nn.Module):
 
 def test_validation_counts_every_example_whatever_the_batch_size(dataset, tmp_path):
     """One pass over the val set, the short last batch included (training drops it to keep one batch size)."""
-    counts = {}
-    for size in (1, 4):
+    def count(size: int) -> dict[str, int]:
         cfg = cfg_for(tmp_path / str(size), dataset, "val", f"val_root={dataset}", "val.max_batches=1000",
                       f"val.batch_size={size}")
-        counts[size] = {mode: sum(len(b["obj_id"]) for b in Validator(cfg).batches(mode)) for mode in ("refine", "rank")}
-    assert counts[4] == counts[1] and counts[1]["refine"] % 4 != 0, counts
+        return {mode: sum(len(b["obj_id"]) for b in Validator(cfg).batches(mode)) for mode in ("refine", "rank")}
+
+    every = count(1)  # batches of one: none can be short
+    n = every["refine"]
+    assert n >= 3, every
+    size = n // 2 + 1  # does not divide n, whatever n the settled piles give: the last batch is short
+    assert n % size and count(size) == every
 
 
 def test_validation_metrics_against_oracles(dataset, tmp_path):

@@ -28,7 +28,6 @@ class ViewCache:
         self.max_bytes = int(max_bytes)
         self._items: OrderedDict[Hashable, tuple[np.ndarray, torch.Tensor]] = OrderedDict()
         self.bytes = 0
-        self.hits = self.misses = 0
 
     def __getstate__(self) -> dict:
         return {"max_bytes": self.max_bytes}
@@ -41,19 +40,19 @@ class ViewCache:
 
     def get(self, key: Hashable) -> tuple[np.ndarray, torch.Tensor] | None:
         item = self._items.get(key)
-        if item is None:
-            self.misses += 1
-            return None
-        self._items.move_to_end(key)
-        self.hits += 1
+        if item is not None:
+            self._items.move_to_end(key)
         return item
 
     def put(self, key: Hashable, rgb: np.ndarray, depth: torch.Tensor) -> None:
-        size = int(rgb.nbytes) + int(depth.element_size() * depth.nelement())
+        size = _nbytes(rgb, depth)
         if size > self.max_bytes or key in self._items:
             return
         while self.bytes + size > self.max_bytes:
-            _, (r, d) = self._items.popitem(last=False)
-            self.bytes -= int(r.nbytes) + int(d.element_size() * d.nelement())
+            self.bytes -= _nbytes(*self._items.popitem(last=False)[1])
         self._items[key] = (rgb, depth)
         self.bytes += size
+
+
+def _nbytes(rgb: np.ndarray, depth: torch.Tensor) -> int:
+    return int(rgb.nbytes) + depth.element_size() * depth.nelement()
