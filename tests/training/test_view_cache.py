@@ -30,8 +30,8 @@ def test_views_read_again_come_from_the_cache_and_the_batches_do_not_change(data
     real = examples.decode_sample
     monkeypatch.setattr(examples, "decode_sample", lambda s: decoded.append(s["__key__"]) or real(s))
     cached = _batches(dataset, 64)
-    views = len(set(decoded))
-    assert views > 0 and len(decoded) == views  # each view decoded once, in its first pass only
+    used = {k.rsplit("/", 1)[0] for b in cached for k in b["key"]}  # views that gave examples (and so were cached)
+    assert used and all(decoded.count(v) == 1 for v in used)  # each decoded once, in its first pass only
     plain = _batches(dataset, 0)
     assert len(plain) == len(cached) > 0
     for a, b in zip(plain, cached):
