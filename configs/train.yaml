@@ -31,6 +31,9 @@ val:                           # validation on held-out objects (training.valida
   iterations: [1, 3]           # refiner: errors after this many refinement steps
   context: 2.0                 # refiner: observed crops are read this many times wider, then re-cut around each pose
   object_split: null           # train | val: filter val_root's objects.json; null: all objects of val_root
+  instances: null              # which labelled instances are measured: keys of data.instances replaced for
+                               # validation; null: data.instances as training uses them. A run that trains on
+                               # other instances keeps its measured set, e.g. val.instances={min_visib_fract:0.1}
   seed: 1234                   # fixed hypotheses, so every validation sees the same ones
   add_points: 1000             # model points per object for ADD / ADD-S
   perturb:                     # validation hypotheses; null: the training data's (data.refine/rank.perturb), so a

@@ -68,10 +68,15 @@ class Validator:
             raise ValueError(f"val.iterations must be positive step counts, got {list(self.val.iterations)}")
         data = OmegaConf.create(OmegaConf.to_container(cfg.data, resolve=True))
         data.root = str(self.root)
+        instances = dict(self.val.get("instances") or {})
+        unknown = sorted(set(instances) - (set(data.instances) - {"object_split"}))
+        if unknown:
+            raise ValueError(f"val.instances: unknown key(s) {unknown}; expected keys of data.instances other than "
+                             f"object_split (val.object_split sets that): {sorted(set(data.instances) - {'object_split'})}")
         overrides = {"batch_size": int(self.val.batch_size), "seed": int(self.val.seed), "errors": "raise",
                      "augment": {"enabled": False}, "shuffle": {"views": 0, "examples": 0},
                      "shards": {"resample": False, "epochs": 1},
-                     "instances": {"object_split": self.val.object_split},
+                     "instances": {**instances, "object_split": self.val.object_split},
                      "loader": {"num_workers": 0, "persistent_workers": False}}
         data = OmegaConf.merge(data, overrides)
         for mode in ("refine", "rank"):  # val.perturb.MODE: validation hypotheses other than the training ones
@@ -105,7 +110,7 @@ class Validator:
                     break
             if not out:
                 raise ValueError(f"val_root={self.root}: no validation examples in mode {mode!r} "
-                                 "(check val.object_split and data.instances)")
+                                 "(check val.object_split, val.instances and data.instances)")
             self._batches[mode] = out
         return self._batches[mode]
 

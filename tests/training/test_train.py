@@ -194,6 +194,21 @@ def test_validation_counts_every_example_whatever_the_batch_size(dataset, tmp_pa
     assert n % size and count(size) == every
 
 
+def test_validation_measures_its_own_instances_when_training_filters_others(dataset, tmp_path):
+    """A run that trains on other instances (``data.instances``) keeps the measured set with ``val.instances``."""
+    def count(*overrides: str) -> int:
+        cfg = cfg_for(tmp_path, dataset, "val", f"val_root={dataset}", "val.max_batches=1000", *overrides)
+        return sum(len(b["obj_id"]) for b in Validator(cfg).batches("refine"))
+
+    every = count()
+    assert every >= 2
+    with pytest.raises(ValueError, match="no validation examples"):  # by default it filters as training does
+        count("data.instances.min_visib_fract=1.01")
+    assert count("data.instances.min_visib_fract=1.01", "val.instances={min_visib_fract:0.1}") == every
+    with pytest.raises(ValueError, match=r"val.instances: unknown key\(s\) \['min_visib'\]"):
+        count("val.instances={min_visib:0.1}")
+
+
 def test_validation_metrics_against_oracles(dataset, tmp_path):
     cfg = cfg_for(tmp_path, dataset, "val", f"val_root={dataset}", "val.max_batches=2", "val.batch_size=4")
     v = Validator(cfg)
