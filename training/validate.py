@@ -69,10 +69,10 @@ class Validator:
         data = OmegaConf.create(OmegaConf.to_container(cfg.data, resolve=True))
         data.root = str(self.root)
         instances = dict(self.val.get("instances") or {})
-        unknown = sorted(set(instances) - (set(data.instances) - {"object_split"}))
-        if unknown:
-            raise ValueError(f"val.instances: unknown key(s) {unknown}; expected keys of data.instances other than "
-                             f"object_split (val.object_split sets that): {sorted(set(data.instances) - {'object_split'})}")
+        allowed = set(data.instances) - {"object_split"}  # val.object_split sets that one
+        if set(instances) - allowed:
+            raise ValueError(f"val.instances: unknown key(s) {sorted(set(instances) - allowed)}; expected keys of "
+                             f"data.instances other than object_split (val.object_split sets that): {sorted(allowed)}")
         overrides = {"batch_size": int(self.val.batch_size), "seed": int(self.val.seed), "errors": "raise",
                      "augment": {"enabled": False}, "shuffle": {"views": 0, "examples": 0},
                      "shards": {"resample": False, "epochs": 1},
